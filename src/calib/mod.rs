@@ -1,0 +1,15 @@
+//! The calibration math. Nothing in this module tree reads files, talks to the network or a
+//! database: it turns step aggregates into coefficient sets and applies them.
+//!
+//! Conventions, used everywhere in gyrocal:
+//! - Units are deg/s, for rates, raw outputs, biases and corrections alike.
+//! - The device model is `raw = bias + M * true`, `M` a row-major 3x3 matrix: `M[i][j]` is the
+//!   response of output axis `i` to a true rate on axis `j`. This is the numeric layout printed in
+//!   Equation (8) of the paper (its index names in Eq. (4) and Eq. (8) disagree; ours is the matrix
+//!   as printed).
+//! - Stage 1 correction: `v = M^-1 (raw - bias)`.
+//! - Stage 2 correction, per axis: `out = v - (k*v + b)`, with `(k, b)` of the segment holding `v`.
+
+pub mod axis;
+pub mod sample;
+pub mod steps;

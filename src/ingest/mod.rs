@@ -1,0 +1,1 @@
+//! Parsing and validation of uploaded sessions into step aggregates.
