@@ -5,6 +5,11 @@
 //! - [`ingest`]: parsing and validating uploaded sessions (CSV, JSON) into step aggregates.
 //! - [`cli`]: the command-line front end.
 
+// Checks written `!(a > b)` are meant to fail for NaN as well; that is the point of the negation.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// Matrix code reads as the formulas it implements when rows and columns are indices.
+#![allow(clippy::needless_range_loop)]
+
 pub mod calib;
 pub mod cli;
 pub mod ingest;

@@ -11,5 +11,15 @@
 //! - Stage 2 correction, per axis: `out = v - (k*v + b)`, with `(k, b)` of the segment holding `v`.
 
 pub mod axis;
+pub mod axis_map;
+pub mod coefficients;
+pub mod correction;
+pub mod error;
+pub mod fit;
+pub mod metrics;
 pub mod sample;
+pub mod segment;
+pub mod settings;
+pub mod stage1;
+pub mod stage2;
 pub mod steps;

@@ -1,0 +1,190 @@
+//! The two-stage fit of a session: stage 1, stage 2 on each axis, and the metrics.
+
+use super::axis::Axis;
+use super::axis_map::AxisMap;
+use super::coefficients::{ALGORITHM_VERSION, CoefficientSet, Range};
+use super::correction::Correction;
+use super::error::FitError;
+use super::metrics::{self, AxisFitMetrics, FitMetrics, Stage1Metrics};
+use super::settings::{FitSettings, Segmentation};
+use super::stage1;
+use super::stage2::{self, Breaks, Point};
+use super::steps::Step;
+use std::collections::BTreeMap;
+
+/// A step mean's variance is never taken below this fraction of its magnitude squared: a
+/// noise-free or coarsely quantised session would otherwise give steps infinite weight.
+const RELATIVE_VARIANCE_FLOOR: f64 = 1e-18;
+
+/// Fits bias, matrix and stage-2 segments to the steps of a session.
+pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<CoefficientSet, FitError> {
+    check_steps(steps)?;
+    check_settings(settings)?;
+    let stage1 = stage1::fit(steps, settings.linear_range_dps)?;
+    let bias = [stage1.bias.x, stage1.bias.y, stage1.bias.z];
+    let matrix = [0, 1, 2].map(|i| [0, 1, 2].map(|j| stage1.matrix[(i, j)]));
+    let inverse_matrix = [0, 1, 2].map(|i| [0, 1, 2].map(|j| stage1.inverse_matrix[(i, j)]));
+    let no_segments = AxisMap::default();
+    let stage1_only = Correction {
+        bias: &bias,
+        inverse_matrix: &inverse_matrix,
+        segments: &no_segments,
+    };
+
+    let points = AxisMap::from_fn(|axis| stage2_points(&stage1_only, steps, axis));
+    let knots = manual_knots(&settings.segmentation)?;
+    let breaks = |axis: Axis| match &knots[axis] {
+        Some(knots) => Breaks::Fixed(knots),
+        None => Breaks::Auto {
+            min_steps_per_segment: settings.min_steps_per_segment,
+            max_segments: settings.max_segments,
+        },
+    };
+    let fits = AxisMap::try_from_fn(|axis| {
+        stage2::fit(&points[axis], breaks(axis), settings.joins)
+            .map_err(|message| FitError::Segmentation { axis, message })
+    })?;
+    let segments = AxisMap::from_fn(|axis| fits[axis].segments.clone());
+    let correction = Correction {
+        bias: &bias,
+        inverse_matrix: &inverse_matrix,
+        segments: &segments,
+    };
+
+    let session = metrics::evaluate(&correction, steps);
+    let axes = AxisMap::from_fn(|axis| {
+        let errors = session.axes[axis].clone();
+        let (max_jump_dps, monotonic) = stage2::continuity(&segments[axis]);
+        let cv_rms_stage2_dps = stage2::cross_validate(&points[axis], breaks(axis), settings.joins)
+            .map(|errors| (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt());
+        let a = axis.index();
+        AxisFitMetrics {
+            jumps_within_noise: max_jump_dps <= errors.noise_floor_dps,
+            errors,
+            cv_rms_stage2_dps,
+            scale_factor: matrix[a][a],
+            bias_dps: bias[a],
+            cross_axis: Axis::ALL
+                .into_iter()
+                .filter(|&b| b != axis)
+                .map(|b| (b, matrix[a][b.index()]))
+                .collect::<BTreeMap<_, _>>(),
+            segments: segments[axis].len(),
+            max_jump_dps,
+            monotonic,
+            candidates: fits[axis].candidates.clone(),
+        }
+    });
+    let calibrated_range = AxisMap::from_fn(|axis| {
+        let xs = points[axis].iter().map(|p| p.x);
+        Range {
+            lo: xs.clone().fold(f64::INFINITY, f64::min),
+            hi: xs.fold(f64::NEG_INFINITY, f64::max),
+        }
+    });
+    Ok(CoefficientSet {
+        algorithm_version: ALGORITHM_VERSION.to_string(),
+        bias,
+        matrix,
+        inverse_matrix,
+        segments,
+        calibrated_range,
+        settings: settings.clone(),
+        metrics: FitMetrics {
+            stage1: Stage1Metrics {
+                condition_number: stage1.condition_number,
+                steps_used: stage1.steps_used,
+                residuals_dps: stage1.residuals,
+            },
+            axes,
+            steps: session.steps,
+        },
+    })
+}
+
+/// The steps exciting `axis` as stage 2 sees them, sorted by stage-1 output.
+fn stage2_points(stage1: &Correction<'_>, steps: &[Step], axis: Axis) -> Vec<Point> {
+    let mut points: Vec<Point> = steps
+        .iter()
+        .filter(|s| s.axis == axis)
+        .map(|s| {
+            let x = stage1.stage1(s.mean)[axis.index()];
+            let floor = RELATIVE_VARIANCE_FLOOR * x.abs().max(1.0).powi(2);
+            Point {
+                x,
+                error: x - s.rate_dps,
+                variance: stage1
+                    .stage1_variance(axis, &s.mean_covariance())
+                    .max(floor),
+                rate_dps: s.rate_dps,
+            }
+        })
+        .collect();
+    points.sort_by(|a, b| a.x.total_cmp(&b.x));
+    points
+}
+
+/// The breakpoints of each manually segmented axis: the distinct ends of its ranges.
+fn manual_knots(segmentation: &Segmentation) -> Result<AxisMap<Option<Vec<f64>>>, FitError> {
+    let Segmentation::Manual(ranges) = segmentation else {
+        return Ok(AxisMap::default());
+    };
+    AxisMap::try_from_fn(|axis| {
+        let Some(ranges) = &ranges[axis] else {
+            return Ok(None);
+        };
+        let invalid =
+            |message: String| FitError::InvalidSettings(format!("segments.{axis}: {message}"));
+        if ranges.is_empty() {
+            return Err(invalid("needs at least one range".into()));
+        }
+        let mut knots = Vec::with_capacity(ranges.len() * 2);
+        for (i, [lo, hi]) in ranges.iter().enumerate() {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(invalid(format!(
+                    "range {i} [{lo}, {hi}] must be two finite numbers, low before high"
+                )));
+            }
+            knots.extend([*lo, *hi]);
+        }
+        knots.sort_by(f64::total_cmp);
+        knots.dedup();
+        Ok(Some(knots))
+    })
+}
+
+fn check_settings(settings: &FitSettings) -> Result<(), FitError> {
+    if settings.min_steps_per_segment < 2 {
+        return Err(FitError::InvalidSettings(
+            "min_steps_per_segment must be at least 2 (a line needs two steps)".into(),
+        ));
+    }
+    if settings.max_segments == Some(0) {
+        return Err(FitError::InvalidSettings(
+            "max_segments must be at least 1".into(),
+        ));
+    }
+    Ok(())
+}
+
+fn check_steps(steps: &[Step]) -> Result<(), FitError> {
+    for s in steps {
+        let bad = |field| {
+            Err(FitError::NonFiniteStep {
+                axis: s.axis,
+                rate_dps: s.rate_dps,
+                field,
+            })
+        };
+        if !s.rate_dps.is_finite() {
+            return bad("rate_dps");
+        }
+        if s.mean.iter().any(|v| !v.is_finite()) {
+            return bad("mean");
+        }
+        if s.covariance.iter().flatten().any(|v| !v.is_finite()) {
+            return bad("covariance");
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,56 @@
+//! The options of a fit. They are stored in every coefficient set, so a set says how it was made.
+
+use super::axis_map::AxisMap;
+use serde::{Deserialize, Serialize};
+
+/// How stage 2 chooses its segments on each axis.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Segmentation {
+    /// Optimal breakpoints by dynamic programming, their number chosen by an information
+    /// criterion on the measured noise of the step means.
+    #[default]
+    Auto,
+    /// Fixed ranges per axis, as in the paper's Table 2; an axis without ranges is segmented
+    /// automatically. The union of the range ends is the set of breakpoints; the intervals between
+    /// them (including any gap the ranges leave, such as [-50, 60] in Table 2) are segments too.
+    Manual(AxisMap<Option<Vec<[f64; 2]>>>),
+}
+
+/// How neighbouring stage-2 segments meet.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Joins {
+    /// One continuous piecewise-linear curve: the corrected output cannot jump at a breakpoint.
+    #[default]
+    Continuous,
+    /// Each segment its own line fitted to the steps inside it, as the paper does. The corrected
+    /// output may jump at breakpoints; the fit reports by how much.
+    Independent,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct FitSettings {
+    /// Fit stage 1 only on steps with |rate| <= this value (deg/s), as the paper's procedure does.
+    /// `None`: all steps.
+    pub linear_range_dps: Option<f64>,
+    pub segmentation: Segmentation,
+    pub joins: Joins,
+    /// Fewest steps in an automatically chosen segment.
+    pub min_steps_per_segment: usize,
+    /// Most segments per axis in automatic mode; `None`: as many as the data and the criterion allow.
+    pub max_segments: Option<usize>,
+}
+
+impl Default for FitSettings {
+    fn default() -> Self {
+        FitSettings {
+            linear_range_dps: None,
+            segmentation: Segmentation::Auto,
+            joins: Joins::Continuous,
+            min_steps_per_segment: 3,
+            max_segments: None,
+        }
+    }
+}
