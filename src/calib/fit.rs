@@ -55,8 +55,10 @@ pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<CoefficientSet, Fit
     let axes = AxisMap::from_fn(|axis| {
         let errors = session.axes[axis].clone();
         let (max_jump_dps, monotonic) = stage2::continuity(&segments[axis]);
-        let cv_rms_stage2_dps = stage2::cross_validate(&points[axis], breaks(axis), settings.joins)
-            .map(|errors| (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt());
+        let cv_rms_stage2_dps =
+            stage2::cross_validate(&points[axis], &fits[axis].knots, settings.joins).map(
+                |errors| (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt(),
+            );
         let a = axis.index();
         AxisFitMetrics {
             jumps_within_noise: max_jump_dps <= errors.noise_floor_dps,

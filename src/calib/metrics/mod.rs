@@ -76,8 +76,8 @@ pub struct Stage1Metrics {
 pub struct AxisFitMetrics {
     #[serde(flatten)]
     pub errors: AxisErrors,
-    /// Leave-one-step-out cross-validated stage-2 RMS, deg/s: each step corrected by a stage 2
-    /// fitted (breakpoints included) without it. The honest figure for rates not seen.
+    /// Leave-one-step-out cross-validated stage-2 RMS, deg/s: each step corrected by a stage-2
+    /// curve refitted without it (on the chosen breakpoints). The figure for rates not seen.
     pub cv_rms_stage2_dps: Option<f64>,
     /// `M[a][a]`.
     pub scale_factor: f64,

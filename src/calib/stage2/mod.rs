@@ -114,9 +114,15 @@ pub fn continuity(segments: &[Segment]) -> (f64, bool) {
     (max_jump, monotonic)
 }
 
-/// Leave-one-step-out cross-validation: each step's stage-2 error when the whole stage-2 fit,
-/// breakpoint selection included, is redone without it. `None` when some fold cannot be fitted.
-pub fn cross_validate(points: &[Point], breaks: Breaks<'_>, joins: Joins) -> Option<Vec<f64>> {
+/// Leave-one-step-out cross-validation: each step's stage-2 error when the curve is refitted
+/// without it, on the breakpoints `knots` that the fit chose. `None` when some fold cannot be
+/// fitted (a manual segment left with too few steps).
+///
+/// The breakpoints stay where the full fit put them: redoing the selection for each of the ~60
+/// folds of an axis would cost some 60 selections per fit, and one step moves the breakpoints of
+/// a well-determined curve rarely and by one step at most. The fully honest figure, with nothing
+/// fitted on the data judged, is a held-out session (`evaluate`).
+pub fn cross_validate(points: &[Point], knots: &[f64], joins: Joins) -> Option<Vec<f64>> {
     let mut rest = Vec::with_capacity(points.len().saturating_sub(1));
     points
         .iter()
@@ -130,8 +136,8 @@ pub fn cross_validate(points: &[Point], breaks: Breaks<'_>, joins: Joins) -> Opt
                     .filter(|(i, _)| *i != held_out)
                     .map(|(_, q)| *q),
             );
-            let fit = fit(&rest, breaks, joins).ok()?;
-            let s = segment::find(&fit.segments, p.x)?;
+            let segments = fit_on_knots(&rest, knots, joins).ok()?;
+            let s = segment::find(&segments, p.x)?;
             Some(p.x - s.error_at(p.x) - p.rate_dps)
         })
         .collect()
@@ -178,6 +184,42 @@ fn parameters(m: usize, joins: Joins) -> f64 {
     }
 }
 
+/// Chi-square of the continuous curve with knots at the given points, infinite if it has none.
+fn continuous_chi2(points: &[Point], indices: &[usize]) -> f64 {
+    let knots: Vec<f64> = indices.iter().map(|&i| points[i].x).collect();
+    fit_on_knots(points, &knots, Joins::Continuous).map_or(f64::INFINITY, |s| chi2(points, &s))
+}
+
+/// Moves interior knots to neighbouring steps while that lowers the continuous curve's chi2.
+///
+/// The dynamic programme's breakpoints are optimal for lines fitted independently; joining them
+/// into one continuous curve can favour a knot a step or two away. Coordinate descent from the
+/// programme's answer closes that gap at the cost of a few refits.
+fn refine(points: &[Point], indices: &mut [usize], min_gap: usize) {
+    let mut best = continuous_chi2(points, indices);
+    for _sweep in 0..8 {
+        let mut improved = false;
+        for j in 1..indices.len().saturating_sub(1) {
+            for candidate in [indices[j] - 1, indices[j] + 1] {
+                if candidate < indices[j - 1] + min_gap || candidate + min_gap > indices[j + 1] {
+                    continue;
+                }
+                let original = std::mem::replace(&mut indices[j], candidate);
+                let chi2 = continuous_chi2(points, indices);
+                if chi2 < best {
+                    best = chi2;
+                    improved = true;
+                } else {
+                    indices[j] = original;
+                }
+            }
+        }
+        if !improved {
+            break;
+        }
+    }
+}
+
 fn select(
     points: &[Point],
     min_steps_per_segment: usize,
@@ -206,7 +248,12 @@ fn select(
         {
             break;
         }
-        let Some(indices) = table.knots(m) else { break };
+        let Some(mut indices) = table.knots(m) else {
+            break;
+        };
+        if joins == Joins::Continuous {
+            refine(points, &mut indices, min_points - 1);
+        }
         let knots: Vec<f64> = indices.iter().map(|&i| points[i].x).collect();
         let Ok(segments) = fit_on_knots(points, &knots, joins) else {
             continue;
@@ -231,4 +278,141 @@ fn select(
     let (_, mut best) = best.ok_or_else(|| "no segmentation could be fitted".to_string())?;
     best.candidates = candidates;
     Ok(best)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small Gaussian source for the tests of this module (the simulator has the real one).
+    struct Normal(u64);
+
+    impl Normal {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        }
+
+        fn sample(&mut self) -> f64 {
+            let (u, v) = (1.0 - self.uniform(), self.uniform());
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        }
+    }
+
+    const KNOTS: [f64; 6] = [-300.0, -150.0, -40.0, 60.0, 200.0, 300.0];
+    const VALUES: [f64; 6] = [-0.45, -0.10, -0.12, 0.10, 0.20, 0.45];
+
+    fn curve(x: f64) -> f64 {
+        let j = KNOTS[1..KNOTS.len() - 1].partition_point(|&k| k < x);
+        let t = (x - KNOTS[j]) / (KNOTS[j + 1] - KNOTS[j]);
+        VALUES[j] * (1.0 - t) + VALUES[j + 1] * t
+    }
+
+    /// Steps at -300..=300 every 10 deg/s with errors `error(x)` plus noise of `sigma`.
+    fn points(error: impl Fn(f64) -> f64, sigma: f64, seed: u64) -> Vec<Point> {
+        let mut noise = Normal(seed);
+        (-30..=30)
+            .map(|i| {
+                let rate = i as f64 * 10.0;
+                let e = error(rate) + sigma * noise.sample();
+                Point {
+                    x: rate + e,
+                    error: e,
+                    variance: sigma * sigma,
+                    rate_dps: rate,
+                }
+            })
+            .collect()
+    }
+
+    const AUTO: Breaks<'static> = Breaks::Auto {
+        min_steps_per_segment: 3,
+        max_segments: None,
+    };
+
+    #[test]
+    fn automatic_breakpoints_land_on_the_kinks_of_a_piecewise_linear_error() {
+        // Noise of a 500-sample step mean at 0.1 deg/s per sample.
+        let sigma = 0.1 / 500f64.sqrt();
+        let exact = (0..10)
+            .filter(|&seed| {
+                let fit = fit(&points(curve, sigma, seed), AUTO, Joins::Continuous).unwrap();
+                let (jump, monotonic) = continuity(&fit.segments);
+                assert!(jump < 1e-12 && monotonic);
+                // A breakpoint sits on the step at the kink: x = rate + error, and the error's
+                // noise (0.0045) is far below the 10 deg/s step spacing.
+                fit.segments.len() == KNOTS.len() - 1
+                    && fit.knots[1..5]
+                        .iter()
+                        .zip(&KNOTS[1..5])
+                        .all(|(found, kink)| (found - kink - curve(*kink)).abs() < 5.0 * sigma)
+            })
+            .count();
+        // BIC adds a spurious segment when noise alone lowers chi2 by more than 2 ln 61 = 8.2 at
+        // the best of ~50 positions, which happens in the order of one session in ten; 8 of 10
+        // allows for that and still fails a criterion that over- or under-fits as a rule.
+        assert!(exact >= 8, "{exact} of 10");
+    }
+
+    #[test]
+    fn a_straight_error_line_gets_a_single_segment() {
+        let sigma = 0.0045;
+        let single = (0..20)
+            .filter(|&seed| {
+                let p = points(|x| 0.001 * x - 0.02, sigma, seed);
+                fit(&p, AUTO, Joins::Continuous).unwrap().segments.len() == 1
+            })
+            .count();
+        // BIC's penalty of 2 ln 61 = 8.2 per added segment is beaten by noise alone when the best
+        // of ~55 possible breakpoints lowers chi2 by more than that, which happens for a few
+        // percent of sessions; 16 of 20 leaves room for that and still fails a criterion that
+        // overfits as a rule.
+        assert!(single >= 16, "{single} of 20");
+    }
+
+    #[test]
+    fn cross_validated_error_of_the_right_model_is_close_to_the_noise() {
+        let sigma = 0.0045;
+        let p = points(curve, sigma, 3);
+        let knots = fit(&p, AUTO, Joins::Continuous).unwrap().knots;
+        let errors = cross_validate(&p, &knots, Joins::Continuous).unwrap();
+        let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+        // A held-out step carries its own noise plus the fit's error at that point: about
+        // sigma * sqrt(1 + p/n) = 1.08 sigma for p = 10, n = 61; the outermost steps extrapolate
+        // and count more. Between 0.7 and 1.6 sigma covers the sampling spread of an RMS of 61
+        // values (about 10%) with room for the extrapolated ends.
+        assert!(rms > 0.7 * sigma && rms < 1.6 * sigma, "{rms} vs {sigma}");
+    }
+
+    #[test]
+    fn independent_segments_jump_and_continuous_ones_do_not() {
+        let sigma = 0.0045;
+        let p = points(curve, sigma, 11);
+        let independent = fit(&p, AUTO, Joins::Independent).unwrap();
+        let continuous = fit(&p, AUTO, Joins::Continuous).unwrap();
+        assert!(continuity(&independent.segments).0 > 1e-6);
+        assert!(continuity(&continuous.segments).0 < 1e-12);
+    }
+
+    #[test]
+    fn fixed_breakpoints_reproduce_a_manual_segmentation() {
+        let p = points(curve, 0.0045, 5);
+        let fit = fit(&p, Breaks::Fixed(&KNOTS), Joins::Continuous).unwrap();
+        assert_eq!(fit.segments.len(), 5);
+        assert_eq!(fit.segments[0].lo, None);
+        assert_eq!(fit.segments[0].hi, Some(-150.0));
+        assert_eq!(fit.segments[4].lo, Some(200.0));
+        assert_eq!(fit.segments[4].hi, None);
+        assert!(fit.candidates.is_empty());
+    }
+
+    #[test]
+    fn breakpoints_with_no_steps_between_them_are_an_error() {
+        let p = points(curve, 0.0045, 5);
+        let err = fit(&p, Breaks::Fixed(&[0.0, 1.0, 2.0, 3.0]), Joins::Independent).unwrap_err();
+        assert_eq!(err, "the segment [1, 2] holds fewer than two steps");
+    }
 }
