@@ -12,4 +12,5 @@
 
 pub mod axis;
 pub mod sample;
+pub mod simulator;
 pub mod steps;
