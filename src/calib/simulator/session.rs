@@ -42,7 +42,8 @@ pub struct SessionPlan {
     pub noise_dps: f64,
     /// Output resolution; `None` leaves outputs unquantised.
     pub lsb_dps: Option<f64>,
-    /// Record the unit temperature in `Sample::temp_c`.
+    /// Record the unit temperature in `Sample::temp_c`. The unit warms, and a device with a
+    /// bias temperature coefficient drifts, whether or not the temperature is recorded.
     pub temperature: bool,
     /// Record the session time in `Sample::t_s`.
     pub time: bool,
