@@ -20,6 +20,7 @@ pub mod metrics;
 pub mod sample;
 pub mod segment;
 pub mod settings;
+pub mod simulator;
 pub mod stage1;
 pub mod stage2;
 pub mod steps;
