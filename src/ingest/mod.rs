@@ -1,1 +1,187 @@
 //! Parsing and validation of uploaded sessions into step aggregates.
+//!
+//! A session is what a rate-table run records: raw `[gx, gy, gz]` gyro samples, each tagged with
+//! the turntable axis excited (in the device frame) and the commanded table rate in deg/s. The
+//! fit only needs per-step means and noise, so the readers reduce the samples to one
+//! [`StepAccumulator`](crate::calib::steps::StepAccumulator) per step (axis, rate) in a single
+//! streaming pass: memory does not grow with the number of samples. Samples of a step that
+//! appears again later in the input are pooled into the same step.
+//!
+//! Two encodings, both accepted gzip-compressed (recognised by the magic bytes `1f 8b`):
+//!
+//! **CSV**, one row per sample:
+//!
+//! ```text
+//! # comment lines and blank lines are skipped, also before the header
+//! axis,rate_dps,gx,gy,gz,t_s,temp_c
+//! z,-120,-123.13281,0.0217,-0.3349,0.000,24.5
+//! ```
+//!
+//! Required columns `axis` (`x`/`y`/`z`, any case), `rate_dps`, `gx`, `gy`, `gz`; optional
+//! `t_s` and `temp_c`; any other column is ignored. Columns may come in any order; header names
+//! are matched case-insensitively after trimming whitespace and double quotes. CRLF line ends
+//! and a UTF-8 byte order mark are accepted. Data fields are not quoted and contain no commas.
+//!
+//! **JSON**, for API clients:
+//!
+//! ```json
+//! {"format": "gyrocal-session/1",
+//!  "steps": [{"axis": "x", "rate_dps": -300.0,
+//!             "samples": [[-299.1, 0.02, -0.31], [-299.2, 0.01, -0.30]],
+//!             "temp_c": [24.5, 24.5]}]}
+//! ```
+//!
+//! `format` is optional; `temp_c` and `t_s` are optional arrays with one value per sample.
+//! Unknown fields are rejected, so that a misspelt `"sample"` is an error rather than a step
+//! silently dropped.
+//!
+//! `docs/session-format.md` is the full reference of both encodings and of the checks.
+//!
+//! After reading, the session is checked: every step has at least
+//! [`IngestOptions::min_samples`] samples, and each of the three axes is excited at three or
+//! more distinct rates. Every failure is an [`IngestError`] naming the line (and, where it
+//! applies, the column) of the input.
+
+mod csv;
+mod decompress;
+mod error;
+mod json;
+mod number;
+mod table;
+mod write;
+
+pub use error::IngestError;
+pub use table::MAX_STEPS;
+pub use write::{CsvColumns, write_csv};
+
+use crate::calib::axis::Axis;
+use crate::calib::steps::Step;
+use std::io::Read;
+use table::StepTable;
+
+/// The fewest distinct rates per axis from which a scale factor and the dynamic terms can be
+/// told apart.
+pub const MIN_RATES_PER_AXIS: usize = 3;
+
+/// Session checks that depend on the deployment.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct IngestOptions {
+    /// The fewest samples a step may have; shorter steps are reported as errors.
+    pub min_samples: u64,
+}
+
+impl Default for IngestOptions {
+    fn default() -> Self {
+        Self { min_samples: 100 }
+    }
+}
+
+/// A session reduced to its steps.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ParsedSession {
+    /// Sorted by axis (x, y, z), then rate ascending.
+    pub steps: Vec<Step>,
+    /// Samples accepted (CSV data rows, JSON `samples` entries).
+    pub rows: u64,
+    /// The input had time stamps (CSV column `t_s`, JSON `t_s` arrays).
+    pub has_time: bool,
+    /// The input had temperatures (CSV column `temp_c`, JSON `temp_c` arrays); then every
+    /// step's `temperature_c` is set.
+    pub has_temperature: bool,
+}
+
+/// The encoding of a session.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SessionFormat {
+    /// CSV, plain or gzip-compressed.
+    Csv,
+    /// JSON, plain or gzip-compressed.
+    Json,
+}
+
+/// Reads a CSV session (plain or gzip-compressed) in one streaming pass.
+pub fn read_csv<R: Read>(reader: R, options: &IngestOptions) -> Result<ParsedSession, IngestError> {
+    finish(csv::read(reader)?, options)
+}
+
+/// Reads a JSON session (plain or gzip-compressed) in one streaming pass.
+pub fn read_json<R: Read>(
+    reader: R,
+    options: &IngestOptions,
+) -> Result<ParsedSession, IngestError> {
+    finish(json::read(reader)?, options)
+}
+
+/// Reads a session in the given encoding.
+pub fn read_session<R: Read>(
+    reader: R,
+    format: SessionFormat,
+    options: &IngestOptions,
+) -> Result<ParsedSession, IngestError> {
+    match format {
+        SessionFormat::Csv => read_csv(reader, options),
+        SessionFormat::Json => read_json(reader, options),
+    }
+}
+
+/// What a reader collected, before the session-level checks.
+pub(crate) struct Collected {
+    pub table: StepTable,
+    pub rows: u64,
+    pub has_time: bool,
+    pub has_temperature: bool,
+}
+
+/// The session-level checks, which do not depend on the encoding.
+fn finish(collected: Collected, options: &IngestOptions) -> Result<ParsedSession, IngestError> {
+    let entries = collected.table.into_entries();
+    // Entries are in order of first appearance, so the step reported is the first short one in
+    // the input.
+    if let Some(short) = entries
+        .iter()
+        .find(|e| e.accumulator.count() < options.min_samples)
+    {
+        return Err(IngestError::TooFewSamples {
+            axis: short.axis,
+            rate_dps: short.rate_dps,
+            count: short.accumulator.count(),
+            min: options.min_samples,
+            first_line: short.first_line,
+        });
+    }
+    let mut steps: Vec<Step> = entries
+        .iter()
+        .map(|e| e.accumulator.finish(e.axis, e.rate_dps))
+        .collect();
+    steps.sort_by(|a, b| {
+        a.axis
+            .cmp(&b.axis)
+            .then(a.rate_dps.total_cmp(&b.rate_dps))
+    });
+    let found: Vec<Axis> = Axis::ALL
+        .into_iter()
+        .filter(|axis| steps.iter().any(|s| s.axis == *axis))
+        .collect();
+    for axis in Axis::ALL {
+        let rates: Vec<f64> = steps
+            .iter()
+            .filter(|s| s.axis == axis)
+            .map(|s| s.rate_dps)
+            .collect();
+        if rates.is_empty() {
+            return Err(IngestError::AxisNotExcited {
+                axis,
+                found: found.clone(),
+            });
+        }
+        if rates.len() < MIN_RATES_PER_AXIS {
+            return Err(IngestError::TooFewRates { axis, rates });
+        }
+    }
+    Ok(ParsedSession {
+        steps,
+        rows: collected.rows,
+        has_time: collected.has_time,
+        has_temperature: collected.has_temperature,
+    })
+}

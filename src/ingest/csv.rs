@@ -1,0 +1,648 @@
+//! The CSV session reader: one pass over the bytes, in fixed-size chunks, straight into the
+//! step accumulators.
+//!
+//! The hot loop works on a region of whole lines that always ends with `\n`. That terminator is
+//! a sentinel: a scan for a field's end can never run off the region, so no field needs a
+//! separate search for its comma before it is parsed. Numbers are converted by
+//! [`number::parse_prefix`], which stops at the first byte that cannot continue a number; only
+//! when that byte is not a field terminator does the (cold) slow path look at the whole field.
+//! Nothing is allocated per row, no line is validated as UTF-8 (only a field that has to be read
+//! as text and is not ASCII is), and the step map is only consulted when the (axis, rate) of a
+//! row differs from the previous row's.
+
+use super::Collected;
+use super::decompress::Source;
+use super::error::{IngestError, excerpt};
+use super::number::{self, NumberError};
+use super::table::StepTable;
+use crate::calib::axis::Axis;
+use memchr::{memchr, memchr2, memrchr};
+use std::io::Read;
+
+/// Bytes read from the source at a time.
+const CHUNK: usize = 256 * 1024;
+/// A line may be at most this long; past it the input is not a session and buffering it whole
+/// would let one line take unbounded memory.
+pub const MAX_LINE: usize = 1 << 20;
+const BOM: &[u8] = b"\xef\xbb\xbf";
+/// Longest list of header names quoted in a message.
+const HEADER_EXCERPT_CHARS: usize = 200;
+
+/// Slots of the numeric fields of a row.
+const RATE: usize = 0;
+const GX: usize = 1;
+const GY: usize = 2;
+const GZ: usize = 3;
+const TIME: usize = 4;
+const TEMPERATURE: usize = 5;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Role {
+    Ignore,
+    Axis,
+    Value(usize),
+}
+
+/// The columns gyrocal reads: header name, role, required.
+const COLUMNS: [(&str, Role, bool); 7] = [
+    ("axis", Role::Axis, true),
+    ("rate_dps", Role::Value(RATE), true),
+    ("gx", Role::Value(GX), true),
+    ("gy", Role::Value(GY), true),
+    ("gz", Role::Value(GZ), true),
+    ("t_s", Role::Value(TIME), false),
+    ("temp_c", Role::Value(TEMPERATURE), false),
+];
+
+/// What the header says about each field of a row.
+#[derive(Debug)]
+struct Layout {
+    /// Roles of the fields up to the last one read; later fields are never looked at.
+    roles: Vec<Role>,
+    /// Header names of those fields, as written (trimmed), for messages.
+    names: Vec<String>,
+    has_time: bool,
+    has_temperature: bool,
+}
+
+/// A header name without surrounding whitespace and optional double quotes.
+fn header_name(field: &[u8]) -> &[u8] {
+    let field = field.trim_ascii();
+    let field = match field {
+        [b'"', inner @ .., b'"'] => inner,
+        _ => field,
+    };
+    field.trim_ascii()
+}
+
+fn describe_header(names: &[String]) -> String {
+    let list = names
+        .iter()
+        .map(|n| format!("{n:?}"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    if list.chars().count() > HEADER_EXCERPT_CHARS {
+        let mut cut: String = list.chars().take(HEADER_EXCERPT_CHARS).collect();
+        cut.push('…');
+        cut
+    } else {
+        list
+    }
+}
+
+impl Layout {
+    fn from_header(line: &[u8], line_no: u64) -> Result<Layout, IngestError> {
+        let names: Vec<String> = line
+            .split(|&b| b == b',')
+            .map(|f| String::from_utf8_lossy(header_name(f)).into_owned())
+            .collect();
+        let mut roles = vec![Role::Ignore; names.len()];
+        let mut position: [Option<usize>; COLUMNS.len()] = [None; COLUMNS.len()];
+        for (i, name) in names.iter().enumerate() {
+            let Some(k) = COLUMNS
+                .iter()
+                .position(|(column, _, _)| name.eq_ignore_ascii_case(column))
+            else {
+                continue;
+            };
+            if let Some(first) = position[k] {
+                return Err(IngestError::DuplicateColumn {
+                    line: line_no,
+                    column: i as u64 + 1,
+                    name: name.clone(),
+                    first: first as u64 + 1,
+                });
+            }
+            position[k] = Some(i);
+            roles[i] = COLUMNS[k].1;
+        }
+        if let Some(k) = (0..COLUMNS.len()).find(|&k| COLUMNS[k].2 && position[k].is_none()) {
+            return Err(IngestError::MissingColumn {
+                line: line_no,
+                missing: COLUMNS[k].0,
+                found: describe_header(&names),
+            });
+        }
+        let used = roles
+            .iter()
+            .rposition(|r| *r != Role::Ignore)
+            .map_or(0, |i| i + 1);
+        roles.truncate(used);
+        let mut names = names;
+        names.truncate(used);
+        Ok(Layout {
+            roles,
+            names,
+            has_time: position[5].is_some(),
+            has_temperature: position[6].is_some(),
+        })
+    }
+}
+
+/// The end of the field starting at `p`: the index of its `,` or `\n`, or of the `\r` of a
+/// `\r\n`.
+#[inline]
+fn field_end(s: &[u8], p: usize) -> usize {
+    let e = p + memchr2(b',', b'\n', &s[p..]).expect("region ends with a newline");
+    if s[e] == b'\n' && e > p && s[e - 1] == b'\r' {
+        e - 1
+    } else {
+        e
+    }
+}
+
+/// Whether a field that ended at `e` really ended there.
+#[inline(always)]
+fn is_terminator(s: &[u8], e: usize) -> bool {
+    match s[e] {
+        b',' | b'\n' => true,
+        b'\r' => s[e + 1] == b'\n',
+        _ => false,
+    }
+}
+
+#[inline]
+fn next_line(s: &[u8], p: usize) -> usize {
+    p + memchr(b'\n', &s[p..]).expect("region ends with a newline") + 1
+}
+
+struct Parser {
+    layout: Option<Layout>,
+    header_line: u64,
+    /// The line being read, 1-based.
+    line: u64,
+    rows: u64,
+    table: StepTable,
+    last_axis: Axis,
+    /// NaN bits never match a rate (rates are finite), so the first row always looks up.
+    last_rate_bits: u64,
+    last_slot: usize,
+}
+
+impl Parser {
+    fn new() -> Self {
+        Parser {
+            layout: None,
+            header_line: 0,
+            line: 0,
+            rows: 0,
+            table: StepTable::default(),
+            last_axis: Axis::X,
+            last_rate_bits: f64::NAN.to_bits(),
+            last_slot: 0,
+        }
+    }
+
+    /// Consumes the whole lines of `region`, which ends with `\n`.
+    fn feed(&mut self, region: &[u8]) -> Result<(), IngestError> {
+        debug_assert_eq!(region.last(), Some(&b'\n'));
+        let mut p = 0;
+        let layout = match self.layout.take() {
+            Some(layout) => layout,
+            None => match self.header(region, &mut p)? {
+                Some(layout) => layout,
+                None => return Ok(()),
+            },
+        };
+        let result = self.rows(region, p, &layout);
+        self.layout = Some(layout);
+        result
+    }
+
+    /// Skips comments and blank lines up to the header and reads it.
+    fn header(&mut self, s: &[u8], p: &mut usize) -> Result<Option<Layout>, IngestError> {
+        while *p < s.len() {
+            let start = *p;
+            *p = next_line(s, start);
+            self.line += 1;
+            let line = &s[start..*p - 1];
+            let line = line.strip_suffix(b"\r").unwrap_or(line);
+            if line.first() == Some(&b'#') || line.trim_ascii().is_empty() {
+                continue;
+            }
+            self.header_line = self.line;
+            return Layout::from_header(line, self.line).map(Some);
+        }
+        Ok(None)
+    }
+
+    fn rows(&mut self, s: &[u8], mut p: usize, layout: &Layout) -> Result<(), IngestError> {
+        while p < s.len() {
+            self.line += 1;
+            p = self.row(s, p, layout)?;
+        }
+        Ok(())
+    }
+
+    /// Reads the line starting at `start`; returns where the next line starts.
+    #[inline(always)]
+    fn row(&mut self, s: &[u8], start: usize, layout: &Layout) -> Result<usize, IngestError> {
+        match s[start] {
+            b'#' | b'\n' => return Ok(next_line(s, start)),
+            b'\r' | b' ' | b'\t' => {
+                let next = next_line(s, start);
+                if s[start..next].trim_ascii().is_empty() {
+                    return Ok(next);
+                }
+            }
+            _ => {}
+        }
+        let roles = &layout.roles;
+        let last = roles.len() - 1;
+        let mut values = [0.0f64; 6];
+        let mut axis = Axis::X;
+        let mut p = start;
+        for (col, &role) in roles.iter().enumerate() {
+            p = match role {
+                Role::Value(slot) => {
+                    let (value, end) = self.number(s, p, col, layout)?;
+                    values[slot] = value;
+                    end
+                }
+                Role::Axis => {
+                    let (found, end) = self.axis(s, p, col, layout)?;
+                    axis = found;
+                    end
+                }
+                Role::Ignore => field_end(s, p),
+            };
+            if s[p] == b',' {
+                p += 1;
+                if col == last {
+                    p = next_line(s, p);
+                }
+            } else {
+                p += if s[p] == b'\r' { 2 } else { 1 };
+                if col != last {
+                    return Err(IngestError::TooFewFields {
+                        line: self.line,
+                        found: col as u64 + 1,
+                        column: col as u64 + 2,
+                        name: layout.names[col + 1].clone(),
+                    });
+                }
+            }
+        }
+        let rate_bits = values[RATE].to_bits();
+        if axis != self.last_axis || rate_bits != self.last_rate_bits {
+            self.last_slot = self.table.slot(axis, values[RATE], self.line)?;
+            self.last_axis = axis;
+            self.last_rate_bits = rate_bits;
+        }
+        let accumulator = self.table.accumulator(self.last_slot);
+        accumulator.push([values[GX], values[GY], values[GZ]]);
+        if layout.has_temperature {
+            accumulator.push_temperature(values[TEMPERATURE]);
+        }
+        self.rows += 1;
+        Ok(p)
+    }
+
+    #[inline(always)]
+    fn number(
+        &self,
+        s: &[u8],
+        p: usize,
+        col: usize,
+        layout: &Layout,
+    ) -> Result<(f64, usize), IngestError> {
+        if let Some((value, len)) = number::parse_prefix(&s[p..])
+            && is_terminator(s, p + len)
+        {
+            return Ok((value, p + len));
+        }
+        self.number_slow(s, p, col, layout)
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn number_slow(
+        &self,
+        s: &[u8],
+        p: usize,
+        col: usize,
+        layout: &Layout,
+    ) -> Result<(f64, usize), IngestError> {
+        let end = field_end(s, p);
+        let field = &s[p..end];
+        match number::parse_field(field) {
+            Ok(value) => Ok((value, end)),
+            Err(kind) => {
+                let (line, column, name, text) = self.place(col, layout, field);
+                Err(match kind {
+                    NumberError::NotANumber => IngestError::NotANumber {
+                        line,
+                        column,
+                        name,
+                        text,
+                    },
+                    NumberError::NotFinite => IngestError::NotFinite {
+                        line,
+                        column,
+                        name,
+                        text,
+                    },
+                    NumberError::InvalidUtf8 => IngestError::InvalidUtf8 {
+                        line,
+                        column,
+                        name,
+                        text,
+                    },
+                })
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn axis(
+        &self,
+        s: &[u8],
+        p: usize,
+        col: usize,
+        layout: &Layout,
+    ) -> Result<(Axis, usize), IngestError> {
+        let axis = match s[p] {
+            b'x' | b'X' => Axis::X,
+            b'y' | b'Y' => Axis::Y,
+            b'z' | b'Z' => Axis::Z,
+            _ => return self.axis_slow(s, p, col, layout),
+        };
+        // `s[p]` is a letter, not the final newline, so `p + 1` is in the region.
+        if is_terminator(s, p + 1) {
+            Ok((axis, p + 1))
+        } else {
+            self.axis_slow(s, p, col, layout)
+        }
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn axis_slow(
+        &self,
+        s: &[u8],
+        p: usize,
+        col: usize,
+        layout: &Layout,
+    ) -> Result<(Axis, usize), IngestError> {
+        let end = field_end(s, p);
+        let field = &s[p..end];
+        let (line, column, name, text) = self.place(col, layout, field);
+        let Ok(trimmed) = std::str::from_utf8(field.trim_ascii()) else {
+            return Err(IngestError::InvalidUtf8 {
+                line,
+                column,
+                name,
+                text,
+            });
+        };
+        Axis::from_name(trimmed)
+            .map(|axis| (axis, end))
+            .ok_or(IngestError::UnknownAxis {
+                line,
+                column,
+                name,
+                text,
+            })
+    }
+
+    fn place(&self, col: usize, layout: &Layout, field: &[u8]) -> (u64, u64, String, String) {
+        (
+            self.line,
+            col as u64 + 1,
+            layout.names[col].clone(),
+            excerpt(field),
+        )
+    }
+
+    fn finish(self) -> Result<Collected, IngestError> {
+        let Some(layout) = self.layout else {
+            return Err(IngestError::Empty);
+        };
+        if self.rows == 0 {
+            return Err(IngestError::HeaderOnly {
+                line: self.header_line,
+            });
+        }
+        Ok(Collected {
+            table: self.table,
+            rows: self.rows,
+            has_time: layout.has_time,
+            has_temperature: layout.has_temperature,
+        })
+    }
+}
+
+/// Reads a CSV session, plain or gzip-compressed, into step accumulators.
+pub(crate) fn read<R: Read>(reader: R) -> Result<Collected, IngestError> {
+    let mut source = Source::sniff(reader)?;
+    let mut parser = Parser::new();
+    let mut buf = vec![0u8; CHUNK];
+    let mut filled = source.fill(&mut buf)?;
+    if buf[..filled].starts_with(BOM) {
+        buf.copy_within(BOM.len()..filled, 0);
+        filled -= BOM.len();
+    }
+    loop {
+        let eof = filled < buf.len();
+        if eof {
+            if filled > 0 && buf[filled - 1] != b'\n' {
+                // The sentinel the hot loop relies on; the file's last line may lack it.
+                if filled == buf.len() {
+                    buf.push(b'\n');
+                } else {
+                    buf[filled] = b'\n';
+                }
+                filled += 1;
+            }
+            if filled > 0 {
+                parser.feed(&buf[..filled])?;
+            }
+            return parser.finish();
+        }
+        match memrchr(b'\n', &buf[..filled]) {
+            Some(last) => {
+                let end = last + 1;
+                parser.feed(&buf[..end])?;
+                buf.copy_within(end..filled, 0);
+                filled -= end;
+            }
+            None => {
+                if buf.len() >= MAX_LINE {
+                    return Err(IngestError::LineTooLong {
+                        line: parser.line + 1,
+                        limit: MAX_LINE,
+                    });
+                }
+                buf.resize(buf.len() * 2, 0);
+            }
+        }
+        filled += source.fill(&mut buf[filled..])?;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::steps::StepAccumulator;
+
+    fn collect(text: &str) -> Result<Collected, IngestError> {
+        read(text.as_bytes())
+    }
+
+    fn err(text: &str) -> IngestError {
+        match collect(text) {
+            Ok(_) => panic!("accepted: {text:?}"),
+            Err(e) => e,
+        }
+    }
+
+    #[test]
+    fn reads_rows_in_any_column_order_and_ignores_other_columns() {
+        let text = "# made by hand\n\n GZ ,\"Rate_DPS\",note,gy,AXIS,gx\n1,10,a,2,x,3\n4,10,b,5,X,6\n";
+        let collected = collect(text).unwrap();
+        assert_eq!(collected.rows, 2);
+        assert!(!collected.has_time && !collected.has_temperature);
+        let entries = collected.table.into_entries();
+        assert_eq!(entries.len(), 1);
+        let mut expected = StepAccumulator::new();
+        expected.push([3.0, 2.0, 1.0]);
+        expected.push([6.0, 5.0, 4.0]);
+        assert_eq!(entries[0].accumulator, expected);
+        assert_eq!((entries[0].axis, entries[0].rate_dps), (Axis::X, 10.0));
+        assert_eq!(entries[0].first_line, 4);
+    }
+
+    #[test]
+    fn crlf_bom_missing_final_newline_and_trailing_columns() {
+        let text = "\u{feff}axis,rate_dps,gx,gy,gz,t_s,temp_c,extra\r\ny,-5,1,2,3,0.1,25,zz\r\ny,-5,1,2,3,0.2,26,\r\n# done\r\ny,-5,1,2,3,0.3,27";
+        let collected = collect(text).unwrap();
+        assert_eq!(collected.rows, 3);
+        assert!(collected.has_time && collected.has_temperature);
+        let step = collected.table.into_entries()[0]
+            .accumulator
+            .finish(Axis::Y, -5.0);
+        assert_eq!(step.temperature_c, Some(26.0));
+    }
+
+    #[test]
+    fn spaces_around_values_are_allowed() {
+        let collected = collect("axis,rate_dps,gx,gy,gz\n x , 10 ,1 , 2,3 \n").unwrap();
+        assert_eq!(collected.rows, 1);
+    }
+
+    #[test]
+    fn repeated_steps_are_pooled_and_keep_their_first_line() {
+        let text = "axis,rate_dps,gx,gy,gz\nx,1,1,0,0\nx,2,2,0,0\nx,1,3,0,0\n";
+        let entries = collect(text).unwrap().table.into_entries();
+        assert_eq!(entries.len(), 2);
+        assert_eq!(entries[0].accumulator.count(), 2);
+        assert_eq!(entries[0].first_line, 2);
+    }
+
+    #[test]
+    fn lines_split_across_chunks_are_reassembled() {
+        let mut text = String::from("axis,rate_dps,gx,gy,gz\n");
+        let mut expected = StepAccumulator::new();
+        let mut i = 0u64;
+        while text.len() < 3 * CHUNK + 17 {
+            let g = [i as f64 * 0.001, -(i as f64) * 0.25, 1.5];
+            text.push_str(&format!("z,-120,{},{},{}\n", g[0], g[1], g[2]));
+            expected.push(g);
+            i += 1;
+        }
+        let collected = collect(&text).unwrap();
+        assert_eq!(collected.rows, i);
+        assert_eq!(collected.table.into_entries()[0].accumulator, expected);
+    }
+
+    #[test]
+    fn a_long_line_grows_the_buffer_up_to_the_limit() {
+        let wide = format!("axis,rate_dps,gx,gy,gz,{}\nx,1,1,2,3,\n", "c,".repeat(CHUNK));
+        assert_eq!(collect(&wide).unwrap().rows, 1);
+        let huge = format!("axis,rate_dps,gx,gy,gz\n{}", "x".repeat(MAX_LINE + 10));
+        let e = err(&huge);
+        assert!(matches!(e, IngestError::LineTooLong { line: 2, .. }), "{e}");
+    }
+
+    #[test]
+    fn header_errors_name_the_header_line() {
+        let e = err("# c\naxis,rate_dps,gx,gz\n");
+        assert_eq!(e.line(), Some(2));
+        assert_eq!(
+            e.to_string(),
+            r#"line 2: missing required column `gy` (header found: "axis", "rate_dps", "gx", "gz")"#
+        );
+        let e = err("axis,rate_dps,gx,gy,gz,GX\n");
+        assert_eq!(
+            e.to_string(),
+            "line 1, column 6: duplicate column `GX` (also column 3)"
+        );
+    }
+
+    #[test]
+    fn empty_and_header_only() {
+        assert!(matches!(err(""), IngestError::Empty));
+        assert!(matches!(err("# only\n\n\r\n"), IngestError::Empty));
+        let e = err("\n# c\naxis,rate_dps,gx,gy,gz\n\n");
+        assert_eq!(e.to_string(), "line 3: header only, the session has no data rows");
+    }
+
+    #[test]
+    fn value_errors_name_line_column_and_header() {
+        let head = "axis,rate_dps,gx,gy,gz\nx,1,1,2,3\n";
+        let cases = [
+            (
+                "x,1,12.3.4,2,3",
+                r#"line 3, column 3 (gx): "12.3.4" is not a number"#,
+            ),
+            ("x,1,1,2,", r#"line 3, column 5 (gz): "" is not a number"#),
+            (
+                "x,1,1,nan,3",
+                r#"line 3, column 4 (gy): "nan" is not a finite number"#,
+            ),
+            (
+                "x,1e999,1,2,3",
+                r#"line 3, column 2 (rate_dps): "1e999" is not a finite number"#,
+            ),
+            (
+                "w,1,1,2,3",
+                r#"line 3, column 1 (axis): unknown axis "w", expected x, y or z"#,
+            ),
+            (
+                "xy,1,1,2,3",
+                r#"line 3, column 1 (axis): unknown axis "xy", expected x, y or z"#,
+            ),
+            ("x,1,1", "line 3: only 3 field(s), column 4 (gy) is missing"),
+            (
+                "x,1,1\u{e9},2,3",
+                "line 3, column 3 (gx): \"1\u{e9}\" is not a number",
+            ),
+        ];
+        for (row, message) in cases {
+            let e = err(&format!("{head}{row}\n"));
+            assert_eq!(e.to_string(), message);
+            assert_eq!(e.line(), Some(3));
+        }
+    }
+
+    #[test]
+    fn invalid_utf8_in_a_field_that_matters() {
+        let mut data = b"axis,rate_dps,gx,gy,gz\n\xff,1,1,2,3\n".to_vec();
+        let e = read(&data[..]).err().unwrap();
+        assert!(matches!(e, IngestError::InvalidUtf8 { line: 2, column: 1, .. }), "{e}");
+        data = b"axis,rate_dps,gx,gy,gz\nx,1,1,2\xff,3\n".to_vec();
+        let e = read(&data[..]).err().unwrap();
+        assert!(matches!(e, IngestError::InvalidUtf8 { line: 2, column: 4, .. }), "{e}");
+        // Bytes in a column that is ignored do not matter.
+        data = b"axis,rate_dps,gx,gy,gz,note\nx,1,1,2,3,\xff\xfe\n".to_vec();
+        assert_eq!(read(&data[..]).unwrap().rows, 1);
+    }
+
+    #[test]
+    fn long_offending_text_is_cut() {
+        let e = err(&format!("axis,rate_dps,gx,gy,gz\nx,1,{},2,3\n", "7a".repeat(200)));
+        let message = e.to_string();
+        assert!(message.len() < 120, "{message}");
+        assert!(message.contains('…'));
+    }
+}
