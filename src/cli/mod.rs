@@ -1,1 +1,43 @@
-//! Command-line front end.
+//! Command-line front end: argument definitions and the commands they run.
+
+mod error;
+mod evaluate;
+mod fit;
+mod input;
+mod report;
+mod simulate;
+
+pub use error::CliError;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "gyrocal",
+    version,
+    about = "Calibration of MEMS gyroscopes from rate-table sessions"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Write a simulated rate-table session as CSV to stdout.
+    Simulate(simulate::SimulateArgs),
+    /// Fit the two-stage calibration to a session and print it.
+    Fit(fit::FitArgs),
+    /// Judge a coefficient set on another session (held-out evaluation).
+    Evaluate(evaluate::EvaluateArgs),
+}
+
+/// Runs one command, writing its output to stdout.
+pub fn run(cli: Cli) -> Result<(), CliError> {
+    let stdout = std::io::stdout().lock();
+    match cli.command {
+        Command::Simulate(args) => simulate::run(&args, stdout),
+        Command::Fit(args) => fit::run(&args, stdout),
+        Command::Evaluate(args) => evaluate::run(&args, stdout),
+    }
+}

@@ -498,7 +498,8 @@ mod tests {
 
     #[test]
     fn reads_rows_in_any_column_order_and_ignores_other_columns() {
-        let text = "# made by hand\n\n GZ ,\"Rate_DPS\",note,gy,AXIS,gx\n1,10,a,2,x,3\n4,10,b,5,X,6\n";
+        let text =
+            "# made by hand\n\n GZ ,\"Rate_DPS\",note,gy,AXIS,gx\n1,10,a,2,x,3\n4,10,b,5,X,6\n";
         let collected = collect(text).unwrap();
         assert_eq!(collected.rows, 2);
         assert!(!collected.has_time && !collected.has_temperature);
@@ -557,7 +558,10 @@ mod tests {
 
     #[test]
     fn a_long_line_grows_the_buffer_up_to_the_limit() {
-        let wide = format!("axis,rate_dps,gx,gy,gz,{}\nx,1,1,2,3,\n", "c,".repeat(CHUNK));
+        let wide = format!(
+            "axis,rate_dps,gx,gy,gz,{}\nx,1,1,2,3,\n",
+            "c,".repeat(CHUNK)
+        );
         assert_eq!(collect(&wide).unwrap().rows, 1);
         let huge = format!("axis,rate_dps,gx,gy,gz\n{}", "x".repeat(MAX_LINE + 10));
         let e = err(&huge);
@@ -584,7 +588,10 @@ mod tests {
         assert!(matches!(err(""), IngestError::Empty));
         assert!(matches!(err("# only\n\n\r\n"), IngestError::Empty));
         let e = err("\n# c\naxis,rate_dps,gx,gy,gz\n\n");
-        assert_eq!(e.to_string(), "line 3: header only, the session has no data rows");
+        assert_eq!(
+            e.to_string(),
+            "line 3: header only, the session has no data rows"
+        );
     }
 
     #[test]
@@ -629,10 +636,30 @@ mod tests {
     fn invalid_utf8_in_a_field_that_matters() {
         let mut data = b"axis,rate_dps,gx,gy,gz\n\xff,1,1,2,3\n".to_vec();
         let e = read(&data[..]).err().unwrap();
-        assert!(matches!(e, IngestError::InvalidUtf8 { line: 2, column: 1, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                IngestError::InvalidUtf8 {
+                    line: 2,
+                    column: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         data = b"axis,rate_dps,gx,gy,gz\nx,1,1,2\xff,3\n".to_vec();
         let e = read(&data[..]).err().unwrap();
-        assert!(matches!(e, IngestError::InvalidUtf8 { line: 2, column: 4, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                IngestError::InvalidUtf8 {
+                    line: 2,
+                    column: 4,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         // Bytes in a column that is ignored do not matter.
         data = b"axis,rate_dps,gx,gy,gz,note\nx,1,1,2,3,\xff\xfe\n".to_vec();
         assert_eq!(read(&data[..]).unwrap().rows, 1);
@@ -640,7 +667,10 @@ mod tests {
 
     #[test]
     fn long_offending_text_is_cut() {
-        let e = err(&format!("axis,rate_dps,gx,gy,gz\nx,1,{},2,3\n", "7a".repeat(200)));
+        let e = err(&format!(
+            "axis,rate_dps,gx,gy,gz\nx,1,{},2,3\n",
+            "7a".repeat(200)
+        ));
         let message = e.to_string();
         assert!(message.len() < 120, "{message}");
         assert!(message.contains('…'));

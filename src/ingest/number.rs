@@ -198,10 +198,18 @@ mod tests {
     #[test]
     fn rejects_non_numbers_and_non_finite_values() {
         for text in ["", " ", "12.3.4", "1e", "e5", "--1", "0x10", "1_000"] {
-            assert_eq!(parse_field(text.as_bytes()), Err(NumberError::NotANumber), "{text}");
+            assert_eq!(
+                parse_field(text.as_bytes()),
+                Err(NumberError::NotANumber),
+                "{text}"
+            );
         }
         for text in ["nan", "NaN", "inf", "-inf", "infinity", "1e999", "-1e309"] {
-            assert_eq!(parse_field(text.as_bytes()), Err(NumberError::NotFinite), "{text}");
+            assert_eq!(
+                parse_field(text.as_bytes()),
+                Err(NumberError::NotFinite),
+                "{text}"
+            );
         }
         assert_eq!(parse_field(b"1\xff"), Err(NumberError::InvalidUtf8));
         assert_eq!(parse_field(b"  2.5\t"), Ok(2.5));

@@ -1,0 +1,132 @@
+use super::CliError;
+use crate::calib::simulator::{self, DeviceModel, SessionPlan};
+use crate::ingest::{self, CsvColumns};
+use clap::{Args, ValueEnum};
+use std::io::{BufWriter, Write};
+
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// `paper`: Table 1 coefficients with the Table 2 error curve; `paper-linear`: Table 1 alone;
+    /// `random`: a plausible device drawn from `--device-seed`.
+    #[arg(long, value_enum, default_value_t = DeviceArg::Paper)]
+    pub device: DeviceArg,
+    /// Seed of the noise (and of the random device unless `--device-seed` is given).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long)]
+    pub device_seed: Option<u64>,
+    /// Commanded rates `FROM:TO:STEP`, deg/s.
+    #[arg(long, default_value = "-300:300:10", allow_hyphen_values = true)]
+    pub rates: String,
+    /// Samples per step.
+    #[arg(long, default_value_t = 500)]
+    pub samples: usize,
+    /// White noise standard deviation per sample, deg/s.
+    #[arg(long, default_value_t = 0.1)]
+    pub noise: f64,
+    /// Quantisation step of the output, deg/s.
+    #[arg(long)]
+    pub lsb: Option<f64>,
+    /// Add a `t_s` column.
+    #[arg(long)]
+    pub time: bool,
+    /// Add a `temp_c` column.
+    #[arg(long)]
+    pub temperature: bool,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum DeviceArg {
+    Paper,
+    PaperLinear,
+    Random,
+}
+
+/// Parses `FROM:TO:STEP` into the rates it names, built from integers so that `-300:300:10`
+/// gives exactly -300, -290, ..., 300.
+pub fn parse_rates(text: &str) -> Result<Vec<f64>, CliError> {
+    let usage = || {
+        CliError::Usage(format!(
+            "--rates {text:?}: expected FROM:TO:STEP in deg/s with STEP > 0 and FROM <= TO, e.g. -300:300:10"
+        ))
+    };
+    let parts: Vec<f64> = text
+        .split(':')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| usage())?;
+    let [from, to, step] = parts[..] else {
+        return Err(usage());
+    };
+    if !(from.is_finite() && to.is_finite() && step.is_finite() && step > 0.0 && from <= to) {
+        return Err(usage());
+    }
+    let count = ((to - from) / step + 1e-9).floor();
+    if count > 100_000.0 {
+        return Err(CliError::Usage(format!(
+            "--rates {text:?}: more than 100000 rates"
+        )));
+    }
+    Ok((0..=count as i64).map(|i| from + i as f64 * step).collect())
+}
+
+pub fn run(args: &SimulateArgs, out: impl Write) -> Result<(), CliError> {
+    let rates_dps = parse_rates(&args.rates)?;
+    if args.samples == 0 {
+        return Err(CliError::Usage("--samples must be at least 1".into()));
+    }
+    if !(args.noise.is_finite() && args.noise >= 0.0) {
+        return Err(CliError::Usage(
+            "--noise must be a non-negative number of deg/s".into(),
+        ));
+    }
+    if args.lsb.is_some_and(|lsb| !(lsb.is_finite() && lsb > 0.0)) {
+        return Err(CliError::Usage(
+            "--lsb must be a positive number of deg/s".into(),
+        ));
+    }
+    let device = match args.device {
+        DeviceArg::Paper => DeviceModel::paper(),
+        DeviceArg::PaperLinear => DeviceModel::paper_linear(),
+        DeviceArg::Random => DeviceModel::random(args.device_seed.unwrap_or(args.seed)),
+    };
+    let plan = SessionPlan {
+        rates_dps,
+        samples_per_step: args.samples,
+        noise_dps: args.noise,
+        lsb_dps: args.lsb,
+        temperature: args.temperature,
+        time: args.time,
+        seed: args.seed,
+        ..SessionPlan::default()
+    };
+    let columns = CsvColumns {
+        time: args.time,
+        temperature: args.temperature,
+    };
+    let mut out = BufWriter::with_capacity(1 << 16, out);
+    ingest::write_csv(&mut out, simulator::simulate(&device, &plan), columns)
+        .and_then(|()| out.flush())
+        .map_err(CliError::Output)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_paper_rate_schedule_has_61_exact_rates() {
+        let rates = parse_rates("-300:300:10").unwrap();
+        assert_eq!(rates.len(), 61);
+        assert_eq!(rates[0], -300.0);
+        assert_eq!(rates[30], 0.0);
+        assert_eq!(rates[60], 300.0);
+    }
+
+    #[test]
+    fn malformed_rate_schedules_are_refused() {
+        for bad in ["", "1:2", "1:2:0", "3:1:1", "a:b:c", "1:2:3:4", "0:inf:1"] {
+            assert!(parse_rates(bad).is_err(), "{bad}");
+        }
+    }
+}
