@@ -12,11 +12,11 @@
 //! breakpoints. No tuning constant enters.
 //!
 //! By default the segments join into one continuous curve, refitted by least squares on the
-//! chosen breakpoints. Continuity is the choice because the corrected output then cannot jump at a
-//! breakpoint and, with every slope `k < 1`, is monotonic; independently fitted segments (the
-//! paper's way, available as [`Joins::Independent`]) jump at every breakpoint by about the noise
-//! of a line's end, which in held-out tests costs accuracy rather than buying it (the measurements
-//! are in `docs/stage2.md`).
+//! chosen breakpoints. Continuity is the choice because the corrected output then cannot jump at
+//! a breakpoint and, with every slope `k < 1`, is monotonic. Independently fitted segments (the
+//! paper's way, available as [`Joins::Independent`]) were measured on held-out sessions of the
+//! paper device: the same stage-2 RMS (5.04 vs 5.04 mdps over 15 axis-sessions), but jumps of
+//! 7-12 mdps at breakpoints, above the 4.4 mdps noise of a step mean (`docs/stage2.md`).
 //!
 //! Beyond the calibrated range the outermost segment holds: the first segment is unbounded below,
 //! the last unbounded above, and together the segments cover every value with no gap.
