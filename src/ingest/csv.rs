@@ -4,7 +4,7 @@
 //! The hot loop works on a region of whole lines that always ends with `\n`. That terminator is
 //! a sentinel: a scan for a field's end can never run off the region, so no field needs a
 //! separate search for its comma before it is parsed. Numbers are converted by
-//! [`number::parse_prefix`], which stops at the first byte that cannot continue a number; only
+//! [`number::parse_common`], which stops at the first byte that cannot continue a number; only
 //! when that byte is not a field terminator does the (cold) slow path look at the whole field.
 //! Nothing is allocated per row, no line is validated as UTF-8 (only a field that has to be read
 //! as text and is not ASCII is), and the step map is only consulted when the (axis, rate) of a
@@ -63,6 +63,9 @@ struct Layout {
     names: Vec<String>,
     has_time: bool,
     has_temperature: bool,
+    /// The first five fields are `axis,rate_dps,gx,gy,gz`, the order gyrocal writes: such rows
+    /// are read by straight-line code rather than by dispatching on each field's role.
+    standard: bool,
 }
 
 /// A header name without surrounding whitespace and optional double quotes.
@@ -130,11 +133,19 @@ impl Layout {
         roles.truncate(used);
         let mut names = names;
         names.truncate(used);
+        let standard = roles.starts_with(&[
+            Role::Axis,
+            Role::Value(RATE),
+            Role::Value(GX),
+            Role::Value(GY),
+            Role::Value(GZ),
+        ]);
         Ok(Layout {
             roles,
             names,
             has_time: position[5].is_some(),
             has_temperature: position[6].is_some(),
+            standard,
         })
     }
 }
@@ -177,6 +188,12 @@ struct Parser {
     /// NaN bits never match a rate (rates are finite), so the first row always looks up.
     last_rate_bits: u64,
     last_slot: usize,
+    /// The previous row's rate field, as up to 7 little-endian bytes (`rate_len` of them, 0 for
+    /// none), and its value: the rows of a step repeat it, and comparing the text is much
+    /// cheaper than converting it again.
+    rate_text: u64,
+    rate_len: usize,
+    rate_value: f64,
 }
 
 impl Parser {
@@ -190,6 +207,9 @@ impl Parser {
             last_axis: Axis::X,
             last_rate_bits: f64::NAN.to_bits(),
             last_slot: 0,
+            rate_text: 0,
+            rate_len: 0,
+            rate_value: 0.0,
         }
     }
 
@@ -247,42 +267,13 @@ impl Parser {
             }
             _ => {}
         }
-        let roles = &layout.roles;
-        let last = roles.len() - 1;
         let mut values = [0.0f64; 6];
         let mut axis = Axis::X;
-        let mut p = start;
-        for (col, &role) in roles.iter().enumerate() {
-            p = match role {
-                Role::Value(slot) => {
-                    let (value, end) = self.number(s, p, col, layout)?;
-                    values[slot] = value;
-                    end
-                }
-                Role::Axis => {
-                    let (found, end) = self.axis(s, p, col, layout)?;
-                    axis = found;
-                    end
-                }
-                Role::Ignore => field_end(s, p),
-            };
-            if s[p] == b',' {
-                p += 1;
-                if col == last {
-                    p = next_line(s, p);
-                }
-            } else {
-                p += if s[p] == b'\r' { 2 } else { 1 };
-                if col != last {
-                    return Err(IngestError::TooFewFields {
-                        line: self.line,
-                        found: col as u64 + 1,
-                        column: col as u64 + 2,
-                        name: layout.names[col + 1].clone(),
-                    });
-                }
-            }
-        }
+        let next = if layout.standard {
+            self.standard_fields(s, start, layout, &mut values, &mut axis)?
+        } else {
+            self.fields(s, start, 0, layout, &mut values, &mut axis)?
+        };
         let rate_bits = values[RATE].to_bits();
         if axis != self.last_axis || rate_bits != self.last_rate_bits {
             self.last_slot = self.table.slot(axis, values[RATE], self.line)?;
@@ -295,7 +286,147 @@ impl Parser {
             accumulator.push_temperature(values[TEMPERATURE]);
         }
         self.rows += 1;
+        Ok(next)
+    }
+
+    /// The fields of a row in the standard order; any later ones go through [`Self::fields`].
+    #[inline(always)]
+    fn standard_fields(
+        &mut self,
+        s: &[u8],
+        start: usize,
+        layout: &Layout,
+        values: &mut [f64; 6],
+        axis: &mut Axis,
+    ) -> Result<usize, IngestError> {
+        let (found, end) = self.axis(s, start, 0, layout)?;
+        *axis = found;
+        let p = self.comma(s, end, 0, layout)?;
+        let (rate, end) = self.rate(s, p, 1, layout)?;
+        let p = self.comma(s, end, 1, layout)?;
+        let (gx, end) = self.number(s, p, 2, layout)?;
+        let p = self.comma(s, end, 2, layout)?;
+        let (gy, end) = self.number(s, p, 3, layout)?;
+        let p = self.comma(s, end, 3, layout)?;
+        let (gz, end) = self.number(s, p, 4, layout)?;
+        values[RATE] = rate;
+        values[GX] = gx;
+        values[GY] = gy;
+        values[GZ] = gz;
+        let next = self.advance(s, end, 4, layout)?;
+        if layout.roles.len() > 5 {
+            self.fields(s, next, 5, layout, values, axis)
+        } else {
+            Ok(next)
+        }
+    }
+
+    /// The fields of a row from column `first` on, in any order.
+    #[inline(always)]
+    fn fields(
+        &mut self,
+        s: &[u8],
+        mut p: usize,
+        first: usize,
+        layout: &Layout,
+        values: &mut [f64; 6],
+        axis: &mut Axis,
+    ) -> Result<usize, IngestError> {
+        for (col, &role) in layout.roles.iter().enumerate().skip(first) {
+            let end = match role {
+                Role::Value(RATE) => {
+                    let (value, end) = self.rate(s, p, col, layout)?;
+                    values[RATE] = value;
+                    end
+                }
+                Role::Value(slot) => {
+                    let (value, end) = self.number(s, p, col, layout)?;
+                    values[slot] = value;
+                    end
+                }
+                Role::Axis => {
+                    let (found, end) = self.axis(s, p, col, layout)?;
+                    *axis = found;
+                    end
+                }
+                Role::Ignore => field_end(s, p),
+            };
+            p = self.advance(s, end, col, layout)?;
+        }
         Ok(p)
+    }
+
+    /// Past a field that is not the last one read.
+    #[inline(always)]
+    fn comma(&self, s: &[u8], end: usize, col: usize, layout: &Layout) -> Result<usize, IngestError> {
+        if s[end] == b',' {
+            Ok(end + 1)
+        } else {
+            Err(self.too_few_fields(col, layout))
+        }
+    }
+
+    /// Past the field `col` that ended at `end`: to the next field, or to the next line after
+    /// the last field read.
+    #[inline(always)]
+    fn advance(
+        &self,
+        s: &[u8],
+        end: usize,
+        col: usize,
+        layout: &Layout,
+    ) -> Result<usize, IngestError> {
+        let last = col + 1 == layout.roles.len();
+        match (s[end], last) {
+            (b',', false) => Ok(end + 1),
+            (b',', true) => Ok(next_line(s, end + 1)),
+            (b'\r', true) => Ok(end + 2),
+            (_, true) => Ok(end + 1),
+            (_, false) => Err(self.too_few_fields(col, layout)),
+        }
+    }
+
+    #[cold]
+    fn too_few_fields(&self, col: usize, layout: &Layout) -> IngestError {
+        IngestError::TooFewFields {
+            line: self.line,
+            found: col as u64 + 1,
+            column: col as u64 + 2,
+            name: layout.names[col + 1].clone(),
+        }
+    }
+
+    /// The rate field: within a step it repeats the previous row's text.
+    #[inline(always)]
+    fn rate(
+        &mut self,
+        s: &[u8],
+        p: usize,
+        col: usize,
+        layout: &Layout,
+    ) -> Result<(f64, usize), IngestError> {
+        let Some(chunk) = s.get(p..p + 8) else {
+            return self.number(s, p, col, layout);
+        };
+        let word = u64::from_le_bytes(chunk.try_into().expect("eight bytes"));
+        let len = self.rate_len;
+        // `len` is at most 7, so the shift cannot overflow; `s[p + len]` is within `chunk`.
+        if len != 0
+            && word & ((1 << (8 * len)) - 1) == self.rate_text
+            && is_terminator(s, p + len)
+        {
+            return Ok((self.rate_value, p + len));
+        }
+        let (value, end) = self.number(s, p, col, layout)?;
+        let len = end - p;
+        if (1..8).contains(&len) {
+            self.rate_text = word & ((1 << (8 * len)) - 1);
+            self.rate_len = len;
+            self.rate_value = value;
+        } else {
+            self.rate_len = 0;
+        }
+        Ok((value, end))
     }
 
     #[inline(always)]
@@ -306,7 +437,7 @@ impl Parser {
         col: usize,
         layout: &Layout,
     ) -> Result<(f64, usize), IngestError> {
-        if let Some((value, len)) = number::parse_prefix(&s[p..])
+        if let Some((value, len)) = number::parse_common(&s[p..])
             && is_terminator(s, p + len)
         {
             return Ok((value, p + len));

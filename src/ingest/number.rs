@@ -38,11 +38,83 @@ fn digit(bytes: &[u8], i: usize) -> Option<u64> {
     }
 }
 
+/// Converts the number at the start of `bytes` when it has the shape almost every value in a
+/// session has: an optional sign, at most 7 integer digits, optionally a point and at most 7
+/// fraction digits. Returns the value and the length of the number, or `None` for any other
+/// shape and when fewer than 17 bytes remain. It does not look past the fraction, so the caller
+/// must check that the number ends there; whenever it returns `Some((v, n))`,
+/// `str::parse::<f64>` of `bytes[..n]` returns exactly `v`.
+///
+/// The digits are read eight bytes at a time, without a branch per digit: in sensor data the
+/// digit counts and signs vary from value to value, and a mispredicted loop exit per number
+/// would cost more than the rest of the conversion.
+#[inline(always)]
+pub(crate) fn parse_common(bytes: &[u8]) -> Option<(f64, usize)> {
+    // Sign, eight bytes of integer part, the point, eight bytes of fraction.
+    let bytes: &[u8; 17] = bytes.get(..17)?.try_into().ok()?;
+    let negative = bytes[0] == b'-';
+    let int_start = usize::from(negative | (bytes[0] == b'+'));
+    let (int_value, int_digits) = leading_digits(word(bytes, int_start));
+    if int_digits == 8 {
+        return None;
+    }
+    let mut end = int_start + int_digits;
+    let (mut mantissa, mut frac_digits) = (int_value, 0);
+    if bytes[end] == b'.' {
+        let (frac_value, digits) = leading_digits(word(bytes, end + 1));
+        if digits == 8 {
+            return None;
+        }
+        frac_digits = digits;
+        mantissa = int_value * POW10_U64[digits] + frac_value;
+        end += 1 + digits;
+    }
+    if int_digits + frac_digits == 0 {
+        return None;
+    }
+    // At most 14 digits: below 2^53, so exact as an f64, and 10^frac_digits is exact too.
+    let magnitude = mantissa as i64 as f64 / POW10[frac_digits];
+    let sign = u64::from(negative) << 63;
+    Some((f64::from_bits(magnitude.to_bits() | sign), end))
+}
+
+const POW10_U64: [u64; 8] = [1, 10, 100, 1_000, 10_000, 100_000, 1_000_000, 10_000_000];
+
+#[inline(always)]
+fn word(bytes: &[u8; 17], at: usize) -> u64 {
+    let chunk: [u8; 8] = bytes[at..at + 8].try_into().expect("eight bytes");
+    u64::from_le_bytes(chunk)
+}
+
+/// The value and count of the ASCII digits at the start of the little-endian `word`.
+#[inline(always)]
+fn leading_digits(word: u64) -> (u64, usize) {
+    const ONES: u64 = 0x0101_0101_0101_0101;
+    let x = word.wrapping_sub(0x30 * ONES);
+    // High bit set in each byte below b'0' (via `x`) or above b'9' (via the addition); borrows
+    // and carries only disturb bytes after the first non-digit, which are discarded.
+    let non_digit = (x | word.wrapping_add(0x46 * ONES)) & (0x80 * ONES);
+    let count = (non_digit.trailing_zeros() / 8) as usize;
+    // Drop the bytes from the first non-digit on, leaving `count` digits right-aligned as the
+    // low digits of an eight-digit number. Two shifts, as one shift by 64 would overflow.
+    let half = 32 - 4 * count as u32;
+    (eight_digits((x << half) << half), count)
+}
+
+/// The value of eight decimal digits, one per byte, the most significant in the lowest byte.
+#[inline(always)]
+fn eight_digits(x: u64) -> u64 {
+    const MASK: u64 = 0x0000_00ff_0000_00ff;
+    const MUL1: u64 = 100 + (1_000_000 << 32);
+    const MUL2: u64 = 1 + (10_000 << 32);
+    let x = x.wrapping_mul(10).wrapping_add(x >> 8);
+    ((x & MASK).wrapping_mul(MUL1).wrapping_add(((x >> 16) & MASK).wrapping_mul(MUL2))) >> 32
+}
+
 /// Converts the longest prefix of `bytes` of the form `[+-]digits[.digits][(e|E)[+-]digits]`
 /// when Clinger's fast path applies. Returns the value and the length of the prefix, or `None`
 /// when the prefix is not of that form or needs the slow path. Whenever it returns
 /// `Some((v, n))`, `str::parse::<f64>` of `bytes[..n]` returns exactly `v`.
-#[inline(always)]
 pub(crate) fn parse_prefix(bytes: &[u8]) -> Option<(f64, usize)> {
     let mut i = 0;
     let negative = match bytes.first() {
@@ -109,7 +181,8 @@ pub(crate) fn parse_prefix(bytes: &[u8]) -> Option<(f64, usize)> {
             explicit
         };
     }
-    let m = mantissa as f64;
+    // Below 2^53, so the signed conversion (one instruction) is exact.
+    let m = mantissa as i64 as f64;
     let magnitude = if exponent >= 0 {
         m * *POW10.get(exponent as usize)?
     } else {
@@ -180,9 +253,33 @@ mod tests {
             "0.1000000000000000055511151231257827021181583404541015625",
             "1e0000000000000000000003",
         ] {
-            assert!(parse_prefix(text.as_bytes()).is_none(), "{text}");
+            assert_eq!(parse_prefix(text.as_bytes()), None, "{text}");
             same(text);
         }
+    }
+
+    #[test]
+    fn eight_byte_path_agrees_with_the_scalar_path() {
+        let pad = ",0000000000000000000";
+        for text in [
+            "-123.13281", "0.0217", "-0.3349", "300", "-0", "+1.5", ".5", "5.", "1234567.1234567",
+            "0000001", "0000000.0000001",
+        ] {
+            let padded = format!("{text}{pad}");
+            let common = parse_common(padded.as_bytes());
+            assert_eq!(common, parse_prefix(padded.as_bytes()), "{text}");
+            assert_eq!(common.unwrap().1, text.len());
+        }
+        for text in ["12345678.5", "1.12345678", "00000001", "-", ".", "+", "x", "-.e", "+-1"] {
+            assert_eq!(parse_common(format!("{text}{pad}").as_bytes()), None, "{text}");
+        }
+        // The exponent is left to the caller's slow path.
+        assert_eq!(parse_common(format!("2.5e3{pad}").as_bytes()), Some((2.5, 3)));
+        assert_eq!(parse_common(b"1.5,"), None);
+        assert_eq!(leading_digits(u64::from_le_bytes(*b"1234567,")), (1234567, 7));
+        assert_eq!(leading_digits(u64::from_le_bytes(*b"12345678")), (12345678, 8));
+        assert_eq!(leading_digits(u64::from_le_bytes(*b",1234567")), (0, 0));
+        assert_eq!(leading_digits(u64::from_le_bytes(*b"9\xff/:0000")), (9, 1));
     }
 
     #[test]
