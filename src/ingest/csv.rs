@@ -358,7 +358,13 @@ impl Parser {
 
     /// Past a field that is not the last one read.
     #[inline(always)]
-    fn comma(&self, s: &[u8], end: usize, col: usize, layout: &Layout) -> Result<usize, IngestError> {
+    fn comma(
+        &self,
+        s: &[u8],
+        end: usize,
+        col: usize,
+        layout: &Layout,
+    ) -> Result<usize, IngestError> {
         if s[end] == b',' {
             Ok(end + 1)
         } else {
@@ -411,9 +417,7 @@ impl Parser {
         let word = u64::from_le_bytes(chunk.try_into().expect("eight bytes"));
         let len = self.rate_len;
         // `len` is at most 7, so the shift cannot overflow; `s[p + len]` is within `chunk`.
-        if len != 0
-            && word & ((1 << (8 * len)) - 1) == self.rate_text
-            && is_terminator(s, p + len)
+        if len != 0 && word & ((1 << (8 * len)) - 1) == self.rate_text && is_terminator(s, p + len)
         {
             return Ok((self.rate_value, p + len));
         }
@@ -565,16 +569,22 @@ impl Parser {
 
 /// Reads a CSV session, plain or gzip-compressed, into step accumulators.
 pub(crate) fn read<R: Read>(reader: R) -> Result<Collected, IngestError> {
+    read_in_chunks(reader, CHUNK)
+}
+
+/// [`read`], with the chunk size a parameter so tests can put chunk boundaries everywhere.
+fn read_in_chunks<R: Read>(reader: R, chunk: usize) -> Result<Collected, IngestError> {
     let mut source = Source::sniff(reader)?;
     let mut parser = Parser::new();
-    let mut buf = vec![0u8; CHUNK];
+    // Room for the whole BOM in the first fill.
+    let mut buf = vec![0u8; chunk.max(BOM.len())];
     let mut filled = source.fill(&mut buf)?;
+    let mut eof = filled < buf.len();
     if buf[..filled].starts_with(BOM) {
         buf.copy_within(BOM.len()..filled, 0);
         filled -= BOM.len();
     }
     loop {
-        let eof = filled < buf.len();
         if eof {
             if filled > 0 && buf[filled - 1] != b'\n' {
                 // The sentinel the hot loop relies on; the file's last line may lack it.
@@ -607,7 +617,10 @@ pub(crate) fn read<R: Read>(reader: R) -> Result<Collected, IngestError> {
                 buf.resize(buf.len() * 2, 0);
             }
         }
-        filled += source.fill(&mut buf[filled..])?;
+        let wanted = buf.len() - filled;
+        let got = source.fill(&mut buf[filled..])?;
+        eof = got < wanted;
+        filled += got;
     }
 }
 
@@ -629,7 +642,8 @@ mod tests {
 
     #[test]
     fn reads_rows_in_any_column_order_and_ignores_other_columns() {
-        let text = "# made by hand\n\n GZ ,\"Rate_DPS\",note,gy,AXIS,gx\n1,10,a,2,x,3\n4,10,b,5,X,6\n";
+        let text =
+            "# made by hand\n\n GZ ,\"Rate_DPS\",note,gy,AXIS,gx\n1,10,a,2,x,3\n4,10,b,5,X,6\n";
         let collected = collect(text).unwrap();
         assert_eq!(collected.rows, 2);
         assert!(!collected.has_time && !collected.has_temperature);
@@ -688,7 +702,10 @@ mod tests {
 
     #[test]
     fn a_long_line_grows_the_buffer_up_to_the_limit() {
-        let wide = format!("axis,rate_dps,gx,gy,gz,{}\nx,1,1,2,3,\n", "c,".repeat(CHUNK));
+        let wide = format!(
+            "axis,rate_dps,gx,gy,gz,{}\nx,1,1,2,3,\n",
+            "c,".repeat(CHUNK)
+        );
         assert_eq!(collect(&wide).unwrap().rows, 1);
         let huge = format!("axis,rate_dps,gx,gy,gz\n{}", "x".repeat(MAX_LINE + 10));
         let e = err(&huge);
@@ -715,7 +732,10 @@ mod tests {
         assert!(matches!(err(""), IngestError::Empty));
         assert!(matches!(err("# only\n\n\r\n"), IngestError::Empty));
         let e = err("\n# c\naxis,rate_dps,gx,gy,gz\n\n");
-        assert_eq!(e.to_string(), "line 3: header only, the session has no data rows");
+        assert_eq!(
+            e.to_string(),
+            "line 3: header only, the session has no data rows"
+        );
     }
 
     #[test]
@@ -760,10 +780,30 @@ mod tests {
     fn invalid_utf8_in_a_field_that_matters() {
         let mut data = b"axis,rate_dps,gx,gy,gz\n\xff,1,1,2,3\n".to_vec();
         let e = read(&data[..]).err().unwrap();
-        assert!(matches!(e, IngestError::InvalidUtf8 { line: 2, column: 1, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                IngestError::InvalidUtf8 {
+                    line: 2,
+                    column: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         data = b"axis,rate_dps,gx,gy,gz\nx,1,1,2\xff,3\n".to_vec();
         let e = read(&data[..]).err().unwrap();
-        assert!(matches!(e, IngestError::InvalidUtf8 { line: 2, column: 4, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                IngestError::InvalidUtf8 {
+                    line: 2,
+                    column: 4,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         // Bytes in a column that is ignored do not matter.
         data = b"axis,rate_dps,gx,gy,gz,note\nx,1,1,2,3,\xff\xfe\n".to_vec();
         assert_eq!(read(&data[..]).unwrap().rows, 1);
@@ -771,9 +811,69 @@ mod tests {
 
     #[test]
     fn long_offending_text_is_cut() {
-        let e = err(&format!("axis,rate_dps,gx,gy,gz\nx,1,{},2,3\n", "7a".repeat(200)));
+        let e = err(&format!(
+            "axis,rate_dps,gx,gy,gz\nx,1,{},2,3\n",
+            "7a".repeat(200)
+        ));
         let message = e.to_string();
         assert!(message.len() < 120, "{message}");
         assert!(message.contains('…'));
+    }
+
+    mod chunking {
+        use super::super::*;
+        use proptest::prelude::*;
+
+        /// Rows, and per step: axis, rate bits, first line, mean bits.
+        type Summary = (u64, Vec<(Axis, u64, u64, [u64; 3])>);
+
+        fn summary(collected: Collected) -> Summary {
+            let rows = collected.rows;
+            let steps = collected
+                .table
+                .into_entries()
+                .into_iter()
+                .map(|e| {
+                    let step = e.accumulator.finish(e.axis, e.rate_dps);
+                    (
+                        e.axis,
+                        e.rate_dps.to_bits(),
+                        e.first_line,
+                        step.mean.map(f64::to_bits),
+                    )
+                })
+                .collect();
+            (rows, steps)
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(300))]
+
+            /// Wherever the chunk boundaries fall (inside a number, between `\r` and `\n`, in
+            /// the BOM, in the header), the result is the same as reading in one piece.
+            #[test]
+            fn chunk_boundaries_do_not_matter(
+                chunk in 1usize..80,
+                rows in proptest::collection::vec(
+                    ("[xyzXYZ]", -3i32..3, -1e4f64..1e4, -1.0f64..1.0, "(\\r)?"), 1..40),
+                bom in any::<bool>(),
+                comment in any::<bool>(),
+            ) {
+                let mut text = String::new();
+                if bom {
+                    text.push('\u{feff}');
+                }
+                if comment {
+                    text.push_str("# exported by hand\n\n");
+                }
+                text.push_str("axis,rate_dps,gx,gy,gz,note\n");
+                for (axis, rate, big, small, cr) in &rows {
+                    text.push_str(&format!("{axis},{rate},{big},{small:.5},{},n{cr}\n", -small));
+                }
+                let whole = summary(read_in_chunks(text.as_bytes(), 1 << 20).unwrap());
+                let pieces = summary(read_in_chunks(text.as_bytes(), chunk).unwrap());
+                prop_assert_eq!(whole, pieces);
+            }
+        }
     }
 }

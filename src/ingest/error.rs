@@ -199,10 +199,7 @@ fn list_axes(axes: &[Axis]) -> String {
     if axes.is_empty() {
         return "none".to_owned();
     }
-    axes.iter()
-        .map(|a| a.name())
-        .collect::<Vec<_>>()
-        .join(", ")
+    axes.iter().map(|a| a.name()).collect::<Vec<_>>().join(", ")
 }
 
 #[cfg(test)]

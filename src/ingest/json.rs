@@ -119,7 +119,11 @@ pub(crate) fn read<R: Read>(reader: R) -> Result<Collected, IngestError> {
     })
 }
 
-fn convert(e: serde_json::Error, path: serde_path_to_error::Path, progress: &Progress) -> IngestError {
+fn convert(
+    e: serde_json::Error,
+    path: serde_path_to_error::Path,
+    progress: &Progress,
+) -> IngestError {
     if e.is_io() {
         return progress
             .failure
@@ -289,11 +293,7 @@ impl<'de> DeserializeSeed<'de> for StepSeed<'_, '_> {
 }
 
 /// Checks that an optional per-sample array is given for every step or for none.
-fn consistent<E: de::Error>(
-    seen: &mut Option<bool>,
-    has: bool,
-    field: &str,
-) -> Result<(), E> {
+fn consistent<E: de::Error>(seen: &mut Option<bool>, has: bool, field: &str) -> Result<(), E> {
     match *seen {
         None => {
             *seen = Some(has);
@@ -348,7 +348,9 @@ impl<'de> Visitor<'de> for StepSeed<'_, '_> {
         let rate_dps = rate_dps.ok_or_else(|| de::Error::missing_field("rate_dps"))?;
         let samples = samples.ok_or_else(|| de::Error::missing_field("samples"))?;
         if samples == 0 {
-            return Err(de::Error::custom("`samples` is empty; a step needs samples"));
+            return Err(de::Error::custom(
+                "`samples` is empty; a step needs samples",
+            ));
         }
         for (name, count) in [("temp_c", temperatures), ("t_s", times)] {
             if let Some(count) = count
@@ -362,14 +364,11 @@ impl<'de> Visitor<'de> for StepSeed<'_, '_> {
         let state = &mut *self.state;
         consistent(&mut state.has_temperature, temperatures.is_some(), "temp_c")?;
         consistent(&mut state.has_time, times.is_some(), "t_s")?;
-        let slot = state
-            .table
-            .slot(axis, rate_dps, first_line)
-            .map_err(|_| {
-                de::Error::custom(format!(
-                    "more than {MAX_STEPS} distinct steps (axis, rate) in one session"
-                ))
-            })?;
+        let slot = state.table.slot(axis, rate_dps, first_line).map_err(|_| {
+            de::Error::custom(format!(
+                "more than {MAX_STEPS} distinct steps (axis, rate) in one session"
+            ))
+        })?;
         state.table.accumulator(slot).merge(&accumulator);
         state.rows += samples;
         Ok(())
@@ -544,20 +543,72 @@ mod tests {
     #[test]
     fn semantic_errors_are_located() {
         let cases = [
-            (r#"{"steps": [{"axis": "w", "rate_dps": 1, "samples": [[1,2,3]]}]}"#, "steps[0].axis", "unknown axis \"w\""),
-            (r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2]]}]}"#, "steps[0].samples[0]", "invalid length 2"),
-            (r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2,3,4]]}]}"#, "steps[0].samples[0]", "more than three"),
-            (r#"{"steps": [{"axis": "x", "rate_dps": 1e999, "samples": [[1,2,3]]}]}"#, "steps[0].rate_dps", "number out of range"),
-            (r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2,3]], "temp_c": []}]}"#, "steps[0]", "`temp_c` has 0 value(s) for 1 sample(s)"),
-            (r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": []}]}"#, "steps[0]", "`samples` is empty"),
-            (r#"{"steps": [{"axis": "x", "samples": [[1,2,3]]}]}"#, "steps[0]", "missing field `rate_dps`"),
-            (r#"{"steps": [{"axis": "x", "rate_dps": 1, "sample": [[1,2,3]]}]}"#, "steps[0].sample", "unknown field `sample`"),
-            (r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2,3]], "temp_c": [1]}, {"axis": "x", "rate_dps": 2, "samples": [[1,2,3]]}]}"#, "steps[1]", "`temp_c` is missing here but given in the first step"),
+            (
+                r#"{"steps": [{"axis": "w", "rate_dps": 1, "samples": [[1,2,3]]}]}"#,
+                "steps[0].axis",
+                "unknown axis \"w\"",
+            ),
+            (
+                r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2]]}]}"#,
+                "steps[0].samples[0]",
+                "invalid length 2",
+            ),
+            (
+                r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2,3,4]]}]}"#,
+                "steps[0].samples[0]",
+                "more than three",
+            ),
+            (
+                r#"{"steps": [{"axis": "x", "rate_dps": 1e999, "samples": [[1,2,3]]}]}"#,
+                "steps[0].rate_dps",
+                "number out of range",
+            ),
+            (
+                r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2,3]], "temp_c": []}]}"#,
+                "steps[0]",
+                "`temp_c` has 0 value(s) for 1 sample(s)",
+            ),
+            (
+                r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": []}]}"#,
+                "steps[0]",
+                "`samples` is empty",
+            ),
+            (
+                r#"{"steps": [{"axis": "x", "samples": [[1,2,3]]}]}"#,
+                "steps[0]",
+                "missing field `rate_dps`",
+            ),
+            (
+                r#"{"steps": [{"axis": "x", "rate_dps": 1, "sample": [[1,2,3]]}]}"#,
+                "steps[0].sample",
+                "unknown field `sample`",
+            ),
+            (
+                r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2,3]], "temp_c": [1]}, {"axis": "x", "rate_dps": 2, "samples": [[1,2,3]]}]}"#,
+                "steps[1]",
+                "`temp_c` is missing here but given in the first step",
+            ),
             (r#"{"steps": []}"#, "steps", "the session has no steps"),
-            (r#"{"format": "other/2", "steps": []}"#, "format", "unsupported format"),
-            (r#"{"format": "gyrocal-session/1"}"#, "(root)", "missing field `steps`"),
-            (r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2,3]]}]} x"#, "(root)", "trailing characters"),
-            (r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2,3]"#, "steps[0].samples", "EOF while parsing"),
+            (
+                r#"{"format": "other/2", "steps": []}"#,
+                "format",
+                "unsupported format",
+            ),
+            (
+                r#"{"format": "gyrocal-session/1"}"#,
+                "(root)",
+                "missing field `steps`",
+            ),
+            (
+                r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2,3]]}]} x"#,
+                "(root)",
+                "trailing characters",
+            ),
+            (
+                r#"{"steps": [{"axis": "x", "rate_dps": 1, "samples": [[1,2,3]"#,
+                "steps[0].samples",
+                "EOF while parsing",
+            ),
             ("[1]", "(root)", "invalid type: sequence"),
         ];
         for (text, path, message) in cases {

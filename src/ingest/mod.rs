@@ -153,11 +153,7 @@ fn finish(collected: Collected, options: &IngestOptions) -> Result<ParsedSession
         .iter()
         .map(|e| e.accumulator.finish(e.axis, e.rate_dps))
         .collect();
-    steps.sort_by(|a, b| {
-        a.axis
-            .cmp(&b.axis)
-            .then(a.rate_dps.total_cmp(&b.rate_dps))
-    });
+    steps.sort_by(|a, b| a.axis.cmp(&b.axis).then(a.rate_dps.total_cmp(&b.rate_dps)));
     let found: Vec<Axis> = Axis::ALL
         .into_iter()
         .filter(|axis| steps.iter().any(|s| s.axis == *axis))

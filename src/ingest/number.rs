@@ -108,7 +108,10 @@ fn eight_digits(x: u64) -> u64 {
     const MUL1: u64 = 100 + (1_000_000 << 32);
     const MUL2: u64 = 1 + (10_000 << 32);
     let x = x.wrapping_mul(10).wrapping_add(x >> 8);
-    ((x & MASK).wrapping_mul(MUL1).wrapping_add(((x >> 16) & MASK).wrapping_mul(MUL2))) >> 32
+    ((x & MASK)
+        .wrapping_mul(MUL1)
+        .wrapping_add(((x >> 16) & MASK).wrapping_mul(MUL2)))
+        >> 32
 }
 
 /// Converts the longest prefix of `bytes` of the form `[+-]digits[.digits][(e|E)[+-]digits]`
@@ -262,22 +265,54 @@ mod tests {
     fn eight_byte_path_agrees_with_the_scalar_path() {
         let pad = ",0000000000000000000";
         for text in [
-            "-123.13281", "0.0217", "-0.3349", "300", "-0", "+1.5", ".5", "5.", "1234567.1234567",
-            "0000001", "0000000.0000001",
+            "-123.13281",
+            "0.0217",
+            "-0.3349",
+            "300",
+            "-0",
+            "+1.5",
+            ".5",
+            "5.",
+            "1234567.1234567",
+            "0000001",
+            "0000000.0000001",
         ] {
             let padded = format!("{text}{pad}");
             let common = parse_common(padded.as_bytes());
             assert_eq!(common, parse_prefix(padded.as_bytes()), "{text}");
             assert_eq!(common.unwrap().1, text.len());
         }
-        for text in ["12345678.5", "1.12345678", "00000001", "-", ".", "+", "x", "-.e", "+-1"] {
-            assert_eq!(parse_common(format!("{text}{pad}").as_bytes()), None, "{text}");
+        for text in [
+            "12345678.5",
+            "1.12345678",
+            "00000001",
+            "-",
+            ".",
+            "+",
+            "x",
+            "-.e",
+            "+-1",
+        ] {
+            assert_eq!(
+                parse_common(format!("{text}{pad}").as_bytes()),
+                None,
+                "{text}"
+            );
         }
         // The exponent is left to the caller's slow path.
-        assert_eq!(parse_common(format!("2.5e3{pad}").as_bytes()), Some((2.5, 3)));
+        assert_eq!(
+            parse_common(format!("2.5e3{pad}").as_bytes()),
+            Some((2.5, 3))
+        );
         assert_eq!(parse_common(b"1.5,"), None);
-        assert_eq!(leading_digits(u64::from_le_bytes(*b"1234567,")), (1234567, 7));
-        assert_eq!(leading_digits(u64::from_le_bytes(*b"12345678")), (12345678, 8));
+        assert_eq!(
+            leading_digits(u64::from_le_bytes(*b"1234567,")),
+            (1234567, 7)
+        );
+        assert_eq!(
+            leading_digits(u64::from_le_bytes(*b"12345678")),
+            (12345678, 8)
+        );
         assert_eq!(leading_digits(u64::from_le_bytes(*b",1234567")), (0, 0));
         assert_eq!(leading_digits(u64::from_le_bytes(*b"9\xff/:0000")), (9, 1));
     }
@@ -295,12 +330,98 @@ mod tests {
     #[test]
     fn rejects_non_numbers_and_non_finite_values() {
         for text in ["", " ", "12.3.4", "1e", "e5", "--1", "0x10", "1_000"] {
-            assert_eq!(parse_field(text.as_bytes()), Err(NumberError::NotANumber), "{text}");
+            assert_eq!(
+                parse_field(text.as_bytes()),
+                Err(NumberError::NotANumber),
+                "{text}"
+            );
         }
         for text in ["nan", "NaN", "inf", "-inf", "infinity", "1e999", "-1e309"] {
-            assert_eq!(parse_field(text.as_bytes()), Err(NumberError::NotFinite), "{text}");
+            assert_eq!(
+                parse_field(text.as_bytes()),
+                Err(NumberError::NotFinite),
+                "{text}"
+            );
         }
         assert_eq!(parse_field(b"1\xff"), Err(NumberError::InvalidUtf8));
         assert_eq!(parse_field(b"  2.5\t"), Ok(2.5));
+    }
+
+    mod equivalence {
+        use super::super::*;
+        use proptest::prelude::*;
+
+        /// `parse_field` must agree with `str::parse` bit for bit on every finite result, and
+        /// reject exactly what it rejects or what is not finite.
+        fn agrees_with_std(text: &str) -> Result<(), TestCaseError> {
+            let ours = parse_field(text.as_bytes());
+            match text.parse::<f64>() {
+                Ok(expected) if expected.is_finite() => {
+                    prop_assert_eq!(ours.map(f64::to_bits), Ok(expected.to_bits()), "{}", text)
+                }
+                Ok(_) => prop_assert_eq!(ours, Err(NumberError::NotFinite), "{}", text),
+                Err(_) => prop_assert_eq!(ours, Err(NumberError::NotANumber), "{}", text),
+            }
+            // The eight-byte path, as the CSV reader calls it: on a longer buffer, followed by a
+            // field terminator.
+            let padded = format!("{text},00000000000000000");
+            if let Some((value, len)) = parse_common(padded.as_bytes()) {
+                let expected = padded[..len].parse::<f64>();
+                prop_assert_eq!(expected.map(f64::to_bits), Ok(value.to_bits()), "{}", text);
+            }
+            if let Some((value, len)) = parse_prefix(padded.as_bytes()) {
+                let expected = padded[..len].parse::<f64>();
+                prop_assert_eq!(expected.map(f64::to_bits), Ok(value.to_bits()), "{}", text);
+            }
+            Ok(())
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(20_000))]
+
+            #[test]
+            fn random_decimal_strings(
+                text in "[+-]?[0-9]{0,24}(\\.[0-9]{0,24})?([eE][+-]?[0-9]{0,5})?"
+            ) {
+                agrees_with_std(&text)?;
+            }
+
+            #[test]
+            fn short_decimals_like_sensor_output(
+                text in "-?[0-9]{1,4}\\.[0-9]{1,7}"
+            ) {
+                agrees_with_std(&text)?;
+                let padded = format!("{text},0000000000000000");
+                prop_assert!(parse_common(padded.as_bytes()).is_some());
+            }
+
+            #[test]
+            fn display_and_exponent_strings_of_random_f64(bits in any::<u64>()) {
+                let x = f64::from_bits(bits);
+                for text in [format!("{x}"), format!("{x:e}"), format!("{x:?}"), format!("{x:.5}")] {
+                    agrees_with_std(&text)?;
+                }
+            }
+
+            #[test]
+            fn display_strings_of_moderate_f64(x in -1e6f64..1e6) {
+                for text in [format!("{x}"), format!("{x:.3}"), format!("{:.7}", x / 1e3)] {
+                    agrees_with_std(&text)?;
+                }
+            }
+
+            #[test]
+            fn strings_of_number_characters(text in "[0-9eE.+-]{0,20}") {
+                agrees_with_std(&text)?;
+            }
+
+            #[test]
+            fn arbitrary_strings(text in "\\PC{0,24}") {
+                // Whitespace is trimmed by `parse_field` but not by `str::parse`.
+                if text.trim() == text {
+                    agrees_with_std(&text)?;
+                }
+            }
+        }
     }
 }
