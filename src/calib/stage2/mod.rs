@@ -149,7 +149,7 @@ fn fit_on_knots(points: &[Point], knots: &[f64], joins: Joins) -> Result<Vec<Seg
     }
     match joins {
         Joins::Continuous => spline::fit(points, knots)
-            .map(|values| segment::segments_through(knots, &values))
+            .map(|(values, _)| segment::segments_through(knots, &values))
             .ok_or_else(|| {
                 format!("the breakpoints {knots:?} leave a segment with no steps to determine it")
             }),
@@ -185,9 +185,10 @@ fn parameters(m: usize, joins: Joins) -> f64 {
 }
 
 /// Chi-square of the continuous curve with knots at the given points, infinite if it has none.
-fn continuous_chi2(points: &[Point], indices: &[usize]) -> f64 {
-    let knots: Vec<f64> = indices.iter().map(|&i| points[i].x).collect();
-    fit_on_knots(points, &knots, Joins::Continuous).map_or(f64::INFINITY, |s| chi2(points, &s))
+fn continuous_chi2(points: &[Point], indices: &[usize], knots: &mut Vec<f64>) -> f64 {
+    knots.clear();
+    knots.extend(indices.iter().map(|&i| points[i].x));
+    spline::fit(points, knots).map_or(f64::INFINITY, |(_, chi2)| chi2)
 }
 
 /// Moves interior knots to neighbouring steps while that lowers the continuous curve's chi2.
@@ -195,8 +196,9 @@ fn continuous_chi2(points: &[Point], indices: &[usize]) -> f64 {
 /// The dynamic programme's breakpoints are optimal for lines fitted independently; joining them
 /// into one continuous curve can favour a knot a step or two away. Coordinate descent from the
 /// programme's answer closes that gap at the cost of a few refits.
-fn refine(points: &[Point], indices: &mut [usize], min_gap: usize) {
-    let mut best = continuous_chi2(points, indices);
+fn refine(points: &[Point], indices: &mut [usize], min_gap: usize) -> f64 {
+    let mut knots = Vec::with_capacity(indices.len());
+    let mut best = continuous_chi2(points, indices, &mut knots);
     for _sweep in 0..8 {
         let mut improved = false;
         for j in 1..indices.len().saturating_sub(1) {
@@ -205,7 +207,7 @@ fn refine(points: &[Point], indices: &mut [usize], min_gap: usize) {
                     continue;
                 }
                 let original = std::mem::replace(&mut indices[j], candidate);
-                let chi2 = continuous_chi2(points, indices);
+                let chi2 = continuous_chi2(points, indices, &mut knots);
                 if chi2 < best {
                     best = chi2;
                     improved = true;
@@ -218,6 +220,7 @@ fn refine(points: &[Point], indices: &mut [usize], min_gap: usize) {
             break;
         }
     }
+    best
 }
 
 fn select(
@@ -236,48 +239,77 @@ fn select(
     let line_costs = LineCosts::new(points);
     let mut table = Breakpoints::new(&line_costs, points.len(), min_points);
     let log_n = (points.len() as f64).ln();
+    let bic = |m: usize, chi2: f64| chi2 + parameters(m, joins) * log_n;
     let limit = max_segments.unwrap_or(usize::MAX).min(table.max_segments());
-    let mut best: Option<(f64, AxisFit)> = None;
-    let mut candidates = Vec::new();
+    let mut knots = Vec::new();
+
+    // The programme's breakpoints for each number of segments. chi2 >= 0, so once the penalty
+    // alone reaches the best criterion found, no larger number of segments can win.
+    let mut tried: Vec<(Vec<usize>, f64)> = Vec::new();
+    let mut best_bic = f64::INFINITY;
     for m in 1..=limit {
-        // chi2 >= 0, so no curve with this many segments or more can beat the best found.
-        let floor = parameters(m, joins) * log_n;
-        if best
-            .as_ref()
-            .is_some_and(|(best_bic, _)| floor >= *best_bic)
-        {
+        if bic(m, 0.0) >= best_bic {
             break;
         }
-        let Some(mut indices) = table.knots(m) else {
+        let Some(indices) = table.knots(m) else {
             break;
         };
-        if joins == Joins::Continuous {
-            refine(points, &mut indices, min_points - 1);
-        }
-        let knots: Vec<f64> = indices.iter().map(|&i| points[i].x).collect();
-        let Ok(segments) = fit_on_knots(points, &knots, joins) else {
-            continue;
-        };
-        let chi2 = chi2(points, &segments);
-        let bic = chi2 + floor;
-        candidates.push(Candidate {
-            segments: m,
-            chi2,
-            bic,
-        });
-        if best.as_ref().is_none_or(|(best_bic, _)| bic < *best_bic) {
-            let fit = AxisFit {
-                segments,
-                knots,
-                chi2,
-                candidates: Vec::new(),
-            };
-            best = Some((bic, fit));
+        let chi2 = knots_chi2(points, &indices, joins, &mut knots);
+        best_bic = best_bic.min(bic(m, chi2));
+        tried.push((indices, chi2));
+    }
+    // Joined into one curve, the leading candidates may gain from moving breakpoints (see
+    // `refine`); the others are too far behind for a refinement to bring them level.
+    if joins == Joins::Continuous
+        && let Some(lead) = argmin(tried.iter().enumerate().map(|(i, (_, c))| bic(i + 1, *c)))
+    {
+        let end = (lead + 2).min(tried.len());
+        for (indices, chi2) in &mut tried[lead.saturating_sub(1)..end] {
+            *chi2 = refine(points, indices, min_points - 1);
         }
     }
-    let (_, mut best) = best.ok_or_else(|| "no segmentation could be fitted".to_string())?;
-    best.candidates = candidates;
-    Ok(best)
+    let candidates: Vec<Candidate> = tried
+        .iter()
+        .enumerate()
+        .map(|(i, (_, chi2))| Candidate {
+            segments: i + 1,
+            chi2: *chi2,
+            bic: bic(i + 1, *chi2),
+        })
+        .collect();
+    let chosen = argmin(candidates.iter().map(|c| c.bic))
+        .filter(|&i| candidates[i].bic.is_finite())
+        .ok_or_else(|| "no segmentation could be fitted".to_string())?;
+    let knots: Vec<f64> = tried[chosen].0.iter().map(|&i| points[i].x).collect();
+    let segments = fit_on_knots(points, &knots, joins)?;
+    Ok(AxisFit {
+        chi2: candidates[chosen].chi2,
+        segments,
+        knots,
+        candidates,
+    })
+}
+
+/// Chi-square of the curve on the breakpoints at the given points, infinite if it cannot be
+/// fitted.
+fn knots_chi2(points: &[Point], indices: &[usize], joins: Joins, knots: &mut Vec<f64>) -> f64 {
+    match joins {
+        Joins::Continuous => continuous_chi2(points, indices, knots),
+        Joins::Independent => {
+            knots.clear();
+            knots.extend(indices.iter().map(|&i| points[i].x));
+            fit_on_knots(points, knots, joins).map_or(f64::INFINITY, |s| chi2(points, &s))
+        }
+    }
+}
+
+/// Index of the smallest value (the first of equals); NaN never wins.
+fn argmin(values: impl Iterator<Item = f64>) -> Option<usize> {
+    values
+        .enumerate()
+        .filter(|(_, v)| !v.is_nan())
+        .min_by(|(_, a), (_, b)| a.total_cmp(b))
+        .map(|(i, _)| i)
 }
 
 #[cfg(test)]

@@ -10,34 +10,39 @@
 
 use super::Point;
 
-/// Where `x` falls among the knots: the interval index and the position within it (below 0 or
-/// above 1 outside the knots, which extends the outer pieces).
-fn locate(knots: &[f64], x: f64) -> (usize, f64) {
-    let last = knots.len() - 2;
-    let j = knots[1..=last].partition_point(|&k| k < x);
-    (j, (x - knots[j]) / (knots[j + 1] - knots[j]))
-}
-
-/// The curve's values at the knots that best fit the points, or `None` when some knot value is
-/// not determined by the points (no point near it).
-pub fn fit(points: &[Point], knots: &[f64]) -> Option<Vec<f64>> {
+/// The curve's values at the knots that best fit the points, and the weighted residual sum of
+/// squares of that curve; `None` when some knot value is not determined by the points (no point
+/// near it). The points must be sorted by `x`.
+pub fn fit(points: &[Point], knots: &[f64]) -> Option<(Vec<f64>, f64)> {
     let n = knots.len();
     if n < 2 {
         return None;
     }
+    let last = n - 2;
+    let inverse_width: Vec<f64> = knots.windows(2).map(|w| 1.0 / (w[1] - w[0])).collect();
     let mut diagonal = vec![0.0; n];
     let mut off = vec![0.0; n - 1];
     let mut rhs = vec![0.0; n];
+    let mut weighted_squares = 0.0;
+    // Sorted points walk the intervals in order instead of searching for each.
+    let mut j = 0;
     for p in points {
-        let (j, t) = locate(knots, p.x);
+        while j < last && knots[j + 1] < p.x {
+            j += 1;
+        }
+        let t = (p.x - knots[j]) * inverse_width[j];
         let (a, c, w) = (1.0 - t, t, p.weight());
         diagonal[j] += w * a * a;
         diagonal[j + 1] += w * c * c;
         off[j] += w * a * c;
         rhs[j] += w * a * p.error;
         rhs[j + 1] += w * c * p.error;
+        weighted_squares += w * p.error * p.error;
     }
-    solve_tridiagonal(diagonal, off, rhs)
+    let values = solve_tridiagonal(diagonal, off, rhs.clone())?;
+    // At the least-squares solution G y = r, so the residual sum is sum(w e^2) - y.r.
+    let explained: f64 = values.iter().zip(&rhs).map(|(y, r)| y * r).sum();
+    Some((values, (weighted_squares - explained).max(0.0)))
 }
 
 /// Solves the symmetric tridiagonal system by LDL^T, refusing pivots that are not clearly
@@ -70,6 +75,14 @@ fn solve_tridiagonal(mut d: Vec<f64>, off: Vec<f64>, mut rhs: Vec<f64>) -> Optio
 mod tests {
     use super::*;
 
+    /// Where `x` falls among the knots: the interval index and the position within it (below 0 or
+    /// above 1 outside the knots, which extends the outer pieces).
+    fn locate(knots: &[f64], x: f64) -> (usize, f64) {
+        let last = knots.len() - 2;
+        let j = knots[1..=last].partition_point(|&k| k < x);
+        (j, (x - knots[j]) / (knots[j + 1] - knots[j]))
+    }
+
     fn point(x: f64, error: f64) -> Point {
         Point {
             x,
@@ -91,7 +104,9 @@ mod tests {
             .map(|i| i as f64 * 10.0)
             .map(|x| point(x, curve(x)))
             .collect();
-        let fitted = fit(&points, &knots).unwrap();
+        let (fitted, chi2) = fit(&points, &knots).unwrap();
+        // sum(w e^2) is about 1e5 here, so cancellation leaves some 1e-11 of a perfect fit.
+        assert!(chi2 < 1e-9, "{chi2}");
         for (f, v) in fitted.iter().zip(values) {
             assert!((f - v).abs() < 1e-12, "{f} vs {v}");
         }
@@ -103,7 +118,7 @@ mod tests {
         let points: Vec<Point> = (0..=10)
             .map(|i| point(i as f64 * 10.0, ((i * 13 % 7) as f64) * 0.01))
             .collect();
-        let fitted = fit(&points, &knots).unwrap();
+        let (fitted, chi2) = fit(&points, &knots).unwrap();
         let design = nalgebra::DMatrix::from_fn(points.len(), knots.len(), |r, c| {
             let (j, t) = locate(&knots, points[r].x);
             if c == j {
@@ -115,10 +130,13 @@ mod tests {
             }
         });
         let y = nalgebra::DVector::from_iterator(points.len(), points.iter().map(|p| p.error));
-        let dense = design.svd(true, true).solve(&y, 0.0).unwrap();
+        let dense = design.clone().svd(true, true).solve(&y, 0.0).unwrap();
         for (f, d) in fitted.iter().zip(dense.iter()) {
             assert!((f - d).abs() < 1e-12, "{f} vs {d}");
         }
+        let residuals = &y - &design * &dense;
+        let direct = residuals.norm_squared() / 1e-4;
+        assert!((chi2 - direct).abs() < 1e-9 * direct, "{chi2} vs {direct}");
     }
 
     #[test]
