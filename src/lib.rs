@@ -3,6 +3,9 @@
 //! The crate is layered so that the layout shows the architecture:
 //! - [`calib`]: the calibration math (stage 1, stage 2, metrics, apply, simulator). It does no I/O.
 //! - [`ingest`]: parsing and validating uploaded sessions (CSV, JSON) into step aggregates.
+//! - [`store`]: persistence behind the [`store::Repository`] interface (SQLite now).
+//! - [`http`]: the REST API (axum), one module per resource, problem+json errors, OpenAPI.
+//! - [`server`]: configuration, startup and graceful shutdown of the service.
 //! - [`cli`]: the command-line front end.
 
 // Checks written `!(a > b)` are meant to fail for NaN as well; that is the point of the negation.
@@ -12,4 +15,7 @@
 
 pub mod calib;
 pub mod cli;
+pub mod http;
 pub mod ingest;
+pub mod server;
+pub mod store;

@@ -4,7 +4,9 @@ mod error;
 mod evaluate;
 mod fit;
 mod input;
+mod openapi;
 mod report;
+mod serve;
 mod simulate;
 
 pub use error::CliError;
@@ -30,6 +32,10 @@ pub enum Command {
     Fit(fit::FitArgs),
     /// Judge a coefficient set on another session (held-out evaluation).
     Evaluate(evaluate::EvaluateArgs),
+    /// Run the calibration service (HTTP API over a SQLite database).
+    Serve(serve::ServeArgs),
+    /// Print the service's OpenAPI document.
+    Openapi(openapi::OpenapiArgs),
 }
 
 /// Runs one command, writing its output to stdout.
@@ -39,5 +45,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Simulate(args) => simulate::run(&args, stdout),
         Command::Fit(args) => fit::run(&args, stdout),
         Command::Evaluate(args) => evaluate::run(&args, stdout),
+        Command::Serve(args) => serve::run(&args),
+        Command::Openapi(args) => openapi::run(&args, stdout),
     }
 }

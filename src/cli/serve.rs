@@ -1,0 +1,41 @@
+use super::CliError;
+use crate::server::{ServerConfig, serve};
+use clap::Args;
+use std::net::SocketAddr;
+
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, env = "GYROCAL_LISTEN", default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// SQLite database URL; the file is created and migrated if missing.
+    #[arg(long, env = "GYROCAL_DATABASE", default_value = "sqlite://gyrocal.db")]
+    pub database: String,
+    /// Largest request body, bytes.
+    #[arg(long, env = "GYROCAL_BODY_LIMIT", default_value_t = crate::http::DEFAULT_BODY_LIMIT)]
+    pub body_limit: usize,
+    /// Fits running at once (default: the number of cores).
+    #[arg(long, env = "GYROCAL_FIT_WORKERS")]
+    pub fit_workers: Option<usize>,
+}
+
+pub fn run(args: &ServeArgs) -> Result<(), CliError> {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "gyrocal=info,tower_http=warn".into()),
+        )
+        .try_init();
+    let mut config = ServerConfig::new(args.listen, args.database.clone());
+    config.body_limit = args.body_limit;
+    if let Some(n) = args.fit_workers {
+        config.fit_workers = n.max(1);
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(CliError::Output)?;
+    runtime
+        .block_on(serve(config))
+        .map_err(|e| CliError::Usage(e.to_string()))
+}

@@ -1,0 +1,130 @@
+//! Devices: listing, one device, its audit trail.
+
+use super::AppState;
+use super::error::{ApiError, Problem};
+use super::extract::{AppPath, serial};
+use crate::store::{AuditEvent, Device};
+use axum::Json;
+use axum::extract::State;
+use serde::Serialize;
+use utoipa::ToSchema;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+#[derive(Serialize, ToSchema)]
+#[schema(example = json!({"serial": "GYRO-0001", "model": "MG-300", "revision": "B",
+    "first_seen": "2026-12-12T15:17:16.123Z", "active_version": 2, "versions": 2, "sessions": 2}))]
+pub struct DeviceDoc {
+    pub serial: String,
+    /// Model or part number.
+    pub model: Option<String>,
+    pub revision: Option<String>,
+    pub first_seen: String,
+    /// The version the device gets.
+    pub active_version: Option<i64>,
+    /// Number of coefficient-set versions.
+    pub versions: i64,
+    /// Number of sessions uploaded.
+    pub sessions: i64,
+}
+
+impl From<Device> for DeviceDoc {
+    fn from(d: Device) -> Self {
+        DeviceDoc {
+            serial: d.serial,
+            model: d.model,
+            revision: d.revision,
+            first_seen: d.first_seen,
+            active_version: d.active_version,
+            versions: d.versions,
+            sessions: d.sessions,
+        }
+    }
+}
+
+/// Something that was uploaded, fitted or activated.
+#[derive(Serialize, ToSchema)]
+pub struct AuditEventDoc {
+    pub id: i64,
+    pub at: String,
+    pub actor: String,
+    /// `upload`, `fit` or `activate`.
+    pub action: String,
+    pub serial: String,
+    pub session_id: Option<i64>,
+    pub version: Option<i64>,
+}
+
+impl From<AuditEvent> for AuditEventDoc {
+    fn from(e: AuditEvent) -> Self {
+        AuditEventDoc {
+            id: e.id,
+            at: e.at,
+            actor: e.actor,
+            action: e.action,
+            serial: e.serial,
+            session_id: e.session_id,
+            version: e.version,
+        }
+    }
+}
+
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(list_devices))
+        .routes(routes!(get_device))
+        .routes(routes!(device_audit))
+}
+
+/// List all devices.
+#[utoipa::path(get, path = "/devices", tag = "devices",
+    responses((status = 200, description = "All devices, by serial", body = Vec<DeviceDoc>)))]
+pub async fn list_devices(State(app): State<AppState>) -> Result<Json<Vec<DeviceDoc>>, ApiError> {
+    let devices = app.repo.list_devices().await?;
+    Ok(Json(devices.into_iter().map(DeviceDoc::from).collect()))
+}
+
+/// Get one device.
+#[utoipa::path(get, path = "/devices/{serial}", tag = "devices",
+    params(("serial" = String, Path, description = "Device serial number")),
+    responses(
+        (status = 200, description = "The device", body = DeviceDoc),
+        (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown device", body = Problem, content_type = "application/problem+json")
+    ))]
+pub async fn get_device(
+    State(app): State<AppState>,
+    AppPath(raw): AppPath<String>,
+) -> Result<Json<DeviceDoc>, ApiError> {
+    let serial = serial(&raw)?;
+    let device = app
+        .repo
+        .device(serial.as_str())
+        .await?
+        .ok_or_else(|| unknown(serial.as_str()))?;
+    Ok(Json(device.into()))
+}
+
+/// The audit trail of one device: who uploaded, fitted and activated what, and when.
+#[utoipa::path(get, path = "/devices/{serial}/audit", tag = "devices",
+    params(("serial" = String, Path, description = "Device serial number")),
+    responses(
+        (status = 200, description = "Audit events, oldest first", body = Vec<AuditEventDoc>),
+        (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown device", body = Problem, content_type = "application/problem+json")
+    ))]
+pub async fn device_audit(
+    State(app): State<AppState>,
+    AppPath(raw): AppPath<String>,
+) -> Result<Json<Vec<AuditEventDoc>>, ApiError> {
+    let serial = serial(&raw)?;
+    if app.repo.device(serial.as_str()).await?.is_none() {
+        return Err(unknown(serial.as_str()));
+    }
+    let events = app.repo.audit(serial.as_str()).await?;
+    Ok(Json(events.into_iter().map(AuditEventDoc::from).collect()))
+}
+
+pub fn unknown(serial: &str) -> ApiError {
+    ApiError::NotFound(format!("no device with serial number {serial:?}"))
+}

@@ -1,0 +1,136 @@
+//! The REST API: one module per resource, each returning its own router; one error type
+//! ([`ApiError`]) rendered once as problem+json; extractors whose rejections are that type;
+//! routes and the OpenAPI spec from one source (utoipa-axum).
+
+pub mod cache;
+pub mod coefficients;
+pub mod devices;
+pub mod docs;
+pub mod error;
+pub mod extract;
+pub mod health;
+pub mod qa;
+pub mod sessions;
+pub mod types;
+
+pub use error::{ApiError, Problem};
+
+use crate::store::Repository;
+use axum::Router;
+use axum::extract::{DefaultBodyLimit, Request};
+use axum::http::Method;
+use axum::middleware::{self, Next};
+use axum::response::Response;
+use std::sync::Arc;
+use tokio::sync::Semaphore;
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+
+/// The default request body limit: 64 MiB.
+pub const DEFAULT_BODY_LIMIT: usize = 64 * 1024 * 1024;
+
+/// What every handler can reach.
+#[derive(Clone)]
+pub struct AppState {
+    pub repo: Arc<dyn Repository>,
+    pub cache: Arc<cache::ActiveCache>,
+    /// Bounds the CPU-bound ingest + fit jobs running at once.
+    pub fits: Arc<Semaphore>,
+    pub body_limit: usize,
+}
+
+impl AppState {
+    pub fn new(repo: Arc<dyn Repository>, body_limit: usize, fit_workers: usize) -> Self {
+        AppState {
+            repo,
+            cache: Arc::default(),
+            fits: Arc::new(Semaphore::new(fit_workers.max(1))),
+            body_limit,
+        }
+    }
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "gyrocal",
+        description = "Calibration service for MEMS gyroscopes: upload rate-table sessions, get \
+            versioned two-stage coefficient sets per device, fetch the active one, QA queries. \
+            Every error is an RFC 9457 problem document (application/problem+json).",
+        license(name = "MIT OR Apache-2.0")
+    ),
+    tags(
+        (name = "devices", description = "Devices seen by the service"),
+        (name = "sessions", description = "Uploaded rate-table sessions and refits"),
+        (name = "coefficients", description = "Versioned coefficient sets and the active one"),
+        (name = "qa", description = "Quality assurance queries"),
+        (name = "health", description = "Liveness and readiness")
+    )
+)]
+struct ApiDoc;
+
+fn routers() -> OpenApiRouter<AppState> {
+    let api = OpenApiRouter::new()
+        .merge(devices::router())
+        .merge(sessions::router())
+        .merge(coefficients::router())
+        .merge(qa::router())
+        .merge(health::router());
+    OpenApiRouter::with_openapi(ApiDoc::openapi()).nest("/api/v1", api)
+}
+
+/// The OpenAPI document, as served at `/api/v1/openapi.json`.
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    routers().split_for_parts().1
+}
+
+/// The OpenAPI document as pretty JSON with a final newline (the committed form).
+pub fn openapi_json() -> String {
+    let mut s = openapi()
+        .to_pretty_json()
+        .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
+    s.push('\n');
+    s
+}
+
+/// The whole application.
+pub fn app(state: AppState) -> Router {
+    let (api, spec) = routers().split_for_parts();
+    let limit = state.body_limit;
+    api.merge(health::plain_router())
+        .merge(docs::router(spec))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(middleware::from_fn(problem_instance))
+        .layer(DefaultBodyLimit::max(limit))
+        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+async fn not_found(method: Method, uri: axum::http::Uri) -> ApiError {
+    ApiError::NotFound(format!("no resource at {method} {}", uri.path()))
+}
+
+async fn method_not_allowed(method: Method, uri: axum::http::Uri) -> ApiError {
+    ApiError::MethodNotAllowed(format!("{method} is not allowed on {}", uri.path()))
+}
+
+/// Adds `instance` (the request path) to every problem document.
+async fn problem_instance(req: Request, next: Next) -> Response {
+    let path = req.uri().path().to_string();
+    let mut response = next.run(req).await;
+    if let Some(mut problem) = response.extensions_mut().remove::<Problem>() {
+        problem.instance = Some(path);
+        let headers = response.headers().clone();
+        let mut rendered = error::problem_response(&problem);
+        for (name, value) in headers.iter() {
+            if name != axum::http::header::CONTENT_LENGTH
+                && name != axum::http::header::CONTENT_TYPE
+            {
+                rendered.headers_mut().insert(name.clone(), value.clone());
+            }
+        }
+        return rendered;
+    }
+    response
+}

@@ -1,0 +1,683 @@
+//! Sessions: upload (ingest + fit + store in one transaction), listing, metadata with the step
+//! table, the raw bytes, refits.
+//!
+//! Error statuses: a body that is not a readable session (CSV/JSON errors, with line and
+//! column; bad gzip; empty) is 400; a session that parses but cannot be fitted is 422 with the
+//! engine's message; a body over the limit 413; a missing or unsupported content type or content
+//! encoding 415.
+
+use super::AppState;
+use super::cache::CachedActive;
+use super::devices::unknown;
+use super::error::{ApiError, Problem};
+use super::extract::{AppBody, AppJson, AppPath, AppQuery, actor, label, serial};
+use super::types::{AxesRms, VersionStatus};
+use crate::calib::axis_map::AxisMap;
+use crate::calib::coefficients::CoefficientSet;
+use crate::calib::fit::fit;
+use crate::calib::settings::{FitSettings, Joins, Segmentation};
+use crate::ingest::{IngestOptions, SessionFormat, read_session};
+use crate::store::{AxisRms, NewFit, NewUpload, UploadOutcome};
+use axum::Json;
+use axum::extract::State;
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use bytes::Bytes;
+use flate2::Compression;
+use flate2::write::GzEncoder;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::io::Write;
+use utoipa::{IntoParams, ToSchema};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+const GZIP_MAGIC: [u8; 2] = [0x1f, 0x8b];
+
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(upload, list_sessions))
+        .routes(routes!(get_session))
+        .routes(routes!(get_raw))
+        .routes(routes!(refit))
+}
+
+#[derive(Clone, Copy, Debug, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum JoinsParam {
+    Continuous,
+    Independent,
+}
+
+/// Upload parameters: who and where, the device's model, and the fit options.
+#[derive(Debug, Default, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct UploadQuery {
+    /// Test station that recorded the session.
+    pub station: Option<String>,
+    /// Operator who ran it (also the audit actor unless `X-Actor` is given).
+    pub operator: Option<String>,
+    /// Model or part number of the device.
+    pub model: Option<String>,
+    /// Hardware revision of the device.
+    pub revision: Option<String>,
+    /// Fit stage 1 only on steps with |rate| <= this, deg/s (default: all steps).
+    #[param(minimum = 0.001, maximum = 100000.0)]
+    pub linear_range_dps: Option<f64>,
+    /// `auto` (default), or manual ranges as JSON: `{"x": [[-300,-50],[60,300]], "y": null, "z": null}`.
+    pub segmentation: Option<String>,
+    /// How stage-2 segments meet (default `continuous`).
+    pub joins: Option<JoinsParam>,
+    /// Fewest samples a step may have (default 100).
+    #[param(minimum = 1, maximum = 10000000)]
+    pub min_samples: Option<u64>,
+    /// Most segments per axis in automatic segmentation.
+    #[param(minimum = 1, maximum = 64)]
+    pub max_segments: Option<usize>,
+    /// Fewest steps in an automatically chosen segment (default 3).
+    #[param(minimum = 1, maximum = 1000)]
+    pub min_steps_per_segment: Option<usize>,
+}
+
+/// Fit options of a refit (JSON body).
+#[derive(Debug, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"linear_range_dps": 50.0, "segmentation": {"manual": {"x": [[-300.0, -50.0], [60.0, 300.0]], "y": null, "z": null}}, "joins": "independent"}))]
+pub struct FitOptions {
+    #[schema(minimum = 0.001, maximum = 100000.0)]
+    pub linear_range_dps: Option<f64>,
+    /// `"auto"` or `{"manual": {"x": [[lo, hi], ...] | null, "y": ..., "z": ...}}`.
+    #[schema(value_type = Object)]
+    pub segmentation: Option<serde_json::Value>,
+    pub joins: Option<JoinsParam>,
+    #[schema(minimum = 1, maximum = 10000000)]
+    pub min_samples: Option<u64>,
+    #[schema(minimum = 1, maximum = 64)]
+    pub max_segments: Option<usize>,
+    #[schema(minimum = 1, maximum = 1000)]
+    pub min_steps_per_segment: Option<usize>,
+    /// Who asks for the refit (audit); else `X-Actor`.
+    pub operator: Option<String>,
+}
+
+/// What an upload or refit produced.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"session_id": 7, "serial": "GYRO-0001", "version": 2, "status": "active",
+    "created_at": "2026-12-12T15:17:16.123Z", "algorithm_version": "gyrocal-2stage/1",
+    "location": "/api/v1/devices/GYRO-0001/coefficients/versions/2",
+    "rms": {
+        "x": {"rms_raw_dps": 2.91, "rms_stage1_dps": 0.21, "rms_stage2_dps": 0.1, "reduction_pct": 52.4},
+        "y": {"rms_raw_dps": 2.5, "rms_stage1_dps": 0.2, "rms_stage2_dps": 0.1, "reduction_pct": 50.0},
+        "z": {"rms_raw_dps": 2.7, "rms_stage1_dps": 0.22, "rms_stage2_dps": 0.11, "reduction_pct": 50.0}
+    }}))]
+pub struct UploadResult {
+    pub session_id: i64,
+    pub serial: String,
+    pub version: i64,
+    pub status: VersionStatus,
+    pub created_at: String,
+    pub algorithm_version: String,
+    /// Path of the new version.
+    pub location: String,
+    pub rms: AxesRms,
+}
+
+fn result_response(status: StatusCode, outcome: &UploadOutcome) -> Response {
+    let v = &outcome.version;
+    let location = format!(
+        "/api/v1/devices/{}/coefficients/versions/{}",
+        v.serial, v.version
+    );
+    let body = UploadResult {
+        session_id: outcome.session_id,
+        serial: v.serial.clone(),
+        version: v.version,
+        status: VersionStatus::of(v.active),
+        created_at: v.created_at.clone(),
+        algorithm_version: v.algorithm_version.clone(),
+        location: location.clone(),
+        rms: v.rms.into(),
+    };
+    let mut response = (status, Json(body)).into_response();
+    if let Ok(value) = HeaderValue::from_str(&location) {
+        response.headers_mut().insert(header::LOCATION, value);
+    }
+    response
+}
+
+fn check_range(name: &str, v: Option<f64>) -> Result<Option<f64>, ApiError> {
+    match v {
+        Some(x) if !(x.is_finite() && (0.001..=100_000.0).contains(&x)) => Err(
+            ApiError::BadRequest(format!("{name} must be a number from 0.001 to 100000 deg/s")),
+        ),
+        other => Ok(other),
+    }
+}
+
+fn check_int<T: PartialOrd + Copy + std::fmt::Display>(
+    name: &str,
+    v: Option<T>,
+    lo: T,
+    hi: T,
+) -> Result<Option<T>, ApiError> {
+    match v {
+        Some(x) if x < lo || x > hi => Err(ApiError::BadRequest(format!(
+            "{name} must be from {lo} to {hi}"
+        ))),
+        other => Ok(other),
+    }
+}
+
+struct Options {
+    settings: FitSettings,
+    ingest: IngestOptions,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn options(
+    linear_range_dps: Option<f64>,
+    segmentation: Segmentation,
+    joins: Option<JoinsParam>,
+    min_samples: Option<u64>,
+    max_segments: Option<usize>,
+    min_steps_per_segment: Option<usize>,
+) -> Result<Options, ApiError> {
+    let defaults = FitSettings::default();
+    let settings = FitSettings {
+        linear_range_dps: check_range("linear_range_dps", linear_range_dps)?,
+        segmentation,
+        joins: match joins {
+            Some(JoinsParam::Independent) => Joins::Independent,
+            Some(JoinsParam::Continuous) | None => Joins::Continuous,
+        },
+        min_steps_per_segment: check_int("min_steps_per_segment", min_steps_per_segment, 1, 1000)?
+            .unwrap_or(defaults.min_steps_per_segment),
+        max_segments: check_int("max_segments", max_segments, 1, 64)?,
+    };
+    let ingest = IngestOptions {
+        min_samples: check_int("min_samples", min_samples, 1, 10_000_000)?
+            .unwrap_or(IngestOptions::default().min_samples),
+    };
+    Ok(Options { settings, ingest })
+}
+
+fn query_segmentation(text: Option<&str>) -> Result<Segmentation, ApiError> {
+    match text.map(str::trim) {
+        None | Some("") | Some("auto") => Ok(Segmentation::Auto),
+        Some(json) => serde_json::from_str::<AxisMap<Option<Vec<[f64; 2]>>>>(json)
+            .map(Segmentation::Manual)
+            .map_err(|e| {
+                ApiError::BadRequest(format!(
+                    "segmentation must be `auto` or JSON like {{\"x\": [[-300,-50],[60,300]], \"y\": null, \"z\": null}}: {e}"
+                ))
+            }),
+    }
+}
+
+fn body_segmentation(value: Option<serde_json::Value>) -> Result<Segmentation, ApiError> {
+    match value {
+        None | Some(serde_json::Value::Null) => Ok(Segmentation::Auto),
+        Some(v) => serde_json::from_value::<Segmentation>(v).map_err(|e| {
+            ApiError::Rejection {
+                status: StatusCode::UNPROCESSABLE_ENTITY,
+                detail: format!(
+                    "segmentation must be \"auto\" or {{\"manual\": {{\"x\": [[lo, hi], ...] or null, \"y\": ..., \"z\": ...}}}}: {e}"
+                ),
+            }
+        }),
+    }
+}
+
+/// The CPU-bound part of an upload or refit, run off the async runtime.
+struct Fitted {
+    fit: NewFit,
+    steps_json: String,
+    rows: u64,
+}
+
+fn axis_rms(set: &CoefficientSet) -> [AxisRms; 3] {
+    let a = &set.metrics.axes;
+    [&a.x, &a.y, &a.z].map(|m| AxisRms {
+        rms_raw_dps: m.errors.rms_raw_dps,
+        rms_stage1_dps: m.errors.rms_stage1_dps,
+        rms_stage2_dps: m.errors.rms_stage2_dps,
+        reduction_pct: m.errors.reduction_pct,
+    })
+}
+
+fn ingest_and_fit(
+    body: &[u8],
+    format: SessionFormat,
+    options: &Options,
+) -> Result<Fitted, ApiError> {
+    let parsed = read_session(body, format, &options.ingest)
+        .map_err(|e| ApiError::InvalidSession(e.to_string()))?;
+    let set = fit(&parsed.steps, &options.settings).map_err(|e| ApiError::Unfittable(e.to_string()))?;
+    let rms = axis_rms(&set);
+    if rms
+        .iter()
+        .any(|r| ![r.rms_raw_dps, r.rms_stage1_dps, r.rms_stage2_dps, r.reduction_pct].iter().all(|v| v.is_finite()))
+    {
+        return Err(ApiError::Unfittable(
+            "the fit produced non-finite RMS figures (e.g. a zero stage-1 error)".into(),
+        ));
+    }
+    let coefficients_json =
+        serde_json::to_string(&set).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let steps_json =
+        serde_json::to_string(&parsed.steps).map_err(|e| ApiError::Internal(e.to_string()))?;
+    Ok(Fitted {
+        fit: NewFit {
+            coefficients_json,
+            algorithm_version: set.algorithm_version.clone(),
+            rms,
+        },
+        steps_json,
+        rows: parsed.rows,
+    })
+}
+
+async fn run_blocking<T: Send + 'static>(
+    app: &AppState,
+    job: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    let _permit = app
+        .fits
+        .clone()
+        .acquire_owned()
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))?;
+    tokio::task::spawn_blocking(job)
+        .await
+        .map_err(|e| ApiError::Internal(format!("fit task failed: {e}")))?
+}
+
+fn session_format(headers: &HeaderMap) -> Result<(SessionFormat, &'static str), ApiError> {
+    let Some(value) = headers.get(header::CONTENT_TYPE) else {
+        return Err(ApiError::UnsupportedMediaType(
+            "missing Content-Type: send the session as text/csv or application/json".into(),
+        ));
+    };
+    let essence = value
+        .to_str()
+        .unwrap_or("")
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    match essence.as_str() {
+        "text/csv" => Ok((SessionFormat::Csv, "text/csv")),
+        "application/json" => Ok((SessionFormat::Json, "application/json")),
+        other => Err(ApiError::UnsupportedMediaType(format!(
+            "Content-Type {other:?} is not supported: send the session as text/csv or application/json"
+        ))),
+    }
+}
+
+fn check_encoding(headers: &HeaderMap, body: &[u8]) -> Result<(), ApiError> {
+    let Some(value) = headers.get(header::CONTENT_ENCODING) else {
+        return Ok(());
+    };
+    match value.to_str().unwrap_or("").trim().to_ascii_lowercase().as_str() {
+        "" | "identity" => Ok(()),
+        "gzip" if body.starts_with(&GZIP_MAGIC) => Ok(()),
+        "gzip" => Err(ApiError::InvalidSession(
+            "Content-Encoding is gzip but the body does not start with the gzip magic bytes".into(),
+        )),
+        other => Err(ApiError::UnsupportedMediaType(format!(
+            "Content-Encoding {other:?} is not supported: use gzip or none"
+        ))),
+    }
+}
+
+fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
+    let Some(value) = headers.get("idempotency-key") else {
+        return Ok(None);
+    };
+    match value.to_str() {
+        Ok(s) if !s.trim().is_empty() && s.len() <= 200 => Ok(Some(s.trim().to_string())),
+        _ => Err(ApiError::BadRequest(
+            "Idempotency-Key must be 1 to 200 visible ASCII characters".into(),
+        )),
+    }
+}
+
+/// Upload a session: ingest, fit, store the raw bytes and a new active version.
+///
+/// The same bytes for the same device (same SHA-256), or a repeated `Idempotency-Key`, return
+/// the existing result with 200 instead of a new version.
+#[utoipa::path(post, path = "/devices/{serial}/sessions", tag = "sessions",
+    params(
+        ("serial" = String, Path, description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
+        ("Idempotency-Key" = Option<String>, Header, description = "Replays of a key return the first result"),
+        ("X-Actor" = Option<String>, Header, description = "Who uploads, for the audit trail"),
+        UploadQuery
+    ),
+    request_body(description = "The session: CSV (`axis,rate_dps,gx,gy,gz[,t_s][,temp_c]`) or the JSON form; optionally gzip (`Content-Encoding: gzip`)",
+        content(
+            (String = "text/csv", example = "axis,rate_dps,gx,gy,gz\nx,-300,-301.2,0.4,-0.2\n"),
+            (Object = "application/json")
+        )),
+    responses(
+        (status = 201, description = "Stored; a new version, now active", body = UploadResult,
+            headers(("Location" = String, description = "The new version"))),
+        (status = 200, description = "These bytes or this idempotency key were seen before: the existing result", body = UploadResult,
+            headers(("Location" = String, description = "The existing version"))),
+        (status = 400, description = "Invalid serial, parameter or session (CSV/JSON errors name line and column)", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "A conflicting upload", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body larger than the limit", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Missing or unsupported content type or encoding", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "The session parses but cannot be fitted", body = Problem, content_type = "application/problem+json")
+    ))]
+pub async fn upload(
+    State(app): State<AppState>,
+    AppPath(raw_serial): AppPath<String>,
+    AppQuery(q): AppQuery<UploadQuery>,
+    headers: HeaderMap,
+    AppBody(body): AppBody,
+) -> Result<Response, ApiError> {
+    let serial = serial(&raw_serial)?;
+    let station = label("station", q.station)?;
+    let operator = label("operator", q.operator)?;
+    let model = label("model", q.model)?;
+    let revision = label("revision", q.revision)?;
+    let options = options(
+        q.linear_range_dps,
+        query_segmentation(q.segmentation.as_deref())?,
+        q.joins,
+        q.min_samples,
+        q.max_segments,
+        q.min_steps_per_segment,
+    )?;
+    let (format, content_type) = session_format(&headers)?;
+    if body.is_empty() {
+        return Err(ApiError::InvalidSession(
+            "the body is empty: send the session's CSV or JSON".into(),
+        ));
+    }
+    check_encoding(&headers, &body)?;
+    let key = idempotency_key(&headers)?;
+    let actor = actor(&headers, operator.as_deref(), station.as_deref());
+    let sha256: String = Sha256::digest(&body)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    if let Some(existing) = app
+        .repo
+        .find_upload(serial.as_str(), &sha256, key.as_deref())
+        .await?
+    {
+        return Ok(result_response(StatusCode::OK, &existing));
+    }
+    let size_bytes = body.len() as i64;
+    let job_body = body.clone();
+    let (fitted, raw, client_gzip) = run_blocking(&app, move || {
+        let fitted = ingest_and_fit(&job_body, format, &options)?;
+        let (raw, client_gzip) = keep_raw(&job_body)?;
+        Ok((fitted, raw, client_gzip))
+    })
+    .await?;
+    let upload = NewUpload {
+        serial: serial.as_str().to_string(),
+        model,
+        revision,
+        station,
+        operator,
+        actor,
+        content_type: content_type.to_string(),
+        raw,
+        client_gzip,
+        sha256: sha256.clone(),
+        size_bytes,
+        row_count: fitted.rows as i64,
+        steps_json: fitted.steps_json,
+        settings_json: serde_json::to_string(&settings_of(&fitted.fit))
+            .unwrap_or_else(|_| "{}".into()),
+        idempotency_key: key.clone(),
+        fit: fitted.fit,
+    };
+    match app.repo.insert_upload(upload).await {
+        Ok(outcome) => {
+            refresh_cache(&app, serial.as_str()).await;
+            Ok(result_response(StatusCode::CREATED, &outcome))
+        }
+        Err(crate::store::StoreError::Conflict(message)) => {
+            // A concurrent identical upload won the race: answer with its result.
+            match app
+                .repo
+                .find_upload(serial.as_str(), &sha256, key.as_deref())
+                .await?
+            {
+                Some(existing) => Ok(result_response(StatusCode::OK, &existing)),
+                None => Err(ApiError::Conflict(message)),
+            }
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// The settings stored with the session: those of the coefficient set just fitted.
+fn settings_of(fit: &NewFit) -> serde_json::Value {
+    serde_json::from_str::<serde_json::Value>(&fit.coefficients_json)
+        .ok()
+        .and_then(|v| v.get("settings").cloned())
+        .unwrap_or(serde_json::Value::Null)
+}
+
+/// The raw bytes to store: the client's gzip untouched, else our gzip of the exact bytes.
+fn keep_raw(body: &[u8]) -> Result<(Vec<u8>, bool), ApiError> {
+    if body.starts_with(&GZIP_MAGIC) {
+        return Ok((body.to_vec(), true));
+    }
+    let mut encoder = GzEncoder::new(Vec::with_capacity(body.len() / 3), Compression::fast());
+    encoder
+        .write_all(body)
+        .and_then(|()| encoder.finish())
+        .map(|gz| (gz, false))
+        .map_err(|e| ApiError::Internal(format!("compressing the raw session: {e}")))
+}
+
+/// Loads the active version after a write and caches it (newest generation wins).
+pub async fn refresh_cache(app: &AppState, serial: &str) {
+    match app.repo.active_version(serial).await {
+        Ok(Some(active)) => {
+            app.cache.put(serial, CachedActive::render(&active));
+        }
+        Ok(None) => {}
+        Err(e) => tracing::error!(error = %e, serial, "refreshing the coefficient cache"),
+    }
+}
+
+/// A session's metadata.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct SessionSummary {
+    pub id: i64,
+    pub serial: String,
+    pub station: Option<String>,
+    pub operator: Option<String>,
+    pub uploaded_at: String,
+    /// `text/csv` or `application/json`.
+    pub content_type: String,
+    /// SHA-256 of the bytes as uploaded, hex.
+    pub sha256: String,
+    /// Size of the upload in bytes, as uploaded.
+    pub size_bytes: i64,
+    /// Samples (rows) accepted.
+    pub row_count: i64,
+    /// The fit settings of the upload.
+    #[schema(value_type = Object)]
+    pub settings: serde_json::Value,
+}
+
+/// A step of the session: the per-step aggregates.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct StepDoc {
+    /// `x`, `y` or `z`: the table axis excited.
+    pub axis: String,
+    pub rate_dps: f64,
+    pub count: u64,
+    /// Mean raw output `[gx, gy, gz]`, deg/s.
+    pub mean: Vec<f64>,
+    /// Sample covariance of the raw outputs, (deg/s)^2.
+    pub covariance: Vec<Vec<f64>>,
+    pub temperature_c: Option<f64>,
+}
+
+/// A session with its step table.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct SessionDoc {
+    #[serde(flatten)]
+    pub summary: SessionSummary,
+    pub steps: Vec<StepDoc>,
+}
+
+fn summary(s: &crate::store::SessionMeta) -> SessionSummary {
+    SessionSummary {
+        id: s.id,
+        serial: s.serial.clone(),
+        station: s.station.clone(),
+        operator: s.operator.clone(),
+        uploaded_at: s.uploaded_at.clone(),
+        content_type: s.content_type.clone(),
+        sha256: s.sha256.clone(),
+        size_bytes: s.size_bytes,
+        row_count: s.row_count,
+        settings: serde_json::from_str(&s.settings_json).unwrap_or(serde_json::Value::Null),
+    }
+}
+
+/// List the sessions of a device.
+#[utoipa::path(get, path = "/devices/{serial}/sessions", tag = "sessions",
+    params(("serial" = String, Path, description = "Device serial number")),
+    responses(
+        (status = 200, description = "The device's sessions, oldest first", body = Vec<SessionSummary>),
+        (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown device", body = Problem, content_type = "application/problem+json")
+    ))]
+pub async fn list_sessions(
+    State(app): State<AppState>,
+    AppPath(raw): AppPath<String>,
+) -> Result<Json<Vec<SessionSummary>>, ApiError> {
+    let serial = serial(&raw)?;
+    if app.repo.device(serial.as_str()).await?.is_none() {
+        return Err(unknown(serial.as_str()));
+    }
+    let sessions = app.repo.list_sessions(serial.as_str()).await?;
+    Ok(Json(sessions.iter().map(summary).collect()))
+}
+
+fn no_session(id: i64) -> ApiError {
+    ApiError::NotFound(format!("no session with id {id}"))
+}
+
+/// Get a session's metadata and step table.
+#[utoipa::path(get, path = "/sessions/{id}", tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    responses(
+        (status = 200, description = "The session with its steps", body = SessionDoc),
+        (status = 400, description = "Invalid id", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json")
+    ))]
+pub async fn get_session(
+    State(app): State<AppState>,
+    AppPath(id): AppPath<i64>,
+) -> Result<Response, ApiError> {
+    let s = app.repo.session(id).await?.ok_or_else(|| no_session(id))?;
+    // The stored steps are the engine's JSON; splice them in unchanged.
+    let mut out = serde_json::to_vec(&summary(&s)).map_err(|e| ApiError::Internal(e.to_string()))?;
+    out.pop();
+    out.extend_from_slice(b",\"steps\":");
+    out.extend_from_slice(s.steps_json.as_bytes());
+    out.push(b'}');
+    Ok(([(header::CONTENT_TYPE, "application/json")], out).into_response())
+}
+
+/// Get the session exactly as uploaded.
+///
+/// A gzip upload comes back as the same gzip bytes with `Content-Encoding: gzip`.
+#[utoipa::path(get, path = "/sessions/{id}/raw", tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    responses(
+        (status = 200, description = "The original bytes", content(
+            (String = "text/csv"),
+            (Object = "application/json")
+        )),
+        (status = 400, description = "Invalid id", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json")
+    ))]
+pub async fn get_raw(
+    State(app): State<AppState>,
+    AppPath(id): AppPath<i64>,
+) -> Result<Response, ApiError> {
+    let raw = app.repo.raw_session(id).await?.ok_or_else(|| no_session(id))?;
+    let content_type = HeaderValue::from_str(&raw.content_type)
+        .unwrap_or(HeaderValue::from_static("application/octet-stream"));
+    if raw.client_gzip {
+        return Ok((
+            [
+                (header::CONTENT_TYPE, content_type),
+                (header::CONTENT_ENCODING, HeaderValue::from_static("gzip")),
+            ],
+            raw.raw,
+        )
+            .into_response());
+    }
+    let bytes = run_blocking(&app, move || {
+        let mut out = Vec::with_capacity(raw.raw.len() * 3);
+        std::io::Read::read_to_end(&mut flate2::read::GzDecoder::new(&raw.raw[..]), &mut out)
+            .map_err(|e| ApiError::Internal(format!("stored raw session is corrupt: {e}")))?;
+        Ok(out)
+    })
+    .await?;
+    Ok(([(header::CONTENT_TYPE, content_type)], Bytes::from(bytes)).into_response())
+}
+
+/// Refit a stored session with other options: a new version, made active.
+#[utoipa::path(post, path = "/sessions/{id}/fit", tag = "sessions",
+    params(
+        ("id" = i64, Path, description = "Session id"),
+        ("X-Actor" = Option<String>, Header, description = "Who refits, for the audit trail")
+    ),
+    request_body(content = FitOptions, description = "Fit options; all optional", content_type = "application/json"),
+    responses(
+        (status = 201, description = "A new version, now active", body = UploadResult,
+            headers(("Location" = String, description = "The new version"))),
+        (status = 400, description = "Invalid id, options or JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Invalid options, or the session cannot be fitted with them", body = Problem, content_type = "application/problem+json")
+    ))]
+pub async fn refit(
+    State(app): State<AppState>,
+    AppPath(id): AppPath<i64>,
+    headers: HeaderMap,
+    AppJson(body): AppJson<FitOptions>,
+) -> Result<Response, ApiError> {
+    let operator = label("operator", body.operator)?;
+    let actor = actor(&headers, operator.as_deref(), None);
+    let options = options(
+        body.linear_range_dps,
+        body_segmentation(body.segmentation)?,
+        body.joins,
+        body.min_samples,
+        body.max_segments,
+        body.min_steps_per_segment,
+    )?;
+    let meta = app.repo.session(id).await?.ok_or_else(|| no_session(id))?;
+    let raw = app.repo.raw_session(id).await?.ok_or_else(|| no_session(id))?;
+    let format = if meta.content_type == "application/json" {
+        SessionFormat::Json
+    } else {
+        SessionFormat::Csv
+    };
+    // Stored bytes are gzip; the readers decompress gzip themselves.
+    let fitted = run_blocking(&app, move || ingest_and_fit(&raw.raw, format, &options)).await?;
+    let outcome = app
+        .repo
+        .insert_refit(id, &actor, fitted.fit)
+        .await?
+        .ok_or_else(|| no_session(id))?;
+    refresh_cache(&app, &outcome.version.serial).await;
+    Ok(result_response(StatusCode::CREATED, &outcome))
+}

@@ -1,0 +1,183 @@
+//! Response and request bodies, with their OpenAPI schemas. The coefficient set itself is the
+//! engine's JSON, spliced in byte for byte; [`CoefficientSetDoc`] documents its shape.
+
+use crate::store::{AxisRms, Version};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// The status of a coefficient-set version. Exactly one version of a device with versions is
+/// `active`: the one the device gets. (Later: `rejected` for fits outside acceptance limits.)
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum VersionStatus {
+    Active,
+    Inactive,
+}
+
+impl VersionStatus {
+    pub fn of(active: bool) -> Self {
+        if active { Self::Active } else { Self::Inactive }
+    }
+}
+
+/// RMS errors of one axis over the session's step means, deg/s, and the stage-2 reduction.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"rms_raw_dps": 2.91, "rms_stage1_dps": 0.21, "rms_stage2_dps": 0.1, "reduction_pct": 52.4}))]
+pub struct AxisRmsDoc {
+    pub rms_raw_dps: f64,
+    pub rms_stage1_dps: f64,
+    pub rms_stage2_dps: f64,
+    /// `100 * (1 - rms_stage2 / rms_stage1)`.
+    pub reduction_pct: f64,
+}
+
+impl From<AxisRms> for AxisRmsDoc {
+    fn from(r: AxisRms) -> Self {
+        AxisRmsDoc {
+            rms_raw_dps: r.rms_raw_dps,
+            rms_stage1_dps: r.rms_stage1_dps,
+            rms_stage2_dps: r.rms_stage2_dps,
+            reduction_pct: r.reduction_pct,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, ToSchema)]
+pub struct AxesRms {
+    pub x: AxisRmsDoc,
+    pub y: AxisRmsDoc,
+    pub z: AxisRmsDoc,
+}
+
+impl From<[AxisRms; 3]> for AxesRms {
+    fn from([x, y, z]: [AxisRms; 3]) -> Self {
+        AxesRms {
+            x: x.into(),
+            y: y.into(),
+            z: z.into(),
+        }
+    }
+}
+
+/// A coefficient-set version without the coefficients.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({
+    "serial": "GYRO-0001", "version": 2, "session_id": 7, "created_at": "2026-12-12T15:17:16.123Z",
+    "created_by": "alice", "status": "active", "algorithm_version": "gyrocal-2stage/1",
+    "rms": {
+        "x": {"rms_raw_dps": 2.91, "rms_stage1_dps": 0.21, "rms_stage2_dps": 0.1, "reduction_pct": 52.4},
+        "y": {"rms_raw_dps": 2.5, "rms_stage1_dps": 0.2, "rms_stage2_dps": 0.1, "reduction_pct": 50.0},
+        "z": {"rms_raw_dps": 2.7, "rms_stage1_dps": 0.22, "rms_stage2_dps": 0.11, "reduction_pct": 50.0}
+    }
+}))]
+pub struct VersionSummary {
+    pub serial: String,
+    /// 1, 2, 3, ... per device, without gaps.
+    pub version: i64,
+    /// The session the version was fitted from.
+    pub session_id: i64,
+    pub created_at: String,
+    pub created_by: String,
+    pub status: VersionStatus,
+    pub algorithm_version: String,
+    pub rms: AxesRms,
+}
+
+impl From<&Version> for VersionSummary {
+    fn from(v: &Version) -> Self {
+        VersionSummary {
+            serial: v.serial.clone(),
+            version: v.version,
+            session_id: v.session_id,
+            created_at: v.created_at.clone(),
+            created_by: v.created_by.clone(),
+            status: VersionStatus::of(v.active),
+            algorithm_version: v.algorithm_version.clone(),
+            rms: v.rms.into(),
+        }
+    }
+}
+
+/// A version with its coefficient set: what a device fetches.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct VersionDoc {
+    #[serde(flatten)]
+    pub summary: VersionSummary,
+    pub coefficients: CoefficientSetDoc,
+}
+
+/// Renders a version with the stored coefficient JSON spliced in unchanged.
+pub fn version_json(v: &Version) -> Vec<u8> {
+    let mut out = serde_json::to_vec(&VersionSummary::from(v)).unwrap_or_else(|_| b"{}".to_vec());
+    // `out` is an object: replace its closing brace with the coefficients member.
+    out.pop();
+    if out.len() > 1 {
+        out.push(b',');
+    }
+    out.extend_from_slice(b"\"coefficients\":");
+    out.extend_from_slice(v.coefficients_json.as_bytes());
+    out.push(b'}');
+    out
+}
+
+/// One stage-2 segment: `out = v - (k*v + b)` for `lo <= v < hi`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct SegmentDoc {
+    /// `null` for the first segment (open below).
+    pub lo: Option<f64>,
+    /// `null` for the last segment (open above).
+    pub hi: Option<f64>,
+    pub k: f64,
+    pub b: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct SegmentsDoc {
+    pub x: Vec<SegmentDoc>,
+    pub y: Vec<SegmentDoc>,
+    pub z: Vec<SegmentDoc>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct RangeDoc {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct RangesDoc {
+    pub x: RangeDoc,
+    pub y: RangeDoc,
+    pub z: RangeDoc,
+}
+
+/// The engine's coefficient set (the one interchange format). `raw = bias + matrix * true`;
+/// stage 1 is `v = inverse_matrix * (raw - bias)`; stage 2 subtracts the segment line of each
+/// axis. `settings` are the fit options used; `metrics` the fit's figures (per axis and per step).
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({
+    "algorithm_version": "gyrocal-2stage/1",
+    "bias": [0.5, -0.3, 0.2],
+    "matrix": [[1.01, 0.002, -0.001], [0.001, 0.99, 0.003], [0.0, 0.002, 1.005]],
+    "inverse_matrix": [[0.99, -0.002, 0.001], [-0.001, 1.01, -0.003], [0.0, -0.002, 0.995]],
+    "segments": {"x": [{"lo": null, "hi": null, "k": 0.0, "b": 0.0}],
+                 "y": [{"lo": null, "hi": null, "k": 0.0, "b": 0.0}],
+                 "z": [{"lo": null, "hi": null, "k": 0.0, "b": 0.0}]},
+    "calibrated_range": {"x": {"lo": -300.0, "hi": 300.0}, "y": {"lo": -300.0, "hi": 300.0}, "z": {"lo": -300.0, "hi": 300.0}},
+    "settings": {"linear_range_dps": null, "segmentation": "auto", "joins": "continuous", "min_steps_per_segment": 3, "max_segments": null},
+    "metrics": {}
+}))]
+pub struct CoefficientSetDoc {
+    pub algorithm_version: String,
+    /// deg/s.
+    pub bias: Vec<f64>,
+    /// Row-major 3x3.
+    pub matrix: Vec<Vec<f64>>,
+    pub inverse_matrix: Vec<Vec<f64>>,
+    pub segments: SegmentsDoc,
+    pub calibrated_range: RangesDoc,
+    #[schema(value_type = Object)]
+    pub settings: serde_json::Value,
+    #[schema(value_type = Object)]
+    pub metrics: serde_json::Value,
+}

@@ -1,0 +1,119 @@
+//! The calibration service: configuration, startup (database, migrations), serving, graceful
+//! shutdown.
+
+use crate::http::{AppState, DEFAULT_BODY_LIMIT, app};
+use crate::store::{SqliteRepository, StoreError};
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+#[derive(Clone, Debug)]
+pub struct ServerConfig {
+    pub listen: SocketAddr,
+    /// `sqlite://path/to/file.db`.
+    pub database: String,
+    pub body_limit: usize,
+    /// Ingest + fit jobs at once; default: the number of cores.
+    pub fit_workers: usize,
+}
+
+impl ServerConfig {
+    pub fn new(listen: SocketAddr, database: impl Into<String>) -> Self {
+        ServerConfig {
+            listen,
+            database: database.into(),
+            body_limit: DEFAULT_BODY_LIMIT,
+            fit_workers: std::thread::available_parallelism().map_or(2, |n| n.get()),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    #[error("database {url}: {source}")]
+    Store { url: String, source: StoreError },
+    #[error("listening on {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("serving: {0}")]
+    Serve(std::io::Error),
+}
+
+/// A server bound to its address, with its database open and migrated.
+pub struct Server {
+    listener: tokio::net::TcpListener,
+    repo: Arc<SqliteRepository>,
+    state: AppState,
+}
+
+impl Server {
+    pub async fn bind(config: &ServerConfig) -> Result<Self, ServerError> {
+        let repo = Arc::new(
+            SqliteRepository::connect(&config.database)
+                .await
+                .map_err(|source| ServerError::Store {
+                    url: config.database.clone(),
+                    source,
+                })?,
+        );
+        let listener = tokio::net::TcpListener::bind(config.listen)
+            .await
+            .map_err(|source| ServerError::Bind {
+                addr: config.listen,
+                source,
+            })?;
+        let state = AppState::new(repo.clone(), config.body_limit, config.fit_workers);
+        Ok(Server {
+            listener,
+            repo,
+            state,
+        })
+    }
+
+    pub fn local_addr(&self) -> Result<SocketAddr, ServerError> {
+        self.listener.local_addr().map_err(ServerError::Serve)
+    }
+
+    /// Serves until `shutdown` completes, then finishes in-flight requests and closes the
+    /// database.
+    pub async fn run(self, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), ServerError> {
+        let result = axum::serve(self.listener, app(self.state))
+            .with_graceful_shutdown(shutdown)
+            .await
+            .map_err(ServerError::Serve);
+        self.repo.close().await;
+        result
+    }
+}
+
+/// Completes on ctrl-c or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = terminate => {},
+    }
+    tracing::info!("shutting down");
+}
+
+/// Runs the service until ctrl-c or SIGTERM.
+pub async fn serve(config: ServerConfig) -> Result<(), ServerError> {
+    let server = Server::bind(&config).await?;
+    tracing::info!(addr = %server.local_addr()?, database = %config.database, "gyrocal serving");
+    server.run(shutdown_signal()).await
+}

@@ -1,0 +1,232 @@
+//! Storage behind a narrow repository interface. Handlers see only [`Repository`]; the SQL for
+//! SQLite lives in [`sqlite`] alone, so another backend (PostgreSQL) implements the same trait.
+
+pub mod sqlite;
+
+use async_trait::async_trait;
+use serde::Serialize;
+
+pub use sqlite::SqliteRepository;
+
+/// The storage layer's one error type.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// A uniqueness rule was broken (e.g. the same upload twice racing).
+    #[error("conflict: {0}")]
+    Conflict(String),
+    #[error("database error: {0}")]
+    Database(#[from] sqlx::Error),
+    #[error("migration error: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    #[error("stored data is corrupt: {0}")]
+    Corrupt(String),
+}
+
+pub type StoreResult<T> = Result<T, StoreError>;
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Device {
+    pub serial: String,
+    pub model: Option<String>,
+    pub revision: Option<String>,
+    pub first_seen: String,
+    pub active_version: Option<i64>,
+    pub versions: i64,
+    pub sessions: i64,
+}
+
+/// A session's metadata (without the raw bytes).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SessionMeta {
+    pub id: i64,
+    pub serial: String,
+    pub station: Option<String>,
+    pub operator: Option<String>,
+    pub uploaded_at: String,
+    pub content_type: String,
+    pub sha256: String,
+    pub size_bytes: i64,
+    pub row_count: i64,
+    pub steps_json: String,
+    pub settings_json: String,
+}
+
+/// The stored raw upload.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawSession {
+    pub content_type: String,
+    /// Gzip bytes; when `client_gzip` they are exactly what the client sent.
+    pub raw: Vec<u8>,
+    pub client_gzip: bool,
+}
+
+/// Per-axis figures kept in columns for queries.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct AxisRms {
+    pub rms_raw_dps: f64,
+    pub rms_stage1_dps: f64,
+    pub rms_stage2_dps: f64,
+    pub reduction_pct: f64,
+}
+
+/// One coefficient-set version.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Version {
+    pub serial: String,
+    pub version: i64,
+    pub session_id: i64,
+    pub created_at: String,
+    pub created_by: String,
+    pub active: bool,
+    pub algorithm_version: String,
+    /// The engine's coefficient-set JSON exactly as stored.
+    pub coefficients_json: String,
+    pub rms: [AxisRms; 3],
+}
+
+/// The active version of a device, with a generation that orders changes (larger is newer).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActiveVersion {
+    pub version: Version,
+    pub generation: i64,
+}
+
+/// A new session and the version fitted from it, written in one transaction.
+#[derive(Clone, Debug)]
+pub struct NewUpload {
+    pub serial: String,
+    pub model: Option<String>,
+    pub revision: Option<String>,
+    pub station: Option<String>,
+    pub operator: Option<String>,
+    pub actor: String,
+    pub content_type: String,
+    pub raw: Vec<u8>,
+    pub client_gzip: bool,
+    pub sha256: String,
+    pub size_bytes: i64,
+    pub row_count: i64,
+    pub steps_json: String,
+    pub settings_json: String,
+    pub idempotency_key: Option<String>,
+    pub fit: NewFit,
+}
+
+/// A new coefficient-set version.
+#[derive(Clone, Debug)]
+pub struct NewFit {
+    pub coefficients_json: String,
+    pub algorithm_version: String,
+    pub rms: [AxisRms; 3],
+}
+
+/// What a write produced.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UploadOutcome {
+    pub session_id: i64,
+    pub version: Version,
+    pub generation: i64,
+}
+
+/// Filters of the QA history.
+#[derive(Clone, Debug, Default)]
+pub struct HistoryFilter {
+    pub serial: Option<String>,
+    pub model: Option<String>,
+    pub station: Option<String>,
+    pub from: Option<String>,
+    pub to: Option<String>,
+    pub limit: i64,
+    pub offset: i64,
+}
+
+/// One row of the QA history: a version with its device and session context.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HistoryRow {
+    pub serial: String,
+    pub model: Option<String>,
+    pub station: Option<String>,
+    pub operator: Option<String>,
+    pub version: i64,
+    pub session_id: i64,
+    pub created_at: String,
+    pub active: bool,
+    pub rms: [AxisRms; 3],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct AuditEvent {
+    pub id: i64,
+    pub at: String,
+    pub actor: String,
+    pub action: String,
+    pub serial: String,
+    pub session_id: Option<i64>,
+    pub version: Option<i64>,
+}
+
+#[async_trait]
+pub trait Repository: Send + Sync + 'static {
+    /// The database answers.
+    async fn ping(&self) -> StoreResult<()>;
+    async fn list_devices(&self) -> StoreResult<Vec<Device>>;
+    async fn device(&self, serial: &str) -> StoreResult<Option<Device>>;
+    /// An earlier upload of this device with the same SHA-256 or the same idempotency key.
+    async fn find_upload(
+        &self,
+        serial: &str,
+        sha256: &str,
+        idempotency_key: Option<&str>,
+    ) -> StoreResult<Option<UploadOutcome>>;
+    /// Stores the session, allocates the next version, stores it and makes it active, with the
+    /// audit events, all in one transaction.
+    async fn insert_upload(&self, upload: NewUpload) -> StoreResult<UploadOutcome>;
+    /// A refit of a stored session: a new version, made active, audited; one transaction.
+    async fn insert_refit(
+        &self,
+        session_id: i64,
+        actor: &str,
+        fit: NewFit,
+    ) -> StoreResult<Option<UploadOutcome>>;
+    async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>>;
+    async fn session(&self, id: i64) -> StoreResult<Option<SessionMeta>>;
+    async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>>;
+    async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>>;
+    async fn versions(&self, serial: &str) -> StoreResult<Vec<Version>>;
+    async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>>;
+    /// Makes `version` the active one; `None` when the version does not exist.
+    async fn activate(
+        &self,
+        serial: &str,
+        version: i64,
+        actor: &str,
+    ) -> StoreResult<Option<ActiveVersion>>;
+    async fn history(&self, filter: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)>;
+    async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>>;
+}
+
+/// Now as RFC 3339 UTC with milliseconds, e.g. `2026-12-12T15:17:16.123Z`.
+pub fn now_rfc3339() -> String {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    let secs = now.as_secs() as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil from days (H. Hinnant).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{:03}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60,
+        now.subsec_millis()
+    )
+}

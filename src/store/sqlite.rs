@@ -1,0 +1,655 @@
+//! The SQLite implementation of [`Repository`]: WAL, foreign keys, a busy timeout, a pool of
+//! readers and a single-connection writer pool, so writes are serialised and version numbers
+//! are allocated without gaps or duplicates.
+
+use super::{
+    ActiveVersion, AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, NewFit, NewUpload,
+    RawSession, Repository, SessionMeta, StoreError, StoreResult, UploadOutcome, Version,
+    now_rfc3339,
+};
+use async_trait::async_trait;
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
+// Every dynamic SQL string here is assembled from constants of this file only; values are
+// always bound, never formatted in.
+use sqlx::{AssertSqlSafe, FromRow, Sqlite, Transaction};
+use std::str::FromStr;
+use std::time::Duration;
+
+pub struct SqliteRepository {
+    reader: SqlitePool,
+    writer: SqlitePool,
+}
+
+const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, c.created_by, \
+    c.coefficients_json, c.algorithm_version, \
+    c.rms_raw_x, c.rms_raw_y, c.rms_raw_z, c.rms_stage1_x, c.rms_stage1_y, c.rms_stage1_z, \
+    c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z, c.reduction_x, c.reduction_y, c.reduction_z, \
+    (a.version IS NOT NULL) AS active";
+
+#[derive(FromRow)]
+struct VersionRow {
+    serial: String,
+    version: i64,
+    session_id: i64,
+    created_at: String,
+    created_by: String,
+    coefficients_json: String,
+    algorithm_version: String,
+    rms_raw_x: f64,
+    rms_raw_y: f64,
+    rms_raw_z: f64,
+    rms_stage1_x: f64,
+    rms_stage1_y: f64,
+    rms_stage1_z: f64,
+    rms_stage2_x: f64,
+    rms_stage2_y: f64,
+    rms_stage2_z: f64,
+    reduction_x: f64,
+    reduction_y: f64,
+    reduction_z: f64,
+    active: bool,
+}
+
+fn rms_of(r: &VersionRow) -> [AxisRms; 3] {
+    [
+        AxisRms {
+            rms_raw_dps: r.rms_raw_x,
+            rms_stage1_dps: r.rms_stage1_x,
+            rms_stage2_dps: r.rms_stage2_x,
+            reduction_pct: r.reduction_x,
+        },
+        AxisRms {
+            rms_raw_dps: r.rms_raw_y,
+            rms_stage1_dps: r.rms_stage1_y,
+            rms_stage2_dps: r.rms_stage2_y,
+            reduction_pct: r.reduction_y,
+        },
+        AxisRms {
+            rms_raw_dps: r.rms_raw_z,
+            rms_stage1_dps: r.rms_stage1_z,
+            rms_stage2_dps: r.rms_stage2_z,
+            reduction_pct: r.reduction_z,
+        },
+    ]
+}
+
+impl From<VersionRow> for Version {
+    fn from(r: VersionRow) -> Self {
+        let rms = rms_of(&r);
+        Version {
+            serial: r.serial,
+            version: r.version,
+            session_id: r.session_id,
+            created_at: r.created_at,
+            created_by: r.created_by,
+            active: r.active,
+            algorithm_version: r.algorithm_version,
+            coefficients_json: r.coefficients_json,
+            rms,
+        }
+    }
+}
+
+#[derive(FromRow)]
+struct DeviceRow {
+    serial: String,
+    model: Option<String>,
+    revision: Option<String>,
+    first_seen: String,
+    active_version: Option<i64>,
+    versions: i64,
+    sessions: i64,
+}
+
+impl From<DeviceRow> for Device {
+    fn from(r: DeviceRow) -> Self {
+        Device {
+            serial: r.serial,
+            model: r.model,
+            revision: r.revision,
+            first_seen: r.first_seen,
+            active_version: r.active_version,
+            versions: r.versions,
+            sessions: r.sessions,
+        }
+    }
+}
+
+const DEVICE_SELECT: &str = "SELECT d.serial, d.model, d.revision, d.first_seen, \
+    a.version AS active_version, \
+    (SELECT COUNT(*) FROM coefficient_sets c WHERE c.serial = d.serial) AS versions, \
+    (SELECT COUNT(*) FROM sessions s WHERE s.serial = d.serial) AS sessions \
+    FROM devices d LEFT JOIN active_versions a ON a.serial = d.serial";
+
+#[derive(FromRow)]
+struct SessionRow {
+    id: i64,
+    serial: String,
+    station: Option<String>,
+    operator: Option<String>,
+    uploaded_at: String,
+    content_type: String,
+    sha256: String,
+    size_bytes: i64,
+    row_count: i64,
+    steps_json: String,
+    settings_json: String,
+}
+
+impl From<SessionRow> for SessionMeta {
+    fn from(r: SessionRow) -> Self {
+        SessionMeta {
+            id: r.id,
+            serial: r.serial,
+            station: r.station,
+            operator: r.operator,
+            uploaded_at: r.uploaded_at,
+            content_type: r.content_type,
+            sha256: r.sha256,
+            size_bytes: r.size_bytes,
+            row_count: r.row_count,
+            steps_json: r.steps_json,
+            settings_json: r.settings_json,
+        }
+    }
+}
+
+const SESSION_SELECT: &str = "SELECT id, serial, station, operator, uploaded_at, content_type, \
+    sha256, size_bytes, row_count, steps_json, settings_json FROM sessions";
+
+#[derive(FromRow)]
+struct RawRow {
+    content_type: String,
+    raw: Vec<u8>,
+    client_gzip: bool,
+}
+
+#[derive(FromRow)]
+struct HistoryDbRow {
+    model: Option<String>,
+    station: Option<String>,
+    operator: Option<String>,
+    #[sqlx(flatten)]
+    v: VersionRow,
+}
+
+#[derive(FromRow)]
+struct AuditRow {
+    id: i64,
+    at: String,
+    actor: String,
+    action: String,
+    serial: String,
+    session_id: Option<i64>,
+    version: Option<i64>,
+}
+
+impl SqliteRepository {
+    /// Opens (creating it if missing) the database at `url` (`sqlite://path`) and applies the
+    /// embedded migrations.
+    pub async fn connect(url: &str) -> StoreResult<Self> {
+        let options = SqliteConnectOptions::from_str(url)?
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Normal)
+            .foreign_keys(true)
+            .busy_timeout(Duration::from_secs(10));
+        let writer = SqlitePoolOptions::new()
+            .max_connections(1)
+            .connect_with(options.clone())
+            .await?;
+        sqlx::migrate!("./migrations").run(&writer).await?;
+        let readers = std::thread::available_parallelism().map_or(4, |n| n.get().max(2) * 2);
+        let reader = SqlitePoolOptions::new()
+            .max_connections(readers as u32)
+            .connect_with(options.read_only(true))
+            .await?;
+        Ok(Self { reader, writer })
+    }
+
+    /// Closes both pools (checkpointing the WAL).
+    pub async fn close(&self) {
+        self.reader.close().await;
+        self.writer.close().await;
+    }
+
+    async fn version_in(
+        tx: &mut Transaction<'_, Sqlite>,
+        serial: &str,
+        version: i64,
+    ) -> StoreResult<Option<Version>> {
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE c.serial = ? AND c.version = ?"
+        );
+        let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .bind(version)
+            .fetch_optional(&mut **tx)
+            .await?;
+        Ok(row.map(Version::from))
+    }
+
+    /// Inserts the next version of `serial` for `session_id`, makes it active, audits both.
+    async fn insert_version_in(
+        tx: &mut Transaction<'_, Sqlite>,
+        serial: &str,
+        session_id: i64,
+        actor: &str,
+        fit: &NewFit,
+    ) -> StoreResult<UploadOutcome> {
+        let now = now_rfc3339();
+        let (next,): (i64,) = sqlx::query_as(
+            "SELECT COALESCE(MAX(version), 0) + 1 FROM coefficient_sets WHERE serial = ?",
+        )
+        .bind(serial)
+        .fetch_one(&mut **tx)
+        .await?;
+        let [x, y, z] = fit.rms;
+        sqlx::query(
+            "INSERT INTO coefficient_sets (serial, version, session_id, created_at, created_by, \
+             coefficients_json, algorithm_version, rms_raw_x, rms_raw_y, rms_raw_z, \
+             rms_stage1_x, rms_stage1_y, rms_stage1_z, rms_stage2_x, rms_stage2_y, rms_stage2_z, \
+             reduction_x, reduction_y, reduction_z) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(serial)
+        .bind(next)
+        .bind(session_id)
+        .bind(&now)
+        .bind(actor)
+        .bind(&fit.coefficients_json)
+        .bind(&fit.algorithm_version)
+        .bind(x.rms_raw_dps)
+        .bind(y.rms_raw_dps)
+        .bind(z.rms_raw_dps)
+        .bind(x.rms_stage1_dps)
+        .bind(y.rms_stage1_dps)
+        .bind(z.rms_stage1_dps)
+        .bind(x.rms_stage2_dps)
+        .bind(y.rms_stage2_dps)
+        .bind(z.rms_stage2_dps)
+        .bind(x.reduction_pct)
+        .bind(y.reduction_pct)
+        .bind(z.reduction_pct)
+        .execute(&mut **tx)
+        .await?;
+        audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
+        let generation = set_active_in(tx, serial, next, actor, &now).await?;
+        let version = Self::version_in(tx, serial, next)
+            .await?
+            .ok_or_else(|| StoreError::Corrupt("version vanished after insert".into()))?;
+        Ok(UploadOutcome {
+            session_id,
+            version,
+            generation,
+        })
+    }
+}
+
+async fn audit_in(
+    tx: &mut Transaction<'_, Sqlite>,
+    at: &str,
+    actor: &str,
+    action: &str,
+    serial: &str,
+    session_id: Option<i64>,
+    version: Option<i64>,
+) -> StoreResult<i64> {
+    let (id,): (i64,) = sqlx::query_as(
+        "INSERT INTO audit_events (at, actor, action, serial, session_id, version) \
+         VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(at)
+    .bind(actor)
+    .bind(action)
+    .bind(serial)
+    .bind(session_id)
+    .bind(version)
+    .fetch_one(&mut **tx)
+    .await?;
+    Ok(id)
+}
+
+/// Makes `version` active and returns the new generation (the id of its audit event).
+async fn set_active_in(
+    tx: &mut Transaction<'_, Sqlite>,
+    serial: &str,
+    version: i64,
+    actor: &str,
+    now: &str,
+) -> StoreResult<i64> {
+    let generation = audit_in(tx, now, actor, "activate", serial, None, Some(version)).await?;
+    sqlx::query(
+        "INSERT INTO active_versions (serial, version, activated_at, activated_by, generation) \
+         VALUES (?, ?, ?, ?, ?) \
+         ON CONFLICT (serial) DO UPDATE SET version = excluded.version, \
+         activated_at = excluded.activated_at, activated_by = excluded.activated_by, \
+         generation = excluded.generation",
+    )
+    .bind(serial)
+    .bind(version)
+    .bind(now)
+    .bind(actor)
+    .bind(generation)
+    .execute(&mut **tx)
+    .await?;
+    Ok(generation)
+}
+
+fn unique_violation(e: &sqlx::Error) -> bool {
+    matches!(e, sqlx::Error::Database(d) if d.is_unique_violation())
+}
+
+#[async_trait]
+impl Repository for SqliteRepository {
+    async fn ping(&self) -> StoreResult<()> {
+        sqlx::query("SELECT 1").execute(&self.reader).await?;
+        Ok(())
+    }
+
+    async fn list_devices(&self) -> StoreResult<Vec<Device>> {
+        let sql = format!("{DEVICE_SELECT} ORDER BY d.serial");
+        let rows = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
+            .fetch_all(&self.reader)
+            .await?;
+        Ok(rows.into_iter().map(Device::from).collect())
+    }
+
+    async fn device(&self, serial: &str) -> StoreResult<Option<Device>> {
+        let sql = format!("{DEVICE_SELECT} WHERE d.serial = ?");
+        let row = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_optional(&self.reader)
+            .await?;
+        Ok(row.map(Device::from))
+    }
+
+    async fn find_upload(
+        &self,
+        serial: &str,
+        sha256: &str,
+        idempotency_key: Option<&str>,
+    ) -> StoreResult<Option<UploadOutcome>> {
+        // The version first fitted from the session (a refit adds later ones).
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS} FROM sessions s \
+             JOIN coefficient_sets c ON c.session_id = s.id \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE s.serial = ? AND (s.sha256 = ? OR (? IS NOT NULL AND s.idempotency_key = ?)) \
+             ORDER BY c.version LIMIT 1"
+        );
+        let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .bind(sha256)
+            .bind(idempotency_key)
+            .bind(idempotency_key)
+            .fetch_optional(&self.writer)
+            .await?;
+        Ok(row.map(|r| {
+            let v = Version::from(r);
+            UploadOutcome {
+                session_id: v.session_id,
+                version: v,
+                generation: 0,
+            }
+        }))
+    }
+
+    async fn insert_upload(&self, u: NewUpload) -> StoreResult<UploadOutcome> {
+        let mut tx = self.writer.begin().await?;
+        let now = now_rfc3339();
+        sqlx::query(
+            "INSERT INTO devices (serial, model, revision, first_seen) VALUES (?, ?, ?, ?) \
+             ON CONFLICT (serial) DO UPDATE SET \
+             model = COALESCE(excluded.model, devices.model), \
+             revision = COALESCE(excluded.revision, devices.revision)",
+        )
+        .bind(&u.serial)
+        .bind(&u.model)
+        .bind(&u.revision)
+        .bind(&now)
+        .execute(&mut *tx)
+        .await?;
+        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
+            "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
+             client_gzip, sha256, size_bytes, row_count, steps_json, settings_json, \
+             idempotency_key) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(&u.serial)
+        .bind(&u.station)
+        .bind(&u.operator)
+        .bind(&now)
+        .bind(&u.content_type)
+        .bind(&u.raw)
+        .bind(u.client_gzip)
+        .bind(&u.sha256)
+        .bind(u.size_bytes)
+        .bind(u.row_count)
+        .bind(&u.steps_json)
+        .bind(&u.settings_json)
+        .bind(&u.idempotency_key)
+        .fetch_one(&mut *tx)
+        .await;
+        let (session_id,) = match inserted {
+            Ok(id) => id,
+            Err(e) if unique_violation(&e) => {
+                return Err(StoreError::Conflict(
+                    "a session with these bytes or this idempotency key exists".into(),
+                ));
+            }
+            Err(e) => return Err(e.into()),
+        };
+        audit_in(
+            &mut tx,
+            &now,
+            &u.actor,
+            "upload",
+            &u.serial,
+            Some(session_id),
+            None,
+        )
+        .await?;
+        let outcome =
+            Self::insert_version_in(&mut tx, &u.serial, session_id, &u.actor, &u.fit).await?;
+        tx.commit().await?;
+        Ok(outcome)
+    }
+
+    async fn insert_refit(
+        &self,
+        session_id: i64,
+        actor: &str,
+        fit: NewFit,
+    ) -> StoreResult<Option<UploadOutcome>> {
+        let mut tx = self.writer.begin().await?;
+        let serial: Option<(String,)> = sqlx::query_as("SELECT serial FROM sessions WHERE id = ?")
+            .bind(session_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let Some((serial,)) = serial else {
+            return Ok(None);
+        };
+        let outcome = Self::insert_version_in(&mut tx, &serial, session_id, actor, &fit).await?;
+        tx.commit().await?;
+        Ok(Some(outcome))
+    }
+
+    async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>> {
+        let sql = format!("{SESSION_SELECT} WHERE serial = ? ORDER BY id");
+        let rows = sqlx::query_as::<_, SessionRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_all(&self.reader)
+            .await?;
+        Ok(rows.into_iter().map(SessionMeta::from).collect())
+    }
+
+    async fn session(&self, id: i64) -> StoreResult<Option<SessionMeta>> {
+        let sql = format!("{SESSION_SELECT} WHERE id = ?");
+        let row = sqlx::query_as::<_, SessionRow>(AssertSqlSafe(sql))
+            .bind(id)
+            .fetch_optional(&self.reader)
+            .await?;
+        Ok(row.map(SessionMeta::from))
+    }
+
+    async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>> {
+        let row = sqlx::query_as::<_, RawRow>(
+            "SELECT content_type, raw, client_gzip FROM sessions WHERE id = ?",
+        )
+        .bind(id)
+        .fetch_optional(&self.reader)
+        .await?;
+        Ok(row.map(|r| RawSession {
+            content_type: r.content_type,
+            raw: r.raw,
+            client_gzip: r.client_gzip,
+        }))
+    }
+
+    async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>> {
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS}, a.generation AS generation FROM active_versions a \
+             JOIN coefficient_sets c ON c.serial = a.serial AND c.version = a.version \
+             WHERE a.serial = ?"
+        );
+        #[derive(FromRow)]
+        struct Row {
+            #[sqlx(flatten)]
+            v: VersionRow,
+            generation: i64,
+        }
+        let row = sqlx::query_as::<_, Row>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_optional(&self.reader)
+            .await?;
+        Ok(row.map(|r| ActiveVersion {
+            version: r.v.into(),
+            generation: r.generation,
+        }))
+    }
+
+    async fn versions(&self, serial: &str) -> StoreResult<Vec<Version>> {
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE c.serial = ? ORDER BY c.version"
+        );
+        let rows = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_all(&self.reader)
+            .await?;
+        Ok(rows.into_iter().map(Version::from).collect())
+    }
+
+    async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>> {
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE c.serial = ? AND c.version = ?"
+        );
+        let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .bind(version)
+            .fetch_optional(&self.reader)
+            .await?;
+        Ok(row.map(Version::from))
+    }
+
+    async fn activate(
+        &self,
+        serial: &str,
+        version: i64,
+        actor: &str,
+    ) -> StoreResult<Option<ActiveVersion>> {
+        let mut tx = self.writer.begin().await?;
+        if Self::version_in(&mut tx, serial, version).await?.is_none() {
+            return Ok(None);
+        }
+        let now = now_rfc3339();
+        let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
+        let v = Self::version_in(&mut tx, serial, version)
+            .await?
+            .ok_or_else(|| StoreError::Corrupt("version vanished".into()))?;
+        tx.commit().await?;
+        Ok(Some(ActiveVersion {
+            version: v,
+            generation,
+        }))
+    }
+
+    async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {
+        let filter = "FROM coefficient_sets c \
+             JOIN devices d ON d.serial = c.serial \
+             JOIN sessions s ON s.id = c.session_id \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE (?1 IS NULL OR c.serial = ?1) AND (?2 IS NULL OR d.model = ?2) \
+             AND (?3 IS NULL OR s.station = ?3) AND (?4 IS NULL OR c.created_at >= ?4) \
+             AND (?5 IS NULL OR c.created_at < ?5)";
+        let sql = format!(
+            "SELECT d.model, s.station, s.operator, {VERSION_COLUMNS} {filter} \
+             ORDER BY c.created_at, c.serial, c.version LIMIT ?6 OFFSET ?7"
+        );
+        let rows = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
+            .bind(&f.serial)
+            .bind(&f.model)
+            .bind(&f.station)
+            .bind(&f.from)
+            .bind(&f.to)
+            .bind(f.limit)
+            .bind(f.offset)
+            .fetch_all(&self.reader)
+            .await?;
+        let (total,): (i64,) = sqlx::query_as(AssertSqlSafe(format!("SELECT COUNT(*) {filter}")))
+            .bind(&f.serial)
+            .bind(&f.model)
+            .bind(&f.station)
+            .bind(&f.from)
+            .bind(&f.to)
+            .fetch_one(&self.reader)
+            .await?;
+        let rows = rows
+            .into_iter()
+            .map(|r| {
+                let rms = rms_of(&r.v);
+                HistoryRow {
+                    serial: r.v.serial,
+                    model: r.model,
+                    station: r.station,
+                    operator: r.operator,
+                    version: r.v.version,
+                    session_id: r.v.session_id,
+                    created_at: r.v.created_at,
+                    active: r.v.active,
+                    rms,
+                }
+            })
+            .collect();
+        Ok((rows, total))
+    }
+
+    async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {
+        let rows = sqlx::query_as::<_, AuditRow>(
+            "SELECT id, at, actor, action, serial, session_id, version FROM audit_events \
+             WHERE serial = ? ORDER BY id",
+        )
+        .bind(serial)
+        .fetch_all(&self.reader)
+        .await?;
+        Ok(rows
+            .into_iter()
+            .map(|r| AuditEvent {
+                id: r.id,
+                at: r.at,
+                actor: r.actor,
+                action: r.action,
+                serial: r.serial,
+                session_id: r.session_id,
+                version: r.version,
+            })
+            .collect())
+    }
+}
