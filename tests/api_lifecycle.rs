@@ -1,0 +1,225 @@
+//! The main sequence of the service, over HTTP against a real server and SQLite file.
+
+mod support;
+
+use support::{session_csv, spawn_app, spawn_app_in};
+
+#[tokio::test]
+async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_and_304() {
+    let app = spawn_app().await;
+    let csv = session_csv(1);
+
+    let r = app
+        .upload_csv("GYRO-0001", csv.clone(), "?station=st1&operator=alice&model=MG-300")
+        .await;
+    assert_eq!(r.status(), 201);
+    assert_eq!(
+        r.headers()["location"],
+        "/api/v1/devices/GYRO-0001/coefficients/versions/1"
+    );
+    let created: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(created["version"], 1);
+    assert_eq!(created["status"], "active");
+    assert!(created["session_id"].is_i64());
+    // The paper's device has a dynamic error curve: stage 2 must reduce the RMS error.
+    assert!(created["rms"]["x"]["reduction_pct"].as_f64().unwrap() > 10.0, "{created}");
+
+    // A device fetches it.
+    let r = app.client.get(app.api("/devices/GYRO-0001/coefficients")).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    let etag = r.headers()["etag"].to_str().unwrap().to_string();
+    assert!(etag.starts_with("\"v1-"), "{etag}");
+    let fetched: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(fetched["version"], 1);
+    assert_eq!(fetched["status"], "active");
+    assert_eq!(fetched["coefficients"]["algorithm_version"], gyrocal::calib::coefficients::ALGORITHM_VERSION);
+    // The coefficients parse as the engine's type.
+    let set: gyrocal::calib::coefficients::CoefficientSet =
+        serde_json::from_value(fetched["coefficients"].clone()).unwrap();
+    set.validate().unwrap();
+
+    // Same ETag: 304 without a body.
+    let r = app
+        .client
+        .get(app.api("/devices/GYRO-0001/coefficients"))
+        .header("if-none-match", &etag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 304);
+    assert_eq!(r.headers()["etag"].to_str().unwrap(), etag);
+    assert!(r.bytes().await.unwrap().is_empty());
+
+    // The same bytes again: the existing result, still version 1.
+    let r = app.upload_csv("GYRO-0001", csv.clone(), "").await;
+    assert_eq!(r.status(), 200);
+    let again: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(again["version"], 1);
+    assert_eq!(again["session_id"], created["session_id"]);
+
+    // A new session: version 2, active; the old ETag no longer matches.
+    let r = app.upload_csv("GYRO-0001", session_csv(2), "?station=st1").await;
+    assert_eq!(r.status(), 201);
+    let second: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(second["version"], 2);
+    let r = app
+        .client
+        .get(app.api("/devices/GYRO-0001/coefficients"))
+        .header("if-none-match", &etag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let fetched: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(fetched["version"], 2);
+
+    // Roll back to 1 and fetch 1 (with the original ETag: the body is the same as before).
+    let r = app
+        .client
+        .post(app.api("/devices/GYRO-0001/coefficients/versions/1/activate"))
+        .header("x-actor", "qa-bob")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let r = app.client.get(app.api("/devices/GYRO-0001/coefficients")).send().await.unwrap();
+    assert_eq!(r.headers()["etag"].to_str().unwrap(), etag);
+    let fetched: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(fetched["version"], 1);
+
+    let versions = app.json("/devices/GYRO-0001/coefficients/versions").await;
+    let statuses: Vec<_> = versions
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| (v["version"].as_i64().unwrap(), v["status"].as_str().unwrap().to_string()))
+        .collect();
+    assert_eq!(statuses, [(1, "active".into()), (2, "inactive".into())]);
+
+    // The audit trail names who did what.
+    let audit = app.json("/devices/GYRO-0001/audit").await;
+    let trail: Vec<_> = audit
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| format!("{} {} {}", e["actor"].as_str().unwrap(), e["action"].as_str().unwrap(), e["version"]))
+        .collect();
+    assert_eq!(
+        trail,
+        [
+            "alice upload null",
+            "alice fit 1",
+            "alice activate 1",
+            "st1 upload null",
+            "st1 fit 2",
+            "st1 activate 2",
+            "qa-bob activate 1"
+        ]
+    );
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn the_stored_coefficients_are_served_byte_identical_to_the_version_endpoint() {
+    let app = spawn_app().await;
+    assert_eq!(app.upload_csv("D1", session_csv(3), "").await.status(), 201);
+    let active = app.client.get(app.api("/devices/D1/coefficients")).send().await.unwrap().bytes().await.unwrap();
+    let v1 = app.client.get(app.api("/devices/D1/coefficients/versions/1")).send().await.unwrap().bytes().await.unwrap();
+    assert_eq!(active, v1);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn an_idempotency_key_seen_before_returns_the_first_result() {
+    let app = spawn_app().await;
+    let send = |body: Vec<u8>| {
+        app.client
+            .post(app.api("/devices/D2/sessions"))
+            .header("content-type", "text/csv")
+            .header("idempotency-key", "batch-7-unit-3")
+            .body(body)
+            .send()
+    };
+    assert_eq!(send(session_csv(4)).await.unwrap().status(), 201);
+    let r = send(session_csv(5)).await.unwrap();
+    assert_eq!(r.status(), 200);
+    let body: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(body["version"], 1);
+    assert_eq!(app.json("/devices/D2/coefficients/versions").await.as_array().unwrap().len(), 1);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn after_a_restart_on_the_same_file_everything_is_there_and_raw_bytes_are_identical() {
+    let app = spawn_app().await;
+    let csv = session_csv(6);
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    std::io::Write::write_all(&mut gz, &session_csv(7)).unwrap();
+    let gz = gz.finish().unwrap();
+    let first: serde_json::Value = app.upload_csv("GYRO-9", csv.clone(), "?model=MG-300").await.json().await.unwrap();
+    let r = app
+        .client
+        .post(app.api("/devices/GYRO-9/sessions"))
+        .header("content-type", "text/csv")
+        .header("content-encoding", "gzip")
+        .body(gz.clone())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let second: serde_json::Value = r.json().await.unwrap();
+    let coefficients_before = app.client.get(app.api("/devices/GYRO-9/coefficients")).send().await.unwrap().bytes().await.unwrap();
+    let dir = app.stop().await;
+
+    let app = spawn_app_in(dir, gyrocal::http::DEFAULT_BODY_LIMIT).await;
+    let device = app.json("/devices/GYRO-9").await;
+    assert_eq!(device["model"], "MG-300");
+    assert_eq!(device["versions"], 2);
+    assert_eq!(device["active_version"], 2);
+    let raw = app
+        .client
+        .get(app.api(&format!("/sessions/{}/raw", first["session_id"])))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(raw.headers()["content-type"], "text/csv");
+    assert_eq!(raw.bytes().await.unwrap().as_ref(), &csv[..]);
+    // The gzip upload comes back as the very same gzip bytes (reqwest here does not decode).
+    let raw = app
+        .client
+        .get(app.api(&format!("/sessions/{}/raw", second["session_id"])))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(raw.headers()["content-encoding"], "gzip");
+    assert_eq!(raw.bytes().await.unwrap().as_ref(), &gz[..]);
+    let coefficients_after = app.client.get(app.api("/devices/GYRO-9/coefficients")).send().await.unwrap().bytes().await.unwrap();
+    assert_eq!(coefficients_before, coefficients_after);
+    let session = app.json(&format!("/sessions/{}", first["session_id"])).await;
+    assert_eq!(session["row_count"], 61 * 3 * 100);
+    assert_eq!(session["size_bytes"], csv.len());
+    assert_eq!(session["steps"].as_array().unwrap().len(), 61 * 3);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_refit_with_other_options_makes_a_new_active_version() {
+    let app = spawn_app().await;
+    let up: serde_json::Value = app.upload_csv("D3", session_csv(8), "").await.json().await.unwrap();
+    let r = app
+        .client
+        .post(app.api(&format!("/sessions/{}/fit", up["session_id"])))
+        .json(&serde_json::json!({"joins": "independent", "linear_range_dps": 100.0, "operator": "carol"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let refit: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(refit["version"], 2);
+    assert_eq!(refit["session_id"], up["session_id"]);
+    let active = app.json("/devices/D3/coefficients").await;
+    assert_eq!(active["version"], 2);
+    assert_eq!(active["coefficients"]["settings"]["joins"], "independent");
+    assert_eq!(active["coefficients"]["settings"]["linear_range_dps"], 100.0);
+    app.stop().await;
+}

@@ -1,0 +1,117 @@
+//! Test harness: a real server on 127.0.0.1:0 over a real SQLite file in a temp dir.
+#![allow(dead_code)]
+
+use gyrocal::calib::simulator::{DeviceModel, SessionPlan, simulate};
+use gyrocal::ingest::{CsvColumns, write_csv};
+use gyrocal::server::{Server, ServerConfig};
+use std::net::SocketAddr;
+use tempfile::TempDir;
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
+
+pub struct TestApp {
+    pub addr: SocketAddr,
+    pub client: reqwest::Client,
+    pub dir: TempDir,
+    pub database: String,
+    shutdown: oneshot::Sender<()>,
+    handle: JoinHandle<()>,
+}
+
+impl TestApp {
+    pub fn url(&self, path: &str) -> String {
+        format!("http://{}{path}", self.addr)
+    }
+
+    pub fn api(&self, path: &str) -> String {
+        self.url(&format!("/api/v1{path}"))
+    }
+
+    /// Stops the server gracefully (closing the database) and gives back its directory.
+    pub async fn stop(self) -> TempDir {
+        let _ = self.shutdown.send(());
+        self.handle.await.expect("server task");
+        self.dir
+    }
+
+    pub async fn upload_csv(&self, serial: &str, body: Vec<u8>, query: &str) -> reqwest::Response {
+        self.client
+            .post(self.api(&format!("/devices/{serial}/sessions{query}")))
+            .header("content-type", "text/csv")
+            .body(body)
+            .send()
+            .await
+            .expect("request")
+    }
+
+    pub async fn json(&self, path: &str) -> serde_json::Value {
+        let r = self.client.get(self.api(path)).send().await.expect("request");
+        assert_eq!(r.status(), 200, "GET {path}");
+        r.json().await.expect("json")
+    }
+}
+
+pub async fn spawn_app() -> TestApp {
+    spawn_app_in(TempDir::new().expect("tempdir"), gyrocal::http::DEFAULT_BODY_LIMIT).await
+}
+
+pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
+    let database = format!("sqlite://{}", dir.path().join("gyrocal.db").display());
+    let mut config = ServerConfig::new("127.0.0.1:0".parse().expect("addr"), database.clone());
+    config.body_limit = body_limit;
+    let server = Server::bind(&config).await.expect("server binds");
+    let addr = server.local_addr().expect("addr");
+    let (shutdown, rx) = oneshot::channel::<()>();
+    let handle = tokio::spawn(async move {
+        server
+            .run(async {
+                let _ = rx.await;
+            })
+            .await
+            .expect("server runs");
+    });
+    TestApp {
+        addr,
+        client: reqwest::Client::new(),
+        dir,
+        database,
+        shutdown,
+        handle,
+    }
+}
+
+/// A small simulated session (61 rates x 3 axes x 100 samples) as CSV; `seed` varies the noise.
+pub fn session_csv(seed: u64) -> Vec<u8> {
+    session_csv_with(seed, 100)
+}
+
+pub fn session_csv_with(seed: u64, samples_per_step: usize) -> Vec<u8> {
+    let plan = SessionPlan {
+        seed,
+        samples_per_step,
+        ..SessionPlan::default()
+    };
+    let mut out = Vec::new();
+    write_csv(
+        &mut out,
+        simulate(&DeviceModel::paper(), &plan),
+        CsvColumns {
+            time: false,
+            temperature: false,
+        },
+    )
+    .expect("csv");
+    out
+}
+
+pub fn assert_problem(status: u16, headers: &reqwest::header::HeaderMap, body: &serde_json::Value) {
+    assert_eq!(
+        headers.get("content-type").and_then(|v| v.to_str().ok()),
+        Some("application/problem+json"),
+        "problem content type; body {body}"
+    );
+    assert_eq!(body["status"], status, "{body}");
+    for field in ["type", "title", "detail", "instance"] {
+        assert!(body[field].is_string(), "problem has {field}: {body}");
+    }
+}
