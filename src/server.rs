@@ -50,14 +50,12 @@ pub struct Server {
 
 impl Server {
     pub async fn bind(config: &ServerConfig) -> Result<Self, ServerError> {
-        let repo = Arc::new(
-            SqliteRepository::connect(&config.database)
-                .await
-                .map_err(|source| ServerError::Store {
-                    url: config.database.clone(),
-                    source,
-                })?,
-        );
+        let repo = Arc::new(SqliteRepository::connect(&config.database).await.map_err(
+            |source| ServerError::Store {
+                url: config.database.clone(),
+                source,
+            },
+        )?);
         let listener = tokio::net::TcpListener::bind(config.listen)
             .await
             .map_err(|source| ServerError::Bind {
@@ -78,7 +76,10 @@ impl Server {
 
     /// Serves until `shutdown` completes, then finishes in-flight requests and closes the
     /// database.
-    pub async fn run(self, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), ServerError> {
+    pub async fn run(
+        self,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> Result<(), ServerError> {
         let result = axum::serve(self.listener, app(self.state))
             .with_graceful_shutdown(shutdown)
             .await

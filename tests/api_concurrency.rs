@@ -21,7 +21,9 @@ async fn sixteen_concurrent_uploads_for_one_device_get_versions_1_to_16_without_
                 .await
                 .unwrap();
             assert_eq!(r.status(), 201);
-            r.json::<serde_json::Value>().await.unwrap()["version"].as_i64().unwrap()
+            r.json::<serde_json::Value>().await.unwrap()["version"]
+                .as_i64()
+                .unwrap()
         })
     });
     let mut versions = Vec::new();
@@ -31,9 +33,22 @@ async fn sixteen_concurrent_uploads_for_one_device_get_versions_1_to_16_without_
     versions.sort();
     assert_eq!(versions, (1..=16).collect::<Vec<i64>>());
     let listed = app.json("/devices/SAME-1/coefficients/versions").await;
-    let listed: Vec<i64> = listed.as_array().unwrap().iter().map(|v| v["version"].as_i64().unwrap()).collect();
+    let listed: Vec<i64> = listed
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v["version"].as_i64().unwrap())
+        .collect();
     assert_eq!(listed, (1..=16).collect::<Vec<i64>>());
-    let active: Vec<_> = app.json("/devices/SAME-1/coefficients/versions").await.as_array().unwrap().iter().filter(|v| v["status"] == "active").map(|v| v["version"].clone()).collect();
+    let active: Vec<_> = app
+        .json("/devices/SAME-1/coefficients/versions")
+        .await
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|v| v["status"] == "active")
+        .map(|v| v["version"].clone())
+        .collect();
     assert_eq!(active.len(), 1, "exactly one active version");
     // The cache serves the version the database says is active.
     let fetched = app.json("/devices/SAME-1/coefficients").await;
@@ -50,8 +65,17 @@ async fn concurrent_uploads_for_different_devices_all_succeed() {
             let url = app.api(&format!("/devices/DEV-{i}/sessions"));
             let body = session_csv(200 + i);
             tokio::spawn(async move {
-                let r = client.post(url).header("content-type", "text/csv").body(body).send().await.unwrap();
-                (r.status().as_u16(), r.json::<serde_json::Value>().await.unwrap()["version"].as_i64())
+                let r = client
+                    .post(url)
+                    .header("content-type", "text/csv")
+                    .body(body)
+                    .send()
+                    .await
+                    .unwrap();
+                (
+                    r.status().as_u16(),
+                    r.json::<serde_json::Value>().await.unwrap()["version"].as_i64(),
+                )
             })
         })
         .collect();
@@ -59,7 +83,12 @@ async fn concurrent_uploads_for_different_devices_all_succeed() {
         assert_eq!(h.await.unwrap(), (201, Some(1)));
     }
     let devices = app.json("/devices").await;
-    let serials: BTreeSet<_> = devices.as_array().unwrap().iter().map(|d| d["serial"].as_str().unwrap().to_string()).collect();
+    let serials: BTreeSet<_> = devices
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["serial"].as_str().unwrap().to_string())
+        .collect();
     assert_eq!(serials, (0..12).map(|i| format!("DEV-{i}")).collect());
     app.stop().await;
 }
@@ -74,8 +103,17 @@ async fn the_same_bytes_uploaded_concurrently_make_one_version() {
             let url = app.api("/devices/TWIN/sessions");
             let body = body.clone();
             tokio::spawn(async move {
-                let r = client.post(url).header("content-type", "text/csv").body(body).send().await.unwrap();
-                (r.status().as_u16(), r.json::<serde_json::Value>().await.unwrap()["version"].as_i64())
+                let r = client
+                    .post(url)
+                    .header("content-type", "text/csv")
+                    .body(body)
+                    .send()
+                    .await
+                    .unwrap();
+                (
+                    r.status().as_u16(),
+                    r.json::<serde_json::Value>().await.unwrap()["version"].as_i64(),
+                )
             })
         })
         .collect();

@@ -2,7 +2,7 @@
 
 mod support;
 
-use support::{assert_problem, session_csv, spawn_app, spawn_app_in, TestApp};
+use support::{TestApp, assert_problem, session_csv, spawn_app, spawn_app_in};
 
 async fn problem(r: reqwest::Response) -> (u16, reqwest::header::HeaderMap, serde_json::Value) {
     let status = r.status().as_u16();
@@ -32,14 +32,20 @@ async fn an_empty_body_is_400_and_writes_nothing() {
 async fn a_wrong_or_missing_content_type_is_415_and_writes_nothing() {
     let app = spawn_app().await;
     for content_type in [Some("application/xml"), None] {
-        let mut req = app.client.post(app.api("/devices/D1/sessions")).body(session_csv(1));
+        let mut req = app
+            .client
+            .post(app.api("/devices/D1/sessions"))
+            .body(session_csv(1));
         if let Some(ct) = content_type {
             req = req.header("content-type", ct);
         }
         let (status, headers, body) = problem(req.send().await.unwrap()).await;
         assert_eq!(status, 415, "{content_type:?}");
         assert_problem(415, &headers, &body);
-        assert!(body["detail"].as_str().unwrap().contains("text/csv"), "{body}");
+        assert!(
+            body["detail"].as_str().unwrap().contains("text/csv"),
+            "{body}"
+        );
     }
     let r = app
         .client
@@ -91,8 +97,11 @@ async fn a_body_over_the_limit_is_413_and_writes_nothing() {
 async fn a_session_that_parses_but_cannot_be_fitted_is_422_with_the_engines_message() {
     let app = spawn_app().await;
     // Rates are 10 deg/s apart: within 5 deg/s only the zero-rate step is left for stage 1.
-    let (status, headers, body) =
-        problem(app.upload_csv("D1", session_csv(1), "?linear_range_dps=5").await).await;
+    let (status, headers, body) = problem(
+        app.upload_csv("D1", session_csv(1), "?linear_range_dps=5")
+            .await,
+    )
+    .await;
     assert_eq!(status, 422, "{body}");
     assert_problem(422, &headers, &body);
     assert_nothing_written(&app).await;
@@ -103,14 +112,29 @@ async fn a_session_that_parses_but_cannot_be_fitted_is_422_with_the_engines_mess
 async fn invalid_serials_and_parameters_are_400_naming_the_rule() {
     let app = spawn_app().await;
     let long = "A".repeat(65);
-    for (serial, needle) in [("bad%20serial", "only A-Z"), (long.as_str(), "at most 64"), (".hidden", "start with")] {
-        let (status, headers, body) = problem(app.upload_csv(serial, session_csv(1), "").await).await;
+    for (serial, needle) in [
+        ("bad%20serial", "only A-Z"),
+        (long.as_str(), "at most 64"),
+        (".hidden", "start with"),
+    ] {
+        let (status, headers, body) =
+            problem(app.upload_csv(serial, session_csv(1), "").await).await;
         assert_eq!(status, 400, "{serial}");
         assert_problem(400, &headers, &body);
-        assert!(body["detail"].as_str().unwrap().contains(needle), "{serial}: {body}");
+        assert!(
+            body["detail"].as_str().unwrap().contains(needle),
+            "{serial}: {body}"
+        );
     }
-    for query in ["?min_samples=abc", "?joins=zigzag", "?linear_range_dps=-1", "?segmentation=%7Bnot-json", "?max_segments=0"] {
-        let (status, headers, body) = problem(app.upload_csv("D1", session_csv(1), query).await).await;
+    for query in [
+        "?min_samples=abc",
+        "?joins=zigzag",
+        "?linear_range_dps=-1",
+        "?segmentation=%7Bnot-json",
+        "?max_segments=0",
+    ] {
+        let (status, headers, body) =
+            problem(app.upload_csv("D1", session_csv(1), query).await).await;
         assert_eq!(status, 400, "{query}: {body}");
         assert_problem(400, &headers, &body);
     }
@@ -131,13 +155,18 @@ async fn unknown_devices_sessions_versions_and_routes_are_404_problems() {
         "/api/v1/sessions/42/raw",
         "/api/v1/nothing-here",
     ] {
-        let (status, headers, body) = problem(app.client.get(app.url(path)).send().await.unwrap()).await;
+        let (status, headers, body) =
+            problem(app.client.get(app.url(path)).send().await.unwrap()).await;
         assert_eq!(status, 404, "{path}");
         assert_problem(404, &headers, &body);
         assert_eq!(body["instance"], path);
     }
     let (status, headers, body) = problem(
-        app.client.post(app.api("/devices/NOPE/coefficients/versions/1/activate")).send().await.unwrap(),
+        app.client
+            .post(app.api("/devices/NOPE/coefficients/versions/1/activate"))
+            .send()
+            .await
+            .unwrap(),
     )
     .await;
     assert_eq!(status, 404);
@@ -148,10 +177,18 @@ async fn unknown_devices_sessions_versions_and_routes_are_404_problems() {
 #[tokio::test]
 async fn a_wrong_method_is_a_405_problem_and_a_bad_path_parameter_a_400_problem() {
     let app = spawn_app().await;
-    let (status, headers, body) = problem(app.client.delete(app.api("/devices")).send().await.unwrap()).await;
+    let (status, headers, body) =
+        problem(app.client.delete(app.api("/devices")).send().await.unwrap()).await;
     assert_eq!(status, 405);
     assert_problem(405, &headers, &body);
-    let (status, headers, body) = problem(app.client.get(app.api("/sessions/not-a-number")).send().await.unwrap()).await;
+    let (status, headers, body) = problem(
+        app.client
+            .get(app.api("/sessions/not-a-number"))
+            .send()
+            .await
+            .unwrap(),
+    )
+    .await;
     assert_eq!(status, 400);
     assert_problem(400, &headers, &body);
     app.stop().await;
@@ -160,12 +197,21 @@ async fn a_wrong_method_is_a_405_problem_and_a_bad_path_parameter_a_400_problem(
 #[tokio::test]
 async fn refit_body_rejections_are_problems() {
     let app = spawn_app().await;
-    let up: serde_json::Value = app.upload_csv("D1", session_csv(1), "").await.json().await.unwrap();
+    let up: serde_json::Value = app
+        .upload_csv("D1", session_csv(1), "")
+        .await
+        .json()
+        .await
+        .unwrap();
     let url = app.api(&format!("/sessions/{}/fit", up["session_id"]));
     let cases: [(Option<&str>, &str, u16); 4] = [
         (Some("application/json"), "{not json", 400),
         (Some("application/json"), "{\"unknown_option\": 1}", 422),
-        (Some("application/json"), "{\"segmentation\": \"sideways\"}", 422),
+        (
+            Some("application/json"),
+            "{\"segmentation\": \"sideways\"}",
+            422,
+        ),
         (None, "{}", 415),
     ];
     for (content_type, body, expected) in cases {
@@ -178,7 +224,14 @@ async fn refit_body_rejections_are_problems() {
         assert_problem(expected, &headers, &problem_body);
     }
     // Nothing but the first version was written.
-    assert_eq!(app.json("/devices/D1/coefficients/versions").await.as_array().unwrap().len(), 1);
+    assert_eq!(
+        app.json("/devices/D1/coefficients/versions")
+            .await
+            .as_array()
+            .unwrap()
+            .len(),
+        1
+    );
     app.stop().await;
 }
 

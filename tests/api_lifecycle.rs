@@ -10,7 +10,11 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
     let csv = session_csv(1);
 
     let r = app
-        .upload_csv("GYRO-0001", csv.clone(), "?station=st1&operator=alice&model=MG-300")
+        .upload_csv(
+            "GYRO-0001",
+            csv.clone(),
+            "?station=st1&operator=alice&model=MG-300",
+        )
         .await;
     assert_eq!(r.status(), 201);
     assert_eq!(
@@ -22,17 +26,28 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
     assert_eq!(created["status"], "active");
     assert!(created["session_id"].is_i64());
     // The paper's device has a dynamic error curve: stage 2 must reduce the RMS error.
-    assert!(created["rms"]["x"]["reduction_pct"].as_f64().unwrap() > 10.0, "{created}");
+    assert!(
+        created["rms"]["x"]["reduction_pct"].as_f64().unwrap() > 10.0,
+        "{created}"
+    );
 
     // A device fetches it.
-    let r = app.client.get(app.api("/devices/GYRO-0001/coefficients")).send().await.unwrap();
+    let r = app
+        .client
+        .get(app.api("/devices/GYRO-0001/coefficients"))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), 200);
     let etag = r.headers()["etag"].to_str().unwrap().to_string();
     assert!(etag.starts_with("\"v1-"), "{etag}");
     let fetched: serde_json::Value = r.json().await.unwrap();
     assert_eq!(fetched["version"], 1);
     assert_eq!(fetched["status"], "active");
-    assert_eq!(fetched["coefficients"]["algorithm_version"], gyrocal::calib::coefficients::ALGORITHM_VERSION);
+    assert_eq!(
+        fetched["coefficients"]["algorithm_version"],
+        gyrocal::calib::coefficients::ALGORITHM_VERSION
+    );
     // The coefficients parse as the engine's type.
     let set: gyrocal::calib::coefficients::CoefficientSet =
         serde_json::from_value(fetched["coefficients"].clone()).unwrap();
@@ -58,7 +73,9 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
     assert_eq!(again["session_id"], created["session_id"]);
 
     // A new session: version 2, active; the old ETag no longer matches.
-    let r = app.upload_csv("GYRO-0001", session_csv(2), "?station=st1").await;
+    let r = app
+        .upload_csv("GYRO-0001", session_csv(2), "?station=st1")
+        .await;
     assert_eq!(r.status(), 201);
     let second: serde_json::Value = r.json().await.unwrap();
     assert_eq!(second["version"], 2);
@@ -82,7 +99,12 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
         .await
         .unwrap();
     assert_eq!(r.status(), 200);
-    let r = app.client.get(app.api("/devices/GYRO-0001/coefficients")).send().await.unwrap();
+    let r = app
+        .client
+        .get(app.api("/devices/GYRO-0001/coefficients"))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.headers()["etag"].to_str().unwrap(), etag);
     let fetched: serde_json::Value = r.json().await.unwrap();
     assert_eq!(fetched["version"], 1);
@@ -92,7 +114,12 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
         .as_array()
         .unwrap()
         .iter()
-        .map(|v| (v["version"].as_i64().unwrap(), v["status"].as_str().unwrap().to_string()))
+        .map(|v| {
+            (
+                v["version"].as_i64().unwrap(),
+                v["status"].as_str().unwrap().to_string(),
+            )
+        })
         .collect();
     assert_eq!(statuses, [(1, "active".into()), (2, "inactive".into())]);
 
@@ -102,7 +129,14 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
         .as_array()
         .unwrap()
         .iter()
-        .map(|e| format!("{} {} {}", e["actor"].as_str().unwrap(), e["action"].as_str().unwrap(), e["version"]))
+        .map(|e| {
+            format!(
+                "{} {} {}",
+                e["actor"].as_str().unwrap(),
+                e["action"].as_str().unwrap(),
+                e["version"]
+            )
+        })
         .collect();
     assert_eq!(
         trail,
@@ -123,8 +157,24 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
 async fn the_stored_coefficients_are_served_byte_identical_to_the_version_endpoint() {
     let app = spawn_app().await;
     assert_eq!(app.upload_csv("D1", session_csv(3), "").await.status(), 201);
-    let active = app.client.get(app.api("/devices/D1/coefficients")).send().await.unwrap().bytes().await.unwrap();
-    let v1 = app.client.get(app.api("/devices/D1/coefficients/versions/1")).send().await.unwrap().bytes().await.unwrap();
+    let active = app
+        .client
+        .get(app.api("/devices/D1/coefficients"))
+        .send()
+        .await
+        .unwrap()
+        .bytes()
+        .await
+        .unwrap();
+    let v1 = app
+        .client
+        .get(app.api("/devices/D1/coefficients/versions/1"))
+        .send()
+        .await
+        .unwrap()
+        .bytes()
+        .await
+        .unwrap();
     assert_eq!(active, v1);
     app.stop().await;
 }
@@ -145,7 +195,14 @@ async fn an_idempotency_key_seen_before_returns_the_first_result() {
     assert_eq!(r.status(), 200);
     let body: serde_json::Value = r.json().await.unwrap();
     assert_eq!(body["version"], 1);
-    assert_eq!(app.json("/devices/D2/coefficients/versions").await.as_array().unwrap().len(), 1);
+    assert_eq!(
+        app.json("/devices/D2/coefficients/versions")
+            .await
+            .as_array()
+            .unwrap()
+            .len(),
+        1
+    );
     app.stop().await;
 }
 
@@ -156,7 +213,12 @@ async fn after_a_restart_on_the_same_file_everything_is_there_and_raw_bytes_are_
     let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
     std::io::Write::write_all(&mut gz, &session_csv(7)).unwrap();
     let gz = gz.finish().unwrap();
-    let first: serde_json::Value = app.upload_csv("GYRO-9", csv.clone(), "?model=MG-300").await.json().await.unwrap();
+    let first: serde_json::Value = app
+        .upload_csv("GYRO-9", csv.clone(), "?model=MG-300")
+        .await
+        .json()
+        .await
+        .unwrap();
     let r = app
         .client
         .post(app.api("/devices/GYRO-9/sessions"))
@@ -168,7 +230,15 @@ async fn after_a_restart_on_the_same_file_everything_is_there_and_raw_bytes_are_
         .unwrap();
     assert_eq!(r.status(), 201);
     let second: serde_json::Value = r.json().await.unwrap();
-    let coefficients_before = app.client.get(app.api("/devices/GYRO-9/coefficients")).send().await.unwrap().bytes().await.unwrap();
+    let coefficients_before = app
+        .client
+        .get(app.api("/devices/GYRO-9/coefficients"))
+        .send()
+        .await
+        .unwrap()
+        .bytes()
+        .await
+        .unwrap();
     let dir = app.stop().await;
 
     let app = spawn_app_in(dir, gyrocal::http::DEFAULT_BODY_LIMIT).await;
@@ -193,9 +263,19 @@ async fn after_a_restart_on_the_same_file_everything_is_there_and_raw_bytes_are_
         .unwrap();
     assert_eq!(raw.headers()["content-encoding"], "gzip");
     assert_eq!(raw.bytes().await.unwrap().as_ref(), &gz[..]);
-    let coefficients_after = app.client.get(app.api("/devices/GYRO-9/coefficients")).send().await.unwrap().bytes().await.unwrap();
+    let coefficients_after = app
+        .client
+        .get(app.api("/devices/GYRO-9/coefficients"))
+        .send()
+        .await
+        .unwrap()
+        .bytes()
+        .await
+        .unwrap();
     assert_eq!(coefficients_before, coefficients_after);
-    let session = app.json(&format!("/sessions/{}", first["session_id"])).await;
+    let session = app
+        .json(&format!("/sessions/{}", first["session_id"]))
+        .await;
     assert_eq!(session["row_count"], 61 * 3 * 100);
     assert_eq!(session["size_bytes"], csv.len());
     assert_eq!(session["steps"].as_array().unwrap().len(), 61 * 3);
@@ -205,7 +285,12 @@ async fn after_a_restart_on_the_same_file_everything_is_there_and_raw_bytes_are_
 #[tokio::test]
 async fn a_refit_with_other_options_makes_a_new_active_version() {
     let app = spawn_app().await;
-    let up: serde_json::Value = app.upload_csv("D3", session_csv(8), "").await.json().await.unwrap();
+    let up: serde_json::Value = app
+        .upload_csv("D3", session_csv(8), "")
+        .await
+        .json()
+        .await
+        .unwrap();
     let r = app
         .client
         .post(app.api(&format!("/sessions/{}/fit", up["session_id"])))
@@ -220,6 +305,9 @@ async fn a_refit_with_other_options_makes_a_new_active_version() {
     let active = app.json("/devices/D3/coefficients").await;
     assert_eq!(active["version"], 2);
     assert_eq!(active["coefficients"]["settings"]["joins"], "independent");
-    assert_eq!(active["coefficients"]["settings"]["linear_range_dps"], 100.0);
+    assert_eq!(
+        active["coefficients"]["settings"]["linear_range_dps"],
+        100.0
+    );
     app.stop().await;
 }

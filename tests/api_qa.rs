@@ -16,7 +16,11 @@ async fn the_rms_history_filters_paginates_and_speaks_csv() {
     .enumerate()
     {
         let r = app
-            .upload_csv(serial, session_csv(10 + i as u64), &format!("?model={model}&station={station}&operator=op"))
+            .upload_csv(
+                serial,
+                session_csv(10 + i as u64),
+                &format!("?model={model}&station={station}&operator=op"),
+            )
             .await;
         assert_eq!(r.status(), 201);
     }
@@ -26,11 +30,21 @@ async fn the_rms_history_filters_paginates_and_speaks_csv() {
     assert_eq!(page["items"].as_array().unwrap().len(), 1);
     assert_eq!(page["total"], 3);
     let mg300 = app.json("/qa/rms-history?model=MG-300").await;
-    let serials: Vec<_> = mg300["items"].as_array().unwrap().iter().map(|i| i["serial"].as_str().unwrap()).collect();
+    let serials: Vec<_> = mg300["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| i["serial"].as_str().unwrap())
+        .collect();
     assert_eq!(serials, ["A1", "A2"]);
     let st1_y = app.json("/qa/rms-history?station=st1&axis=y").await;
     assert_eq!(st1_y["total"], 2);
-    let axes: Vec<_> = st1_y["items"][0]["axes"].as_object().unwrap().keys().cloned().collect();
+    let axes: Vec<_> = st1_y["items"][0]["axes"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .cloned()
+        .collect();
     assert_eq!(axes, ["y"]);
     let none = app.json("/qa/rms-history?from=2999-01-01").await;
     assert_eq!(none["total"], 0);
@@ -49,7 +63,12 @@ async fn the_rms_history_filters_paginates_and_speaks_csv() {
         .await
         .unwrap();
     assert_eq!(r.status(), 200);
-    assert!(r.headers()["content-type"].to_str().unwrap().starts_with("text/csv"));
+    assert!(
+        r.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/csv")
+    );
     let text = r.text().await.unwrap();
     let lines: Vec<_> = text.lines().collect();
     assert_eq!(lines.len(), 3, "{text}");
@@ -63,9 +82,11 @@ async fn the_rms_history_filters_paginates_and_speaks_csv() {
 async fn the_summary_groups_by_model_and_station_with_mean_median_and_p95() {
     let app = spawn_app().await;
     for i in 0..3u64 {
-        app.upload_csv(&format!("S{i}"), session_csv(20 + i), "?model=M&station=st").await;
+        app.upload_csv(&format!("S{i}"), session_csv(20 + i), "?model=M&station=st")
+            .await;
     }
-    app.upload_csv("T0", session_csv(30), "?model=N&station=st").await;
+    app.upload_csv("T0", session_csv(30), "?model=N&station=st")
+        .await;
     let history = app.json("/qa/rms-history?model=M").await;
     let mut stage2: Vec<f64> = history["items"]
         .as_array()
@@ -78,13 +99,24 @@ async fn the_summary_groups_by_model_and_station_with_mean_median_and_p95() {
     let groups = summary.as_array().unwrap();
     assert_eq!(groups.len(), 2);
     let m = &groups[0];
-    assert_eq!((m["model"].as_str(), m["station"].as_str(), m["versions"].as_i64(), m["devices"].as_i64()), (Some("M"), Some("st"), Some(3), Some(3)));
+    assert_eq!(
+        (
+            m["model"].as_str(),
+            m["station"].as_str(),
+            m["versions"].as_i64(),
+            m["devices"].as_i64()
+        ),
+        (Some("M"), Some("st"), Some(3), Some(3))
+    );
     let z = &m["axes"]["z"]["rms_stage2_dps"];
     // Three values: the median is the middle one, p95 (nearest rank, ceil(2.85) = 3) the largest.
     assert_eq!(z["median"].as_f64().unwrap(), stage2[1]);
     assert_eq!(z["p95"].as_f64().unwrap(), stage2[2]);
     let mean = stage2.iter().sum::<f64>() / 3.0;
-    assert!((z["mean"].as_f64().unwrap() - mean).abs() <= 1e-12 * mean.abs(), "summation order only");
+    assert!(
+        (z["mean"].as_f64().unwrap() - mean).abs() <= 1e-12 * mean.abs(),
+        "summation order only"
+    );
     assert_eq!(groups[1]["versions"], 1);
     app.stop().await;
 }
@@ -92,8 +124,20 @@ async fn the_summary_groups_by_model_and_station_with_mean_median_and_p95() {
 #[tokio::test]
 async fn bad_qa_filters_are_400_problems() {
     let app = spawn_app().await;
-    for query in ["?limit=0", "?limit=5000", "?offset=-1", "?from=yesterday", "?axis=w", "?serial=%20x"] {
-        let r = app.client.get(app.api(&format!("/qa/rms-history{query}"))).send().await.unwrap();
+    for query in [
+        "?limit=0",
+        "?limit=5000",
+        "?offset=-1",
+        "?from=yesterday",
+        "?axis=w",
+        "?serial=%20x",
+    ] {
+        let r = app
+            .client
+            .get(app.api(&format!("/qa/rms-history{query}")))
+            .send()
+            .await
+            .unwrap();
         assert_eq!(r.status(), 400, "{query}");
         assert_eq!(r.headers()["content-type"], "application/problem+json");
     }

@@ -59,16 +59,24 @@ pub async fn active(
                 .active_version(serial.as_str())
                 .await?
                 .ok_or_else(|| unknown(serial.as_str()))?;
-            app.cache.put(serial.as_str(), CachedActive::render(&active))
+            app.cache
+                .put(serial.as_str(), CachedActive::render(&active))
         }
     };
     let etag = entry.etag.to_str().unwrap_or("");
     if etag_matches(&headers, etag) {
-        return Ok((StatusCode::NOT_MODIFIED, [(header::ETAG, entry.etag.clone())]).into_response());
+        return Ok((
+            StatusCode::NOT_MODIFIED,
+            [(header::ETAG, entry.etag.clone())],
+        )
+            .into_response());
     }
     Ok((
         [
-            (header::CONTENT_TYPE, axum::http::HeaderValue::from_static("application/json")),
+            (
+                header::CONTENT_TYPE,
+                axum::http::HeaderValue::from_static("application/json"),
+            ),
             (header::ETAG, entry.etag.clone()),
         ],
         entry.body.clone(),
@@ -117,7 +125,11 @@ pub async fn get_version(
         .version(serial.as_str(), version)
         .await?
         .ok_or_else(|| no_version(serial.as_str(), version))?;
-    Ok(([(header::CONTENT_TYPE, "application/json")], version_json(&v)).into_response())
+    Ok((
+        [(header::CONTENT_TYPE, "application/json")],
+        version_json(&v),
+    )
+        .into_response())
 }
 
 fn no_version(serial: &str, version: i64) -> ApiError {
@@ -148,6 +160,7 @@ pub async fn activate(
         .activate(serial.as_str(), version, &actor)
         .await?
         .ok_or_else(|| no_version(serial.as_str(), version))?;
-    app.cache.put(serial.as_str(), CachedActive::render(&active));
+    app.cache
+        .put(serial.as_str(), CachedActive::render(&active));
     Ok(Json(VersionSummary::from(&active.version)))
 }

@@ -86,7 +86,11 @@ impl ApiError {
         use ApiError::*;
         match self {
             BadRequest(_) => (StatusCode::BAD_REQUEST, "bad-request", "Bad request"),
-            InvalidSession(_) => (StatusCode::BAD_REQUEST, "invalid-session", "Invalid session"),
+            InvalidSession(_) => (
+                StatusCode::BAD_REQUEST,
+                "invalid-session",
+                "Invalid session",
+            ),
             NotFound(_) => (StatusCode::NOT_FOUND, "not-found", "Not found"),
             MethodNotAllowed(_) => (
                 StatusCode::METHOD_NOT_ALLOWED,
@@ -146,8 +150,7 @@ impl ApiError {
 
 /// Renders a problem document as a response.
 pub fn problem_response(problem: &Problem) -> Response {
-    let status =
-        StatusCode::from_u16(problem.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
+    let status = StatusCode::from_u16(problem.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
     let body = serde_json::to_vec(problem).unwrap_or_default();
     let mut response = (status, body).into_response();
     response

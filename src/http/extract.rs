@@ -73,9 +73,11 @@ where
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
         match bytes::Bytes::from_request(req, state).await {
             Ok(b) => Ok(AppBody(b)),
-            Err(r) if r.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE => Err(
-                ApiError::PayloadTooLarge("the request body is larger than the server's body limit".into()),
-            ),
+            Err(r) if r.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE => {
+                Err(ApiError::PayloadTooLarge(
+                    "the request body is larger than the server's body limit".into(),
+                ))
+            }
             Err(r) => Err(r.into()),
         }
     }

@@ -52,7 +52,9 @@ pub async fn readyz(State(app): State<AppState>) -> Result<Json<Health>, ApiErro
         })),
         Err(e) => {
             tracing::error!(error = %e, "readiness check failed");
-            Err(ApiError::Unavailable("the database is not reachable".into()))
+            Err(ApiError::Unavailable(
+                "the database is not reachable".into(),
+            ))
         }
     }
 }

@@ -147,9 +147,11 @@ fn result_response(status: StatusCode, outcome: &UploadOutcome) -> Response {
 
 fn check_range(name: &str, v: Option<f64>) -> Result<Option<f64>, ApiError> {
     match v {
-        Some(x) if !(x.is_finite() && (0.001..=100_000.0).contains(&x)) => Err(
-            ApiError::BadRequest(format!("{name} must be a number from 0.001 to 100000 deg/s")),
-        ),
+        Some(x) if !(x.is_finite() && (0.001..=100_000.0).contains(&x)) => {
+            Err(ApiError::BadRequest(format!(
+                "{name} must be a number from 0.001 to 100000 deg/s"
+            )))
+        }
         other => Ok(other),
     }
 }
@@ -252,12 +254,19 @@ fn ingest_and_fit(
 ) -> Result<Fitted, ApiError> {
     let parsed = read_session(body, format, &options.ingest)
         .map_err(|e| ApiError::InvalidSession(e.to_string()))?;
-    let set = fit(&parsed.steps, &options.settings).map_err(|e| ApiError::Unfittable(e.to_string()))?;
+    let set =
+        fit(&parsed.steps, &options.settings).map_err(|e| ApiError::Unfittable(e.to_string()))?;
     let rms = axis_rms(&set);
-    if rms
+    if rms.iter().any(|r| {
+        ![
+            r.rms_raw_dps,
+            r.rms_stage1_dps,
+            r.rms_stage2_dps,
+            r.reduction_pct,
+        ]
         .iter()
-        .any(|r| ![r.rms_raw_dps, r.rms_stage1_dps, r.rms_stage2_dps, r.reduction_pct].iter().all(|v| v.is_finite()))
-    {
+        .all(|v| v.is_finite())
+    }) {
         return Err(ApiError::Unfittable(
             "the fit produced non-finite RMS figures (e.g. a zero stage-1 error)".into(),
         ));
@@ -319,7 +328,13 @@ fn check_encoding(headers: &HeaderMap, body: &[u8]) -> Result<(), ApiError> {
     let Some(value) = headers.get(header::CONTENT_ENCODING) else {
         return Ok(());
     };
-    match value.to_str().unwrap_or("").trim().to_ascii_lowercase().as_str() {
+    match value
+        .to_str()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase()
+        .as_str()
+    {
         "" | "identity" => Ok(()),
         "gzip" if body.starts_with(&GZIP_MAGIC) => Ok(()),
         "gzip" => Err(ApiError::InvalidSession(
@@ -585,7 +600,8 @@ pub async fn get_session(
 ) -> Result<Response, ApiError> {
     let s = app.repo.session(id).await?.ok_or_else(|| no_session(id))?;
     // The stored steps are the engine's JSON; splice them in unchanged.
-    let mut out = serde_json::to_vec(&summary(&s)).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let mut out =
+        serde_json::to_vec(&summary(&s)).map_err(|e| ApiError::Internal(e.to_string()))?;
     out.pop();
     out.extend_from_slice(b",\"steps\":");
     out.extend_from_slice(s.steps_json.as_bytes());
@@ -610,7 +626,11 @@ pub async fn get_raw(
     State(app): State<AppState>,
     AppPath(id): AppPath<i64>,
 ) -> Result<Response, ApiError> {
-    let raw = app.repo.raw_session(id).await?.ok_or_else(|| no_session(id))?;
+    let raw = app
+        .repo
+        .raw_session(id)
+        .await?
+        .ok_or_else(|| no_session(id))?;
     let content_type = HeaderValue::from_str(&raw.content_type)
         .unwrap_or(HeaderValue::from_static("application/octet-stream"));
     if raw.client_gzip {
@@ -665,7 +685,11 @@ pub async fn refit(
         body.min_steps_per_segment,
     )?;
     let meta = app.repo.session(id).await?.ok_or_else(|| no_session(id))?;
-    let raw = app.repo.raw_session(id).await?.ok_or_else(|| no_session(id))?;
+    let raw = app
+        .repo
+        .raw_session(id)
+        .await?
+        .ok_or_else(|| no_session(id))?;
     let format = if meta.content_type == "application/json" {
         SessionFormat::Json
     } else {

@@ -45,14 +45,23 @@ impl TestApp {
     }
 
     pub async fn json(&self, path: &str) -> serde_json::Value {
-        let r = self.client.get(self.api(path)).send().await.expect("request");
+        let r = self
+            .client
+            .get(self.api(path))
+            .send()
+            .await
+            .expect("request");
         assert_eq!(r.status(), 200, "GET {path}");
         r.json().await.expect("json")
     }
 }
 
 pub async fn spawn_app() -> TestApp {
-    spawn_app_in(TempDir::new().expect("tempdir"), gyrocal::http::DEFAULT_BODY_LIMIT).await
+    spawn_app_in(
+        TempDir::new().expect("tempdir"),
+        gyrocal::http::DEFAULT_BODY_LIMIT,
+    )
+    .await
 }
 
 pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
