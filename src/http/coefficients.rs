@@ -35,7 +35,7 @@ fn etag_matches(headers: &HeaderMap, etag: &str) -> bool {
 /// Get the active coefficient set: what a device fetches at provisioning.
 #[utoipa::path(get, path = "/devices/{serial}/coefficients", tag = "coefficients",
     params(
-        ("serial" = String, Path, description = "Device serial number"),
+        ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number"),
         ("If-None-Match" = Option<String>, Header, description = "ETag of the set the device has")
     ),
     responses(
@@ -86,7 +86,7 @@ pub async fn active(
 
 /// List all versions of a device with their metrics and status.
 #[utoipa::path(get, path = "/devices/{serial}/coefficients/versions", tag = "coefficients",
-    params(("serial" = String, Path, description = "Device serial number")),
+    params(("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number")),
     responses(
         (status = 200, description = "All versions, oldest first", body = Vec<VersionSummary>),
         (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),
@@ -107,7 +107,7 @@ pub async fn list_versions(
 /// Get one version with its coefficient set.
 #[utoipa::path(get, path = "/devices/{serial}/coefficients/versions/{version}", tag = "coefficients",
     params(
-        ("serial" = String, Path, description = "Device serial number"),
+        ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number"),
         ("version" = i64, Path, description = "Version number, from 1")
     ),
     responses(
@@ -139,7 +139,7 @@ fn no_version(serial: &str, version: i64) -> ApiError {
 /// Make a version the active one (roll back or forward). Audited.
 #[utoipa::path(post, path = "/devices/{serial}/coefficients/versions/{version}/activate", tag = "coefficients",
     params(
-        ("serial" = String, Path, description = "Device serial number"),
+        ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number"),
         ("version" = i64, Path, description = "Version number, from 1"),
         ("X-Actor" = Option<String>, Header, description = "Who activates, for the audit trail")
     ),

@@ -86,7 +86,7 @@ pub async fn list_devices(State(app): State<AppState>) -> Result<Json<Vec<Device
 
 /// Get one device.
 #[utoipa::path(get, path = "/devices/{serial}", tag = "devices",
-    params(("serial" = String, Path, description = "Device serial number")),
+    params(("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number")),
     responses(
         (status = 200, description = "The device", body = DeviceDoc),
         (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),
@@ -107,7 +107,7 @@ pub async fn get_device(
 
 /// The audit trail of one device: who uploaded, fitted and activated what, and when.
 #[utoipa::path(get, path = "/devices/{serial}/audit", tag = "devices",
-    params(("serial" = String, Path, description = "Device serial number")),
+    params(("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number")),
     responses(
         (status = 200, description = "Audit events, oldest first", body = Vec<AuditEventDoc>),
         (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),

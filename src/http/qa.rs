@@ -34,12 +34,18 @@ pub enum AxisParam {
 #[derive(Debug, Default, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct HistoryQuery {
+    #[param(pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$")]
     pub serial: Option<String>,
+    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub model: Option<String>,
+    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub station: Option<String>,
+    #[param(pattern = "^[0-9]{4}-[0-9]{2}-[0-9]{2}[0-9T:.Z]{0,20}$")]
     pub from: Option<String>,
+    #[param(pattern = "^[0-9]{4}-[0-9]{2}-[0-9]{2}[0-9T:.Z]{0,20}$")]
     pub to: Option<String>,
     /// Only this axis (default: all three).
+    #[param(inline)]
     pub axis: Option<AxisParam>,
     /// Page size, 1 to 1000 (default 100).
     #[param(minimum = 1, maximum = 1000)]

@@ -54,19 +54,25 @@ pub enum JoinsParam {
 #[into_params(parameter_in = Query)]
 pub struct UploadQuery {
     /// Test station that recorded the session.
+    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub station: Option<String>,
     /// Operator who ran it (also the audit actor unless `X-Actor` is given).
+    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub operator: Option<String>,
     /// Model or part number of the device.
+    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub model: Option<String>,
     /// Hardware revision of the device.
+    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub revision: Option<String>,
     /// Fit stage 1 only on steps with |rate| <= this, deg/s (default: all steps).
     #[param(minimum = 0.001, maximum = 100000.0)]
     pub linear_range_dps: Option<f64>,
     /// `auto` (default), or manual ranges as JSON: `{"x": [[-300,-50],[60,300]], "y": null, "z": null}`.
+    #[param(pattern = "^(auto|\\{.*\\})$")]
     pub segmentation: Option<String>,
     /// How stage-2 segments meet (default `continuous`).
+    #[param(inline)]
     pub joins: Option<JoinsParam>,
     /// Fewest samples a step may have (default 100).
     #[param(minimum = 1, maximum = 10000000)]
@@ -75,7 +81,7 @@ pub struct UploadQuery {
     #[param(minimum = 1, maximum = 64)]
     pub max_segments: Option<usize>,
     /// Fewest steps in an automatically chosen segment (default 3).
-    #[param(minimum = 1, maximum = 1000)]
+    #[param(minimum = 2, maximum = 1000)]
     pub min_steps_per_segment: Option<usize>,
 }
 
@@ -94,9 +100,10 @@ pub struct FitOptions {
     pub min_samples: Option<u64>,
     #[schema(minimum = 1, maximum = 64)]
     pub max_segments: Option<usize>,
-    #[schema(minimum = 1, maximum = 1000)]
+    #[schema(minimum = 2, maximum = 1000)]
     pub min_steps_per_segment: Option<usize>,
     /// Who asks for the refit (audit); else `X-Actor`.
+    #[schema(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub operator: Option<String>,
 }
 
@@ -192,7 +199,7 @@ fn options(
             Some(JoinsParam::Independent) => Joins::Independent,
             Some(JoinsParam::Continuous) | None => Joins::Continuous,
         },
-        min_steps_per_segment: check_int("min_steps_per_segment", min_steps_per_segment, 1, 1000)?
+        min_steps_per_segment: check_int("min_steps_per_segment", min_steps_per_segment, 2, 1000)?
             .unwrap_or(defaults.min_steps_per_segment),
         max_segments: check_int("max_segments", max_segments, 1, 64)?,
     };
@@ -364,7 +371,7 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
 /// the existing result with 200 instead of a new version.
 #[utoipa::path(post, path = "/devices/{serial}/sessions", tag = "sessions",
     params(
-        ("serial" = String, Path, description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
+        ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
         ("Idempotency-Key" = Option<String>, Header, description = "Replays of a key return the first result"),
         ("X-Actor" = Option<String>, Header, description = "Who uploads, for the audit trail"),
         UploadQuery
@@ -564,7 +571,7 @@ fn summary(s: &crate::store::SessionMeta) -> SessionSummary {
 
 /// List the sessions of a device.
 #[utoipa::path(get, path = "/devices/{serial}/sessions", tag = "sessions",
-    params(("serial" = String, Path, description = "Device serial number")),
+    params(("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number")),
     responses(
         (status = 200, description = "The device's sessions, oldest first", body = Vec<SessionSummary>),
         (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),

@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# Server benchmark on loopback: device fetches/s and latency against nginx serving the same
+# JSON body as a static file, then standard-session uploads + fits per second.
+# Needs: wrk, nginx (Debian: apt-get install wrk nginx-light). Everything on 127.0.0.1.
+# Usage: scripts/bench-server.sh [DURATION_S=10] [CONNECTIONS=64]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DURATION=${1:-10}
+CONNECTIONS=${2:-64}
+APP_PORT=18080
+NGINX_PORT=18081
+WORK=$(mktemp -d)
+APP_PID=""
+NGINX_STARTED=""
+cleanup() {
+    [ -n "$APP_PID" ] && kill "$APP_PID" 2>/dev/null && wait "$APP_PID" 2>/dev/null || true
+    [ -n "$NGINX_STARTED" ] && nginx -p "$WORK" -c "$WORK/nginx.conf" -s quit 2>/dev/null || true
+    rm -rf "$WORK"
+}
+trap cleanup EXIT
+
+cargo build --release --quiet
+BIN=target/release/gyrocal
+$BIN simulate --seed 1 > "$WORK/session.csv"   # the standard session: 61 rates x 3 axes x 500 samples
+echo "standard session: $(($(wc -l < "$WORK/session.csv") - 1)) rows, $(wc -c < "$WORK/session.csv") bytes"
+
+RUST_LOG=warn $BIN serve --listen 127.0.0.1:$APP_PORT --database "sqlite://$WORK/bench.db" &
+APP_PID=$!
+for _ in $(seq 50); do curl -sf http://127.0.0.1:$APP_PORT/readyz >/dev/null && break; sleep 0.1; done
+
+curl -sf -X POST -H 'content-type: text/csv' --data-binary @"$WORK/session.csv" \
+    "http://127.0.0.1:$APP_PORT/api/v1/devices/BENCH-0/sessions" >/dev/null
+mkdir -p "$WORK/www/api/v1/devices/BENCH-0"
+curl -sf "http://127.0.0.1:$APP_PORT/api/v1/devices/BENCH-0/coefficients" \
+    > "$WORK/www/api/v1/devices/BENCH-0/coefficients"
+echo "coefficient body: $(wc -c < "$WORK/www/api/v1/devices/BENCH-0/coefficients") bytes"
+
+mkdir -p "$WORK/logs"
+cat > "$WORK/nginx.conf" <<CONF
+worker_processes auto;
+pid $WORK/nginx.pid;
+error_log $WORK/logs/error.log;
+events { worker_connections 1024; }
+http {
+    access_log off;
+    default_type application/json;
+    etag on;
+    server {
+        listen 127.0.0.1:$NGINX_PORT;
+        root $WORK/www;
+    }
+}
+CONF
+nginx -p "$WORK" -c "$WORK/nginx.conf"
+NGINX_STARTED=1
+sleep 0.3
+
+echo
+echo "== nginx, static file (same body)"
+wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency "http://127.0.0.1:$NGINX_PORT/api/v1/devices/BENCH-0/coefficients"
+echo
+echo "== gyrocal, GET /api/v1/devices/BENCH-0/coefficients"
+wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency "http://127.0.0.1:$APP_PORT/api/v1/devices/BENCH-0/coefficients"
+
+cat > "$WORK/upload.lua" <<'LUA'
+local counter = 0
+local threads = {}
+function setup(thread)
+    thread:set("tid", #threads)
+    table.insert(threads, thread)
+end
+function init(args)
+    local f = assert(io.open(args[1], "rb"))
+    wrk.method = "POST"
+    wrk.body = f:read("*a")
+    f:close()
+    wrk.headers["Content-Type"] = "text/csv"
+end
+-- A new device for every request: the same bytes for another device are a real upload + fit.
+function request()
+    counter = counter + 1
+    return wrk.format(nil, "/api/v1/devices/UP-" .. tid .. "-" .. counter .. "/sessions")
+end
+function done(summary, latency, requests)
+    io.write(string.format("uploads + fits: %.1f/s, non-2xx: %d\n",
+        summary.requests / (summary.duration / 1e6), summary.errors.status))
+end
+LUA
+echo
+echo "== gyrocal, POST standard session (ingest + fit + store), 4 connections"
+wrk -t2 -c4 -d"${DURATION}s" --latency -s "$WORK/upload.lua" \
+    "http://127.0.0.1:$APP_PORT" -- "$WORK/session.csv"
