@@ -55,6 +55,25 @@ pub struct HistoryQuery {
     pub offset: Option<i64>,
 }
 
+/// Filters of the summary (as the history's, without paging).
+#[derive(Debug, Default, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct SummaryQuery {
+    #[param(pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$")]
+    pub serial: Option<String>,
+    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
+    pub model: Option<String>,
+    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
+    pub station: Option<String>,
+    #[param(pattern = "^[0-9]{4}-[0-9]{2}-[0-9]{2}[0-9T:.Z]{0,20}$")]
+    pub from: Option<String>,
+    #[param(pattern = "^[0-9]{4}-[0-9]{2}-[0-9]{2}[0-9T:.Z]{0,20}$")]
+    pub to: Option<String>,
+    /// Only this axis (default: all three).
+    #[param(inline)]
+    pub axis: Option<AxisParam>,
+}
+
 /// One version in the history.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 pub struct HistoryItem {
@@ -286,16 +305,24 @@ fn stats(mut v: Vec<f64>) -> Stats {
 /// Per model and station: counts and the mean, median and 95th percentile of stage-1 and
 /// stage-2 RMS and of the reduction, per axis, over all versions matching the filters.
 #[utoipa::path(get, path = "/qa/summary", tag = "qa",
-    params(HistoryQuery),
+    params(SummaryQuery),
     responses(
         (status = 200, description = "One group per model and station", body = Vec<SummaryGroup>),
         (status = 400, description = "Invalid filter", body = Problem, content_type = "application/problem+json")
     ))]
 pub async fn summary(
     State(app): State<AppState>,
-    AppQuery(q): AppQuery<HistoryQuery>,
+    AppQuery(q): AppQuery<SummaryQuery>,
 ) -> Result<Json<Vec<SummaryGroup>>, ApiError> {
     let axis = q.axis;
+    let q = HistoryQuery {
+        serial: q.serial,
+        model: q.model,
+        station: q.station,
+        from: q.from,
+        to: q.to,
+        ..HistoryQuery::default()
+    };
     let (rows, _) = app.repo.history(&filter(q, i64::MAX, 0)?).await?;
     let mut groups: BTreeMap<(Option<String>, Option<String>), Vec<&HistoryRow>> = BTreeMap::new();
     for row in &rows {

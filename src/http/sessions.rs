@@ -93,6 +93,7 @@ pub struct FitOptions {
     #[schema(minimum = 0.001, maximum = 100000.0)]
     pub linear_range_dps: Option<f64>,
     /// `"auto"` or `{"manual": {"x": [[lo, hi], ...] | null, "y": ..., "z": ...}}`.
+    #[serde(default)]
     #[schema(value_type = Object)]
     pub segmentation: Option<serde_json::Value>,
     pub joins: Option<JoinsParam>,
