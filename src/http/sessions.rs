@@ -94,7 +94,7 @@ pub struct FitOptions {
     pub linear_range_dps: Option<f64>,
     /// `"auto"` or `{"manual": {"x": [[lo, hi], ...] | null, "y": ..., "z": ...}}`.
     #[serde(default)]
-    #[schema(value_type = Object)]
+    #[schema(value_type = Value)]
     pub segmentation: Option<serde_json::Value>,
     pub joins: Option<JoinsParam>,
     #[schema(minimum = 1, maximum = 10000000)]
