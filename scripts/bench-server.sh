@@ -10,6 +10,7 @@ CONNECTIONS=${2:-64}
 APP_PORT=18080
 NGINX_PORT=18081
 WORK=$(mktemp -d)
+chmod 755 "$WORK"   # nginx workers (www-data) must read the static file
 APP_PID=""
 NGINX_STARTED=""
 cleanup() {
@@ -51,6 +52,7 @@ http {
     }
 }
 CONF
+chmod -R a+rX "$WORK/www"
 nginx -p "$WORK" -c "$WORK/nginx.conf"
 NGINX_STARTED=1
 sleep 0.3
