@@ -30,7 +30,7 @@ fn steps_of(device: &DeviceModel, seed: u64) -> Vec<Step> {
 
 fn fitted(device: &DeviceModel, seed: u64) -> (Vec<Step>, CoefficientSet) {
     let steps = steps_of(device, seed);
-    let set = fit(&steps, &FitSettings::default()).unwrap();
+    let set = fit(&steps, &FitSettings::default()).unwrap().coefficients;
     (steps, set)
 }
 
@@ -75,7 +75,7 @@ fn a_linear_device_gets_its_bias_and_matrix_back_within_the_noise() {
 #[test]
 fn stage_one_agrees_with_an_independent_least_squares_solve() {
     let steps = steps_of(&DeviceModel::paper(), 5);
-    let set = fit(&steps, &FitSettings::default()).unwrap();
+    let set = fit(&steps, &FitSettings::default()).unwrap().coefficients;
     // Householder QR of the unscaled design, against the fit's SVD of the scaled one.
     let a = DMatrix::from_fn(steps.len(), 4, |r, c| match c {
         0 => 1.0,

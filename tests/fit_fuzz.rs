@@ -82,7 +82,7 @@ proptest! {
         steps in prop::collection::vec(step(), 0..80),
         settings in settings(),
     ) {
-        if let Ok(set) = fit(&steps, &settings) {
+        if let Ok(set) = fit(&steps, &settings).map(|f| f.coefficients) {
             set.validate().unwrap();
             for s in &steps {
                 let _ = set.apply(s.mean);
@@ -110,7 +110,7 @@ proptest! {
                 })
             })
             .collect();
-        let set = fit(&steps, &FitSettings::default()).unwrap();
+        let set = fit(&steps, &FitSettings::default()).unwrap().coefficients;
         let out = set.apply(raw);
         if raw.iter().all(|v| v.is_finite() && v.abs() < 1e6) {
             prop_assert!(out.iter().all(|v| v.is_finite()));

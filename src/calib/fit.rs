@@ -5,7 +5,7 @@ use super::axis_map::AxisMap;
 use super::coefficients::{ALGORITHM_VERSION, CoefficientSet, Range};
 use super::correction::Correction;
 use super::error::FitError;
-use super::metrics::{self, AxisFitMetrics, FitMetrics, Stage1Metrics};
+use super::metrics::{self, AxisFitMetrics, FitDiagnostics, FitMetrics, Stage1Metrics};
 use super::settings::{FitSettings, Segmentation};
 use super::stage1;
 use super::stage2::{self, Breaks, Point};
@@ -16,8 +16,15 @@ use std::collections::BTreeMap;
 /// noise-free or coarsely quantised session would otherwise give steps infinite weight.
 const RELATIVE_VARIANCE_FLOOR: f64 = 1e-18;
 
+/// A fit: the coefficient set, and the detail behind it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Fit {
+    pub coefficients: CoefficientSet,
+    pub diagnostics: FitDiagnostics,
+}
+
 /// Fits bias, matrix and stage-2 segments to the steps of a session.
-pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<CoefficientSet, FitError> {
+pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<Fit, FitError> {
     check_steps(steps)?;
     check_settings(settings)?;
     let stage1 = stage1::fit(steps, settings.linear_range_dps)?;
@@ -74,7 +81,6 @@ pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<CoefficientSet, Fit
             segments: segments[axis].len(),
             max_jump_dps,
             monotonic,
-            candidates: fits[axis].candidates.clone(),
         }
     });
     let calibrated_range = AxisMap::from_fn(|axis| {
@@ -84,7 +90,7 @@ pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<CoefficientSet, Fit
             hi: xs.fold(f64::NEG_INFINITY, f64::max),
         }
     });
-    Ok(CoefficientSet {
+    let coefficients = CoefficientSet {
         algorithm_version: ALGORITHM_VERSION.to_string(),
         bias,
         matrix,
@@ -96,10 +102,16 @@ pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<CoefficientSet, Fit
             stage1: Stage1Metrics {
                 condition_number: stage1.condition_number,
                 steps_used: stage1.steps_used,
-                residuals_dps: stage1.residuals,
             },
             axes,
+        },
+    };
+    Ok(Fit {
+        coefficients,
+        diagnostics: FitDiagnostics {
             steps: session.steps,
+            stage1_residuals_dps: stage1.residuals,
+            candidates: AxisMap::from_fn(|axis| fits[axis].candidates.clone()),
         },
     })
 }

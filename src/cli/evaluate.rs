@@ -1,5 +1,5 @@
 use super::CliError;
-use super::fit::{Format, SessionArgs};
+use super::fit::{Format, SessionArgs, write_json};
 use super::input;
 use super::report;
 use crate::calib::metrics;
@@ -24,9 +24,7 @@ pub fn run(args: &EvaluateArgs, mut out: impl Write) -> Result<(), CliError> {
     let session = args.session.read(&args.file)?;
     let evaluation = metrics::evaluate(&set.correction(), &session.steps);
     match args.format {
-        Format::Json => serde_json::to_writer_pretty(&mut out, &evaluation)
-            .map_err(|e| CliError::Output(e.into()))
-            .and_then(|()| writeln!(out).map_err(CliError::Output)),
+        Format::Json | Format::Report => write_json(&mut out, &evaluation),
         Format::Table => out
             .write_all(report::evaluation(&evaluation, &session).as_bytes())
             .map_err(CliError::Output),

@@ -73,8 +73,13 @@ pub enum JoinsArg {
 
 #[derive(Clone, Copy, Debug, PartialEq, ValueEnum)]
 pub enum Format {
+    /// A readable report.
     Table,
+    /// The coefficient set (for `fit`) or the metrics (for `evaluate`).
     Json,
+    /// `fit` only: the coefficient set and the diagnostics behind it (per-step table, stage-1
+    /// residuals, segmentation candidates).
+    Report,
 }
 
 /// The ranges file of `--segments`.
@@ -131,16 +136,21 @@ pub fn run(args: &FitArgs, mut out: impl Write) -> Result<(), CliError> {
         max_segments: args.max_segments,
     };
     let session = args.session.read(&args.file)?;
-    let set = fit::fit(&session.steps, &settings).map_err(|source| CliError::Fit {
+    let fit = fit::fit(&session.steps, &settings).map_err(|source| CliError::Fit {
         path: args.file.clone(),
         source,
     })?;
     match args.format {
-        Format::Json => serde_json::to_writer_pretty(&mut out, &set)
-            .map_err(|e| CliError::Output(e.into()))
-            .and_then(|()| writeln!(out).map_err(CliError::Output)),
+        Format::Json => write_json(&mut out, &fit.coefficients),
+        Format::Report => write_json(&mut out, &fit),
         Format::Table => out
-            .write_all(report::fit(&set, &session).as_bytes())
+            .write_all(report::fit(&fit.coefficients, &session).as_bytes())
             .map_err(CliError::Output),
     }
+}
+
+pub fn write_json(mut out: impl Write, value: &impl serde::Serialize) -> Result<(), CliError> {
+    serde_json::to_writer_pretty(&mut out, value)
+        .map_err(|e| CliError::Output(e.into()))
+        .and_then(|()| writeln!(out).map_err(CliError::Output))
 }

@@ -262,8 +262,9 @@ fn ingest_and_fit(
 ) -> Result<Fitted, ApiError> {
     let parsed = read_session(body, format, &options.ingest)
         .map_err(|e| ApiError::InvalidSession(e.to_string()))?;
-    let set =
-        fit(&parsed.steps, &options.settings).map_err(|e| ApiError::Unfittable(e.to_string()))?;
+    let set = fit(&parsed.steps, &options.settings)
+        .map_err(|e| ApiError::Unfittable(e.to_string()))?
+        .coefficients;
     let rms = axis_rms(&set);
     if rms.iter().any(|r| {
         ![

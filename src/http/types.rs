@@ -153,7 +153,7 @@ pub struct RangesDoc {
 
 /// The engine's coefficient set (the one interchange format). `raw = bias + matrix * true`;
 /// stage 1 is `v = inverse_matrix * (raw - bias)`; stage 2 subtracts the segment line of each
-/// axis. `settings` are the fit options used; `metrics` the fit's figures (per axis and per step).
+/// axis. `settings` are the fit options used; `metrics` the fit's figures per axis.
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({
     "algorithm_version": "gyrocal-2stage/1",

@@ -67,8 +67,6 @@ pub struct Stage1Metrics {
     /// Condition number of the (column-scaled) least-squares design.
     pub condition_number: f64,
     pub steps_used: usize,
-    /// Residual `mean - (bias + M * true)` per step of the session, in the order of `steps`.
-    pub residuals_dps: Vec<[f64; 3]>,
 }
 
 /// What the fit adds about one axis.
@@ -92,13 +90,22 @@ pub struct AxisFitMetrics {
     pub jumps_within_noise: bool,
     /// Whether the corrected output rises with the input over the whole range.
     pub monotonic: bool,
-    /// The information criterion of each number of segments tried (automatic mode).
-    pub candidates: Vec<super::stage2::Candidate>,
 }
 
+/// The figures a coefficient set carries about its own fit: small enough for a device to fetch.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FitMetrics {
     pub stage1: Stage1Metrics,
     pub axes: AxisMap<AxisFitMetrics>,
+}
+
+/// The detail of a fit that the coefficient set leaves out: per-step rows for plots, the stage-1
+/// residuals and the segmentation candidates the criterion compared.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitDiagnostics {
     pub steps: Vec<StepRow>,
+    /// Residual `mean - (bias + M * true)` per step, in the order of `steps`, deg/s.
+    pub stage1_residuals_dps: Vec<[f64; 3]>,
+    /// The information criterion of each number of segments tried (automatic mode).
+    pub candidates: AxisMap<Vec<super::stage2::Candidate>>,
 }
