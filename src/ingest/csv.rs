@@ -188,10 +188,12 @@ struct Parser {
     /// NaN bits never match a rate (rates are finite), so the first row always looks up.
     last_rate_bits: u64,
     last_slot: usize,
-    /// The previous row's rate field, as up to 7 little-endian bytes (`rate_len` of them, 0 for
-    /// none), and its value: the rows of a step repeat it, and comparing the text is much
-    /// cheaper than converting it again.
+    /// The previous row's rate field and the `,` or `\n` that ended it, as up to 8
+    /// little-endian bytes selected by `rate_mask`, the field's length and its value: the rows
+    /// of a step repeat it, and comparing the text is much cheaper than converting it again.
+    /// With no field cached, the mask is 0 and the text 1, which nothing matches.
     rate_text: u64,
+    rate_mask: u64,
     rate_len: usize,
     rate_value: f64,
 }
@@ -207,7 +209,8 @@ impl Parser {
             last_axis: Axis::X,
             last_rate_bits: f64::NAN.to_bits(),
             last_slot: 0,
-            rate_text: 0,
+            rate_text: 1,
+            rate_mask: 0,
             rate_len: 0,
             rate_value: 0.0,
         }
@@ -299,15 +302,12 @@ impl Parser {
         values: &mut [f64; 6],
         axis: &mut Axis,
     ) -> Result<usize, IngestError> {
-        let (found, end) = self.axis(s, start, 0, layout)?;
+        let (found, p) = self.axis_comma(s, start, 0, layout)?;
         *axis = found;
-        let p = self.comma(s, end, 0, layout)?;
         let (rate, end) = self.rate(s, p, 1, layout)?;
         let p = self.comma(s, end, 1, layout)?;
-        let (gx, end) = self.number(s, p, 2, layout)?;
-        let p = self.comma(s, end, 2, layout)?;
-        let (gy, end) = self.number(s, p, 3, layout)?;
-        let p = self.comma(s, end, 3, layout)?;
+        let (gx, p) = self.number_comma(s, p, 2, layout)?;
+        let (gy, p) = self.number_comma(s, p, 3, layout)?;
         let (gz, end) = self.number(s, p, 4, layout)?;
         values[RATE] = rate;
         values[GX] = gx;
@@ -415,24 +415,25 @@ impl Parser {
             return self.number(s, p, col, layout);
         };
         let word = u64::from_le_bytes(chunk.try_into().expect("eight bytes"));
-        let len = self.rate_len;
-        // `len` is at most 7, so the shift cannot overflow; `s[p + len]` is within `chunk`.
-        if len != 0 && word & ((1 << (8 * len)) - 1) == self.rate_text && is_terminator(s, p + len)
-        {
-            return Ok((self.rate_value, p + len));
+        // The same bytes, terminator included: the same field, ended the same way.
+        if word & self.rate_mask == self.rate_text {
+            return Ok((self.rate_value, p + self.rate_len));
         }
         let (value, end) = self.number(s, p, col, layout)?;
-        let len = end - p;
-        if (1..8).contains(&len) {
-            self.rate_text = word & ((1 << (8 * len)) - 1);
-            self.rate_len = len;
+        let covered = end - p + 1;
+        // A `\r` is not cached: whether a `\n` follows it is not in the cached bytes.
+        if covered <= 8 && s[end] != b'\r' {
+            self.rate_mask = u64::MAX >> (64 - 8 * covered);
+            self.rate_text = word & self.rate_mask;
+            self.rate_len = end - p;
             self.rate_value = value;
         } else {
-            self.rate_len = 0;
+            (self.rate_mask, self.rate_text) = (0, 1);
         }
         Ok((value, end))
     }
 
+    /// A number field: the value and where the field ends (at a terminator).
     #[inline(always)]
     fn number(
         &self,
@@ -447,6 +448,25 @@ impl Parser {
             return Ok((value, p + len));
         }
         self.number_slow(s, p, col, layout)
+    }
+
+    /// A number field that another field must follow: the value and where the next field
+    /// starts. Checking for the comma alone is cheaper than for any terminator.
+    #[inline(always)]
+    fn number_comma(
+        &self,
+        s: &[u8],
+        p: usize,
+        col: usize,
+        layout: &Layout,
+    ) -> Result<(f64, usize), IngestError> {
+        if let Some((value, len)) = number::parse_common(&s[p..])
+            && s[p + len] == b','
+        {
+            return Ok((value, p + len + 1));
+        }
+        let (value, end) = self.number_slow(s, p, col, layout)?;
+        Ok((value, self.comma(s, end, col, layout)?))
     }
 
     #[cold]
@@ -508,6 +528,32 @@ impl Parser {
         } else {
             self.axis_slow(s, p, col, layout)
         }
+    }
+
+    /// The axis field when another field must follow: the axis and where the next field
+    /// starts.
+    #[inline(always)]
+    fn axis_comma(
+        &self,
+        s: &[u8],
+        p: usize,
+        col: usize,
+        layout: &Layout,
+    ) -> Result<(Axis, usize), IngestError> {
+        let axis = match s[p] {
+            b'x' | b'X' => Some(Axis::X),
+            b'y' | b'Y' => Some(Axis::Y),
+            b'z' | b'Z' => Some(Axis::Z),
+            _ => None,
+        };
+        // `s[p]` is then a letter, not the final newline, so `p + 1` is in the region.
+        if let Some(axis) = axis
+            && s[p + 1] == b','
+        {
+            return Ok((axis, p + 2));
+        }
+        let (axis, end) = self.axis_slow(s, p, col, layout)?;
+        Ok((axis, self.comma(s, end, col, layout)?))
     }
 
     #[cold]

@@ -41,7 +41,7 @@ fn digit(bytes: &[u8], i: usize) -> Option<u64> {
 /// Converts the number at the start of `bytes` when it has the shape almost every value in a
 /// session has: an optional sign, at most 7 integer digits, optionally a point and at most 7
 /// fraction digits. Returns the value and the length of the number, or `None` for any other
-/// shape and when fewer than 17 bytes remain. It does not look past the fraction, so the caller
+/// shape and when fewer than 18 bytes remain. It does not look past the fraction, so the caller
 /// must check that the number ends there; whenever it returns `Some((v, n))`,
 /// `str::parse::<f64>` of `bytes[..n]` returns exactly `v`.
 ///
@@ -51,42 +51,50 @@ fn digit(bytes: &[u8], i: usize) -> Option<u64> {
 #[inline(always)]
 pub(crate) fn parse_common(bytes: &[u8]) -> Option<(f64, usize)> {
     // Sign, eight bytes of integer part, the point, eight bytes of fraction.
-    let bytes: &[u8; 17] = bytes.get(..17)?.try_into().ok()?;
+    let bytes: &[u8; 18] = bytes.get(..18)?.try_into().ok()?;
     let negative = bytes[0] == b'-';
     let int_start = usize::from(negative | (bytes[0] == b'+'));
-    let (int_value, int_digits) = leading_digits(word(bytes, int_start));
-    if int_digits == 8 {
+    let (int_scaled, int_digits) = leading_digits(word(bytes, int_start));
+    let point = int_start + int_digits;
+    let has_point = bytes[point] == b'.';
+    // Without a point, a word of NUL bytes: no fraction digits, and no branch to mispredict.
+    let frac_word = if has_point { word(bytes, point + 1) } else { 0 };
+    let (frac_scaled, frac_digits) = leading_digits(frac_word);
+    // Eight digits may be followed by more; no digits is no number.
+    if int_digits == 8 || frac_digits == 8 || int_digits + frac_digits == 0 {
         return None;
     }
-    let mut end = int_start + int_digits;
-    let (mut mantissa, mut frac_digits) = (int_value, 0);
-    if bytes[end] == b'.' {
-        let (frac_value, digits) = leading_digits(word(bytes, end + 1));
-        if digits == 8 {
-            return None;
-        }
-        frac_digits = digits;
-        mantissa = int_value * POW10_U64[digits] + frac_value;
-        end += 1 + digits;
-    }
-    if int_digits + frac_digits == 0 {
-        return None;
-    }
-    // At most 14 digits: below 2^53, so exact as an f64, and 10^frac_digits is exact too.
-    let magnitude = mantissa as i64 as f64 / POW10[frac_digits];
+    // With the integer part I (n digits) and the fraction F (f digits), the scaled values are
+    // I * 10^(8-n) and F * 10^(8-f), so this is I * 10^8 + F * 10^(8-f): the decimal mantissa
+    // times 10^(8-f), below 10^15 < 2^53 and so exact as an f64, as is 10^8. The one rounding
+    // is the division's, of the exact value (I + F / 10^f).
+    let mantissa = int_scaled * POW10_U64[int_digits] + frac_scaled;
+    let magnitude = mantissa as i64 as f64 / 1e8;
     let sign = u64::from(negative) << 63;
+    let end = point + usize::from(has_point) + frac_digits;
     Some((f64::from_bits(magnitude.to_bits() | sign), end))
 }
 
-const POW10_U64: [u64; 8] = [1, 10, 100, 1_000, 10_000, 100_000, 1_000_000, 10_000_000];
+const POW10_U64: [u64; 9] = [
+    1,
+    10,
+    100,
+    1_000,
+    10_000,
+    100_000,
+    1_000_000,
+    10_000_000,
+    100_000_000,
+];
 
 #[inline(always)]
-fn word(bytes: &[u8; 17], at: usize) -> u64 {
+fn word(bytes: &[u8; 18], at: usize) -> u64 {
     let chunk: [u8; 8] = bytes[at..at + 8].try_into().expect("eight bytes");
     u64::from_le_bytes(chunk)
 }
 
-/// The value and count of the ASCII digits at the start of the little-endian `word`.
+/// The count of the ASCII digits at the start of the little-endian `word`, and their value
+/// as the leading digits of an eight-digit number (so `12` gives 12_000_000).
 #[inline(always)]
 fn leading_digits(word: u64) -> (u64, usize) {
     const ONES: u64 = 0x0101_0101_0101_0101;
@@ -95,10 +103,9 @@ fn leading_digits(word: u64) -> (u64, usize) {
     // and carries only disturb bytes after the first non-digit, which are discarded.
     let non_digit = (x | word.wrapping_add(0x46 * ONES)) & (0x80 * ONES);
     let count = (non_digit.trailing_zeros() / 8) as usize;
-    // Drop the bytes from the first non-digit on, leaving `count` digits right-aligned as the
-    // low digits of an eight-digit number. Two shifts, as one shift by 64 would overflow.
-    let half = 32 - 4 * count as u32;
-    (eight_digits((x << half) << half), count)
+    // All bits of the bytes before the first non-digit (all 64 when there is none).
+    let digits = ((non_digit & non_digit.wrapping_neg()) >> 7).wrapping_sub(1);
+    (eight_digits(x & digits), count)
 }
 
 /// The value of eight decimal digits, one per byte, the most significant in the lowest byte.
@@ -304,17 +311,21 @@ mod tests {
             parse_common(format!("2.5e3{pad}").as_bytes()),
             Some((2.5, 3))
         );
-        assert_eq!(parse_common(b"1.5,"), None);
+        assert_eq!(parse_common(b"1.5,000000000000"), None);
         assert_eq!(
             leading_digits(u64::from_le_bytes(*b"1234567,")),
-            (1234567, 7)
+            (12345670, 7)
         );
         assert_eq!(
             leading_digits(u64::from_le_bytes(*b"12345678")),
             (12345678, 8)
         );
         assert_eq!(leading_digits(u64::from_le_bytes(*b",1234567")), (0, 0));
-        assert_eq!(leading_digits(u64::from_le_bytes(*b"9\xff/:0000")), (9, 1));
+        assert_eq!(
+            leading_digits(u64::from_le_bytes(*b"9\xff/:0000")),
+            (90000000, 1)
+        );
+        assert_eq!(leading_digits(0), (0, 0));
     }
 
     #[test]
