@@ -62,6 +62,18 @@ impl<R: Read> Read for Counting<'_, R> {
                 }
             }
         }
+        // serde_json asks for one byte at a time.
+        if let ([slot], Some(&byte)) = (&mut *out, self.buf[..self.len].get(self.pos)) {
+            *slot = byte;
+            self.pos += 1;
+            if byte == b'\n' {
+                self.progress.newlines.set(self.progress.newlines.get() + 1);
+            }
+            if !self.progress.nonblank.get() && !byte.is_ascii_whitespace() {
+                self.progress.nonblank.set(true);
+            }
+            return Ok(1);
+        }
         let n = out.len().min(self.len - self.pos);
         let chunk = &self.buf[self.pos..self.pos + n];
         out[..n].copy_from_slice(chunk);

@@ -1,10 +1,20 @@
 //! The CSV writer, for the simulator and for exporting sessions.
 //!
-//! Values are written with Rust's `Display` for f64: the shortest decimal that parses back to
-//! the same bits, never in exponent notation. Reading a written file therefore gives exactly the
-//! values written.
+//! Values are written as Rust's `Display` for f64 writes them: the shortest decimal that parses
+//! back to the same bits, never in exponent notation. Reading a written file therefore gives
+//! exactly the values written.
+//!
+//! `Display` itself costs around 100 ns for a full-precision value, which would dominate writing
+//! a simulated session; the shortest digits come from `zmij` (Schubfach, several times faster)
+//! instead, laid out as `Display` lays them out. Both produce the shortest digit string that
+//! reads back exactly and, among those, the one closest to the value. They differ only when
+//! two such strings are equally close (about one full-precision value in several thousand, e.g.
+//! 1907405984051763.25, written `1907405984051763.2` here and `1907405984051763.3` by
+//! `Display`): then the last digit may differ, and both read back to the same bits. Property
+//! tests check exactly that.
 
 use crate::calib::sample::Sample;
+use memchr::memchr;
 use std::io::{self, BufWriter, Write};
 
 /// Which optional columns [`write_csv`] writes.
@@ -35,25 +45,102 @@ pub fn write_csv<W: Write>(
     out.write_all(b"\n")?;
     // One row is assembled here first, so a rejected sample leaves no partial row behind; the
     // buffer is reused, so rows cost no allocation.
-    let mut row = Vec::with_capacity(160);
+    let mut row = Row {
+        text: Vec::with_capacity(256),
+        digits: zmij::Buffer::new(),
+        index: 0,
+    };
     for (index, sample) in samples.into_iter().enumerate() {
-        row.clear();
-        row.extend_from_slice(sample.axis.name().as_bytes());
-        push(&mut row, sample.rate_dps, index, "rate_dps")?;
-        push(&mut row, sample.gyro[0], index, "gx")?;
-        push(&mut row, sample.gyro[1], index, "gy")?;
-        push(&mut row, sample.gyro[2], index, "gz")?;
+        row.text.clear();
+        row.index = index;
+        row.text.extend_from_slice(sample.axis.name().as_bytes());
+        row.push(sample.rate_dps, "rate_dps")?;
+        row.push(sample.gyro[0], "gx")?;
+        row.push(sample.gyro[1], "gy")?;
+        row.push(sample.gyro[2], "gz")?;
         if columns.time {
-            push(&mut row, required(sample.t_s, index, "t_s")?, index, "t_s")?;
+            row.push(required(sample.t_s, index, "t_s")?, "t_s")?;
         }
         if columns.temperature {
-            let temp_c = required(sample.temp_c, index, "temp_c")?;
-            push(&mut row, temp_c, index, "temp_c")?;
+            row.push(required(sample.temp_c, index, "temp_c")?, "temp_c")?;
         }
-        row.push(b'\n');
-        out.write_all(&row)?;
+        row.text.push(b'\n');
+        out.write_all(&row.text)?;
     }
     out.flush()
+}
+
+struct Row {
+    text: Vec<u8>,
+    digits: zmij::Buffer,
+    /// Of the sample, for messages.
+    index: usize,
+}
+
+impl Row {
+    #[inline]
+    fn push(&mut self, value: f64, name: &str) -> io::Result<()> {
+        if !value.is_finite() {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!(
+                    "sample {}: {name} is {value}, not a finite number",
+                    self.index
+                ),
+            ));
+        }
+        self.text.push(b',');
+        push_display(&mut self.text, value, &mut self.digits);
+        Ok(())
+    }
+}
+
+/// Appends the finite `value` as `format!("{value}")` would.
+#[inline]
+fn push_display(out: &mut Vec<u8>, value: f64, digits: &mut zmij::Buffer) {
+    let text = digits.format_finite(value).as_bytes();
+    let Some(e) = memchr(b'e', text) else {
+        // Fixed notation, as `Display` has it, except that an integer keeps a `.0`.
+        out.extend_from_slice(text.strip_suffix(b".0").unwrap_or(text));
+        return;
+    };
+    // Scientific notation: `[-]d[.ddd]e(+|-)x`, the digits without leading or trailing zeros.
+    let (mantissa, exponent) = (&text[..e], &text[e + 1..]);
+    let mantissa = match mantissa {
+        [b'-', rest @ ..] => {
+            out.push(b'-');
+            rest
+        }
+        _ => mantissa,
+    };
+    let (lead, rest) = (&mantissa[..1], mantissa.get(2..).unwrap_or(&[]));
+    let (negative, magnitude) = match exponent {
+        [b'-', m @ ..] => (true, m),
+        [b'+', m @ ..] => (false, m),
+        m => (false, m),
+    };
+    let magnitude = magnitude
+        .iter()
+        .fold(0i64, |n, d| n * 10 + i64::from(d - b'0'));
+    // Digits before the decimal point.
+    let point = 1 + if negative { -magnitude } else { magnitude };
+    let len = 1 + rest.len() as i64;
+    if point <= 0 {
+        out.extend_from_slice(b"0.");
+        out.resize(out.len() + (-point) as usize, b'0');
+        out.extend_from_slice(lead);
+        out.extend_from_slice(rest);
+    } else if point < len {
+        let split = (point - 1) as usize;
+        out.extend_from_slice(lead);
+        out.extend_from_slice(&rest[..split]);
+        out.push(b'.');
+        out.extend_from_slice(&rest[split..]);
+    } else {
+        out.extend_from_slice(lead);
+        out.extend_from_slice(rest);
+        out.resize(out.len() + (point - len) as usize, b'0');
+    }
 }
 
 fn required(value: Option<f64>, index: usize, name: &str) -> io::Result<f64> {
@@ -63,18 +150,6 @@ fn required(value: Option<f64>, index: usize, name: &str) -> io::Result<f64> {
             format!("sample {index} has no {name}, but the {name} column was requested"),
         )
     })
-}
-
-#[inline]
-fn push(row: &mut Vec<u8>, value: f64, index: usize, name: &str) -> io::Result<()> {
-    if !value.is_finite() {
-        return Err(io::Error::new(
-            io::ErrorKind::InvalidInput,
-            format!("sample {index}: {name} is {value}, not a finite number"),
-        ));
-    }
-    row.push(b',');
-    write!(row, "{value}")
 }
 
 #[cfg(test)]
@@ -110,6 +185,86 @@ mod tests {
             String::from_utf8(out).unwrap(),
             "axis,rate_dps,gx,gy,gz,t_s\nz,1.5,-123.13281,0.0217,0.0000001,0.5\n"
         );
+    }
+
+    fn display(value: f64) -> String {
+        let mut out = Vec::new();
+        push_display(&mut out, value, &mut zmij::Buffer::new());
+        String::from_utf8(out).unwrap()
+    }
+
+    #[test]
+    fn values_are_laid_out_as_display_does() {
+        let mut values = vec![
+            0.0,
+            -0.0,
+            1.0,
+            -1.5,
+            0.1,
+            1e-5,
+            1e-7,
+            123456789.0,
+            9007199254740993.0,
+            1.2345678901234568e16,
+            f64::MAX,
+            f64::MIN_POSITIVE,
+            f64::from_bits(1),
+            -f64::from_bits(0x000f_ffff_ffff_ffff),
+        ];
+        for k in -324..=307 {
+            values.push(format!("1e{k}").parse().unwrap());
+            values.push(format!("-4.35e{k}").parse().unwrap());
+        }
+        for k in -1074..=1023 {
+            values.push(2f64.powi(k));
+        }
+        for value in values {
+            display_like(value).unwrap();
+        }
+        // A tie, where the last digit differs from `Display`'s; both read back exactly.
+        let tie = f64::from_bits(4835488424477378765);
+        assert_eq!(display(tie), "1907405984051763.2");
+        assert_eq!(format!("{tie}"), "1907405984051763.3");
+        assert_eq!(display(tie).parse::<f64>().unwrap(), tie);
+    }
+
+    /// The same text as `Display`, except possibly the last digit when two shortest strings
+    /// are equally close to the value; always reading back to the same bits.
+    fn display_like(value: f64) -> Result<(), String> {
+        let (ours, std) = (display(value), format!("{value}"));
+        if ours.parse::<f64>().map(f64::to_bits) != Ok(value.to_bits()) {
+            return Err(format!("{ours} does not read back as {value:e}"));
+        }
+        let (a, b) = (ours.as_bytes(), std.as_bytes());
+        if ours != std && (a.len() != b.len() || a[..a.len() - 1] != b[..b.len() - 1]) {
+            return Err(format!("{ours} is not {std}"));
+        }
+        Ok(())
+    }
+
+    mod display_equivalence {
+        use super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(100_000))]
+
+            #[test]
+            fn display_text_for_any_finite_value(bits in any::<u64>()) {
+                let value = f64::from_bits(bits);
+                if value.is_finite() {
+                    display_like(value).map_err(TestCaseError::fail)?;
+                }
+            }
+
+            /// Values with few digits, as sensors print them, are never ties.
+            #[test]
+            fn same_text_as_display_for_sensor_like_values(value in -1e4f64..1e4) {
+                let rounded: f64 = format!("{value:.5}").parse().unwrap();
+                prop_assert_eq!(display(rounded), format!("{}", rounded));
+                display_like(value).map_err(TestCaseError::fail)?;
+            }
+        }
     }
 
     #[test]
