@@ -3,12 +3,14 @@
 //!
 //! The hot loop works on a region of whole lines that always ends with `\n`. That terminator is
 //! a sentinel: a scan for a field's end can never run off the region, so no field needs a
-//! separate search for its comma before it is parsed. Numbers are converted by
-//! [`number::parse_common`], which stops at the first byte that cannot continue a number; only
-//! when that byte is not a field terminator does the (cold) slow path look at the whole field.
+//! separate search for its comma before it is parsed. Numbers of the common shape are converted
+//! by [`number::parse_common`], which says where the number ended; only when the byte there is
+//! not the field's end does the (cold) slow path take the whole field. Rows in the column order
+//! gyrocal writes are read by straight-line code; other orders dispatch on each column's role.
 //! Nothing is allocated per row, no line is validated as UTF-8 (only a field that has to be read
-//! as text and is not ASCII is), and the step map is only consulted when the (axis, rate) of a
-//! row differs from the previous row's.
+//! as text and is not ASCII is), a rate field that repeats the previous row's text is not
+//! converted again, and the step map is only consulted when the (axis, rate) of a row differs
+//! from the previous row's.
 
 use super::Collected;
 use super::decompress::Source;
@@ -63,9 +65,17 @@ struct Layout {
     names: Vec<String>,
     has_time: bool,
     has_temperature: bool,
-    /// The first five fields are `axis,rate_dps,gx,gy,gz`, the order gyrocal writes: such rows
-    /// are read by straight-line code rather than by dispatching on each field's role.
-    standard: bool,
+    /// Rows laid out as gyrocal writes them are read by straight-line code rather than by
+    /// dispatching on each field's role.
+    shape: Shape,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Shape {
+    /// `axis,rate_dps,gx,gy,gz`, then the numeric fields in these slots, then nothing read.
+    Standard(&'static [usize]),
+    /// Anything else.
+    Other,
 }
 
 /// A header name without surrounding whitespace and optional double quotes.
@@ -133,19 +143,34 @@ impl Layout {
         roles.truncate(used);
         let mut names = names;
         names.truncate(used);
-        let standard = roles.starts_with(&[
+        const FIRST: [Role; 5] = [
             Role::Axis,
             Role::Value(RATE),
             Role::Value(GX),
             Role::Value(GY),
             Role::Value(GZ),
-        ]);
+        ];
+        let shape = match roles.split_at_checked(5) {
+            Some((first, tail)) if first == FIRST => match tail {
+                [] => Shape::Standard(&[]),
+                [Role::Value(TIME)] => Shape::Standard(&[TIME]),
+                [Role::Value(TEMPERATURE)] => Shape::Standard(&[TEMPERATURE]),
+                [Role::Value(TIME), Role::Value(TEMPERATURE)] => {
+                    Shape::Standard(&[TIME, TEMPERATURE])
+                }
+                [Role::Value(TEMPERATURE), Role::Value(TIME)] => {
+                    Shape::Standard(&[TEMPERATURE, TIME])
+                }
+                _ => Shape::Other,
+            },
+            _ => Shape::Other,
+        };
         Ok(Layout {
             roles,
             names,
             has_time: position[5].is_some(),
             has_temperature: position[6].is_some(),
-            standard,
+            shape,
         })
     }
 }
@@ -169,6 +194,16 @@ fn is_terminator(s: &[u8], e: usize) -> bool {
         b',' | b'\n' => true,
         b'\r' => s[e + 1] == b'\n',
         _ => false,
+    }
+}
+
+/// Where the next line starts, after the last field read, which ended at `end`.
+#[inline(always)]
+fn after_last(s: &[u8], end: usize) -> usize {
+    match s[end] {
+        b',' => next_line(s, end + 1),
+        b'\r' => end + 2,
+        _ => end + 1,
     }
 }
 
@@ -272,10 +307,11 @@ impl Parser {
         }
         let mut values = [0.0f64; 6];
         let mut axis = Axis::X;
-        let next = if layout.standard {
-            self.standard_fields(s, start, layout, &mut values, &mut axis)?
-        } else {
-            self.fields(s, start, 0, layout, &mut values, &mut axis)?
+        let next = match layout.shape {
+            Shape::Standard(tail) => {
+                self.standard_fields(s, start, layout, tail, &mut values, &mut axis)?
+            }
+            Shape::Other => self.fields(s, start, 0, layout, &mut values, &mut axis)?,
         };
         let rate_bits = values[RATE].to_bits();
         if axis != self.last_axis || rate_bits != self.last_rate_bits {
@@ -292,33 +328,50 @@ impl Parser {
         Ok(next)
     }
 
-    /// The fields of a row in the standard order; any later ones go through [`Self::fields`].
+    /// The fields of a row of [`Shape::Standard`] with the given tail.
     #[inline(always)]
     fn standard_fields(
         &mut self,
         s: &[u8],
         start: usize,
         layout: &Layout,
+        tail: &[usize],
         values: &mut [f64; 6],
         axis: &mut Axis,
     ) -> Result<usize, IngestError> {
         let (found, p) = self.axis_comma(s, start, 0, layout)?;
         *axis = found;
         let (rate, end) = self.rate(s, p, 1, layout)?;
+        values[RATE] = rate;
         let p = self.comma(s, end, 1, layout)?;
         let (gx, p) = self.number_comma(s, p, 2, layout)?;
-        let (gy, p) = self.number_comma(s, p, 3, layout)?;
-        let (gz, end) = self.number(s, p, 4, layout)?;
-        values[RATE] = rate;
         values[GX] = gx;
+        let (gy, p) = self.number_comma(s, p, 3, layout)?;
         values[GY] = gy;
-        values[GZ] = gz;
-        let next = self.advance(s, end, 4, layout)?;
-        if layout.roles.len() > 5 {
-            self.fields(s, next, 5, layout, values, axis)
-        } else {
-            Ok(next)
-        }
+        let end = match *tail {
+            [] => {
+                let (gz, end) = self.number(s, p, 4, layout)?;
+                values[GZ] = gz;
+                end
+            }
+            [a] => {
+                let (gz, p) = self.number_comma(s, p, 4, layout)?;
+                values[GZ] = gz;
+                let (value, end) = self.number(s, p, 5, layout)?;
+                values[a] = value;
+                end
+            }
+            [a, b, ..] => {
+                let (gz, p) = self.number_comma(s, p, 4, layout)?;
+                values[GZ] = gz;
+                let (value, p) = self.number_comma(s, p, 5, layout)?;
+                values[a] = value;
+                let (value, end) = self.number(s, p, 6, layout)?;
+                values[b] = value;
+                end
+            }
+        };
+        Ok(after_last(s, end))
     }
 
     /// The fields of a row from column `first` on, in any order.
@@ -332,7 +385,29 @@ impl Parser {
         values: &mut [f64; 6],
         axis: &mut Axis,
     ) -> Result<usize, IngestError> {
+        let last = layout.roles.len() - 1;
         for (col, &role) in layout.roles.iter().enumerate().skip(first) {
+            if col < last {
+                p = match role {
+                    Role::Value(RATE) => {
+                        let (value, end) = self.rate(s, p, col, layout)?;
+                        values[RATE] = value;
+                        self.comma(s, end, col, layout)?
+                    }
+                    Role::Value(slot) => {
+                        let (value, next) = self.number_comma(s, p, col, layout)?;
+                        values[slot] = value;
+                        next
+                    }
+                    Role::Axis => {
+                        let (found, next) = self.axis_comma(s, p, col, layout)?;
+                        *axis = found;
+                        next
+                    }
+                    Role::Ignore => self.comma(s, field_end(s, p), col, layout)?,
+                };
+                continue;
+            }
             let end = match role {
                 Role::Value(RATE) => {
                     let (value, end) = self.rate(s, p, col, layout)?;
@@ -349,9 +424,10 @@ impl Parser {
                     *axis = found;
                     end
                 }
+                // Not reached: layouts are cut after the last column read.
                 Role::Ignore => field_end(s, p),
             };
-            p = self.advance(s, end, col, layout)?;
+            p = after_last(s, end);
         }
         Ok(p)
     }
@@ -369,26 +445,6 @@ impl Parser {
             Ok(end + 1)
         } else {
             Err(self.too_few_fields(col, layout))
-        }
-    }
-
-    /// Past the field `col` that ended at `end`: to the next field, or to the next line after
-    /// the last field read.
-    #[inline(always)]
-    fn advance(
-        &self,
-        s: &[u8],
-        end: usize,
-        col: usize,
-        layout: &Layout,
-    ) -> Result<usize, IngestError> {
-        let last = col + 1 == layout.roles.len();
-        match (s[end], last) {
-            (b',', false) => Ok(end + 1),
-            (b',', true) => Ok(next_line(s, end + 1)),
-            (b'\r', true) => Ok(end + 2),
-            (_, true) => Ok(end + 1),
-            (_, false) => Err(self.too_few_fields(col, layout)),
         }
     }
 
@@ -713,6 +769,96 @@ mod tests {
             .accumulator
             .finish(Axis::Y, -5.0);
         assert_eq!(step.temperature_c, Some(26.0));
+    }
+
+    /// Every layout, straight-line or dispatched, reads the same rows to the same steps.
+    #[test]
+    fn all_layouts_read_the_same_values() {
+        let rows = [
+            [
+                "x",
+                "-120",
+                "-121.47683",
+                "0.0217",
+                "-0.33490",
+                "0.01",
+                "24.5",
+            ],
+            [
+                "x",
+                "-120",
+                "-121.47702",
+                "0.02133",
+                "-0.33361",
+                "0.02",
+                "24.75",
+            ],
+            ["y", "0", "1e-3", "+0.5", "-0", "0.03", "25"],
+        ];
+        let names = ["axis", "rate_dps", "gx", "gy", "gz", "t_s", "temp_c"];
+        let layouts: [&[usize]; 7] = [
+            &[0, 1, 2, 3, 4, 5, 6],
+            &[0, 1, 2, 3, 4, 6, 5],
+            &[0, 1, 2, 3, 4, 6],
+            &[0, 1, 2, 3, 4, 9, 6],
+            &[6, 4, 3, 2, 1, 0],
+            &[9, 0, 1, 2, 3, 4, 6, 9],
+            &[1, 0, 2, 3, 4, 6],
+        ];
+        let mut results = Vec::new();
+        for layout in layouts {
+            let header: Vec<&str> = layout
+                .iter()
+                .map(|&i| if i == 9 { "note" } else { names[i] })
+                .collect();
+            let mut text = header.join(",") + "\n";
+            for row in &rows {
+                let fields: Vec<&str> = layout
+                    .iter()
+                    .map(|&i| if i == 9 { "n" } else { row[i] })
+                    .collect();
+                text += &(fields.join(",") + "\n");
+            }
+            let collected = collect(&text).unwrap();
+            assert!(collected.has_temperature);
+            let steps: Vec<_> = collected
+                .table
+                .into_entries()
+                .into_iter()
+                .map(|e| e.accumulator.finish(e.axis, e.rate_dps))
+                .collect();
+            results.push(steps);
+        }
+        assert_eq!(results[0][0].count, 2);
+        assert_eq!(results[0][1].mean, [1e-3, 0.5, -0.0]);
+        for other in &results[1..] {
+            assert_eq!(other, &results[0]);
+        }
+    }
+
+    #[test]
+    fn short_rows_in_the_straight_line_layouts() {
+        let head = "axis,rate_dps,gx,gy,gz,t_s,temp_c\n";
+        let e = err(&format!("{head}x,1,2,3,4,5\n"));
+        assert_eq!(
+            e.to_string(),
+            "line 2: only 6 field(s), column 7 (temp_c) is missing"
+        );
+        let e = err(&format!("{head}x,1,2,3,4\r\n"));
+        assert_eq!(
+            e.to_string(),
+            "line 2: only 5 field(s), column 6 (t_s) is missing"
+        );
+        let e = err("axis,rate_dps,gx,gy,gz\nx,1,2,3\n");
+        assert_eq!(
+            e.to_string(),
+            "line 2: only 4 field(s), column 5 (gz) is missing"
+        );
+        let e = err("axis,rate_dps,gx,gy,gz\nx\n");
+        assert_eq!(
+            e.to_string(),
+            "line 2: only 1 field(s), column 2 (rate_dps) is missing"
+        );
     }
 
     #[test]
