@@ -124,7 +124,11 @@ fn json_err(text: &str) -> IngestError {
 fn written_csv_reads_back_to_bit_identical_steps() {
     let data = samples(150);
     for (time, temperature) in [(false, false), (true, false), (false, true), (true, true)] {
-        let columns = CsvColumns { time, temperature };
+        let columns = CsvColumns {
+            time,
+            temperature,
+            ..CsvColumns::default()
+        };
         let parsed = read_csv(csv(&data, columns).as_bytes(), &IngestOptions::default()).unwrap();
         assert_eq!(parsed.steps, expected_steps(&data, temperature));
         assert_eq!(parsed.rows, data.len() as u64);
@@ -161,7 +165,9 @@ proptest! {
                 }
             }
         }
-        let text = csv(&data, CsvColumns { time: true, temperature: true });
+        let text = csv(&data, CsvColumns { time: true, temperature: true,
+            ..CsvColumns::default()
+        });
         match read_csv(text.as_bytes(), &small()) {
             Ok(parsed) => {
                 let expected = expected_steps(&data, true);
@@ -193,6 +199,7 @@ fn json_and_csv_of_the_same_session_agree() {
             CsvColumns {
                 time: false,
                 temperature: true,
+                ..CsvColumns::default()
             },
         )
         .as_bytes(),

@@ -33,6 +33,23 @@ pub struct SimulateArgs {
     /// Add a `temp_c` column.
     #[arg(long)]
     pub temperature: bool,
+    /// Decimals written per value: 5 resolves 0.00001 deg/s, four orders of magnitude below
+    /// the default noise, as a logger would write it; `shortest` writes every value exactly.
+    #[arg(long, default_value = "5", value_parser = parse_decimals)]
+    pub decimals: Decimals,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct Decimals(Option<u8>);
+
+fn parse_decimals(text: &str) -> Result<Decimals, String> {
+    if text == "shortest" {
+        return Ok(Decimals(None));
+    }
+    match text.parse::<u8>() {
+        Ok(d) if d <= 15 => Ok(Decimals(Some(d))),
+        _ => Err(format!("{text:?}: expected 0 to 15, or `shortest`")),
+    }
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -103,6 +120,7 @@ pub fn run(args: &SimulateArgs, out: impl Write) -> Result<(), CliError> {
     let columns = CsvColumns {
         time: args.time,
         temperature: args.temperature,
+        decimals: args.decimals.0,
     };
     let mut out = BufWriter::with_capacity(1 << 16, out);
     ingest::write_csv(&mut out, simulator::simulate(&device, &plan), columns)

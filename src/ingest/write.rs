@@ -17,13 +17,17 @@ use crate::calib::sample::Sample;
 use memchr::memchr;
 use std::io::{self, BufWriter, Write};
 
-/// Which optional columns [`write_csv`] writes.
+/// Which optional columns [`write_csv`] writes, and how.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct CsvColumns {
     /// Write `t_s`; every sample must then have `t_s`.
     pub time: bool,
     /// Write `temp_c`; every sample must then have `temp_c`.
     pub temperature: bool,
+    /// Round every value to this many decimals, as a logger with a fixed resolution would write
+    /// it (`None`: the shortest text that reads back exactly). A value too large for the rounding
+    /// to be exact in 64-bit integers is written in the shortest form instead.
+    pub decimals: Option<u8>,
 }
 
 /// Writes `samples` as a CSV session: header `axis,rate_dps,gx,gy,gz[,t_s][,temp_c]`, one row per
@@ -49,6 +53,7 @@ pub fn write_csv<W: Write>(
         text: Vec::with_capacity(256),
         digits: zmij::Buffer::new(),
         index: 0,
+        decimals: columns.decimals.map(|d| d.min(MAX_DECIMALS)),
     };
     for (index, sample) in samples.into_iter().enumerate() {
         row.text.clear();
@@ -70,11 +75,15 @@ pub fn write_csv<W: Write>(
     out.flush()
 }
 
+/// More decimals than f64 carries for the rates and outputs of a gyro would only add noise.
+const MAX_DECIMALS: u8 = 15;
+
 struct Row {
     text: Vec<u8>,
     digits: zmij::Buffer,
     /// Of the sample, for messages.
     index: usize,
+    decimals: Option<u8>,
 }
 
 impl Row {
@@ -90,9 +99,58 @@ impl Row {
             ));
         }
         self.text.push(b',');
-        push_display(&mut self.text, value, &mut self.digits);
+        match self.decimals {
+            Some(decimals) if push_fixed(&mut self.text, value, decimals) => {}
+            _ => push_display(&mut self.text, value, &mut self.digits),
+        }
         Ok(())
     }
+}
+
+/// Appends `value` rounded to `decimals` places, trailing zeros dropped; `false` (and nothing
+/// appended) when the scaled value does not fit an `i64` exactly.
+#[inline]
+fn push_fixed(out: &mut Vec<u8>, value: f64, decimals: u8) -> bool {
+    let scaled = (value * 10f64.powi(i32::from(decimals))).round();
+    if !(scaled.abs() < 9.0e15) {
+        return false;
+    }
+    let units = scaled as i64;
+    if units < 0 {
+        out.push(b'-');
+    }
+    let magnitude = units.unsigned_abs();
+    let divisor = 10u64.pow(u32::from(decimals));
+    let (whole, mut fraction) = (magnitude / divisor, magnitude % divisor);
+    out.extend_from_slice(itoa_u64(whole, &mut [0u8; 20]));
+    if fraction != 0 {
+        let mut width = usize::from(decimals);
+        while fraction % 10 == 0 {
+            fraction /= 10;
+            width -= 1;
+        }
+        out.push(b'.');
+        let mut digits = [b'0'; 20];
+        let text = itoa_u64(fraction, &mut digits);
+        out.extend(std::iter::repeat_n(b'0', width - text.len()));
+        out.extend_from_slice(text);
+    }
+    true
+}
+
+/// The decimal digits of `n`, written into the end of `buffer`.
+#[inline]
+fn itoa_u64(mut n: u64, buffer: &mut [u8; 20]) -> &[u8] {
+    let mut start = buffer.len();
+    loop {
+        start -= 1;
+        buffer[start] = b'0' + (n % 10) as u8;
+        n /= 10;
+        if n == 0 {
+            break;
+        }
+    }
+    &buffer[start..]
 }
 
 /// Appends the finite `value` as `format!("{value}")` would.
@@ -179,6 +237,7 @@ mod tests {
         let columns = CsvColumns {
             time: true,
             temperature: false,
+            ..CsvColumns::default()
         };
         write_csv(&mut out, [sample(1.5)], columns).unwrap();
         assert_eq!(
@@ -267,11 +326,48 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        #[test]
+        fn fixed_decimals_read_back_as_the_rounded_decimal(
+            value in -1e6..1e6f64,
+            decimals in 0u8..=9,
+        ) {
+            let mut out = Vec::new();
+            proptest::prop_assert!(push_fixed(&mut out, value, decimals));
+            let written: f64 = std::str::from_utf8(&out).unwrap().parse().unwrap();
+            // `format!` rounds the exact binary value; push_fixed rounds value * 10^d in f64,
+            // which can differ by one unit in the last place for values within an ulp of a tie.
+            // Differences of such values carry their own rounding: a few ulps of `value`.
+            let slack = 8.0 * f64::EPSILON * value.abs();
+            let reference: f64 = format!("{value:.prec$}", prec = usize::from(decimals)).parse().unwrap();
+            let unit = 10f64.powi(-i32::from(decimals));
+            proptest::prop_assert!((written - reference).abs() <= unit + slack, "{value} {decimals}: {written} vs {reference}");
+            proptest::prop_assert!((written - value).abs() <= 0.5 * unit + slack);
+        }
+    }
+
+    #[test]
+    fn fixed_decimals_drop_trailing_zeros_and_keep_leading_ones() {
+        let text = |v: f64| {
+            let mut out = Vec::new();
+            assert!(push_fixed(&mut out, v, 5));
+            String::from_utf8(out).unwrap()
+        };
+        assert_eq!(text(0.5), "0.5");
+        assert_eq!(text(-306.838823344), "-306.83882");
+        assert_eq!(text(1.00001), "1.00001");
+        assert_eq!(text(-0.000001), "0");
+        assert_eq!(text(300.0), "300");
+        let mut out = Vec::new();
+        assert!(!push_fixed(&mut out, 1e300, 5) && out.is_empty());
+    }
+
     #[test]
     fn refuses_values_the_reader_would_reject() {
         let columns = CsvColumns {
             time: false,
             temperature: true,
+            ..CsvColumns::default()
         };
         let e = write_csv(Vec::new(), [sample(1.0)], columns).unwrap_err();
         assert_eq!(e.kind(), io::ErrorKind::InvalidInput);

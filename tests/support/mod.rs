@@ -107,6 +107,7 @@ pub fn session_csv_with(seed: u64, samples_per_step: usize) -> Vec<u8> {
         CsvColumns {
             time: false,
             temperature: false,
+            ..CsvColumns::default()
         },
     )
     .expect("csv");
