@@ -15,12 +15,13 @@ fn session_csv(samples_per_step: usize) -> Vec<u8> {
         ..SessionPlan::default()
     };
     let mut csv = Vec::new();
-    ingest::write_csv(
-        &mut csv,
-        simulate(&DeviceModel::paper(), &plan),
-        CsvColumns::default(),
-    )
-    .expect("writing to memory");
+    // Five decimals, as `gyrocal simulate` and a logger write them: about 33 bytes a row.
+    let columns = CsvColumns {
+        decimals: Some(5),
+        ..CsvColumns::default()
+    };
+    ingest::write_csv(&mut csv, simulate(&DeviceModel::paper(), &plan), columns)
+        .expect("writing to memory");
     csv
 }
 
