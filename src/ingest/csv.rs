@@ -72,10 +72,21 @@ struct Layout {
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Shape {
-    /// `axis,rate_dps,gx,gy,gz`, then the numeric fields in these slots, then nothing read.
-    Standard(&'static [usize]),
+    /// `axis,rate_dps,gx,gy,gz`, then the given optional columns, then nothing read.
+    Standard(Tail),
     /// Anything else.
     Other,
+}
+
+/// Known at compile time in each arm, so that the value of `t_s`, which is only checked,
+/// is never computed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Tail {
+    None,
+    Time,
+    Temperature,
+    TimeTemperature,
+    TemperatureTime,
 }
 
 /// A header name without surrounding whitespace and optional double quotes.
@@ -150,17 +161,15 @@ impl Layout {
             Role::Value(GY),
             Role::Value(GZ),
         ];
+        const TIME_COLUMN: Role = Role::Value(TIME);
+        const TEMPERATURE_COLUMN: Role = Role::Value(TEMPERATURE);
         let shape = match roles.split_at_checked(5) {
             Some((first, tail)) if first == FIRST => match tail {
-                [] => Shape::Standard(&[]),
-                [Role::Value(TIME)] => Shape::Standard(&[TIME]),
-                [Role::Value(TEMPERATURE)] => Shape::Standard(&[TEMPERATURE]),
-                [Role::Value(TIME), Role::Value(TEMPERATURE)] => {
-                    Shape::Standard(&[TIME, TEMPERATURE])
-                }
-                [Role::Value(TEMPERATURE), Role::Value(TIME)] => {
-                    Shape::Standard(&[TEMPERATURE, TIME])
-                }
+                [] => Shape::Standard(Tail::None),
+                [TIME_COLUMN] => Shape::Standard(Tail::Time),
+                [TEMPERATURE_COLUMN] => Shape::Standard(Tail::Temperature),
+                [TIME_COLUMN, TEMPERATURE_COLUMN] => Shape::Standard(Tail::TimeTemperature),
+                [TEMPERATURE_COLUMN, TIME_COLUMN] => Shape::Standard(Tail::TemperatureTime),
                 _ => Shape::Other,
             },
             _ => Shape::Other,
@@ -335,7 +344,7 @@ impl Parser {
         s: &[u8],
         start: usize,
         layout: &Layout,
-        tail: &[usize],
+        tail: Tail,
         values: &mut [f64; 6],
         axis: &mut Axis,
     ) -> Result<usize, IngestError> {
@@ -348,27 +357,39 @@ impl Parser {
         values[GX] = gx;
         let (gy, p) = self.number_comma(s, p, 3, layout)?;
         values[GY] = gy;
-        let end = match *tail {
-            [] => {
+        // Past gz: `t_s` is checked and dropped, `temp_c` kept.
+        let end = match tail {
+            Tail::None => {
                 let (gz, end) = self.number(s, p, 4, layout)?;
                 values[GZ] = gz;
                 end
             }
-            [a] => {
+            Tail::Time => {
                 let (gz, p) = self.number_comma(s, p, 4, layout)?;
                 values[GZ] = gz;
-                let (value, end) = self.number(s, p, 5, layout)?;
-                values[a] = value;
+                self.number(s, p, 5, layout)?.1
+            }
+            Tail::Temperature => {
+                let (gz, p) = self.number_comma(s, p, 4, layout)?;
+                values[GZ] = gz;
+                let (temperature, end) = self.number(s, p, 5, layout)?;
+                values[TEMPERATURE] = temperature;
                 end
             }
-            [a, b, ..] => {
+            Tail::TimeTemperature => {
                 let (gz, p) = self.number_comma(s, p, 4, layout)?;
                 values[GZ] = gz;
-                let (value, p) = self.number_comma(s, p, 5, layout)?;
-                values[a] = value;
-                let (value, end) = self.number(s, p, 6, layout)?;
-                values[b] = value;
+                let p = self.number_comma(s, p, 5, layout)?.1;
+                let (temperature, end) = self.number(s, p, 6, layout)?;
+                values[TEMPERATURE] = temperature;
                 end
+            }
+            Tail::TemperatureTime => {
+                let (gz, p) = self.number_comma(s, p, 4, layout)?;
+                values[GZ] = gz;
+                let (temperature, p) = self.number_comma(s, p, 5, layout)?;
+                values[TEMPERATURE] = temperature;
+                self.number(s, p, 6, layout)?.1
             }
         };
         Ok(after_last(s, end))
