@@ -488,10 +488,10 @@ impl Parser {
         col: usize,
         layout: &Layout,
     ) -> Result<(f64, usize), IngestError> {
-        let Some(chunk) = s.get(p..p + 8) else {
+        let Some(chunk) = s[p..].first_chunk::<8>() else {
             return self.number(s, p, col, layout);
         };
-        let word = u64::from_le_bytes(chunk.try_into().expect("eight bytes"));
+        let word = u64::from_le_bytes(*chunk);
         // The same bytes, terminator included: the same field, ended the same way.
         if word & self.rate_mask == self.rate_text {
             return Ok((self.rate_value, p + self.rate_len));

@@ -51,7 +51,7 @@ fn digit(bytes: &[u8], i: usize) -> Option<u64> {
 #[inline(always)]
 pub(crate) fn parse_common(bytes: &[u8]) -> Option<(f64, usize)> {
     // Sign, eight bytes of integer part, the point, eight bytes of fraction.
-    let bytes: &[u8; 18] = bytes.get(..18)?.try_into().ok()?;
+    let bytes: &[u8; 18] = bytes.first_chunk()?;
     let negative = bytes[0] == b'-';
     let int_start = usize::from(negative | (bytes[0] == b'+'));
     let (int_scaled, int_digits) = leading_digits(word(bytes, int_start));
