@@ -17,7 +17,7 @@ use std::cell::{Cell, RefCell};
 use std::fmt;
 use std::io::{self, Read};
 
-/// The value of the optional `format` field.
+/// The value of the optional `format` field of a JSON session.
 pub const FORMAT: &str = "gyrocal-session/1";
 const CHUNK: usize = 64 * 1024;
 const TOP_FIELDS: &[&str] = &["format", "steps"];

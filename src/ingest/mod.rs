@@ -51,6 +51,7 @@ mod table;
 mod write;
 
 pub use error::IngestError;
+pub use json::FORMAT as JSON_FORMAT;
 pub use table::MAX_STEPS;
 pub use write::{CsvColumns, write_csv};
 
