@@ -1,5 +1,6 @@
 //! Command-line front end: argument definitions and the commands they run.
 
+mod apply;
 mod error;
 mod evaluate;
 mod fit;
@@ -30,6 +31,8 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Fit the two-stage calibration to a session and print it.
     Fit(fit::FitArgs),
+    /// Correct the samples of a session CSV with a coefficient set and write them as CSV.
+    Apply(apply::ApplyArgs),
     /// Judge a coefficient set on another session (held-out evaluation).
     Evaluate(evaluate::EvaluateArgs),
     /// Run the calibration service (HTTP API over a SQLite database).
@@ -44,6 +47,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Simulate(args) => simulate::run(&args, stdout),
         Command::Fit(args) => fit::run(&args, stdout),
+        Command::Apply(args) => apply::run(&args, stdout),
         Command::Evaluate(args) => evaluate::run(&args, stdout),
         Command::Serve(args) => serve::run(&args),
         Command::Openapi(args) => openapi::run(&args, stdout),

@@ -18,6 +18,7 @@ use super::error::{IngestError, excerpt};
 use super::number::{self, NumberError};
 use super::table::StepTable;
 use crate::calib::axis::Axis;
+use crate::calib::sample::Sample;
 use memchr::{memchr, memchr2, memrchr};
 use std::io::Read;
 
@@ -221,17 +222,102 @@ fn next_line(s: &[u8], p: usize) -> usize {
     p + memchr(b'\n', &s[p..]).expect("region ends with a newline") + 1
 }
 
-struct Parser {
-    layout: Option<Layout>,
-    header_line: u64,
-    /// The line being read, 1-based.
-    line: u64,
-    rows: u64,
+/// Where the parser delivers each accepted row: the step accumulators of a session, or a
+/// consumer of the individual samples.
+trait RowSink {
+    /// One data row: `values` indexed by `RATE`, `GX`, `GY`, `GZ`, `TIME`, `TEMPERATURE` (the last
+    /// two meaningful when the layout has them).
+    fn accept(
+        &mut self,
+        line: u64,
+        axis: Axis,
+        values: &[f64; 6],
+        layout: &Layout,
+    ) -> Result<(), IngestError>;
+}
+
+/// Pools rows into per-step accumulators.
+struct StepSink {
     table: StepTable,
     last_axis: Axis,
     /// NaN bits never match a rate (rates are finite), so the first row always looks up.
     last_rate_bits: u64,
     last_slot: usize,
+}
+
+impl Default for StepSink {
+    fn default() -> Self {
+        StepSink {
+            table: StepTable::default(),
+            last_axis: Axis::X,
+            last_rate_bits: f64::NAN.to_bits(),
+            last_slot: 0,
+        }
+    }
+}
+
+impl RowSink for StepSink {
+    #[inline(always)]
+    fn accept(
+        &mut self,
+        line: u64,
+        axis: Axis,
+        values: &[f64; 6],
+        layout: &Layout,
+    ) -> Result<(), IngestError> {
+        let rate_bits = values[RATE].to_bits();
+        if axis != self.last_axis || rate_bits != self.last_rate_bits {
+            self.last_slot = self.table.slot(axis, values[RATE], line)?;
+            self.last_axis = axis;
+            self.last_rate_bits = rate_bits;
+        }
+        let accumulator = self.table.accumulator(self.last_slot);
+        accumulator.push([values[GX], values[GY], values[GZ]]);
+        if layout.has_temperature {
+            accumulator.push_temperature(values[TEMPERATURE]);
+        }
+        Ok(())
+    }
+}
+
+/// Hands each row to a consumer as a [`Sample`].
+pub(crate) struct SampleSink<F>(F);
+
+impl<F: FnMut(Sample) -> std::io::Result<()>> RowSink for SampleSink<F> {
+    #[inline]
+    fn accept(
+        &mut self,
+        _line: u64,
+        axis: Axis,
+        values: &[f64; 6],
+        layout: &Layout,
+    ) -> Result<(), IngestError> {
+        (self.0)(Sample {
+            axis,
+            rate_dps: values[RATE],
+            gyro: [values[GX], values[GY], values[GZ]],
+            t_s: layout.has_time.then_some(values[TIME]),
+            temp_c: layout.has_temperature.then_some(values[TEMPERATURE]),
+        })
+        .map_err(IngestError::Consumer)
+    }
+}
+
+/// What a pass over a CSV session found, besides what its sink collected.
+pub(crate) struct Pass<S> {
+    pub sink: S,
+    pub rows: u64,
+    pub has_time: bool,
+    pub has_temperature: bool,
+}
+
+struct Parser<S> {
+    layout: Option<Layout>,
+    header_line: u64,
+    /// The line being read, 1-based.
+    line: u64,
+    rows: u64,
+    sink: S,
     /// The previous row's rate field and the `,` or `\n` that ended it, as up to 8
     /// little-endian bytes selected by `rate_mask`, the field's length and its value: the rows
     /// of a step repeat it, and comparing the text is much cheaper than converting it again.
@@ -242,17 +328,14 @@ struct Parser {
     rate_value: f64,
 }
 
-impl Parser {
-    fn new() -> Self {
+impl<S: RowSink> Parser<S> {
+    fn new(sink: S) -> Self {
         Parser {
             layout: None,
             header_line: 0,
             line: 0,
             rows: 0,
-            table: StepTable::default(),
-            last_axis: Axis::X,
-            last_rate_bits: f64::NAN.to_bits(),
-            last_slot: 0,
+            sink,
             rate_text: 1,
             rate_mask: 0,
             rate_len: 0,
@@ -322,17 +405,7 @@ impl Parser {
             }
             Shape::Other => self.fields(s, start, 0, layout, &mut values, &mut axis)?,
         };
-        let rate_bits = values[RATE].to_bits();
-        if axis != self.last_axis || rate_bits != self.last_rate_bits {
-            self.last_slot = self.table.slot(axis, values[RATE], self.line)?;
-            self.last_axis = axis;
-            self.last_rate_bits = rate_bits;
-        }
-        let accumulator = self.table.accumulator(self.last_slot);
-        accumulator.push([values[GX], values[GY], values[GZ]]);
-        if layout.has_temperature {
-            accumulator.push_temperature(values[TEMPERATURE]);
-        }
+        self.sink.accept(self.line, axis, &values, layout)?;
         self.rows += 1;
         Ok(next)
     }
@@ -672,7 +745,7 @@ impl Parser {
         )
     }
 
-    fn finish(self) -> Result<Collected, IngestError> {
+    fn finish(self) -> Result<Pass<S>, IngestError> {
         let Some(layout) = self.layout else {
             return Err(IngestError::Empty);
         };
@@ -681,8 +754,8 @@ impl Parser {
                 line: self.header_line,
             });
         }
-        Ok(Collected {
-            table: self.table,
+        Ok(Pass {
+            sink: self.sink,
             rows: self.rows,
             has_time: layout.has_time,
             has_temperature: layout.has_temperature,
@@ -695,10 +768,32 @@ pub(crate) fn read<R: Read>(reader: R) -> Result<Collected, IngestError> {
     read_in_chunks(reader, CHUNK)
 }
 
+/// Hands every sample of a CSV session, plain or gzip-compressed, to `consume`, in file order.
+pub(crate) fn for_each_sample<R: Read, F: FnMut(Sample) -> std::io::Result<()>>(
+    reader: R,
+    consume: F,
+) -> Result<Pass<SampleSink<F>>, IngestError> {
+    pass_in_chunks(reader, SampleSink(consume), CHUNK)
+}
+
 /// [`read`], with the chunk size a parameter so tests can put chunk boundaries everywhere.
 fn read_in_chunks<R: Read>(reader: R, chunk: usize) -> Result<Collected, IngestError> {
+    let pass = pass_in_chunks(reader, StepSink::default(), chunk)?;
+    Ok(Collected {
+        table: pass.sink.table,
+        rows: pass.rows,
+        has_time: pass.has_time,
+        has_temperature: pass.has_temperature,
+    })
+}
+
+fn pass_in_chunks<R: Read, S: RowSink>(
+    reader: R,
+    sink: S,
+    chunk: usize,
+) -> Result<Pass<S>, IngestError> {
     let mut source = Source::sniff(reader)?;
-    let mut parser = Parser::new();
+    let mut parser = Parser::new(sink);
     // Room for the whole BOM in the first fill.
     let mut buf = vec![0u8; chunk.max(BOM.len())];
     let mut filled = source.fill(&mut buf)?;

@@ -19,6 +19,9 @@ pub enum IngestError {
     #[error("I/O error while reading the session: {0}")]
     Io(#[source] std::io::Error),
 
+    #[error("I/O error while handling a sample: {0}")]
+    Consumer(#[source] std::io::Error),
+
     #[error("invalid gzip data: {0}")]
     Gzip(#[source] std::io::Error),
 
@@ -139,7 +142,9 @@ impl IngestError {
             | TooManySteps { line, .. }
             | Json { line, .. } => Some(*line),
             TooFewSamples { first_line, .. } => Some(*first_line),
-            Io(_) | Gzip(_) | Empty | TooFewRates { .. } | AxisNotExcited { .. } => None,
+            Io(_) | Consumer(_) | Gzip(_) | Empty | TooFewRates { .. } | AxisNotExcited { .. } => {
+                None
+            }
         }
     }
 

@@ -53,7 +53,7 @@ mod write;
 pub use error::IngestError;
 pub use json::FORMAT as JSON_FORMAT;
 pub use table::MAX_STEPS;
-pub use write::{CsvColumns, write_csv};
+pub use write::{CsvColumns, CsvWriter, write_csv};
 
 use crate::calib::axis::Axis;
 use crate::calib::steps::Step;
@@ -111,6 +111,30 @@ pub fn read_json<R: Read>(
     options: &IngestOptions,
 ) -> Result<ParsedSession, IngestError> {
     finish(json::read(reader)?, options)
+}
+
+/// What a sample-by-sample pass over a CSV session saw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SamplePass {
+    pub rows: u64,
+    pub has_time: bool,
+    pub has_temperature: bool,
+}
+
+/// Hands every sample of a CSV session (plain or gzip-compressed) to `consume`, in file order,
+/// in one streaming pass, with the same checks on every row as [`read_csv`]. An error from
+/// `consume` stops the pass as [`IngestError::Consumer`]. Session-level checks (samples per
+/// step, rates per axis) are not made: the samples need not be a calibration session.
+pub fn for_each_csv_sample<R: Read>(
+    reader: R,
+    consume: impl FnMut(crate::calib::sample::Sample) -> std::io::Result<()>,
+) -> Result<SamplePass, IngestError> {
+    let pass = csv::for_each_sample(reader, consume)?;
+    Ok(SamplePass {
+        rows: pass.rows,
+        has_time: pass.has_time,
+        has_temperature: pass.has_temperature,
+    })
 }
 
 /// Reads a session in the given encoding.

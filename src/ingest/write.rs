@@ -38,41 +38,67 @@ pub fn write_csv<W: Write>(
     samples: impl IntoIterator<Item = Sample>,
     columns: CsvColumns,
 ) -> io::Result<()> {
-    let mut out = BufWriter::with_capacity(64 * 1024, writer);
-    out.write_all(b"axis,rate_dps,gx,gy,gz")?;
-    if columns.time {
-        out.write_all(b",t_s")?;
+    let mut out = CsvWriter::new(writer, columns)?;
+    for sample in samples {
+        out.write(&sample)?;
     }
-    if columns.temperature {
-        out.write_all(b",temp_c")?;
+    out.finish()
+}
+
+/// A CSV session written one sample at a time, for producers that push samples.
+pub struct CsvWriter<W: Write> {
+    out: BufWriter<W>,
+    columns: CsvColumns,
+    row: Row,
+}
+
+impl<W: Write> CsvWriter<W> {
+    /// Writes the header.
+    pub fn new(writer: W, columns: CsvColumns) -> io::Result<Self> {
+        let mut out = BufWriter::with_capacity(64 * 1024, writer);
+        out.write_all(b"axis,rate_dps,gx,gy,gz")?;
+        if columns.time {
+            out.write_all(b",t_s")?;
+        }
+        if columns.temperature {
+            out.write_all(b",temp_c")?;
+        }
+        out.write_all(b"\n")?;
+        // One row is assembled here first, so a rejected sample leaves no partial row behind;
+        // the buffer is reused, so rows cost no allocation.
+        let row = Row {
+            text: Vec::with_capacity(256),
+            digits: zmij::Buffer::new(),
+            index: 0,
+            decimals: columns.decimals.map(|d| d.min(MAX_DECIMALS)),
+        };
+        Ok(CsvWriter { out, columns, row })
     }
-    out.write_all(b"\n")?;
-    // One row is assembled here first, so a rejected sample leaves no partial row behind; the
-    // buffer is reused, so rows cost no allocation.
-    let mut row = Row {
-        text: Vec::with_capacity(256),
-        digits: zmij::Buffer::new(),
-        index: 0,
-        decimals: columns.decimals.map(|d| d.min(MAX_DECIMALS)),
-    };
-    for (index, sample) in samples.into_iter().enumerate() {
+
+    pub fn write(&mut self, sample: &Sample) -> io::Result<()> {
+        let row = &mut self.row;
         row.text.clear();
-        row.index = index;
         row.text.extend_from_slice(sample.axis.name().as_bytes());
         row.push(sample.rate_dps, "rate_dps")?;
         row.push(sample.gyro[0], "gx")?;
         row.push(sample.gyro[1], "gy")?;
         row.push(sample.gyro[2], "gz")?;
-        if columns.time {
-            row.push(required(sample.t_s, index, "t_s")?, "t_s")?;
+        if self.columns.time {
+            row.push(required(sample.t_s, row.index, "t_s")?, "t_s")?;
         }
-        if columns.temperature {
-            row.push(required(sample.temp_c, index, "temp_c")?, "temp_c")?;
+        if self.columns.temperature {
+            row.push(required(sample.temp_c, row.index, "temp_c")?, "temp_c")?;
         }
         row.text.push(b'\n');
-        out.write_all(&row.text)?;
+        self.out.write_all(&row.text)?;
+        row.index += 1;
+        Ok(())
     }
-    out.flush()
+
+    /// Flushes what is buffered.
+    pub fn finish(mut self) -> io::Result<()> {
+        self.out.flush()
+    }
 }
 
 /// More decimals than f64 carries for the rates and outputs of a gyro would only add noise.

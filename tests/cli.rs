@@ -1,0 +1,145 @@
+//! The `gyrocal` binary end to end: simulate, fit, evaluate and apply through files, and the
+//! errors a user sees.
+
+use gyrocal::ingest::{IngestOptions, read_csv};
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn gyrocal(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gyrocal"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn write(path: &Path, output: Output) {
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    std::fs::write(path, output.stdout).unwrap();
+}
+
+#[test]
+fn simulate_fit_evaluate_and_apply_work_together_through_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let fit_csv = dir.path().join("fit.csv");
+    let held_out = dir.path().join("held-out.csv");
+    let coefficients = dir.path().join("c.json");
+    let corrected = dir.path().join("corrected.csv");
+    let path = |p: &Path| p.to_str().unwrap().to_string();
+
+    write(
+        &fit_csv,
+        gyrocal(&["simulate", "--seed", "1", "--time", "--temperature"]),
+    );
+    write(&held_out, gyrocal(&["simulate", "--seed", "2"]));
+    write(
+        &coefficients,
+        gyrocal(&["fit", &path(&fit_csv), "--format", "json"]),
+    );
+
+    let table = gyrocal(&["fit", &path(&fit_csv)]);
+    let report = String::from_utf8(table.stdout).unwrap();
+    assert!(
+        report.contains("Stage 1") && report.contains("Stage 2"),
+        "{report}"
+    );
+
+    let evaluation = gyrocal(&[
+        "evaluate",
+        "--coefficients",
+        &path(&coefficients),
+        &path(&held_out),
+        "--format",
+        "json",
+    ]);
+    assert!(evaluation.status.success());
+    let metrics: serde_json::Value = serde_json::from_slice(&evaluation.stdout).unwrap();
+    for axis in ["x", "y", "z"] {
+        let m = &metrics["axes"][axis];
+        assert!(m["rms_stage2_dps"].as_f64().unwrap() < m["rms_stage1_dps"].as_f64().unwrap());
+    }
+
+    write(
+        &corrected,
+        gyrocal(&[
+            "apply",
+            "--coefficients",
+            &path(&coefficients),
+            &path(&held_out),
+        ]),
+    );
+    let text = std::fs::read_to_string(&corrected).unwrap();
+    assert!(text.starts_with("axis,rate_dps,gx,gy,gz\n"));
+    let corrected_session =
+        read_csv(text.as_bytes(), &IngestOptions::default()).expect("apply writes a session");
+    assert_eq!(corrected_session.rows, 91_500);
+    for step in &corrected_session.steps {
+        let m = &metrics["axes"][step.axis.name()];
+        let row = metrics["steps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["axis"] == step.axis.name() && r["rate_dps"] == step.rate_dps)
+            .unwrap();
+        // The mean of corrected samples equals the correction of the mean except where a
+        // step's samples straddle a breakpoint: there the slope changes by at most 0.0025 for
+        // the samples beyond it, which lie within a few noise widths (0.1 deg/s), so the two
+        // differ by at most 0.0025 * 0.1 = 2.5e-4 deg/s.
+        let via_samples = step.mean[step.axis.index()] - step.rate_dps;
+        let via_mean = row["error_stage2_dps"].as_f64().unwrap();
+        assert!(
+            (via_samples - via_mean).abs() < 2.5e-4,
+            "{} {}: {via_samples} vs {via_mean} (rms {})",
+            step.axis,
+            step.rate_dps,
+            m["rms_stage2_dps"]
+        );
+    }
+}
+
+#[test]
+fn a_bad_value_is_reported_with_its_line_and_column_and_a_nonzero_exit() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(
+        &bad,
+        "axis,rate_dps,gx,gy,gz\nx,10,10.1,0.0,0.0\nx,10,1O.2,0.0,0.0\n",
+    )
+    .unwrap();
+    let output = gyrocal(&["fit", bad.to_str().unwrap()]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8(output.stderr).unwrap();
+    assert!(
+        stderr.contains("line 3, column 3 (gx)") && stderr.contains("\"1O.2\""),
+        "{stderr}"
+    );
+    assert!(output.stdout.is_empty());
+}
+
+#[test]
+fn a_session_too_short_to_fit_names_the_step_and_its_line() {
+    let output = gyrocal(&["simulate", "--samples", "20"]);
+    let dir = tempfile::tempdir().unwrap();
+    let short = dir.path().join("short.csv");
+    write(&short, output);
+    let output = gyrocal(&["fit", short.to_str().unwrap()]);
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8(output.stderr).unwrap();
+    assert!(
+        stderr.contains("line 2") && stderr.contains("20"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn bad_options_and_missing_files_are_refused_with_a_message() {
+    let output = gyrocal(&["simulate", "--rates", "300:-300:10"]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--rates"));
+    let output = gyrocal(&["fit", "/nonexistent/session.csv"]);
+    assert_eq!(output.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("/nonexistent/session.csv"));
+}
