@@ -5,6 +5,7 @@
 //! - [`ingest`]: parsing and validating uploaded sessions (CSV, JSON) into step aggregates.
 //! - [`store`]: persistence behind the [`store::Repository`] interface (SQLite now).
 //! - [`http`]: the REST API (axum), one module per resource, problem+json errors, OpenAPI.
+//! - [`firmware`]: the binary coefficient-set layout for devices; [`signing`]: Ed25519 keys and signatures.
 //! - [`server`]: configuration, startup and graceful shutdown of the service.
 //! - [`cli`]: the command-line front end.
 
@@ -15,7 +16,9 @@
 
 pub mod calib;
 pub mod cli;
+pub mod firmware;
 pub mod http;
 pub mod ingest;
 pub mod server;
+pub mod signing;
 pub mod store;

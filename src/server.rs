@@ -5,6 +5,7 @@ use crate::http::{AppState, DEFAULT_BODY_LIMIT, app};
 use crate::store::{SqliteRepository, StoreError};
 use std::future::Future;
 use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 #[derive(Clone, Debug)]
@@ -15,6 +16,8 @@ pub struct ServerConfig {
     pub body_limit: usize,
     /// Ingest + fit jobs at once; default: the number of cores.
     pub fit_workers: usize,
+    /// The Ed25519 signing key file; default: `gyrocal-signing.key` next to the database.
+    pub signing_key: Option<PathBuf>,
 }
 
 impl ServerConfig {
@@ -24,8 +27,31 @@ impl ServerConfig {
             database: database.into(),
             body_limit: DEFAULT_BODY_LIMIT,
             fit_workers: std::thread::available_parallelism().map_or(2, |n| n.get()),
+            signing_key: None,
         }
     }
+
+    /// The signing key path: the configured one, else `gyrocal-signing.key` in the database's
+    /// directory (the current directory for an in-memory database).
+    pub fn signing_key_path(&self) -> PathBuf {
+        self.signing_key
+            .clone()
+            .unwrap_or_else(|| default_signing_key_path(&self.database))
+    }
+}
+
+/// `gyrocal-signing.key` beside the file of a `sqlite:` URL.
+pub fn default_signing_key_path(database: &str) -> PathBuf {
+    let path = database
+        .strip_prefix("sqlite://")
+        .or_else(|| database.strip_prefix("sqlite:"))
+        .unwrap_or(database);
+    let path = path.split('?').next().unwrap_or("");
+    let dir = match path {
+        "" | ":memory:" => None,
+        p => Path::new(p).parent(),
+    };
+    dir.unwrap_or(Path::new("")).join("gyrocal-signing.key")
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -37,6 +63,8 @@ pub enum ServerError {
         addr: SocketAddr,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    SigningKey(#[from] crate::signing::KeyError),
     #[error("serving: {0}")]
     Serve(std::io::Error),
 }
@@ -50,6 +78,9 @@ pub struct Server {
 
 impl Server {
     pub async fn bind(config: &ServerConfig) -> Result<Self, ServerError> {
+        let signing_key = Arc::new(crate::signing::Keypair::load_or_create(
+            &config.signing_key_path(),
+        )?);
         let repo = Arc::new(SqliteRepository::connect(&config.database).await.map_err(
             |source| ServerError::Store {
                 url: config.database.clone(),
@@ -62,7 +93,12 @@ impl Server {
                 addr: config.listen,
                 source,
             })?;
-        let state = AppState::new(repo.clone(), config.body_limit, config.fit_workers);
+        let state = AppState::new(
+            repo.clone(),
+            config.body_limit,
+            config.fit_workers,
+            signing_key,
+        );
         Ok(Server {
             listener,
             repo,
@@ -117,4 +153,25 @@ pub async fn serve(config: ServerConfig) -> Result<(), ServerError> {
     let server = Server::bind(&config).await?;
     tracing::info!(addr = %server.local_addr()?, database = %config.database, "gyrocal serving");
     server.run(shutdown_signal()).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_signing_key_defaults_to_the_database_directory() {
+        assert_eq!(
+            default_signing_key_path("sqlite:///var/lib/gyrocal/gyrocal.db?mode=rwc"),
+            Path::new("/var/lib/gyrocal/gyrocal-signing.key")
+        );
+        assert_eq!(
+            default_signing_key_path("sqlite://gyrocal.db"),
+            Path::new("gyrocal-signing.key")
+        );
+        assert_eq!(
+            default_signing_key_path("sqlite::memory:"),
+            Path::new("gyrocal-signing.key")
+        );
+    }
 }

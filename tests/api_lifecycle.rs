@@ -175,7 +175,10 @@ async fn the_stored_coefficients_are_served_byte_identical_to_the_version_endpoi
         .bytes()
         .await
         .unwrap();
-    assert_eq!(active, v1);
+    // The device fetch is the version document plus its `signature` member (tests/api_signing.rs).
+    let unsigned = &v1[..v1.len() - 1];
+    assert_eq!(&active[..unsigned.len()], unsigned);
+    assert!(active[unsigned.len()..].starts_with(b",\"signature\":{"));
     app.stop().await;
 }
 

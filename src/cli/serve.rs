@@ -17,6 +17,10 @@ pub struct ServeArgs {
     /// Fits running at once (default: the number of cores).
     #[arg(long, env = "GYROCAL_FIT_WORKERS")]
     pub fit_workers: Option<usize>,
+    /// Ed25519 signing key file, created (mode 0600) if missing [default: gyrocal-signing.key
+    /// next to the database].
+    #[arg(long, env = "GYROCAL_SIGNING_KEY")]
+    pub signing_key: Option<std::path::PathBuf>,
 }
 
 pub fn run(args: &ServeArgs) -> Result<(), CliError> {
@@ -28,6 +32,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         .try_init();
     let mut config = ServerConfig::new(args.listen, args.database.clone());
     config.body_limit = args.body_limit;
+    config.signing_key = args.signing_key.clone();
     if let Some(n) = args.fit_workers {
         config.fit_workers = n.max(1);
     }

@@ -1,6 +1,11 @@
-//! The device-fetch hot path: each device's active version rendered once (body and strong
-//! ETag), kept in memory and replaced whenever a write changes it.
+//! The device-fetch hot path: each device's active version rendered once (JSON body with its
+//! signature, signed binary form, and a strong ETag for each), kept in memory and replaced
+//! whenever a write changes it.
 
+use super::error::ApiError;
+use crate::calib::coefficients::CoefficientSet;
+use crate::firmware::{self, FirmwareSet};
+use crate::signing::{self, Keypair};
 use crate::store::ActiveVersion;
 use axum::http::HeaderValue;
 use bytes::Bytes;
@@ -8,25 +13,66 @@ use sha2::{Digest, Sha256};
 use std::collections::HashMap;
 use std::sync::{Arc, RwLock};
 
-pub struct CachedActive {
-    pub generation: i64,
-    pub version: i64,
+/// One representation of the active set with its validator.
+pub struct Rendered {
     pub etag: HeaderValue,
     pub body: Bytes,
 }
 
+pub struct CachedActive {
+    pub generation: i64,
+    pub version: i64,
+    /// `application/json`: the version document with a `signature` member.
+    pub json: Rendered,
+    /// `application/octet-stream`: the signed binary form (docs/firmware-format.md).
+    pub binary: Rendered,
+}
+
+fn etag(version: i64, body: &[u8], suffix: &str) -> HeaderValue {
+    let digest = Sha256::digest(body);
+    let hex: String = digest[..12].iter().map(|b| format!("{b:02x}")).collect();
+    let etag = format!("\"v{version}-{hex}{suffix}\"");
+    HeaderValue::from_str(&etag).unwrap_or(HeaderValue::from_static("\"0\""))
+}
+
 impl CachedActive {
-    pub fn render(active: &ActiveVersion) -> Self {
-        let body = super::types::version_json(&active.version);
-        let digest = Sha256::digest(&body);
-        let hex: String = digest[..12].iter().map(|b| format!("{b:02x}")).collect();
-        let etag = format!("\"v{}-{hex}\"", active.version.version);
-        CachedActive {
+    /// Renders both representations, signing the canonical bytes of the set once: the binary
+    /// form carries the signature at its end, the JSON form in its `signature` member.
+    pub fn render(active: &ActiveVersion, key: &Keypair) -> Result<Self, ApiError> {
+        let v = &active.version;
+        let set: CoefficientSet = serde_json::from_str(&v.coefficients_json)
+            .map_err(|e| ApiError::Internal(format!("stored coefficient set: {e}")))?;
+        let number = u32::try_from(v.version)
+            .map_err(|_| ApiError::Internal(format!("version {} exceeds u32", v.version)))?;
+        let binary = key
+            .sign_binary(&FirmwareSet::from_set(&v.serial, number, &set))
+            .map_err(|e| ApiError::Internal(format!("binary form of {}: {e}", v.serial)))?;
+        let (_, signature) = firmware::split_signature(&binary)
+            .ok_or_else(|| ApiError::Internal("signed form too short".into()))?;
+        let mut json = super::types::version_json(v);
+        // `json` is an object: replace its closing brace with the signature member.
+        json.pop();
+        json.extend_from_slice(
+            format!(
+                ",\"signature\":{{\"algorithm\":\"{}\",\"canonical_form\":\"gyrocal-binary/{}\",\"value\":\"{}\"}}}}",
+                signing::ALGORITHM,
+                firmware::LAYOUT_VERSION,
+                signing::hex(signature)
+            )
+            .as_bytes(),
+        );
+        Ok(CachedActive {
             generation: active.generation,
-            version: active.version.version,
-            etag: HeaderValue::from_str(&etag).unwrap_or(HeaderValue::from_static("\"0\"")),
-            body: Bytes::from(body),
-        }
+            version: v.version,
+            json: Rendered {
+                etag: etag(v.version, &json, ""),
+                body: Bytes::from(json),
+            },
+            binary: Rendered {
+                etag: etag(v.version, &binary, "-bin"),
+                body: Bytes::from(binary),
+            },
+        })
     }
 }
 

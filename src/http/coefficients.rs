@@ -6,7 +6,7 @@ use super::cache::CachedActive;
 use super::devices::unknown;
 use super::error::{ApiError, Problem};
 use super::extract::{AppPath, actor, serial};
-use super::types::{VersionDoc, VersionSummary, version_json};
+use super::types::{SignedVersionDoc, VersionDoc, VersionSummary, version_json};
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
@@ -33,14 +33,21 @@ fn etag_matches(headers: &HeaderMap, etag: &str) -> bool {
 }
 
 /// Get the active coefficient set: what a device fetches at provisioning.
+///
+/// Signed with the server's Ed25519 key (public key at `/api/v1/signing-key`). JSON by default,
+/// with the signature in `signature`; `Accept: application/octet-stream` gives the signed binary
+/// form of docs/firmware-format.md. Each representation has its own ETag (`Vary: Accept`).
 #[utoipa::path(get, path = "/devices/{serial}/coefficients", tag = "coefficients",
     params(
         ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number"),
-        ("If-None-Match" = Option<String>, Header, description = "ETag of the set the device has")
+        ("If-None-Match" = Option<String>, Header, description = "ETag of the set the device has"),
+        ("Accept" = Option<String>, Header, description = "`application/octet-stream` for the binary form; JSON otherwise")
     ),
     responses(
-        (status = 200, description = "The active version with its coefficient set", body = VersionDoc,
-            headers(("ETag" = String, description = "Strong validator of this body"))),
+        (status = 200, description = "The active version with its coefficient set, signed",
+            content((SignedVersionDoc = "application/json"), (Vec<u8> = "application/octet-stream")),
+            headers(("ETag" = String, description = "Strong validator of this representation"),
+                    ("Vary" = String, description = "`accept`"))),
         (status = 304, description = "The device already has this set (If-None-Match matched)"),
         (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown device", body = Problem, content_type = "application/problem+json")
@@ -59,15 +66,19 @@ pub async fn active(
                 .active_version(serial.as_str())
                 .await?
                 .ok_or_else(|| unknown(serial.as_str()))?;
-            app.cache
-                .put(serial.as_str(), CachedActive::render(&active))
+            app.cache.put(
+                serial.as_str(),
+                CachedActive::render(&active, &app.signing_key)?,
+            )
         }
     };
-    let etag = entry.etag.to_str().unwrap_or("");
+    let (rendered, content_type) = super::negotiate::representation(&entry, &headers);
+    let etag = rendered.etag.to_str().unwrap_or("");
+    let vary = (header::VARY, axum::http::HeaderValue::from_static("accept"));
     if etag_matches(&headers, etag) {
         return Ok((
             StatusCode::NOT_MODIFIED,
-            [(header::ETAG, entry.etag.clone())],
+            [(header::ETAG, rendered.etag.clone()), vary],
         )
             .into_response());
     }
@@ -75,11 +86,12 @@ pub async fn active(
         [
             (
                 header::CONTENT_TYPE,
-                axum::http::HeaderValue::from_static("application/json"),
+                axum::http::HeaderValue::from_static(content_type),
             ),
-            (header::ETAG, entry.etag.clone()),
+            (header::ETAG, rendered.etag.clone()),
+            vary,
         ],
-        entry.body.clone(),
+        rendered.body.clone(),
     )
         .into_response())
 }
@@ -160,7 +172,9 @@ pub async fn activate(
         .activate(serial.as_str(), version, &actor)
         .await?
         .ok_or_else(|| no_version(serial.as_str(), version))?;
-    app.cache
-        .put(serial.as_str(), CachedActive::render(&active));
+    app.cache.put(
+        serial.as_str(),
+        CachedActive::render(&active, &app.signing_key)?,
+    );
     Ok(Json(VersionSummary::from(&active.version)))
 }

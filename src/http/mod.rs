@@ -9,8 +9,10 @@ pub mod docs;
 pub mod error;
 pub mod extract;
 pub mod health;
+pub mod negotiate;
 pub mod qa;
 pub mod sessions;
+pub mod signing_key;
 pub mod types;
 
 pub use error::{ApiError, Problem};
@@ -37,15 +39,23 @@ pub struct AppState {
     /// Bounds the CPU-bound ingest + fit jobs running at once.
     pub fits: Arc<Semaphore>,
     pub body_limit: usize,
+    /// Signs every coefficient set a device fetches.
+    pub signing_key: Arc<crate::signing::Keypair>,
 }
 
 impl AppState {
-    pub fn new(repo: Arc<dyn Repository>, body_limit: usize, fit_workers: usize) -> Self {
+    pub fn new(
+        repo: Arc<dyn Repository>,
+        body_limit: usize,
+        fit_workers: usize,
+        signing_key: Arc<crate::signing::Keypair>,
+    ) -> Self {
         AppState {
             repo,
             cache: Arc::default(),
             fits: Arc::new(Semaphore::new(fit_workers.max(1))),
             body_limit,
+            signing_key,
         }
     }
 }
@@ -64,7 +74,8 @@ impl AppState {
         (name = "sessions", description = "Uploaded rate-table sessions and refits"),
         (name = "coefficients", description = "Versioned coefficient sets and the active one"),
         (name = "qa", description = "Quality assurance queries"),
-        (name = "health", description = "Liveness and readiness")
+        (name = "health", description = "Liveness and readiness"),
+        (name = "signing", description = "The public key that verifies signed coefficient sets")
     )
 )]
 struct ApiDoc;
@@ -75,7 +86,8 @@ fn routers() -> OpenApiRouter<AppState> {
         .merge(sessions::router())
         .merge(coefficients::router())
         .merge(qa::router())
-        .merge(health::router());
+        .merge(health::router())
+        .merge(signing_key::router());
     OpenApiRouter::with_openapi(ApiDoc::openapi()).nest("/api/v1", api)
 }
 

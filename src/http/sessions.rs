@@ -505,9 +505,12 @@ fn keep_raw(body: &[u8]) -> Result<(Vec<u8>, bool), ApiError> {
 /// Loads the active version after a write and caches it (newest generation wins).
 pub async fn refresh_cache(app: &AppState, serial: &str) {
     match app.repo.active_version(serial).await {
-        Ok(Some(active)) => {
-            app.cache.put(serial, CachedActive::render(&active));
-        }
+        Ok(Some(active)) => match CachedActive::render(&active, &app.signing_key) {
+            Ok(entry) => {
+                app.cache.put(serial, entry);
+            }
+            Err(e) => tracing::error!(error = %e, serial, "rendering the coefficient cache"),
+        },
         Ok(None) => {}
         Err(e) => tracing::error!(error = %e, serial, "refreshing the coefficient cache"),
     }

@@ -106,6 +106,27 @@ pub struct VersionDoc {
     pub coefficients: CoefficientSetDoc,
 }
 
+/// The device fetch: a version with its coefficient set and the signature of its canonical bytes.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct SignedVersionDoc {
+    #[serde(flatten)]
+    pub version: VersionDoc,
+    pub signature: SignatureDoc,
+}
+
+/// An Ed25519 signature over the canonical bytes of the set (docs/firmware-format.md: the binary
+/// form without its trailing signature, rebuilt from `serial`, `version` and the coefficients).
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"algorithm": "ed25519", "canonical_form": "gyrocal-binary/1", "value": "9f3c...(128 hex digits)"}))]
+pub struct SignatureDoc {
+    /// `ed25519`.
+    pub algorithm: String,
+    /// The layout the canonical bytes follow: `gyrocal-binary/1`.
+    pub canonical_form: String,
+    /// The 64-byte signature, lowercase hex.
+    pub value: String,
+}
+
 /// Renders a version with the stored coefficient JSON spliced in unchanged.
 pub fn version_json(v: &Version) -> Vec<u8> {
     let mut out = serde_json::to_vec(&VersionSummary::from(v)).unwrap_or_else(|_| b"{}".to_vec());
