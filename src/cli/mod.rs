@@ -40,12 +40,14 @@ pub enum Command {
 
 /// Runs one command, writing its output to stdout.
 pub fn run(cli: Cli) -> Result<(), CliError> {
-    let stdout = std::io::stdout().lock();
+    // Locked per command, not for the whole run: `serve` logs to stdout from worker threads,
+    // which would block forever behind a lock held by the main thread.
+    let stdout = || std::io::stdout().lock();
     match cli.command {
-        Command::Simulate(args) => simulate::run(&args, stdout),
-        Command::Fit(args) => fit::run(&args, stdout),
-        Command::Evaluate(args) => evaluate::run(&args, stdout),
+        Command::Simulate(args) => simulate::run(&args, stdout()),
+        Command::Fit(args) => fit::run(&args, stdout()),
+        Command::Evaluate(args) => evaluate::run(&args, stdout()),
         Command::Serve(args) => serve::run(&args),
-        Command::Openapi(args) => openapi::run(&args, stdout),
+        Command::Openapi(args) => openapi::run(&args, stdout()),
     }
 }

@@ -21,15 +21,13 @@ pub struct ServeArgs {
     /// next to the database].
     #[arg(long, env = "GYROCAL_SIGNING_KEY")]
     pub signing_key: Option<std::path::PathBuf>,
+    /// Log format: human-readable text or one JSON object per line.
+    #[arg(long, env = "GYROCAL_LOG_FORMAT", value_enum, default_value_t = crate::http::observability::LogFormat::Text)]
+    pub log_format: crate::http::observability::LogFormat,
 }
 
 pub fn run(args: &ServeArgs) -> Result<(), CliError> {
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "gyrocal=info,tower_http=warn".into()),
-        )
-        .try_init();
+    crate::http::observability::init_logging(args.log_format);
     let mut config = ServerConfig::new(args.listen, args.database.clone());
     config.body_limit = args.body_limit;
     config.signing_key = args.signing_key.clone();

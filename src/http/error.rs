@@ -65,7 +65,10 @@ impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
         match e {
             StoreError::Conflict(m) => ApiError::Conflict(m),
-            other => ApiError::Internal(other.to_string()),
+            other => {
+                super::observability::record_db_error();
+                ApiError::Internal(other.to_string())
+            }
         }
     }
 }

@@ -10,6 +10,7 @@ pub mod error;
 pub mod extract;
 pub mod health;
 pub mod negotiate;
+pub mod observability;
 pub mod qa;
 pub mod sessions;
 pub mod signing_key;
@@ -109,14 +110,15 @@ pub fn openapi_json() -> String {
 pub fn app(state: AppState) -> Router {
     let (api, spec) = routers().split_for_parts();
     let limit = state.body_limit;
-    api.merge(health::plain_router())
+    let app = api
+        .merge(health::plain_router())
         .merge(docs::router(spec))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn(problem_instance))
         .layer(DefaultBodyLimit::max(limit))
-        .layer(tower_http::trace::TraceLayer::new_for_http())
-        .with_state(state)
+        .merge(observability::router());
+    observability::layer(app.with_state(state))
 }
 
 async fn not_found(method: Method, uri: axum::http::Uri) -> ApiError {

@@ -262,7 +262,10 @@ fn ingest_and_fit(
 ) -> Result<Fitted, ApiError> {
     let parsed = read_session(body, format, &options.ingest)
         .map_err(|e| ApiError::InvalidSession(e.to_string()))?;
-    let set = fit(&parsed.steps, &options.settings)
+    let started = std::time::Instant::now();
+    let fitted = fit(&parsed.steps, &options.settings);
+    super::observability::record_fit(started.elapsed(), fitted.is_ok());
+    let set = fitted
         .map_err(|e| ApiError::Unfittable(e.to_string()))?
         .coefficients;
     let rms = axis_rms(&set);

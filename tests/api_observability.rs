@@ -1,0 +1,109 @@
+//! Request ids and Prometheus metrics.
+
+mod support;
+
+use support::{session_csv, spawn_app};
+
+#[tokio::test]
+async fn every_response_carries_a_request_id_and_a_callers_id_is_kept() {
+    let app = spawn_app().await;
+    let r = app.client.get(app.url("/healthz")).send().await.unwrap();
+    let generated = r.headers()["x-request-id"].to_str().unwrap().to_string();
+    assert_eq!(generated.len(), 36, "a UUID: {generated}");
+    let r = app
+        .client
+        .get(app.api("/devices/NOPE/coefficients"))
+        .header("x-request-id", "trace-me-42")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 404);
+    assert_eq!(
+        r.headers()["x-request-id"],
+        "trace-me-42",
+        "problem responses too"
+    );
+    let r = app.client.get(app.url("/healthz")).send().await.unwrap();
+    assert_ne!(r.headers()["x-request-id"], generated.as_str());
+    app.stop().await;
+}
+
+fn sample(metrics: &str, name: &str, labels: &[&str]) -> Option<f64> {
+    metrics
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .find(|l| l.starts_with(name) && labels.iter().all(|lab| l.contains(lab)))
+        .and_then(|l| l.rsplit(' ').next())
+        .and_then(|v| v.parse().ok())
+}
+
+#[tokio::test]
+async fn metrics_count_requests_by_route_template_uploads_and_fits() {
+    let app = spawn_app().await;
+    assert_eq!(
+        app.upload_csv("MET-1", session_csv(1), "").await.status(),
+        201
+    );
+    for _ in 0..2 {
+        let r = app
+            .client
+            .get(app.api("/devices/MET-1/coefficients"))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200);
+    }
+    let r = app.client.get(app.url("/metrics")).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert!(
+        r.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/plain")
+    );
+    let text = r.text().await.unwrap();
+    let fetch = [
+        "route=\"/api/v1/devices/{serial}/coefficients\"",
+        "method=\"GET\"",
+        "status=\"200\"",
+    ];
+    // Other tests run in other processes: the counts here are this test's alone.
+    assert_eq!(
+        sample(&text, "gyrocal_http_requests_total", &fetch),
+        Some(2.0),
+        "{text}"
+    );
+    assert!(
+        !text.contains("MET-1"),
+        "labels are route templates, not raw paths"
+    );
+    assert_eq!(
+        sample(&text, "gyrocal_http_request_duration_seconds_count", &fetch),
+        Some(2.0),
+        "{text}"
+    );
+    let upload = [
+        "route=\"/api/v1/devices/{serial}/sessions\"",
+        "method=\"POST\"",
+        "status=\"201\"",
+    ];
+    assert_eq!(
+        sample(&text, "gyrocal_http_requests_total", &upload),
+        Some(1.0)
+    );
+    assert_eq!(
+        sample(&text, "gyrocal_uploads_total", &["status=\"201\""]),
+        Some(1.0)
+    );
+    assert_eq!(
+        sample(&text, "gyrocal_fits_total", &["outcome=\"ok\""]),
+        Some(1.0)
+    );
+    assert_eq!(
+        sample(&text, "gyrocal_fit_duration_seconds_count", &[]),
+        Some(1.0)
+    );
+    assert_eq!(sample(&text, "gyrocal_fits_rejected_total", &[]), Some(0.0));
+    assert_eq!(sample(&text, "gyrocal_db_errors_total", &[]), Some(0.0));
+    app.stop().await;
+}
