@@ -1,5 +1,6 @@
 //! Command-line front end: argument definitions and the commands they run.
 
+mod backup;
 mod error;
 mod evaluate;
 mod fit;
@@ -36,6 +37,8 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Print the service's OpenAPI document.
     Openapi(openapi::OpenapiArgs),
+    /// Copy the database consistently while the service runs (SQLite VACUUM INTO).
+    Backup(backup::BackupArgs),
 }
 
 /// Runs one command, writing its output to stdout.
@@ -49,5 +52,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Evaluate(args) => evaluate::run(&args, stdout()),
         Command::Serve(args) => serve::run(&args),
         Command::Openapi(args) => openapi::run(&args, stdout()),
+        Command::Backup(args) => backup::run(&args, stdout()),
     }
 }

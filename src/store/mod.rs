@@ -1,6 +1,7 @@
 //! Storage behind a narrow repository interface. Handlers see only [`Repository`]; the SQL for
 //! SQLite lives in [`sqlite`] alone, so another backend (PostgreSQL) implements the same trait.
 
+pub mod backup;
 pub mod sqlite;
 
 use async_trait::async_trait;

@@ -1,0 +1,62 @@
+//! Online backup of the SQLite database: `VACUUM INTO` a new file, a consistent snapshot taken
+//! in one read transaction while the server keeps writing (WAL mode lets both run).
+
+use super::{StoreError, StoreResult};
+use sqlx::sqlite::SqliteConnectOptions;
+use sqlx::{ConnectOptions, Connection};
+use std::path::Path;
+use std::str::FromStr;
+use std::time::Duration;
+
+/// What a backup wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BackupReport {
+    pub bytes: u64,
+    pub coefficient_sets: i64,
+}
+
+/// Copies the database at `url` into the new file `out` (which must not exist) and checks the
+/// copy (`PRAGMA integrity_check`).
+pub async fn backup(url: &str, out: &Path) -> StoreResult<BackupReport> {
+    if out.exists() {
+        return Err(StoreError::Conflict(format!(
+            "{} exists; a backup is written to a new file",
+            out.display()
+        )));
+    }
+    let target = out
+        .to_str()
+        .ok_or_else(|| StoreError::Conflict(format!("{} is not UTF-8", out.display())))?;
+    let mut source = SqliteConnectOptions::from_str(url)?
+        .create_if_missing(false)
+        .busy_timeout(Duration::from_secs(30))
+        .connect()
+        .await?;
+    sqlx::query("VACUUM INTO ?")
+        .bind(target)
+        .execute(&mut source)
+        .await?;
+    source.close().await?;
+    let mut copy = SqliteConnectOptions::new()
+        .filename(out)
+        .read_only(true)
+        .connect()
+        .await?;
+    let check: String = sqlx::query_scalar("PRAGMA integrity_check")
+        .fetch_one(&mut copy)
+        .await?;
+    if check != "ok" {
+        return Err(StoreError::Corrupt(format!(
+            "the backup fails its integrity check: {check}"
+        )));
+    }
+    let coefficient_sets: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM coefficient_sets")
+        .fetch_one(&mut copy)
+        .await?;
+    copy.close().await?;
+    let bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
+    Ok(BackupReport {
+        bytes,
+        coefficient_sets,
+    })
+}
