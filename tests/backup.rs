@@ -27,7 +27,12 @@ async fn a_backup_taken_while_uploads_run_is_consistent_and_has_the_versions() {
     let app = spawn_app().await;
     for seed in 1..=2 {
         let serial = format!("BK-{seed}");
-        assert_eq!(app.upload_csv(&serial, session_csv(seed), "").await.status(), 201);
+        assert_eq!(
+            app.upload_csv(&serial, session_csv(seed), "")
+                .await
+                .status(),
+            201
+        );
     }
     let out_dir = tempfile::TempDir::new().unwrap();
     let during = out_dir.path().join("during.db");
