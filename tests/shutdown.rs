@@ -44,7 +44,7 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     let mut conn = tokio::net::TcpStream::connect(&addr).await.unwrap();
     let head = format!(
         "POST /api/v1/devices/SHUT-1/sessions HTTP/1.1\r\nHost: {addr}\r\nContent-Type: text/csv\r\n\
-         Content-Length: {}\r\nConnection: close\r\n\r\n",
+         X-Request-Id: shutdown-upload-1\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
         body.len()
     );
     conn.write_all(head.as_bytes()).await.unwrap();
@@ -82,6 +82,10 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     assert!(
         response.starts_with("HTTP/1.1 201"),
         "the upload finishes: {response}"
+    );
+    assert!(
+        response.contains("x-request-id: shutdown-upload-1"),
+        "{response}"
     );
 
     let exit = tokio::task::spawn_blocking(move || child.wait())
