@@ -25,6 +25,18 @@ async fn every_response_carries_a_request_id_and_a_callers_id_is_kept() {
     );
     let r = app.client.get(app.url("/healthz")).send().await.unwrap();
     assert_ne!(r.headers()["x-request-id"], generated.as_str());
+    // An unusable id (too long, or with spaces) is replaced by a new one.
+    for bad in ["x".repeat(129), "two words".to_string()] {
+        let r = app
+            .client
+            .get(app.url("/healthz"))
+            .header("x-request-id", bad.as_str())
+            .send()
+            .await
+            .unwrap();
+        let id = r.headers()["x-request-id"].to_str().unwrap();
+        assert!(id != bad && id.len() == 36, "{id}");
+    }
     app.stop().await;
 }
 

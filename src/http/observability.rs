@@ -1,6 +1,7 @@
 //! Request ids, structured request logs and Prometheus metrics.
 //!
-//! - Every request gets an `x-request-id` (the caller's, if it sent one, else a new UUID); it is
+//! - Every request gets an `x-request-id` (the caller's, if it sent a usable one, else a new
+//!   UUID: [`usable_request_id`]); it is
 //!   echoed in the response and recorded on the request's span, so every log line of the request
 //!   carries it (`request_id`).
 //! - `/metrics` (Prometheus text format, no authentication) exposes:
@@ -153,6 +154,27 @@ pub fn layer(app: Router) -> Router {
                 }),
         )
         .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+        .layer(middleware::from_fn(drop_unusable_request_id))
+}
+
+/// A caller's request id is kept if it is 1 to 128 of `A-Z a-z 0-9 - _ . : /`; anything else
+/// (too long, spaces, quotes) is dropped so that a new UUID replaces it in logs and responses.
+pub fn usable_request_id(value: &[u8]) -> bool {
+    (1..=128).contains(&value.len())
+        && value
+            .iter()
+            .all(|b| b.is_ascii_alphanumeric() || b"-_.:/".contains(b))
+}
+
+async fn drop_unusable_request_id(mut req: Request, next: Next) -> Response {
+    if req
+        .headers()
+        .get("x-request-id")
+        .is_some_and(|v| !usable_request_id(v.as_bytes()))
+    {
+        req.headers_mut().remove("x-request-id");
+    }
+    next.run(req).await
 }
 
 /// How `serve` writes its logs.
