@@ -1,9 +1,8 @@
 //! Request ids, structured request logs and Prometheus metrics.
 //!
 //! - Every request gets an `x-request-id` (the caller's, if it sent a usable one, else a new
-//!   UUID: [`usable_request_id`]); it is
-//!   echoed in the response and recorded on the request's span, so every log line of the request
-//!   carries it (`request_id`).
+//!   UUID: [`usable_request_id`]); it is echoed in the response and recorded on the request's
+//!   span, so every log line of the request carries it (`request_id`).
 //! - `/metrics` (Prometheus text format, no authentication) exposes:
 //!   - `gyrocal_http_requests_total{method, route, status}` and
 //!     `gyrocal_http_request_duration_seconds{method, route, status}` (histogram), `route` being

@@ -103,7 +103,14 @@ impl Keypair {
                 options.write(true).create_new(true);
                 #[cfg(unix)]
                 std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
-                let mut file = options.open(path).map_err(io)?;
+                let mut file = match options.open(path) {
+                    Ok(file) => file,
+                    // Another process created it meanwhile: use that one.
+                    Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                        return Self::load_or_create(path);
+                    }
+                    Err(e) => return Err(io(e)),
+                };
                 writeln!(file, "{KEY_FILE_HEADER}\n{}", hex(&key.key.to_bytes()))
                     .and_then(|()| file.sync_all())
                     .map_err(io)?;
