@@ -1,6 +1,7 @@
 //! Command-line front end: argument definitions and the commands they run.
 
 mod apply;
+mod backup;
 mod error;
 mod evaluate;
 mod fit;
@@ -39,17 +40,22 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Print the service's OpenAPI document.
     Openapi(openapi::OpenapiArgs),
+    /// Copy the database consistently while the service runs (SQLite VACUUM INTO).
+    Backup(backup::BackupArgs),
 }
 
 /// Runs one command, writing its output to stdout.
 pub fn run(cli: Cli) -> Result<(), CliError> {
-    let stdout = std::io::stdout().lock();
+    // Locked per command, not for the whole run: `serve` logs to stdout from worker threads,
+    // which would block forever behind a lock held by the main thread.
+    let stdout = || std::io::stdout().lock();
     match cli.command {
-        Command::Simulate(args) => simulate::run(&args, stdout),
-        Command::Fit(args) => fit::run(&args, stdout),
-        Command::Apply(args) => apply::run(&args, stdout),
-        Command::Evaluate(args) => evaluate::run(&args, stdout),
+        Command::Simulate(args) => simulate::run(&args, stdout()),
+        Command::Fit(args) => fit::run(&args, stdout()),
+        Command::Apply(args) => apply::run(&args, stdout()),
+        Command::Evaluate(args) => evaluate::run(&args, stdout()),
         Command::Serve(args) => serve::run(&args),
-        Command::Openapi(args) => openapi::run(&args, stdout),
+        Command::Openapi(args) => openapi::run(&args, stdout()),
+        Command::Backup(args) => backup::run(&args, stdout()),
     }
 }

@@ -262,7 +262,10 @@ fn ingest_and_fit(
 ) -> Result<Fitted, ApiError> {
     let parsed = read_session(body, format, &options.ingest)
         .map_err(|e| ApiError::InvalidSession(e.to_string()))?;
-    let set = fit(&parsed.steps, &options.settings)
+    let started = std::time::Instant::now();
+    let fitted = fit(&parsed.steps, &options.settings);
+    super::observability::record_fit(started.elapsed(), fitted.is_ok());
+    let set = fitted
         .map_err(|e| ApiError::Unfittable(e.to_string()))?
         .coefficients;
     let rms = axis_rms(&set);
@@ -505,9 +508,12 @@ fn keep_raw(body: &[u8]) -> Result<(Vec<u8>, bool), ApiError> {
 /// Loads the active version after a write and caches it (newest generation wins).
 pub async fn refresh_cache(app: &AppState, serial: &str) {
     match app.repo.active_version(serial).await {
-        Ok(Some(active)) => {
-            app.cache.put(serial, CachedActive::render(&active));
-        }
+        Ok(Some(active)) => match CachedActive::render(&active, &app.signing_key) {
+            Ok(entry) => {
+                app.cache.put(serial, entry);
+            }
+            Err(e) => tracing::error!(error = %e, serial, "rendering the coefficient cache"),
+        },
         Ok(None) => {}
         Err(e) => tracing::error!(error = %e, serial, "refreshing the coefficient cache"),
     }
