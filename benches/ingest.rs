@@ -101,13 +101,14 @@ fn json(samples: &[Sample]) -> Vec<u8> {
 fn bench_read(c: &mut Criterion) {
     let options = IngestOptions::default();
     let standard = samples(SAMPLES_PER_STEP);
-    // 61 x 3 x 5464 = 999,912 rows.
-    let million = samples(5464);
+    let json_text = json(&standard);
     let inputs = [
         ("standard_91500_rows", csv(&standard, false)),
         ("standard_with_t_s_temp_c", csv(&standard, true)),
-        ("one_million_rows", csv(&million, false)),
+        // 61 x 3 x 5464 = 999,912 rows.
+        ("one_million_rows", csv(&samples(5464), false)),
     ];
+    drop(standard);
     let mut group = c.benchmark_group("read_csv");
     for (name, data) in &inputs {
         assert!(read_csv(&data[..], &options).is_ok());
@@ -118,7 +119,7 @@ fn bench_read(c: &mut Criterion) {
     }
     group.finish();
 
-    let data = json(&standard);
+    let data = json_text;
     let mut group = c.benchmark_group("read_json");
     group.sample_size(20);
     group.throughput(Throughput::Bytes(data.len() as u64));

@@ -320,7 +320,7 @@ impl Parser {
             Shape::Standard(tail) => {
                 self.standard_fields(s, start, layout, tail, &mut values, &mut axis)?
             }
-            Shape::Other => self.fields(s, start, 0, layout, &mut values, &mut axis)?,
+            Shape::Other => self.fields(s, start, layout, &mut values, &mut axis)?,
         };
         let rate_bits = values[RATE].to_bits();
         if axis != self.last_axis || rate_bits != self.last_rate_bits {
@@ -395,19 +395,19 @@ impl Parser {
         Ok(after_last(s, end))
     }
 
-    /// The fields of a row from column `first` on, in any order.
-    #[inline(always)]
+    /// The fields of a row in any column order. Out of line, so that the straight-line code of
+    /// the standard layouts stays compact.
+    #[inline(never)]
     fn fields(
         &mut self,
         s: &[u8],
         mut p: usize,
-        first: usize,
         layout: &Layout,
         values: &mut [f64; 6],
         axis: &mut Axis,
     ) -> Result<usize, IngestError> {
         let last = layout.roles.len() - 1;
-        for (col, &role) in layout.roles.iter().enumerate().skip(first) {
+        for (col, &role) in layout.roles.iter().enumerate() {
             if col < last {
                 p = match role {
                     Role::Value(RATE) => {
