@@ -5,6 +5,7 @@
 //! - [`ingest`]: parsing and validating uploaded sessions (CSV, JSON) into step aggregates.
 //! - [`store`]: persistence behind the [`store::Repository`] interface (SQLite now).
 //! - [`http`]: the REST API (axum), one module per resource, problem+json errors, OpenAPI.
+//! - [`auth`]: API tokens and roles (generation, hashing).
 //! - [`server`]: configuration, startup and graceful shutdown of the service.
 //! - [`cli`]: the command-line front end.
 
@@ -13,6 +14,7 @@
 // Matrix code reads as the formulas it implements when rows and columns are indices.
 #![allow(clippy::needless_range_loop)]
 
+pub mod auth;
 pub mod calib;
 pub mod cli;
 pub mod http;

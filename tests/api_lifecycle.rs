@@ -2,6 +2,7 @@
 
 mod support;
 
+use gyrocal::auth::Role;
 use support::{session_csv, spawn_app, spawn_app_in};
 
 #[tokio::test]
@@ -91,10 +92,11 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
     assert_eq!(fetched["version"], 2);
 
     // Roll back to 1 and fetch 1 (with the original ETag: the body is the same as before).
-    let r = app
-        .client
+    // The audit actor is the token's name; an X-Actor header is ignored.
+    let qa_bob = app.client_as(Role::Admin, "qa-bob").await;
+    let r = qa_bob
         .post(app.api("/devices/GYRO-0001/coefficients/versions/1/activate"))
-        .header("x-actor", "qa-bob")
+        .header("x-actor", "mallory")
         .send()
         .await
         .unwrap();
@@ -141,12 +143,12 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
     assert_eq!(
         trail,
         [
-            "alice upload null",
-            "alice fit 1",
-            "alice activate 1",
-            "st1 upload null",
-            "st1 fit 2",
-            "st1 activate 2",
+            "test-admin upload null",
+            "test-admin fit 1",
+            "test-admin activate 1",
+            "test-admin upload null",
+            "test-admin fit 2",
+            "test-admin activate 2",
             "qa-bob activate 1"
         ]
     );

@@ -25,6 +25,7 @@ fn upload(rms_stage2: f64) -> NewUpload {
         steps_json: "[]".into(),
         settings_json: "{}".into(),
         idempotency_key: None,
+        uploaded_by: None,
         fit: NewFit {
             coefficients_json: "{}".into(),
             algorithm_version: "test".into(),

@@ -8,6 +8,7 @@ mod openapi;
 mod report;
 mod serve;
 mod simulate;
+pub mod token;
 
 pub use error::CliError;
 
@@ -36,6 +37,8 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Print the service's OpenAPI document.
     Openapi(openapi::OpenapiArgs),
+    /// Create, list and revoke API tokens.
+    Token(token::TokenArgs),
 }
 
 /// Runs one command, writing its output to stdout.
@@ -47,5 +50,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Evaluate(args) => evaluate::run(&args, stdout),
         Command::Serve(args) => serve::run(&args),
         Command::Openapi(args) => openapi::run(&args, stdout),
+        Command::Token(args) => token::run(&args, stdout),
     }
 }

@@ -2,10 +2,11 @@
 //! versions, one version, activation.
 
 use super::AppState;
+use super::auth::Caller;
 use super::cache::CachedActive;
 use super::devices::unknown;
 use super::error::{ApiError, Problem};
-use super::extract::{AppPath, actor, serial};
+use super::extract::{AppPath, serial};
 use super::types::{VersionDoc, VersionSummary, version_json};
 use axum::Json;
 use axum::extract::State;
@@ -140,8 +141,7 @@ fn no_version(serial: &str, version: i64) -> ApiError {
 #[utoipa::path(post, path = "/devices/{serial}/coefficients/versions/{version}/activate", tag = "coefficients",
     params(
         ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number"),
-        ("version" = i64, Path, description = "Version number, from 1"),
-        ("X-Actor" = Option<String>, Header, description = "Who activates, for the audit trail")
+        ("version" = i64, Path, description = "Version number, from 1")
     ),
     responses(
         (status = 200, description = "The version, now active", body = VersionSummary),
@@ -151,10 +151,10 @@ fn no_version(serial: &str, version: i64) -> ApiError {
 pub async fn activate(
     State(app): State<AppState>,
     AppPath((raw, version)): AppPath<(String, i64)>,
-    headers: HeaderMap,
+    caller: Caller,
 ) -> Result<Json<VersionSummary>, ApiError> {
     let serial = serial(&raw)?;
-    let actor = actor(&headers, None, None);
+    let actor = caller.name;
     let active = app
         .repo
         .activate(serial.as_str(), version, &actor)

@@ -39,6 +39,12 @@ pub enum ApiError {
     BadRequest(String),
     #[error("{0}")]
     InvalidSession(String),
+    /// No valid bearer token (answered with `WWW-Authenticate: Bearer`).
+    #[error("{0}")]
+    Unauthorized(String),
+    /// A valid token whose role may not do this.
+    #[error("{0}")]
+    Forbidden(String),
     #[error("{0}")]
     NotFound(String),
     #[error("{0}")]
@@ -91,6 +97,12 @@ impl ApiError {
                 "invalid-session",
                 "Invalid session",
             ),
+            Unauthorized(_) => (
+                StatusCode::UNAUTHORIZED,
+                "unauthorized",
+                "Authentication required",
+            ),
+            Forbidden(_) => (StatusCode::FORBIDDEN, "forbidden", "Forbidden"),
             NotFound(_) => (StatusCode::NOT_FOUND, "not-found", "Not found"),
             MethodNotAllowed(_) => (
                 StatusCode::METHOD_NOT_ALLOWED,
@@ -166,6 +178,12 @@ impl IntoResponse for ApiError {
         }
         let problem = self.problem();
         let mut response = problem_response(&problem);
+        if matches!(self, ApiError::Unauthorized(_)) {
+            response.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                HeaderValue::from_static("Bearer realm=\"gyrocal\""),
+            );
+        }
         // The problem middleware adds `instance` (the request path) and re-renders.
         response.extensions_mut().insert(problem);
         response

@@ -2,7 +2,6 @@
 
 use super::error::ApiError;
 use axum::extract::{FromRequest, FromRequestParts, Request};
-use axum::http::HeaderMap;
 use axum::http::request::Parts;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -138,22 +137,6 @@ impl From<Serial> for String {
 /// Validates a path serial, reporting the rule broken as 400.
 pub fn serial(raw: &str) -> Result<Serial, ApiError> {
     Serial::parse(raw).map_err(ApiError::BadRequest)
-}
-
-/// Who did it, for the audit trail: `X-Actor`, else the operator, else the station, else
-/// `anonymous`. (Bearer tokens will replace this.)
-pub fn actor(headers: &HeaderMap, operator: Option<&str>, station: Option<&str>) -> String {
-    headers
-        .get("x-actor")
-        .and_then(|v| v.to_str().ok())
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .or(operator)
-        .or(station)
-        .unwrap_or("anonymous")
-        .chars()
-        .take(128)
-        .collect()
 }
 
 /// A free-text label (station, operator, model): at most 128 characters, no control characters.

@@ -2,6 +2,7 @@
 //! ([`ApiError`]) rendered once as problem+json; extractors whose rejections are that type;
 //! routes and the OpenAPI spec from one source (utoipa-axum).
 
+pub mod auth;
 pub mod cache;
 pub mod coefficients;
 pub mod devices;
@@ -37,6 +38,8 @@ pub struct AppState {
     /// Bounds the CPU-bound ingest + fit jobs running at once.
     pub fits: Arc<Semaphore>,
     pub body_limit: usize,
+    /// Bearer-token lookups, cached briefly.
+    pub tokens: Arc<auth::TokenCache>,
 }
 
 impl AppState {
@@ -46,6 +49,7 @@ impl AppState {
             cache: Arc::default(),
             fits: Arc::new(Semaphore::new(fit_workers.max(1))),
             body_limit,
+            tokens: Arc::new(auth::TokenCache::new(auth::TOKEN_CACHE_TTL)),
         }
     }
 }
@@ -81,7 +85,9 @@ fn routers() -> OpenApiRouter<AppState> {
 
 /// The OpenAPI document, as served at `/api/v1/openapi.json`.
 pub fn openapi() -> utoipa::openapi::OpenApi {
-    routers().split_for_parts().1
+    let mut spec = routers().split_for_parts().1;
+    auth::document(&mut spec);
+    spec
 }
 
 /// The OpenAPI document as pretty JSON with a final newline (the committed form).
@@ -95,8 +101,14 @@ pub fn openapi_json() -> String {
 
 /// The whole application.
 pub fn app(state: AppState) -> Router {
-    let (api, spec) = routers().split_for_parts();
+    let (api, mut spec) = routers().split_for_parts();
+    auth::document(&mut spec);
     let limit = state.body_limit;
+    // Access control runs on every API route (public ones are let through by its table).
+    let api = api.route_layer(middleware::from_fn_with_state(
+        state.clone(),
+        auth::authorize,
+    ));
     api.merge(health::plain_router())
         .merge(docs::router(spec))
         .fallback(not_found)

@@ -7,10 +7,11 @@
 //! encoding 415.
 
 use super::AppState;
+use super::auth::Caller;
 use super::cache::CachedActive;
 use super::devices::unknown;
 use super::error::{ApiError, Problem};
-use super::extract::{AppBody, AppJson, AppPath, AppQuery, actor, label, serial};
+use super::extract::{AppBody, AppJson, AppPath, AppQuery, label, serial};
 use super::types::{AxesRms, VersionStatus};
 use crate::calib::axis_map::AxisMap;
 use crate::calib::coefficients::CoefficientSet;
@@ -56,7 +57,7 @@ pub struct UploadQuery {
     /// Test station that recorded the session.
     #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub station: Option<String>,
-    /// Operator who ran it (also the audit actor unless `X-Actor` is given).
+    /// Operator who ran it (session metadata; the audit actor is the token's name).
     #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub operator: Option<String>,
     /// Model or part number of the device.
@@ -103,7 +104,7 @@ pub struct FitOptions {
     pub max_segments: Option<usize>,
     #[schema(minimum = 2, maximum = 1000)]
     pub min_steps_per_segment: Option<usize>,
-    /// Who asks for the refit (audit); else `X-Actor`.
+    /// Who asks for the refit (checked; the audit actor is the token's name).
     #[schema(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub operator: Option<String>,
 }
@@ -375,7 +376,6 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     params(
         ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
         ("Idempotency-Key" = Option<String>, Header, description = "Replays of a key return the first result"),
-        ("X-Actor" = Option<String>, Header, description = "Who uploads, for the audit trail"),
         UploadQuery
     ),
     request_body(description = "The session: CSV (`axis,rate_dps,gx,gy,gz[,t_s][,temp_c]`) or the JSON form; optionally gzip (`Content-Encoding: gzip`)",
@@ -396,6 +396,7 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     ))]
 pub async fn upload(
     State(app): State<AppState>,
+    caller: Caller,
     AppPath(raw_serial): AppPath<String>,
     AppQuery(q): AppQuery<UploadQuery>,
     headers: HeaderMap,
@@ -422,7 +423,7 @@ pub async fn upload(
     }
     check_encoding(&headers, &body)?;
     let key = idempotency_key(&headers)?;
-    let actor = actor(&headers, operator.as_deref(), station.as_deref());
+    let actor = caller.name.clone();
     let sha256: String = Sha256::digest(&body)
         .iter()
         .map(|b| format!("{b:02x}"))
@@ -459,6 +460,7 @@ pub async fn upload(
         settings_json: serde_json::to_string(&settings_of(&fitted.fit))
             .unwrap_or_else(|_| "{}".into()),
         idempotency_key: key.clone(),
+        uploaded_by: Some(caller.token_id),
         fit: fitted.fit,
     };
     match app.repo.insert_upload(upload).await {
@@ -665,8 +667,7 @@ pub async fn get_raw(
 /// Refit a stored session with other options: a new version, made active.
 #[utoipa::path(post, path = "/sessions/{id}/fit", tag = "sessions",
     params(
-        ("id" = i64, Path, description = "Session id"),
-        ("X-Actor" = Option<String>, Header, description = "Who refits, for the audit trail")
+        ("id" = i64, Path, description = "Session id")
     ),
     request_body(content = FitOptions, description = "Fit options; all optional", content_type = "application/json"),
     responses(
@@ -680,11 +681,11 @@ pub async fn get_raw(
 pub async fn refit(
     State(app): State<AppState>,
     AppPath(id): AppPath<i64>,
-    headers: HeaderMap,
+    caller: Caller,
     AppJson(body): AppJson<FitOptions>,
 ) -> Result<Response, ApiError> {
-    let operator = label("operator", body.operator)?;
-    let actor = actor(&headers, operator.as_deref(), None);
+    label("operator", body.operator)?;
+    let actor = caller.name;
     let options = options(
         body.linear_range_dps,
         body_segmentation(body.segmentation)?,

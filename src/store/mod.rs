@@ -49,6 +49,8 @@ pub struct SessionMeta {
     pub row_count: i64,
     pub steps_json: String,
     pub settings_json: String,
+    /// Id of the token that uploaded it (`None` for uploads from before access control).
+    pub uploaded_by: Option<i64>,
 }
 
 /// The stored raw upload.
@@ -109,6 +111,8 @@ pub struct NewUpload {
     pub steps_json: String,
     pub settings_json: String,
     pub idempotency_key: Option<String>,
+    /// Id of the uploading token.
+    pub uploaded_by: Option<i64>,
     pub fit: NewFit,
 }
 
@@ -165,6 +169,26 @@ pub struct AuditEvent {
     pub version: Option<i64>,
 }
 
+/// An API token as stored (its SHA-256, never the token).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TokenRecord {
+    pub id: i64,
+    pub name: String,
+    pub role: crate::auth::Role,
+    pub serial_prefix: Option<String>,
+    pub created_at: String,
+    pub revoked_at: Option<String>,
+}
+
+/// A token to store.
+#[derive(Clone, Debug)]
+pub struct NewToken {
+    pub name: String,
+    pub role: crate::auth::Role,
+    pub serial_prefix: Option<String>,
+    pub token_sha256: String,
+}
+
 #[async_trait]
 pub trait Repository: Send + Sync + 'static {
     /// The database answers.
@@ -203,6 +227,14 @@ pub trait Repository: Send + Sync + 'static {
     ) -> StoreResult<Option<ActiveVersion>>;
     async fn history(&self, filter: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)>;
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>>;
+    /// Stores a token; a name already taken is a conflict.
+    async fn insert_token(&self, token: NewToken) -> StoreResult<TokenRecord>;
+    /// The token with this hash, revoked or not.
+    async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>>;
+    async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>>;
+    /// Revokes the token named `name`; `None` when there is none; revoking twice keeps the
+    /// first time.
+    async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>>;
 }
 
 /// Now as RFC 3339 UTC with milliseconds, e.g. `2026-12-12T15:17:16.123Z`.

@@ -3,9 +3,9 @@
 //! are allocated without gaps or duplicates.
 
 use super::{
-    ActiveVersion, AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, NewFit, NewUpload,
-    RawSession, Repository, SessionMeta, StoreError, StoreResult, UploadOutcome, Version,
-    now_rfc3339,
+    ActiveVersion, AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, NewFit, NewToken,
+    NewUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult, TokenRecord,
+    UploadOutcome, Version, now_rfc3339,
 };
 use async_trait::async_trait;
 use sqlx::sqlite::{
@@ -136,6 +136,7 @@ struct SessionRow {
     row_count: i64,
     steps_json: String,
     settings_json: String,
+    uploaded_by: Option<i64>,
 }
 
 impl From<SessionRow> for SessionMeta {
@@ -152,12 +153,40 @@ impl From<SessionRow> for SessionMeta {
             row_count: r.row_count,
             steps_json: r.steps_json,
             settings_json: r.settings_json,
+            uploaded_by: r.uploaded_by,
         }
     }
 }
 
 const SESSION_SELECT: &str = "SELECT id, serial, station, operator, uploaded_at, content_type, \
-    sha256, size_bytes, row_count, steps_json, settings_json FROM sessions";
+    sha256, size_bytes, row_count, steps_json, settings_json, uploaded_by FROM sessions";
+
+#[derive(FromRow)]
+struct TokenRow {
+    id: i64,
+    name: String,
+    role: String,
+    serial_prefix: Option<String>,
+    created_at: String,
+    revoked_at: Option<String>,
+}
+
+impl TryFrom<TokenRow> for TokenRecord {
+    type Error = StoreError;
+    fn try_from(r: TokenRow) -> StoreResult<Self> {
+        Ok(TokenRecord {
+            role: r.role.parse().map_err(StoreError::Corrupt)?,
+            id: r.id,
+            name: r.name,
+            serial_prefix: r.serial_prefix,
+            created_at: r.created_at,
+            revoked_at: r.revoked_at,
+        })
+    }
+}
+
+const TOKEN_SELECT: &str =
+    "SELECT id, name, role, serial_prefix, created_at, revoked_at FROM api_tokens";
 
 #[derive(FromRow)]
 struct RawRow {
@@ -417,7 +446,8 @@ impl Repository for SqliteRepository {
         let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
             "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
              client_gzip, sha256, size_bytes, row_count, steps_json, settings_json, \
-             idempotency_key) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+             idempotency_key, uploaded_by) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) \
+             RETURNING id",
         )
         .bind(&u.serial)
         .bind(&u.station)
@@ -432,6 +462,7 @@ impl Repository for SqliteRepository {
         .bind(&u.steps_json)
         .bind(&u.settings_json)
         .bind(&u.idempotency_key)
+        .bind(u.uploaded_by)
         .fetch_one(&mut *tx)
         .await;
         let (session_id,) = match inserted {
@@ -651,5 +682,69 @@ impl Repository for SqliteRepository {
                 version: r.version,
             })
             .collect())
+    }
+
+    async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
+        let now = now_rfc3339();
+        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
+            "INSERT INTO api_tokens (name, role, serial_prefix, token_sha256, created_at) \
+             VALUES (?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(&t.name)
+        .bind(t.role.as_str())
+        .bind(&t.serial_prefix)
+        .bind(&t.token_sha256)
+        .bind(&now)
+        .fetch_one(&self.writer)
+        .await;
+        let (id,) = match inserted {
+            Ok(id) => id,
+            Err(e) if unique_violation(&e) => {
+                return Err(StoreError::Conflict(format!(
+                    "a token named {:?} exists already",
+                    t.name
+                )));
+            }
+            Err(e) => return Err(e.into()),
+        };
+        Ok(TokenRecord {
+            id,
+            name: t.name,
+            role: t.role,
+            serial_prefix: t.serial_prefix,
+            created_at: now,
+            revoked_at: None,
+        })
+    }
+
+    async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>> {
+        let sql = format!("{TOKEN_SELECT} WHERE token_sha256 = ?");
+        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .bind(token_sha256)
+            .fetch_optional(&self.reader)
+            .await?;
+        row.map(TokenRecord::try_from).transpose()
+    }
+
+    async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>> {
+        let sql = format!("{TOKEN_SELECT} ORDER BY id");
+        let rows = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .fetch_all(&self.reader)
+            .await?;
+        rows.into_iter().map(TokenRecord::try_from).collect()
+    }
+
+    async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>> {
+        sqlx::query("UPDATE api_tokens SET revoked_at = COALESCE(revoked_at, ?) WHERE name = ?")
+            .bind(now_rfc3339())
+            .bind(name)
+            .execute(&self.writer)
+            .await?;
+        let sql = format!("{TOKEN_SELECT} WHERE name = ?");
+        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .bind(name)
+            .fetch_optional(&self.writer)
+            .await?;
+        row.map(TokenRecord::try_from).transpose()
     }
 }

@@ -1,9 +1,11 @@
 //! Test harness: a real server on 127.0.0.1:0 over a real SQLite file in a temp dir.
 #![allow(dead_code)]
 
+use gyrocal::auth::Role;
 use gyrocal::calib::simulator::{DeviceModel, SessionPlan, simulate};
 use gyrocal::ingest::{CsvColumns, write_csv};
 use gyrocal::server::{Server, ServerConfig};
+use gyrocal::store::SqliteRepository;
 use std::net::SocketAddr;
 use tempfile::TempDir;
 use tokio::sync::oneshot;
@@ -11,7 +13,12 @@ use tokio::task::JoinHandle;
 
 pub struct TestApp {
     pub addr: SocketAddr,
+    /// Sends the admin token `test-admin` with every request.
     pub client: reqwest::Client,
+    /// A client without a token.
+    pub anonymous: reqwest::Client,
+    /// The database, opened a second time as the CLI does (for creating tokens).
+    pub repo: SqliteRepository,
     pub dir: TempDir,
     pub database: String,
     shutdown: oneshot::Sender<()>,
@@ -27,8 +34,22 @@ impl TestApp {
         self.url(&format!("/api/v1{path}"))
     }
 
+    /// Creates a token the way `gyrocal token create` does and returns it.
+    pub async fn token(&self, role: Role, name: &str, serial_prefix: Option<&str>) -> String {
+        gyrocal::cli::token::create_token(&self.repo, role, name, serial_prefix)
+            .await
+            .expect("token created")
+            .0
+    }
+
+    /// A client sending a new token of `role` named `name`.
+    pub async fn client_as(&self, role: Role, name: &str) -> reqwest::Client {
+        client_with(&self.token(role, name, None).await)
+    }
+
     /// Stops the server gracefully (closing the database) and gives back its directory.
     pub async fn stop(self) -> TempDir {
+        self.repo.close().await;
         let _ = self.shutdown.send(());
         self.handle.await.expect("server task");
         self.dir
@@ -70,6 +91,24 @@ pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
     config.body_limit = body_limit;
     let server = Server::bind(&config).await.expect("server binds");
     let addr = server.local_addr().expect("addr");
+    let repo = SqliteRepository::connect(&database)
+        .await
+        .expect("database");
+    // `test-admin`; on a database reused after a restart, `test-admin-2`, ...
+    let mut admin = None;
+    for n in 1..100 {
+        let name = match n {
+            1 => "test-admin".to_string(),
+            n => format!("test-admin-{n}"),
+        };
+        if let Ok((token, _)) =
+            gyrocal::cli::token::create_token(&repo, Role::Admin, &name, None).await
+        {
+            admin = Some(token);
+            break;
+        }
+    }
+    let admin = admin.expect("admin token");
     let (shutdown, rx) = oneshot::channel::<()>();
     let handle = tokio::spawn(async move {
         server
@@ -81,12 +120,27 @@ pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
     });
     TestApp {
         addr,
-        client: reqwest::Client::new(),
+        client: client_with(&admin),
+        anonymous: reqwest::Client::new(),
+        repo,
         dir,
         database,
         shutdown,
         handle,
     }
+}
+
+/// A client that sends `Authorization: Bearer <token>` with every request.
+pub fn client_with(token: &str) -> reqwest::Client {
+    let mut headers = reqwest::header::HeaderMap::new();
+    headers.insert(
+        reqwest::header::AUTHORIZATION,
+        format!("Bearer {token}").parse().expect("header"),
+    );
+    reqwest::Client::builder()
+        .default_headers(headers)
+        .build()
+        .expect("client")
 }
 
 /// A small simulated session (61 rates x 3 axes x 100 samples) as CSV; `seed` varies the noise.

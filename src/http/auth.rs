@@ -1,0 +1,355 @@
+//! Access control: bearer tokens, the role each operation needs, and the OpenAPI security
+//! declarations derived from the same table.
+//!
+//! One route layer ([`authorize`]) runs before every API handler: it finds the matched route in
+//! [`RULES`], lets public routes through, answers 401 without a valid token and 403 with the
+//! wrong role, and otherwise puts the [`Caller`] in the request for the handler (audit actor,
+//! session ownership). `admin` may do everything. Two rules depend on the resource:
+//! - a `device` token with a serial prefix may only read serial numbers starting with it;
+//! - a `station` token may only read the sessions it uploaded.
+//!
+//! Token lookups are cached in memory for [`TOKEN_CACHE_TTL`], so the device fetch does not hit
+//! SQLite per request; a token revoked with the CLI (another process) stops working within that
+//! time.
+
+use super::AppState;
+use super::error::ApiError;
+use crate::auth::{Role, token_hash};
+use crate::store::Repository;
+use axum::extract::{FromRequestParts, MatchedPath, RawPathParams, Request, State};
+use axum::http::request::Parts;
+use axum::http::{Method, header};
+use axum::middleware::Next;
+use axum::response::Response;
+use std::collections::HashMap;
+use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+
+/// How long a token lookup is trusted (and so the longest a revoked token keeps working).
+pub const TOKEN_CACHE_TTL: Duration = Duration::from_secs(2);
+
+/// Cached lookups beyond this many are dropped all at once (bounds memory under a flood of
+/// made-up tokens).
+const TOKEN_CACHE_MAX: usize = 10_000;
+
+/// Who is calling: the token's id, name (the audit actor), role and serial prefix.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Caller {
+    pub token_id: i64,
+    pub name: String,
+    pub role: Role,
+    pub serial_prefix: Option<String>,
+}
+
+impl<S: Send + Sync> FromRequestParts<S> for Caller {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, Self::Rejection> {
+        parts
+            .extensions
+            .get::<Caller>()
+            .cloned()
+            .ok_or_else(|| ApiError::Unauthorized("this operation needs a bearer token".into()))
+    }
+}
+
+/// Token hash -> caller (`None`: no such token, or revoked), each with when it was looked up.
+pub struct TokenCache {
+    ttl: Duration,
+    map: RwLock<HashMap<String, (Instant, Option<Arc<Caller>>)>>,
+}
+
+impl TokenCache {
+    pub fn new(ttl: Duration) -> Self {
+        TokenCache {
+            ttl,
+            map: RwLock::default(),
+        }
+    }
+
+    /// The caller holding `token`, from the cache or the repository.
+    pub async fn lookup(
+        &self,
+        repo: &dyn Repository,
+        token: &str,
+    ) -> Result<Option<Arc<Caller>>, ApiError> {
+        let hash = token_hash(token);
+        if let Ok(map) = self.map.read()
+            && let Some((at, caller)) = map.get(&hash)
+            && at.elapsed() < self.ttl
+        {
+            return Ok(caller.clone());
+        }
+        let caller = repo
+            .token_by_hash(&hash)
+            .await?
+            .filter(|t| t.revoked_at.is_none())
+            .map(|t| {
+                Arc::new(Caller {
+                    token_id: t.id,
+                    name: t.name,
+                    role: t.role,
+                    serial_prefix: t.serial_prefix,
+                })
+            });
+        if let Ok(mut map) = self.map.write() {
+            if map.len() >= TOKEN_CACHE_MAX {
+                map.clear();
+            }
+            map.insert(hash, (Instant::now(), caller.clone()));
+        }
+        Ok(caller)
+    }
+}
+
+/// Who may call an operation besides `admin`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Access {
+    /// No token needed.
+    Public,
+    /// These roles (and `admin`).
+    Roles(&'static [Role]),
+}
+
+/// One operation: method, route as matched (with `{param}`s), access.
+pub struct Rule {
+    pub method: Method,
+    pub path: &'static str,
+    pub access: Access,
+}
+
+const QA: &[Role] = &[Role::Qa];
+const ADMIN: &[Role] = &[];
+
+/// Every route of the service. A route missing here is admin-only (and a test fails).
+pub static RULES: std::sync::LazyLock<Vec<Rule>> = std::sync::LazyLock::new(|| {
+    use Access::*;
+    let r = |method: Method, path: &'static str, access: Access| Rule {
+        method,
+        path,
+        access,
+    };
+    vec![
+        r(Method::GET, "/api/v1/healthz", Public),
+        r(Method::GET, "/api/v1/readyz", Public),
+        r(Method::GET, "/healthz", Public),
+        r(Method::GET, "/readyz", Public),
+        r(Method::GET, "/metrics", Public),
+        r(Method::GET, "/api/v1/openapi.json", Public),
+        r(Method::GET, "/api/v1/signing-key", Public),
+        r(Method::GET, "/api/v1/devices", Roles(QA)),
+        r(Method::GET, "/api/v1/devices/{serial}", Roles(QA)),
+        r(Method::GET, "/api/v1/devices/{serial}/audit", Roles(QA)),
+        r(
+            Method::POST,
+            "/api/v1/devices/{serial}/sessions",
+            Roles(&[Role::Station]),
+        ),
+        r(Method::GET, "/api/v1/devices/{serial}/sessions", Roles(QA)),
+        r(
+            Method::GET,
+            "/api/v1/sessions/{id}",
+            Roles(&[Role::Station, Role::Qa]),
+        ),
+        r(
+            Method::GET,
+            "/api/v1/sessions/{id}/raw",
+            Roles(&[Role::Station, Role::Qa]),
+        ),
+        r(Method::POST, "/api/v1/sessions/{id}/fit", Roles(ADMIN)),
+        r(
+            Method::GET,
+            "/api/v1/devices/{serial}/coefficients",
+            Roles(&[Role::Device, Role::Qa]),
+        ),
+        r(
+            Method::GET,
+            "/api/v1/devices/{serial}/coefficients/versions",
+            Roles(QA),
+        ),
+        r(
+            Method::GET,
+            "/api/v1/devices/{serial}/coefficients/versions/{version}",
+            Roles(QA),
+        ),
+        r(
+            Method::POST,
+            "/api/v1/devices/{serial}/coefficients/versions/{version}/activate",
+            Roles(ADMIN),
+        ),
+        r(Method::GET, "/api/v1/qa/rms-history", Roles(QA)),
+        r(Method::GET, "/api/v1/qa/summary", Roles(QA)),
+        r(Method::GET, "/api/v1/models/{model}/limits", Roles(QA)),
+        r(Method::PUT, "/api/v1/models/{model}/limits", Roles(ADMIN)),
+    ]
+});
+
+/// The access rule of a matched route; unknown routes are admin-only.
+pub fn access(method: &Method, path: &str) -> Access {
+    let method = if method == Method::HEAD {
+        &Method::GET
+    } else {
+        method
+    };
+    RULES
+        .iter()
+        .find(|r| r.method == method && r.path == path)
+        .map_or(Access::Roles(ADMIN), |r| r.access)
+}
+
+/// The roles allowed, as the OpenAPI description says it: "station or admin".
+pub fn roles_text(roles: &[Role]) -> String {
+    let mut names: Vec<&str> = roles.iter().map(|r| r.as_str()).collect();
+    names.push("admin");
+    match names.len() {
+        1 => names[0].to_string(),
+        n => format!("{} or {}", names[..n - 1].join(", "), names[n - 1]),
+    }
+}
+
+fn bearer(parts: &Parts) -> Result<&str, ApiError> {
+    let value = parts
+        .headers
+        .get(header::AUTHORIZATION)
+        .ok_or_else(|| ApiError::Unauthorized("this operation needs a bearer token".into()))?;
+    let value = value
+        .to_str()
+        .map_err(|_| ApiError::Unauthorized("the Authorization header is not ASCII".into()))?;
+    match value.split_once(' ') {
+        Some((scheme, token))
+            if scheme.eq_ignore_ascii_case("bearer") && !token.trim().is_empty() =>
+        {
+            Ok(token.trim())
+        }
+        _ => Err(ApiError::Unauthorized(
+            "the Authorization header must be `Bearer <token>`".into(),
+        )),
+    }
+}
+
+fn param<'a>(params: &'a RawPathParams, name: &str) -> Option<&'a str> {
+    params.iter().find(|(k, _)| *k == name).map(|(_, v)| v)
+}
+
+/// The route layer that enforces [`RULES`].
+pub async fn authorize(
+    State(app): State<AppState>,
+    req: Request,
+    next: Next,
+) -> Result<Response, ApiError> {
+    let (mut parts, body) = req.into_parts();
+    let path = parts
+        .extensions
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_string())
+        .unwrap_or_default();
+    let roles = match access(&parts.method, &path) {
+        Access::Public => return Ok(next.run(Request::from_parts(parts, body)).await),
+        Access::Roles(roles) => roles,
+    };
+    let token = bearer(&parts)?;
+    let caller = app
+        .tokens
+        .lookup(app.repo.as_ref(), token)
+        .await?
+        .ok_or_else(|| ApiError::Unauthorized("the token is unknown or revoked".into()))?;
+    let role = caller.role;
+    if role != Role::Admin && !roles.contains(&role) {
+        return Err(ApiError::Forbidden(format!(
+            "{} {path} needs the role {}; this token has the role {role}",
+            parts.method,
+            roles_text(roles)
+        )));
+    }
+    let params = RawPathParams::from_request_parts(&mut parts, &app)
+        .await
+        .map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    if role == Role::Device
+        && let (Some(prefix), Some(serial)) = (&caller.serial_prefix, param(&params, "serial"))
+        && !serial.starts_with(prefix.as_str())
+    {
+        return Err(ApiError::Forbidden(format!(
+            "this token may only read devices whose serial number starts with {prefix:?}"
+        )));
+    }
+    if role == Role::Station
+        && let Some(id) = param(&params, "id").and_then(|v| v.parse::<i64>().ok())
+        && let Some(session) = app.repo.session(id).await?
+        && session.uploaded_by != Some(caller.token_id)
+    {
+        return Err(ApiError::Forbidden(format!(
+            "session {id} was uploaded by another token; a station token reads only its own"
+        )));
+    }
+    parts.extensions.insert((*caller).clone());
+    Ok(next.run(Request::from_parts(parts, body)).await)
+}
+
+/// Declares the bearer scheme, and on every protected operation its `security`, the roles (in
+/// the description) and the 401/403 responses, from [`RULES`].
+pub fn document(spec: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityRequirement, SecurityScheme};
+    use utoipa::openapi::{Components, Content, Ref, RefOr, Response as Resp};
+    let mut scheme = Http::new(HttpAuthScheme::Bearer);
+    scheme.bearer_format = Some("gyc_<64 hex digits>".into());
+    scheme.description = Some(
+        "An API token from `gyrocal token create`, sent as `Authorization: Bearer <token>`.".into(),
+    );
+    spec.components
+        .get_or_insert_with(Components::default)
+        .add_security_scheme("bearer", SecurityScheme::Http(scheme));
+    let problem = |description: &str| {
+        let mut r = Resp::new(description);
+        r.content.insert(
+            super::error::PROBLEM_JSON.to_string(),
+            RefOr::T(Content::new(Some(Ref::from_schema_name("Problem")))),
+        );
+        RefOr::T(r)
+    };
+    for (path, item) in spec.paths.paths.iter_mut() {
+        let full = format!("/api/v1{path}");
+        let ops = [
+            (Method::GET, &mut item.get),
+            (Method::PUT, &mut item.put),
+            (Method::POST, &mut item.post),
+            (Method::DELETE, &mut item.delete),
+            (Method::PATCH, &mut item.patch),
+        ];
+        for (method, op) in ops {
+            let Some(op) = op.as_mut() else { continue };
+            let path = if path.starts_with("/api/v1") {
+                path
+            } else {
+                &full
+            };
+            let Access::Roles(roles) = access(&method, path) else {
+                continue;
+            };
+            op.security = Some(vec![SecurityRequirement::new(
+                "bearer",
+                Vec::<String>::new(),
+            )]);
+            let mut role = format!("Role: {}.", roles_text(roles));
+            if roles.contains(&Role::Device) {
+                role.push_str(
+                    " A device token with a serial prefix reads only serial numbers starting \
+                     with it.",
+                );
+            }
+            if roles.contains(&Role::Station) && path.starts_with("/api/v1/sessions/") {
+                role.push_str(" A station token reads only the sessions it uploaded.");
+            }
+            op.description = Some(match op.description.take() {
+                Some(d) if !d.is_empty() => format!("{d}\n\n{role}"),
+                _ => role,
+            });
+            op.responses.responses.insert(
+                "401".into(),
+                problem("No bearer token, or an unknown or revoked one"),
+            );
+            op.responses
+                .responses
+                .insert("403".into(), problem("The token's role may not do this"));
+        }
+    }
+}

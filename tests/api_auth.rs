@@ -1,0 +1,433 @@
+//! Access control over HTTP: every route against every kind of caller.
+
+mod support;
+
+use gyrocal::auth::Role;
+use reqwest::Method;
+use std::collections::BTreeSet;
+use support::{TestApp, assert_problem, client_with, session_csv, spawn_app};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum Who {
+    Nobody,
+    BadToken,
+    Revoked,
+    Station,
+    Device,
+    DeviceOtherPrefix,
+    Qa,
+    Admin,
+}
+
+const EVERYONE: &[Who] = &[
+    Who::Nobody,
+    Who::BadToken,
+    Who::Revoked,
+    Who::Station,
+    Who::Device,
+    Who::DeviceOtherPrefix,
+    Who::Qa,
+    Who::Admin,
+];
+
+#[derive(Clone, Copy)]
+enum Body {
+    None,
+    Csv(u64),
+    Json(&'static str),
+}
+
+struct Case {
+    method: Method,
+    /// The route as in the spec (to check coverage).
+    route: &'static str,
+    path: String,
+    body: Body,
+    /// Who gets a success; the others with a token get 403, those without 401.
+    allowed: &'static [Who],
+}
+
+struct World {
+    app: TestApp,
+    clients: Vec<(Who, reqwest::Client)>,
+    /// Uploaded by the station token.
+    own_session: i64,
+    /// Uploaded by the admin.
+    other_session: i64,
+}
+
+async fn world() -> World {
+    let app = spawn_app().await;
+    let station = app.token(Role::Station, "station-1", None).await;
+    let device = app.token(Role::Device, "line-a", Some("DEV-A")).await;
+    let device_other = app.token(Role::Device, "line-b", Some("OTHER-")).await;
+    let qa = app.token(Role::Qa, "qa-1", None).await;
+    let revoked = app.token(Role::Admin, "old-admin", None).await;
+    gyrocal::store::Repository::revoke_token(&app.repo, "old-admin")
+        .await
+        .unwrap()
+        .unwrap();
+    let admin_client = app.client.clone();
+    // DEV-A1 uploaded by the admin; DEV-A2 by the station.
+    let r = app.upload_csv("DEV-A1", session_csv(1), "?model=M1").await;
+    assert_eq!(r.status(), 201);
+    let other_session = r.json::<serde_json::Value>().await.unwrap()["session_id"]
+        .as_i64()
+        .unwrap();
+    let r = client_with(&station)
+        .post(app.api("/devices/DEV-A2/sessions?model=M1"))
+        .header("content-type", "text/csv")
+        .body(session_csv(2))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let own_session = r.json::<serde_json::Value>().await.unwrap()["session_id"]
+        .as_i64()
+        .unwrap();
+    let clients = vec![
+        (Who::Nobody, reqwest::Client::new()),
+        (
+            Who::BadToken,
+            client_with(&format!("gyc_{}", "0".repeat(64))),
+        ),
+        (Who::Revoked, client_with(&revoked)),
+        (Who::Station, client_with(&station)),
+        (Who::Device, client_with(&device)),
+        (Who::DeviceOtherPrefix, client_with(&device_other)),
+        (Who::Qa, client_with(&qa)),
+        (Who::Admin, admin_client),
+    ];
+    World {
+        app,
+        clients,
+        own_session,
+        other_session,
+    }
+}
+
+fn cases(w: &World) -> Vec<Case> {
+    use Who::*;
+    let own = w.own_session;
+    let other = w.other_session;
+    let c = |method: Method, route: &'static str, path: String, body: Body, allowed| Case {
+        method,
+        route,
+        path,
+        body,
+        allowed,
+    };
+    const READERS: &[Who] = &[Qa, Admin];
+    vec![
+        c(
+            Method::GET,
+            "/api/v1/healthz",
+            "/api/v1/healthz".into(),
+            Body::None,
+            EVERYONE,
+        ),
+        c(
+            Method::GET,
+            "/api/v1/readyz",
+            "/api/v1/readyz".into(),
+            Body::None,
+            EVERYONE,
+        ),
+        c(Method::GET, "", "/healthz".into(), Body::None, EVERYONE),
+        c(Method::GET, "", "/readyz".into(), Body::None, EVERYONE),
+        c(
+            Method::GET,
+            "",
+            "/api/v1/openapi.json".into(),
+            Body::None,
+            EVERYONE,
+        ),
+        c(Method::GET, "", "/docs/".into(), Body::None, EVERYONE),
+        c(
+            Method::GET,
+            "/api/v1/devices",
+            "/api/v1/devices".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::GET,
+            "/api/v1/devices/{serial}",
+            "/api/v1/devices/DEV-A1".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::GET,
+            "/api/v1/devices/{serial}/audit",
+            "/api/v1/devices/DEV-A1/audit".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::POST,
+            "/api/v1/devices/{serial}/sessions",
+            "/api/v1/devices/DEV-A3/sessions?model=M1".into(),
+            Body::Csv(100),
+            &[Station, Admin],
+        ),
+        c(
+            Method::GET,
+            "/api/v1/devices/{serial}/sessions",
+            "/api/v1/devices/DEV-A1/sessions".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::GET,
+            "/api/v1/sessions/{id}",
+            format!("/api/v1/sessions/{own}"),
+            Body::None,
+            &[Station, Qa, Admin],
+        ),
+        c(
+            Method::GET,
+            "",
+            format!("/api/v1/sessions/{other}"),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::GET,
+            "/api/v1/sessions/{id}/raw",
+            format!("/api/v1/sessions/{own}/raw"),
+            Body::None,
+            &[Station, Qa, Admin],
+        ),
+        c(
+            Method::GET,
+            "",
+            format!("/api/v1/sessions/{other}/raw"),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::POST,
+            "/api/v1/sessions/{id}/fit",
+            format!("/api/v1/sessions/{own}/fit"),
+            Body::Json("{}"),
+            &[Admin],
+        ),
+        c(
+            Method::GET,
+            "/api/v1/devices/{serial}/coefficients",
+            "/api/v1/devices/DEV-A1/coefficients".into(),
+            Body::None,
+            &[Device, Qa, Admin],
+        ),
+        c(
+            Method::GET,
+            "/api/v1/devices/{serial}/coefficients/versions",
+            "/api/v1/devices/DEV-A1/coefficients/versions".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::GET,
+            "/api/v1/devices/{serial}/coefficients/versions/{version}",
+            "/api/v1/devices/DEV-A1/coefficients/versions/1".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::POST,
+            "/api/v1/devices/{serial}/coefficients/versions/{version}/activate",
+            "/api/v1/devices/DEV-A1/coefficients/versions/1/activate".into(),
+            Body::None,
+            &[Admin],
+        ),
+        c(
+            Method::GET,
+            "/api/v1/qa/rms-history",
+            "/api/v1/qa/rms-history".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::GET,
+            "/api/v1/qa/summary",
+            "/api/v1/qa/summary".into(),
+            Body::None,
+            READERS,
+        ),
+    ]
+}
+
+async fn send(app: &TestApp, client: &reqwest::Client, case: &Case, who: Who) -> reqwest::Response {
+    let mut req = client.request(case.method.clone(), app.url(&case.path));
+    match case.body {
+        Body::None => {}
+        // Each caller uploads other bytes, so an allowed upload is a new one.
+        Body::Csv(seed) => {
+            req = req
+                .header("content-type", "text/csv")
+                .body(session_csv(seed + who as u64))
+        }
+        Body::Json(text) => req = req.header("content-type", "application/json").body(text),
+    }
+    req.send().await.unwrap()
+}
+
+/// Everything a request could change, as the admin sees it.
+async fn snapshot(app: &TestApp) -> Vec<serde_json::Value> {
+    let mut out = vec![app.json("/devices").await];
+    for serial in ["DEV-A1", "DEV-A2"] {
+        out.push(app.json(&format!("/devices/{serial}/audit")).await);
+        out.push(
+            app.json(&format!("/devices/{serial}/coefficients/versions"))
+                .await,
+        );
+    }
+    out
+}
+
+#[tokio::test]
+async fn every_role_against_every_route_gets_success_401_or_403_and_denied_requests_change_nothing()
+{
+    let w = world().await;
+    let cases = cases(&w);
+    let before = snapshot(&w.app).await;
+    // First every denied request, then check nothing changed, then the allowed ones.
+    for case in &cases {
+        for (who, client) in &w.clients {
+            if case.allowed.contains(who) {
+                continue;
+            }
+            let r = send(&w.app, client, case, *who).await;
+            let status = r.status().as_u16();
+            let headers = r.headers().clone();
+            let body: serde_json::Value = r.json().await.unwrap();
+            let expected = match who {
+                Who::Nobody | Who::BadToken | Who::Revoked => 401,
+                _ => 403,
+            };
+            assert_eq!(
+                status, expected,
+                "{who:?} {} {}: {body}",
+                case.method, case.path
+            );
+            assert_problem(expected, &headers, &body);
+            if expected == 401 {
+                assert!(headers.contains_key("www-authenticate"));
+            }
+        }
+    }
+    assert_eq!(
+        snapshot(&w.app).await,
+        before,
+        "denied requests changed nothing"
+    );
+    for case in &cases {
+        for (who, client) in &w.clients {
+            if !case.allowed.contains(who) {
+                continue;
+            }
+            let r = send(&w.app, client, case, *who).await;
+            assert!(
+                r.status().is_success(),
+                "{who:?} {} {}: {} {}",
+                case.method,
+                case.path,
+                r.status(),
+                r.text().await.unwrap_or_default()
+            );
+        }
+    }
+    w.app.stop().await;
+}
+
+#[tokio::test]
+async fn the_role_matrix_covers_every_operation_of_the_spec() {
+    let w = world().await;
+    let covered: BTreeSet<(String, String)> = cases(&w)
+        .iter()
+        .filter(|c| !c.route.is_empty())
+        .map(|c| (c.method.as_str().to_lowercase(), c.route.to_string()))
+        .collect();
+    let spec = serde_json::to_value(gyrocal::http::openapi()).unwrap();
+    for (path, item) in spec["paths"].as_object().unwrap() {
+        for method in item.as_object().unwrap().keys() {
+            assert!(
+                covered.contains(&(method.clone(), path.clone())),
+                "{method} {path} is not in the role matrix"
+            );
+        }
+    }
+    w.app.stop().await;
+}
+
+#[tokio::test]
+async fn the_spec_declares_bearer_security_and_the_role_of_every_protected_operation() {
+    let spec = serde_json::to_value(gyrocal::http::openapi()).unwrap();
+    assert_eq!(
+        spec["components"]["securitySchemes"]["bearer"]["scheme"],
+        "bearer"
+    );
+    for (path, item) in spec["paths"].as_object().unwrap() {
+        for (method, op) in item.as_object().unwrap() {
+            let public = path.ends_with("/healthz") || path.ends_with("/readyz");
+            let description = op["description"].as_str().unwrap_or("");
+            if public {
+                assert!(op.get("security").is_none(), "{method} {path}");
+                continue;
+            }
+            assert_eq!(
+                op["security"],
+                serde_json::json!([{"bearer": []}]),
+                "{method} {path}"
+            );
+            assert!(
+                description.contains("Role: "),
+                "{method} {path}: {description}"
+            );
+            assert!(op["responses"]["401"].is_object() && op["responses"]["403"].is_object());
+        }
+    }
+    let upload = &spec["paths"]["/api/v1/devices/{serial}/sessions"]["post"];
+    assert!(
+        upload["description"]
+            .as_str()
+            .unwrap()
+            .contains("Role: station or admin."),
+        "{upload}"
+    );
+}
+
+#[tokio::test]
+async fn a_fresh_server_answers_401_until_a_token_exists_and_a_revoked_token_stops_within_the_cache_time()
+ {
+    let app = spawn_app().await;
+    let r = app.anonymous.get(app.api("/devices")).send().await.unwrap();
+    assert_eq!(r.status(), 401);
+    let token = app.token(Role::Qa, "qa-temp", None).await;
+    let qa = client_with(&token);
+    assert_eq!(
+        qa.get(app.api("/devices")).send().await.unwrap().status(),
+        200
+    );
+    gyrocal::store::Repository::revoke_token(&app.repo, "qa-temp")
+        .await
+        .unwrap();
+    // The server caches lookups for TOKEN_CACHE_TTL (2 s); allow 1 s more for scheduling.
+    let deadline = std::time::Instant::now()
+        + gyrocal::http::auth::TOKEN_CACHE_TTL
+        + std::time::Duration::from_secs(1);
+    loop {
+        let status = qa.get(app.api("/devices")).send().await.unwrap().status();
+        if status == 401 {
+            break;
+        }
+        assert_eq!(status, 200);
+        assert!(
+            std::time::Instant::now() < deadline,
+            "revoked token still accepted"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    app.stop().await;
+}
