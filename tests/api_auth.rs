@@ -68,6 +68,13 @@ async fn world() -> World {
         .unwrap()
         .unwrap();
     let admin_client = app.client.clone();
+    let r = admin_client
+        .put(app.api("/models/M0/limits"))
+        .json(&serde_json::json!({"max_rms_stage2_dps": 1.0}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
     // DEV-A1 uploaded by the admin; DEV-A2 by the station.
     let r = app.upload_csv("DEV-A1", session_csv(1), "?model=M1").await;
     assert_eq!(r.status(), 201);
@@ -255,6 +262,20 @@ fn cases(w: &World) -> Vec<Case> {
             Body::None,
             READERS,
         ),
+        c(
+            Method::GET,
+            "/api/v1/models/{model}/limits",
+            "/api/v1/models/M0/limits".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::PUT,
+            "/api/v1/models/{model}/limits",
+            "/api/v1/models/M0/limits".into(),
+            Body::Json(r#"{"max_rms_stage2_dps": 5.0}"#),
+            &[Admin],
+        ),
     ]
 }
 
@@ -275,7 +296,10 @@ async fn send(app: &TestApp, client: &reqwest::Client, case: &Case, who: Who) ->
 
 /// Everything a request could change, as the admin sees it.
 async fn snapshot(app: &TestApp) -> Vec<serde_json::Value> {
-    let mut out = vec![app.json("/devices").await];
+    let mut out = vec![
+        app.json("/devices").await,
+        app.json("/models/M0/limits").await,
+    ];
     for serial in ["DEV-A1", "DEV-A2"] {
         out.push(app.json(&format!("/devices/{serial}/audit")).await);
         out.push(

@@ -30,6 +30,7 @@ fn upload(rms_stage2: f64) -> NewUpload {
             coefficients_json: "{}".into(),
             algorithm_version: "test".into(),
             rms: [rms; 3],
+            rejected_reasons: None,
         },
     }
 }

@@ -10,6 +10,7 @@
 //! - Stage 1 correction: `v = M^-1 (raw - bias)`.
 //! - Stage 2 correction, per axis: `out = v - (k*v + b)`, with `(k, b)` of the segment holding `v`.
 
+pub mod acceptance;
 pub mod axis;
 pub mod axis_map;
 pub mod coefficients;

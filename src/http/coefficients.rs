@@ -146,7 +146,8 @@ fn no_version(serial: &str, version: i64) -> ApiError {
     responses(
         (status = 200, description = "The version, now active", body = VersionSummary),
         (status = 400, description = "Invalid serial number or version", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "Unknown device or version", body = Problem, content_type = "application/problem+json")
+        (status = 404, description = "Unknown device or version", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The version was rejected by the acceptance limits and cannot be activated", body = Problem, content_type = "application/problem+json")
     ))]
 pub async fn activate(
     State(app): State<AppState>,

@@ -10,6 +10,7 @@ pub mod docs;
 pub mod error;
 pub mod extract;
 pub mod health;
+pub mod limits;
 pub mod qa;
 pub mod sessions;
 pub mod types;
@@ -68,6 +69,7 @@ impl AppState {
         (name = "sessions", description = "Uploaded rate-table sessions and refits"),
         (name = "coefficients", description = "Versioned coefficient sets and the active one"),
         (name = "qa", description = "Quality assurance queries"),
+        (name = "limits", description = "Acceptance limits per device model"),
         (name = "health", description = "Liveness and readiness")
     )
 )]
@@ -79,6 +81,7 @@ fn routers() -> OpenApiRouter<AppState> {
         .merge(sessions::router())
         .merge(coefficients::router())
         .merge(qa::router())
+        .merge(limits::router())
         .merge(health::router());
     OpenApiRouter::with_openapi(ApiDoc::openapi()).nest("/api/v1", api)
 }

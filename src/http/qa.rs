@@ -197,7 +197,11 @@ pub async fn rms_history(
             "serial,model,station,operator,version,session_id,created_at,status,axis,rms_raw_dps,rms_stage1_dps,rms_stage2_dps,reduction_pct\n",
         );
         for row in &rows {
-            let status = if row.active { "active" } else { "inactive" };
+            let status = match VersionStatus::of(row.active, row.rejected) {
+                VersionStatus::Active => "active",
+                VersionStatus::Inactive => "inactive",
+                VersionStatus::Rejected => "rejected",
+            };
             for (name, rms) in axes_of(row, axis) {
                 out.push_str(&format!(
                     "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
@@ -234,7 +238,7 @@ pub async fn rms_history(
             version: row.version,
             session_id: row.session_id,
             created_at: row.created_at.clone(),
-            status: VersionStatus::of(row.active),
+            status: VersionStatus::of(row.active, row.rejected),
             axes: axes_of(row, axis),
         })
         .collect();
@@ -275,6 +279,10 @@ pub struct SummaryGroup {
     pub versions: usize,
     /// Distinct devices in the group.
     pub devices: usize,
+    /// Versions within the model's acceptance limits (yield = passed / versions).
+    pub passed: usize,
+    /// Versions rejected by the acceptance limits.
+    pub failed: usize,
     pub axes: BTreeMap<String, AxisSummary>,
 }
 
@@ -302,8 +310,10 @@ fn stats(mut v: Vec<f64>) -> Stats {
     }
 }
 
-/// Per model and station: counts and the mean, median and 95th percentile of stage-1 and
+/// Per model and station: counts, yield and the mean, median and 95th percentile of stage-1 and
 /// stage-2 RMS and of the reduction, per axis, over all versions matching the filters.
+///
+/// Yield: `passed` versions were within the model's acceptance limits, `failed` were rejected.
 #[utoipa::path(get, path = "/qa/summary", tag = "qa",
     params(SummaryQuery),
     responses(
@@ -366,6 +376,8 @@ pub async fn summary(
                 station,
                 versions: rows.len(),
                 devices,
+                passed: rows.iter().filter(|r| !r.rejected).count(),
+                failed: rows.iter().filter(|r| r.rejected).count(),
                 axes,
             }
         })

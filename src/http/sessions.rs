@@ -12,7 +12,9 @@ use super::cache::CachedActive;
 use super::devices::unknown;
 use super::error::{ApiError, Problem};
 use super::extract::{AppBody, AppJson, AppPath, AppQuery, label, serial};
+use super::limits::limits_of;
 use super::types::{AxesRms, VersionStatus};
+use crate::calib::acceptance::{Limits, evaluate};
 use crate::calib::axis_map::AxisMap;
 use crate::calib::coefficients::CoefficientSet;
 use crate::calib::fit::fit;
@@ -129,6 +131,18 @@ pub struct UploadResult {
     /// Path of the new version.
     pub location: String,
     pub rms: AxesRms,
+    pub acceptance: Acceptance,
+}
+
+/// The judgement of the fit against the acceptance limits of the device's model.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"passed": false, "reasons": ["axis x: stage-2 RMS 0.25 deg/s is above the limit 0.2 deg/s (max_rms_stage2_dps)"]}))]
+pub struct Acceptance {
+    /// `true`: within the limits (or the model has none), the version is active; `false`: it
+    /// is stored as `rejected` and never served to a device.
+    pub passed: bool,
+    /// Every limit broken, naming axis, figure, value and limit.
+    pub reasons: Vec<String>,
 }
 
 fn result_response(status: StatusCode, outcome: &UploadOutcome) -> Response {
@@ -141,11 +155,15 @@ fn result_response(status: StatusCode, outcome: &UploadOutcome) -> Response {
         session_id: outcome.session_id,
         serial: v.serial.clone(),
         version: v.version,
-        status: VersionStatus::of(v.active),
+        status: VersionStatus::of(v.active, v.rejected_reasons.is_some()),
         created_at: v.created_at.clone(),
         algorithm_version: v.algorithm_version.clone(),
         location: location.clone(),
         rms: v.rms.into(),
+        acceptance: Acceptance {
+            passed: v.rejected_reasons.is_none(),
+            reasons: v.rejected_reasons.clone().unwrap_or_default(),
+        },
     };
     let mut response = (status, Json(body)).into_response();
     if let Ok(value) = HeaderValue::from_str(&location) {
@@ -260,6 +278,7 @@ fn ingest_and_fit(
     body: &[u8],
     format: SessionFormat,
     options: &Options,
+    limits: Option<&Limits>,
 ) -> Result<Fitted, ApiError> {
     let parsed = read_session(body, format, &options.ingest)
         .map_err(|e| ApiError::InvalidSession(e.to_string()))?;
@@ -281,6 +300,9 @@ fn ingest_and_fit(
             "the fit produced non-finite RMS figures (e.g. a zero stage-1 error)".into(),
         ));
     }
+    let violations = limits.map(|l| evaluate(&set, l)).unwrap_or_default();
+    let rejected_reasons = (!violations.is_empty())
+        .then(|| violations.into_iter().map(|v| v.reason).collect::<Vec<_>>());
     let coefficients_json =
         serde_json::to_string(&set).map_err(|e| ApiError::Internal(e.to_string()))?;
     let steps_json =
@@ -290,6 +312,7 @@ fn ingest_and_fit(
             coefficients_json,
             algorithm_version: set.algorithm_version.clone(),
             rms,
+            rejected_reasons,
         },
         steps_json,
         rows: parsed.rows,
@@ -368,7 +391,7 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     }
 }
 
-/// Upload a session: ingest, fit, store the raw bytes and a new active version.
+/// Upload a session: ingest, fit, judge against the limits, store the bytes and a new version.
 ///
 /// The same bytes for the same device (same SHA-256), or a repeated `Idempotency-Key`, return
 /// the existing result with 200 instead of a new version.
@@ -384,7 +407,7 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
             (Object = "application/json")
         )),
     responses(
-        (status = 201, description = "Stored; a new version, now active", body = UploadResult,
+        (status = 201, description = "Stored; a new version: active if it passed the acceptance limits of the device's model, else `rejected` (see `acceptance`)", body = UploadResult,
             headers(("Location" = String, description = "The new version"))),
         (status = 200, description = "These bytes or this idempotency key were seen before: the existing result", body = UploadResult,
             headers(("Location" = String, description = "The existing version"))),
@@ -436,9 +459,18 @@ pub async fn upload(
         return Ok(result_response(StatusCode::OK, &existing));
     }
     let size_bytes = body.len() as i64;
+    let judged_model = match &model {
+        Some(m) => Some(m.clone()),
+        None => app
+            .repo
+            .device(serial.as_str())
+            .await?
+            .and_then(|d| d.model),
+    };
+    let limits = limits_of(&app, judged_model.as_deref()).await?;
     let job_body = body.clone();
     let (fitted, raw, client_gzip) = run_blocking(&app, move || {
-        let fitted = ingest_and_fit(&job_body, format, &options)?;
+        let fitted = ingest_and_fit(&job_body, format, &options, limits.as_ref())?;
         let (raw, client_gzip) = keep_raw(&job_body)?;
         Ok((fitted, raw, client_gzip))
     })
@@ -671,7 +703,7 @@ pub async fn get_raw(
     ),
     request_body(content = FitOptions, description = "Fit options; all optional", content_type = "application/json"),
     responses(
-        (status = 201, description = "A new version, now active", body = UploadResult,
+        (status = 201, description = "A new version: active if it passed the acceptance limits, else `rejected`", body = UploadResult,
             headers(("Location" = String, description = "The new version"))),
         (status = 400, description = "Invalid id, options or JSON", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
@@ -705,8 +737,13 @@ pub async fn refit(
     } else {
         SessionFormat::Csv
     };
+    let judged_model = app.repo.device(&meta.serial).await?.and_then(|d| d.model);
+    let limits = limits_of(&app, judged_model.as_deref()).await?;
     // Stored bytes are gzip; the readers decompress gzip themselves.
-    let fitted = run_blocking(&app, move || ingest_and_fit(&raw.raw, format, &options)).await?;
+    let fitted = run_blocking(&app, move || {
+        ingest_and_fit(&raw.raw, format, &options, limits.as_ref())
+    })
+    .await?;
     let outcome = app
         .repo
         .insert_refit(id, &actor, fitted.fit)

@@ -5,18 +5,24 @@ use crate::store::{AxisRms, Version};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-/// The status of a coefficient-set version. Exactly one version of a device with versions is
-/// `active`: the one the device gets. (Later: `rejected` for fits outside acceptance limits.)
+/// The status of a coefficient-set version. At most one version of a device is `active`: the
+/// one the device gets. A `rejected` version failed its model's acceptance limits; it is kept
+/// for QA and can never become active.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum VersionStatus {
     Active,
     Inactive,
+    Rejected,
 }
 
 impl VersionStatus {
-    pub fn of(active: bool) -> Self {
-        if active { Self::Active } else { Self::Inactive }
+    pub fn of(active: bool, rejected: bool) -> Self {
+        match (active, rejected) {
+            (_, true) => Self::Rejected,
+            (true, false) => Self::Active,
+            (false, false) => Self::Inactive,
+        }
     }
 }
 
@@ -81,6 +87,9 @@ pub struct VersionSummary {
     pub status: VersionStatus,
     pub algorithm_version: String,
     pub rms: AxesRms,
+    /// Why the acceptance limits rejected it (only on `rejected` versions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rejected_reasons: Option<Vec<String>>,
 }
 
 impl From<&Version> for VersionSummary {
@@ -91,9 +100,10 @@ impl From<&Version> for VersionSummary {
             session_id: v.session_id,
             created_at: v.created_at.clone(),
             created_by: v.created_by.clone(),
-            status: VersionStatus::of(v.active),
+            status: VersionStatus::of(v.active, v.rejected_reasons.is_some()),
             algorithm_version: v.algorithm_version.clone(),
             rms: v.rms.into(),
+            rejected_reasons: v.rejected_reasons.clone(),
         }
     }
 }

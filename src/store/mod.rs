@@ -84,6 +84,8 @@ pub struct Version {
     /// The engine's coefficient-set JSON exactly as stored.
     pub coefficients_json: String,
     pub rms: [AxisRms; 3],
+    /// Why the acceptance limits rejected it; `None`: accepted.
+    pub rejected_reasons: Option<Vec<String>>,
 }
 
 /// The active version of a device, with a generation that orders changes (larger is newer).
@@ -122,6 +124,8 @@ pub struct NewFit {
     pub coefficients_json: String,
     pub algorithm_version: String,
     pub rms: [AxisRms; 3],
+    /// `Some(reasons)`: outside the model's acceptance limits; stored, never made active.
+    pub rejected_reasons: Option<Vec<String>>,
 }
 
 /// What a write produced.
@@ -155,6 +159,7 @@ pub struct HistoryRow {
     pub session_id: i64,
     pub created_at: String,
     pub active: bool,
+    pub rejected: bool,
     pub rms: [AxisRms; 3],
 }
 
@@ -180,6 +185,15 @@ pub struct TokenRecord {
     pub revoked_at: Option<String>,
 }
 
+/// The acceptance limits of a device model, as stored (JSON of `calib::acceptance::Limits`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelLimits {
+    pub model: String,
+    pub limits_json: String,
+    pub updated_at: String,
+    pub updated_by: String,
+}
+
 /// A token to store.
 #[derive(Clone, Debug)]
 pub struct NewToken {
@@ -202,8 +216,8 @@ pub trait Repository: Send + Sync + 'static {
         sha256: &str,
         idempotency_key: Option<&str>,
     ) -> StoreResult<Option<UploadOutcome>>;
-    /// Stores the session, allocates the next version, stores it and makes it active, with the
-    /// audit events, all in one transaction.
+    /// Stores the session, allocates the next version, stores it and makes it active (unless
+    /// rejected), with the audit events, all in one transaction.
     async fn insert_upload(&self, upload: NewUpload) -> StoreResult<UploadOutcome>;
     /// A refit of a stored session: a new version, made active, audited; one transaction.
     async fn insert_refit(
@@ -218,7 +232,8 @@ pub trait Repository: Send + Sync + 'static {
     async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>>;
     async fn versions(&self, serial: &str) -> StoreResult<Vec<Version>>;
     async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>>;
-    /// Makes `version` the active one; `None` when the version does not exist.
+    /// Makes `version` the active one; `None` when the version does not exist; a conflict when
+    /// it was rejected.
     async fn activate(
         &self,
         serial: &str,
@@ -227,6 +242,9 @@ pub trait Repository: Send + Sync + 'static {
     ) -> StoreResult<Option<ActiveVersion>>;
     async fn history(&self, filter: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)>;
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>>;
+    async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>>;
+    /// Sets (replaces) a model's limits.
+    async fn set_limits(&self, limits: ModelLimits) -> StoreResult<()>;
     /// Stores a token; a name already taken is a conflict.
     async fn insert_token(&self, token: NewToken) -> StoreResult<TokenRecord>;
     /// The token with this hash, revoked or not.

@@ -3,8 +3,8 @@
 //! are allocated without gaps or duplicates.
 
 use super::{
-    ActiveVersion, AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, NewFit, NewToken,
-    NewUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult, TokenRecord,
+    ActiveVersion, AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
+    NewToken, NewUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult, TokenRecord,
     UploadOutcome, Version, now_rfc3339,
 };
 use async_trait::async_trait;
@@ -26,7 +26,7 @@ const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, 
     c.coefficients_json, c.algorithm_version, \
     c.rms_raw_x, c.rms_raw_y, c.rms_raw_z, c.rms_stage1_x, c.rms_stage1_y, c.rms_stage1_z, \
     c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z, c.reduction_x, c.reduction_y, c.reduction_z, \
-    (a.version IS NOT NULL) AS active";
+    c.rejected_reasons, (a.version IS NOT NULL) AS active";
 
 #[derive(FromRow)]
 struct VersionRow {
@@ -49,6 +49,7 @@ struct VersionRow {
     reduction_x: f64,
     reduction_y: f64,
     reduction_z: f64,
+    rejected_reasons: Option<String>,
     active: bool,
 }
 
@@ -88,6 +89,10 @@ impl From<VersionRow> for Version {
             algorithm_version: r.algorithm_version,
             coefficients_json: r.coefficients_json,
             rms,
+            // Written by this file only, as a JSON array of strings.
+            rejected_reasons: r
+                .rejected_reasons
+                .map(|j| serde_json::from_str(&j).unwrap_or_else(|_| vec![j.clone()])),
         }
     }
 }
@@ -282,8 +287,8 @@ impl SqliteRepository {
             "INSERT INTO coefficient_sets (serial, version, session_id, created_at, created_by, \
              coefficients_json, algorithm_version, rms_raw_x, rms_raw_y, rms_raw_z, \
              rms_stage1_x, rms_stage1_y, rms_stage1_z, rms_stage2_x, rms_stage2_y, rms_stage2_z, \
-             reduction_x, reduction_y, reduction_z) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+             reduction_x, reduction_y, reduction_z, rejected_reasons) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
         )
         .bind(serial)
         .bind(next)
@@ -304,10 +309,20 @@ impl SqliteRepository {
         .bind(x.reduction_pct)
         .bind(y.reduction_pct)
         .bind(z.reduction_pct)
+        .bind(
+            fit.rejected_reasons
+                .as_ref()
+                .map(|r| serde_json::to_string(r).unwrap_or_else(|_| "[]".into())),
+        )
         .execute(&mut **tx)
         .await?;
         audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
-        let generation = set_active_in(tx, serial, next, actor, &now).await?;
+        // A rejected version is stored but the device keeps what it had.
+        let generation = if fit.rejected_reasons.is_none() {
+            set_active_in(tx, serial, next, actor, &now).await?
+        } else {
+            0
+        };
         let version = Self::version_in(tx, serial, next)
             .await?
             .ok_or_else(|| StoreError::Corrupt("version vanished after insert".into()))?;
@@ -597,8 +612,15 @@ impl Repository for SqliteRepository {
         actor: &str,
     ) -> StoreResult<Option<ActiveVersion>> {
         let mut tx = self.writer.begin().await?;
-        if Self::version_in(&mut tx, serial, version).await?.is_none() {
+        let Some(existing) = Self::version_in(&mut tx, serial, version).await? else {
             return Ok(None);
+        };
+        if let Some(reasons) = &existing.rejected_reasons {
+            return Err(StoreError::Conflict(format!(
+                "version {version} of {serial:?} was rejected by the acceptance limits ({}); a \
+                 rejected version cannot be activated",
+                reasons.join("; ")
+            )));
         }
         let now = now_rfc3339();
         let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
@@ -655,6 +677,7 @@ impl Repository for SqliteRepository {
                     session_id: r.v.session_id,
                     created_at: r.v.created_at,
                     active: r.v.active,
+                    rejected: r.v.rejected_reasons.is_some(),
                     rms,
                 }
             })
@@ -746,5 +769,38 @@ impl Repository for SqliteRepository {
             .fetch_optional(&self.writer)
             .await?;
         row.map(TokenRecord::try_from).transpose()
+    }
+
+    async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>> {
+        let row: Option<(String, String, String, String)> = sqlx::query_as(
+            "SELECT model, limits_json, updated_at, updated_by FROM model_limits WHERE model = ?",
+        )
+        .bind(model)
+        .fetch_optional(&self.reader)
+        .await?;
+        Ok(
+            row.map(|(model, limits_json, updated_at, updated_by)| ModelLimits {
+                model,
+                limits_json,
+                updated_at,
+                updated_by,
+            }),
+        )
+    }
+
+    async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {
+        sqlx::query(
+            "INSERT INTO model_limits (model, limits_json, updated_at, updated_by) \
+             VALUES (?, ?, ?, ?) ON CONFLICT (model) DO UPDATE SET \
+             limits_json = excluded.limits_json, updated_at = excluded.updated_at, \
+             updated_by = excluded.updated_by",
+        )
+        .bind(&l.model)
+        .bind(&l.limits_json)
+        .bind(&l.updated_at)
+        .bind(&l.updated_by)
+        .execute(&self.writer)
+        .await?;
+        Ok(())
     }
 }

@@ -1,0 +1,200 @@
+//! Acceptance limits over HTTP: rejected versions are stored with reasons, never active, never
+//! served to a device; QA counts the yield.
+
+mod support;
+
+use gyrocal::auth::Role;
+use serde_json::{Value, json};
+use support::{TestApp, assert_problem, client_with, session_csv, spawn_app};
+
+async fn put_limits(app: &TestApp, model: &str, limits: Value) -> reqwest::Response {
+    app.client
+        .put(app.api(&format!("/models/{model}/limits")))
+        .json(&limits)
+        .send()
+        .await
+        .unwrap()
+}
+
+async fn upload(app: &TestApp, serial: &str, seed: u64, query: &str) -> Value {
+    let r = app.upload_csv(serial, session_csv(seed), query).await;
+    assert_eq!(r.status(), 201);
+    r.json().await.unwrap()
+}
+
+#[tokio::test]
+async fn a_fit_outside_the_limits_is_stored_rejected_with_reasons_and_never_served_to_a_device() {
+    let app = spawn_app().await;
+    let device = client_with(&app.token(Role::Device, "line-1", None).await);
+
+    // No limits for the model: the fit passes and is active.
+    let first = upload(&app, "GYRO-1", 1, "?model=MG-300&station=st1").await;
+    assert_eq!(first["status"], "active");
+    assert_eq!(first["acceptance"], json!({"passed": true, "reasons": []}));
+
+    // A limit no fit can meet (stage-2 RMS of the paper's device is about 0.1 deg/s).
+    let r = put_limits(&app, "MG-300", json!({"max_rms_stage2_dps": 1e-9})).await;
+    assert_eq!(r.status(), 200);
+
+    // The device's model is remembered: no `model` on this upload.
+    let second = upload(&app, "GYRO-1", 2, "?station=st1").await;
+    assert_eq!(second["version"], 2);
+    assert_eq!(second["status"], "rejected");
+    assert_eq!(second["acceptance"]["passed"], false);
+    let reasons: Vec<&str> = second["acceptance"]["reasons"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r.as_str().unwrap())
+        .collect();
+    assert_eq!(reasons.len(), 3, "one per axis: {reasons:?}");
+    assert!(
+        reasons[0].starts_with("axis x: stage-2 RMS "),
+        "{reasons:?}"
+    );
+    assert!(reasons[0].ends_with("is above the limit 0.000000001 deg/s (max_rms_stage2_dps)"));
+
+    // The device still gets version 1.
+    let r = device
+        .get(app.api("/devices/GYRO-1/coefficients"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.json::<Value>().await.unwrap()["version"], 1);
+
+    // Activating the rejected version is a conflict and changes nothing.
+    let r = app
+        .client
+        .post(app.api("/devices/GYRO-1/coefficients/versions/2/activate"))
+        .send()
+        .await
+        .unwrap();
+    let headers = r.headers().clone();
+    let body: Value = r.json().await.unwrap();
+    assert_problem(409, &headers, &body);
+    assert!(
+        body["detail"]
+            .as_str()
+            .unwrap()
+            .contains("rejected by the acceptance limits"),
+        "{body}"
+    );
+    let r = device
+        .get(app.api("/devices/GYRO-1/coefficients"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.json::<Value>().await.unwrap()["version"], 1);
+
+    // The version list shows it rejected, with its reasons.
+    let versions = app.json("/devices/GYRO-1/coefficients/versions").await;
+    assert_eq!(versions[1]["status"], "rejected");
+    assert_eq!(versions[1]["rejected_reasons"].as_array().unwrap().len(), 3);
+    assert!(versions[0].get("rejected_reasons").is_none());
+
+    // A new device whose first fit is rejected has nothing to fetch.
+    let only = upload(&app, "GYRO-2", 3, "?model=MG-300&station=st2").await;
+    assert_eq!(only["status"], "rejected");
+    let r = device
+        .get(app.api("/devices/GYRO-2/coefficients"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 404);
+
+    // A refit of a rejected session is judged again (and rejected again).
+    let r = app
+        .client
+        .post(app.api(&format!("/sessions/{}/fit", only["session_id"])))
+        .json(&json!({}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    assert_eq!(r.json::<Value>().await.unwrap()["status"], "rejected");
+
+    // QA: yield per model and station.
+    let summary = app.json("/qa/summary?model=MG-300").await;
+    let groups: Vec<(String, u64, u64)> = summary
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| {
+            (
+                g["station"].as_str().unwrap().to_string(),
+                g["passed"].as_u64().unwrap(),
+                g["failed"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(groups, [("st1".into(), 1, 1), ("st2".into(), 0, 2)]);
+    let history = app.json("/qa/rms-history?serial=GYRO-1").await;
+    assert_eq!(history["items"][1]["status"], "rejected");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_fit_within_the_limits_becomes_active() {
+    let app = spawn_app().await;
+    let generous = json!({"max_rms_stage2_dps": 10.0, "max_abs_bias_dps": 100.0,
+        "min_scale_factor": 0.5, "max_scale_factor": 1.5, "max_nonlinearity_ppm": 1e6,
+        "min_reduction_pct": -1000.0});
+    assert_eq!(put_limits(&app, "MG-300", generous).await.status(), 200);
+    let r = upload(&app, "GYRO-1", 1, "?model=MG-300").await;
+    assert_eq!(r["status"], "active", "{r}");
+    assert_eq!(r["acceptance"]["passed"], true);
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn limits_are_validated_and_read_back_with_who_set_them() {
+    let app = spawn_app().await;
+    let r = app
+        .client
+        .get(app.api("/models/MG-300/limits"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 404);
+
+    for bad in [
+        json!({"max_abs_bias_dps": -1.0}),
+        json!({"min_scale_factor": 1.1, "max_scale_factor": 0.9}),
+    ] {
+        let r = put_limits(&app, "MG-300", bad.clone()).await;
+        let headers = r.headers().clone();
+        let body: Value = r.json().await.unwrap();
+        assert_problem(400, &headers, &body);
+    }
+    let r = put_limits(&app, "MG-300", json!({"max_rms": 1.0})).await;
+    assert_eq!(r.status(), 422, "unknown fields are refused");
+
+    assert_eq!(
+        put_limits(&app, "MG-300", json!({"max_rms_stage2_dps": 0.2}))
+            .await
+            .status(),
+        200
+    );
+    let qa = app.client_as(Role::Qa, "qa-1").await;
+    let r = qa
+        .get(app.api("/models/MG-300/limits"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let got: Value = r.json().await.unwrap();
+    assert_eq!(got["model"], "MG-300");
+    assert_eq!(got["limits"]["max_rms_stage2_dps"], 0.2);
+    assert!(got["limits"]["max_abs_bias_dps"].is_null());
+    assert_eq!(got["updated_by"], "test-admin");
+    // QA may read but not write.
+    let r = qa
+        .put(app.api("/models/MG-300/limits"))
+        .json(&json!({}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 403);
+    app.stop().await;
+}
