@@ -75,8 +75,9 @@ pub struct Violation {
 pub fn evaluate(set: &CoefficientSet, limits: &Limits) -> Vec<Violation> {
     let mut out = Vec::new();
     for (axis, m) in set.metrics.axes.iter() {
-        let checks: [(&str, &str, &str, f64, Option<f64>, bool); 6] = [
-            // (limit, figure, unit, value, limit, is a maximum)
+        // (limit name, figure, unit, value, limit, whether the limit is a maximum)
+        type Check<'a> = (&'a str, &'a str, &'a str, f64, Option<f64>, bool);
+        let checks: [Check; 6] = [
             (
                 "max_rms_stage2_dps",
                 "stage-2 RMS",

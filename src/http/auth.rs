@@ -53,10 +53,13 @@ impl<S: Send + Sync> FromRequestParts<S> for Caller {
     }
 }
 
-/// Token hash -> caller (`None`: no such token, or revoked), each with when it was looked up.
+/// When a token was looked up, and who holds it (`None`: no such token, or revoked).
+type Lookup = (Instant, Option<Arc<Caller>>);
+
+/// Token hash -> the last lookup.
 pub struct TokenCache {
     ttl: Duration,
-    map: RwLock<HashMap<String, (Instant, Option<Arc<Caller>>)>>,
+    map: RwLock<HashMap<String, Lookup>>,
 }
 
 impl TokenCache {
