@@ -13,10 +13,23 @@ const BIN: &str = env!("CARGO_BIN_EXE_gyrocal");
 
 fn token(database: &str, role: &str, name: &str) -> String {
     let out = Command::new(BIN)
-        .args(["token", "create", "--role", role, "--name", name, "--database", database])
+        .args([
+            "token",
+            "create",
+            "--role",
+            role,
+            "--name",
+            name,
+            "--database",
+            database,
+        ])
         .output()
         .expect("gyrocal token create runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8(out.stdout).unwrap();
     let last = stdout.lines().last().expect("a last line").to_string();
     assert!(last.starts_with("gyc_") && !last.contains(' '), "{stdout}");
@@ -33,7 +46,13 @@ fn free_port() -> u16 {
 
 async fn start(database: &str, port: u16) -> Child {
     let child = Command::new(BIN)
-        .args(["serve", "--listen", &format!("127.0.0.1:{port}"), "--database", database])
+        .args([
+            "serve",
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--database",
+            database,
+        ])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -81,7 +100,9 @@ async fn sigkill_during_uploads_loses_no_acknowledged_upload_and_leaves_nothing_
                     break;
                 }
                 let v: serde_json::Value = r.json().await.unwrap_or_default();
-                if let (Some(version), Some(session)) = (v["version"].as_i64(), v["session_id"].as_i64()) {
+                if let (Some(version), Some(session)) =
+                    (v["version"].as_i64(), v["session_id"].as_i64())
+                {
                     acked.lock().unwrap().push((serial, version, session));
                 }
             }
@@ -104,11 +125,17 @@ async fn sigkill_during_uploads_loses_no_acknowledged_upload_and_leaves_nothing_
     let admin = client_with(&admin);
     for (serial, version, session) in &acked {
         let r = admin
-            .get(format!("{base}/devices/{serial}/coefficients/versions/{version}"))
+            .get(format!(
+                "{base}/devices/{serial}/coefficients/versions/{version}"
+            ))
             .send()
             .await
             .unwrap();
-        assert_eq!(r.status(), 200, "{serial} v{version} acknowledged, then lost");
+        assert_eq!(
+            r.status(),
+            200,
+            "{serial} v{version} acknowledged, then lost"
+        );
         let v: serde_json::Value = r.json().await.unwrap();
         assert_eq!(v["session_id"], *session);
     }
