@@ -112,9 +112,23 @@ pub async fn shutdown_signal() {
     tracing::info!("shutting down");
 }
 
+/// Access control is on by default: without a token, say how to get the first one.
+async fn warn_without_tokens(repo: &dyn crate::store::Repository) {
+    if let Ok(tokens) = repo.list_tokens().await
+        && tokens.iter().all(|t| t.revoked_at.is_some())
+    {
+        tracing::warn!(
+            "no API tokens exist: protected endpoints answer 401 until one is created with \
+             `gyrocal token create --role admin --name NAME --database URL` \
+             (docs/operations.md, \"First admin token\")"
+        );
+    }
+}
+
 /// Runs the service until ctrl-c or SIGTERM.
 pub async fn serve(config: ServerConfig) -> Result<(), ServerError> {
     let server = Server::bind(&config).await?;
+    warn_without_tokens(server.repo.as_ref()).await;
     tracing::info!(addr = %server.local_addr()?, database = %config.database, "gyrocal serving");
     server.run(shutdown_signal()).await
 }
