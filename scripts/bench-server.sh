@@ -25,14 +25,18 @@ BIN=target/release/gyrocal
 $BIN simulate --seed 1 > "$WORK/session.csv"   # the standard session: 61 rates x 3 axes x 500 samples
 echo "standard session: $(($(wc -l < "$WORK/session.csv") - 1)) rows, $(wc -c < "$WORK/session.csv") bytes"
 
+# Access control is on: a station token to upload, a device token to fetch (from the CLI).
+STATION=$($BIN token create --role station --name bench-station --database "sqlite://$WORK/bench.db" | tail -n 1)
+DEVICE=$($BIN token create --role device --name bench-device --database "sqlite://$WORK/bench.db" | tail -n 1)
+
 RUST_LOG=warn $BIN serve --listen 127.0.0.1:$APP_PORT --database "sqlite://$WORK/bench.db" &
 APP_PID=$!
 for _ in $(seq 50); do curl -sf http://127.0.0.1:$APP_PORT/readyz >/dev/null && break; sleep 0.1; done
 
-curl -sf -X POST -H 'content-type: text/csv' --data-binary @"$WORK/session.csv" \
+curl -sf -X POST -H 'content-type: text/csv' -H "Authorization: Bearer $STATION" --data-binary @"$WORK/session.csv" \
     "http://127.0.0.1:$APP_PORT/api/v1/devices/BENCH-0/sessions" >/dev/null
 mkdir -p "$WORK/www/api/v1/devices/BENCH-0"
-curl -sf "http://127.0.0.1:$APP_PORT/api/v1/devices/BENCH-0/coefficients" \
+curl -sf -H "Authorization: Bearer $DEVICE" "http://127.0.0.1:$APP_PORT/api/v1/devices/BENCH-0/coefficients" \
     > "$WORK/www/api/v1/devices/BENCH-0/coefficients"
 echo "coefficient body: $(wc -c < "$WORK/www/api/v1/devices/BENCH-0/coefficients") bytes"
 
@@ -62,7 +66,8 @@ echo "== nginx, static file (same body)"
 wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency "http://127.0.0.1:$NGINX_PORT/api/v1/devices/BENCH-0/coefficients"
 echo
 echo "== gyrocal, GET /api/v1/devices/BENCH-0/coefficients"
-wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency "http://127.0.0.1:$APP_PORT/api/v1/devices/BENCH-0/coefficients"
+wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency -H "Authorization: Bearer $DEVICE" \
+    "http://127.0.0.1:$APP_PORT/api/v1/devices/BENCH-0/coefficients"
 
 cat > "$WORK/upload.lua" <<'LUA'
 local counter = 0
@@ -77,6 +82,7 @@ function init(args)
     wrk.body = f:read("*a")
     f:close()
     wrk.headers["Content-Type"] = "text/csv"
+    wrk.headers["Authorization"] = "Bearer " .. args[2]
 end
 -- A new device for every request: the same bytes for another device are a real upload + fit.
 function request()
@@ -91,4 +97,4 @@ LUA
 echo
 echo "== gyrocal, POST standard session (ingest + fit + store), 4 connections"
 wrk -t2 -c4 -d"${DURATION}s" --latency -s "$WORK/upload.lua" \
-    "http://127.0.0.1:$APP_PORT" -- "$WORK/session.csv"
+    "http://127.0.0.1:$APP_PORT" -- "$WORK/session.csv" "$STATION"
