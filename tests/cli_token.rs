@@ -47,7 +47,7 @@ fn create_prints_the_token_once_on_the_last_line_list_never_shows_it_and_revoke_
     // The stored form is the SHA-256, not the token.
     for file in std::fs::read_dir(dir.path()).unwrap() {
         let bytes = std::fs::read(file.unwrap().path()).unwrap();
-        assert!(!bytes.windows(64).any(|w| w == token[4..].as_bytes()));
+        assert!(!bytes.windows(64).any(|w| w == &token.as_bytes()[4..]));
     }
 
     let o = gyrocal(&database, &["revoke", "line-1"]);

@@ -44,26 +44,46 @@ fn free_port() -> u16 {
         .port()
 }
 
-async fn start(database: &str, port: u16) -> Child {
-    let child = Command::new(BIN)
-        .args([
-            "serve",
-            "--listen",
-            &format!("127.0.0.1:{port}"),
-            "--database",
-            database,
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("gyrocal serve starts");
+/// A `gyrocal serve` child process; dropped, it is killed and reaped.
+struct Running(Child);
+
+impl Running {
+    /// SIGKILL (what `Child::kill` sends on Unix), then reap.
+    fn sigkill(&mut self) {
+        self.0.kill().expect("SIGKILL");
+        self.0.wait().expect("reaped");
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+async fn start(database: &str, port: u16) -> Running {
+    let server = Running(
+        Command::new(BIN)
+            .args([
+                "serve",
+                "--listen",
+                &format!("127.0.0.1:{port}"),
+                "--database",
+                database,
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("gyrocal serve starts"),
+    );
     let deadline = Instant::now() + Duration::from_secs(30);
     let url = format!("http://127.0.0.1:{port}/healthz");
     loop {
         if let Ok(r) = reqwest::get(&url).await
             && r.status() == 200
         {
-            return child;
+            return server;
         }
         assert!(Instant::now() < deadline, "server did not come up");
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -114,8 +134,7 @@ async fn sigkill_during_uploads_loses_no_acknowledged_upload_and_leaves_nothing_
         assert!(Instant::now() < deadline, "uploads too slow");
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    server.kill().expect("SIGKILL");
-    server.wait().unwrap();
+    server.sigkill();
     for w in workers {
         w.await.unwrap();
     }
@@ -186,6 +205,5 @@ async fn sigkill_during_uploads_loses_no_acknowledged_upload_and_leaves_nothing_
     }
     pool.close().await;
     eprintln!("acknowledged before SIGKILL: {}", acked.len());
-    server.kill().unwrap();
-    server.wait().unwrap();
+    server.sigkill();
 }
