@@ -6,6 +6,7 @@
 //! - [`store`]: persistence behind the [`store::Repository`] interface (SQLite now).
 //! - [`http`]: the REST API (axum), one module per resource, problem+json errors, OpenAPI.
 //! - [`firmware`]: the binary coefficient-set layout for devices; [`signing`]: Ed25519 keys and signatures.
+//! - [`auth`]: API tokens and roles (generation, hashing).
 //! - [`server`]: configuration, startup and graceful shutdown of the service.
 //! - [`cli`]: the command-line front end.
 
@@ -14,6 +15,7 @@
 // Matrix code reads as the formulas it implements when rows and columns are indices.
 #![allow(clippy::needless_range_loop)]
 
+pub mod auth;
 pub mod calib;
 pub mod cli;
 pub mod firmware;

@@ -25,10 +25,12 @@ fn upload(rms_stage2: f64) -> NewUpload {
         steps_json: "[]".into(),
         settings_json: "{}".into(),
         idempotency_key: None,
+        uploaded_by: None,
         fit: NewFit {
             coefficients_json: "{}".into(),
             algorithm_version: "test".into(),
             rms: [rms; 3],
+            rejected_reasons: None,
         },
     }
 }

@@ -13,6 +13,25 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     let dir = tempfile::TempDir::new().unwrap();
     let database = format!("sqlite://{}", dir.path().join("gyrocal.db").display());
+    let created = Command::new(env!("CARGO_BIN_EXE_gyrocal"))
+        .args([
+            "token",
+            "create",
+            "--role",
+            "station",
+            "--name",
+            "shutdown-station",
+        ])
+        .args(["--database", &database])
+        .output()
+        .expect("gyrocal token create runs");
+    assert!(created.status.success(), "{created:?}");
+    let token = String::from_utf8(created.stdout)
+        .unwrap()
+        .lines()
+        .last()
+        .unwrap()
+        .to_string();
     let mut child = Command::new(env!("CARGO_BIN_EXE_gyrocal"))
         .args(["serve", "--listen", "127.0.0.1:0", "--database", &database])
         .args(["--log-format", "json"])
@@ -44,7 +63,8 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     let mut conn = tokio::net::TcpStream::connect(&addr).await.unwrap();
     let head = format!(
         "POST /api/v1/devices/SHUT-1/sessions HTTP/1.1\r\nHost: {addr}\r\nContent-Type: text/csv\r\n\
-         X-Request-Id: shutdown-upload-1\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+         Authorization: Bearer {token}\r\nX-Request-Id: shutdown-upload-1\r\n\
+         Content-Length: {}\r\nConnection: close\r\n\r\n",
         body.len()
     );
     conn.write_all(head.as_bytes()).await.unwrap();

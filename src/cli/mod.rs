@@ -10,6 +10,7 @@ mod openapi;
 mod report;
 mod serve;
 mod simulate;
+pub mod token;
 
 pub use error::CliError;
 
@@ -42,6 +43,8 @@ pub enum Command {
     Openapi(openapi::OpenapiArgs),
     /// Copy the database consistently while the service runs (SQLite VACUUM INTO).
     Backup(backup::BackupArgs),
+    /// Create, list and revoke API tokens.
+    Token(token::TokenArgs),
 }
 
 /// Runs one command, writing its output to stdout.
@@ -57,5 +60,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Serve(args) => serve::run(&args),
         Command::Openapi(args) => openapi::run(&args, stdout()),
         Command::Backup(args) => backup::run(&args, stdout()),
+        Command::Token(args) => token::run(&args, stdout()),
     }
 }

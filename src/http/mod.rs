@@ -2,6 +2,7 @@
 //! ([`ApiError`]) rendered once as problem+json; extractors whose rejections are that type;
 //! routes and the OpenAPI spec from one source (utoipa-axum).
 
+pub mod auth;
 pub mod cache;
 pub mod coefficients;
 pub mod devices;
@@ -9,6 +10,7 @@ pub mod docs;
 pub mod error;
 pub mod extract;
 pub mod health;
+pub mod limits;
 pub mod negotiate;
 pub mod observability;
 pub mod qa;
@@ -42,6 +44,8 @@ pub struct AppState {
     pub body_limit: usize,
     /// Signs every coefficient set a device fetches.
     pub signing_key: Arc<crate::signing::Keypair>,
+    /// Bearer-token lookups, cached briefly.
+    pub tokens: Arc<auth::TokenCache>,
 }
 
 impl AppState {
@@ -57,6 +61,7 @@ impl AppState {
             fits: Arc::new(Semaphore::new(fit_workers.max(1))),
             body_limit,
             signing_key,
+            tokens: Arc::new(auth::TokenCache::new(auth::TOKEN_CACHE_TTL)),
         }
     }
 }
@@ -75,6 +80,7 @@ impl AppState {
         (name = "sessions", description = "Uploaded rate-table sessions and refits"),
         (name = "coefficients", description = "Versioned coefficient sets and the active one"),
         (name = "qa", description = "Quality assurance queries"),
+        (name = "limits", description = "Acceptance limits per device model"),
         (name = "health", description = "Liveness and readiness"),
         (name = "signing", description = "The public key that verifies signed coefficient sets")
     )
@@ -87,6 +93,7 @@ fn routers() -> OpenApiRouter<AppState> {
         .merge(sessions::router())
         .merge(coefficients::router())
         .merge(qa::router())
+        .merge(limits::router())
         .merge(health::router())
         .merge(signing_key::router());
     OpenApiRouter::with_openapi(ApiDoc::openapi()).nest("/api/v1", api)
@@ -94,7 +101,9 @@ fn routers() -> OpenApiRouter<AppState> {
 
 /// The OpenAPI document, as served at `/api/v1/openapi.json`.
 pub fn openapi() -> utoipa::openapi::OpenApi {
-    routers().split_for_parts().1
+    let mut spec = routers().split_for_parts().1;
+    auth::document(&mut spec);
+    spec
 }
 
 /// The OpenAPI document as pretty JSON with a final newline (the committed form).
@@ -108,8 +117,14 @@ pub fn openapi_json() -> String {
 
 /// The whole application.
 pub fn app(state: AppState) -> Router {
-    let (api, spec) = routers().split_for_parts();
+    let (api, mut spec) = routers().split_for_parts();
+    auth::document(&mut spec);
     let limit = state.body_limit;
+    // Access control runs on every API route (public ones are let through by its table).
+    let api = api.route_layer(middleware::from_fn_with_state(
+        state.clone(),
+        auth::authorize,
+    ));
     let app = api
         .merge(health::plain_router())
         .merge(docs::router(spec))

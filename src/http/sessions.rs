@@ -7,11 +7,14 @@
 //! encoding 415.
 
 use super::AppState;
+use super::auth::Caller;
 use super::cache::CachedActive;
 use super::devices::unknown;
 use super::error::{ApiError, Problem};
-use super::extract::{AppBody, AppJson, AppPath, AppQuery, actor, label, serial};
+use super::extract::{AppBody, AppJson, AppPath, AppQuery, label, serial};
+use super::limits::limits_of;
 use super::types::{AxesRms, VersionStatus};
+use crate::calib::acceptance::{Limits, evaluate};
 use crate::calib::axis_map::AxisMap;
 use crate::calib::coefficients::CoefficientSet;
 use crate::calib::fit::fit;
@@ -56,7 +59,7 @@ pub struct UploadQuery {
     /// Test station that recorded the session.
     #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub station: Option<String>,
-    /// Operator who ran it (also the audit actor unless `X-Actor` is given).
+    /// Operator who ran it (session metadata; the audit actor is the token's name).
     #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub operator: Option<String>,
     /// Model or part number of the device.
@@ -103,7 +106,7 @@ pub struct FitOptions {
     pub max_segments: Option<usize>,
     #[schema(minimum = 2, maximum = 1000)]
     pub min_steps_per_segment: Option<usize>,
-    /// Who asks for the refit (audit); else `X-Actor`.
+    /// Who asks for the refit (checked; the audit actor is the token's name).
     #[schema(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub operator: Option<String>,
 }
@@ -128,6 +131,18 @@ pub struct UploadResult {
     /// Path of the new version.
     pub location: String,
     pub rms: AxesRms,
+    pub acceptance: Acceptance,
+}
+
+/// The judgement of the fit against the acceptance limits of the device's model.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"passed": false, "reasons": ["axis x: stage-2 RMS 0.25 deg/s is above the limit 0.2 deg/s (max_rms_stage2_dps)"]}))]
+pub struct Acceptance {
+    /// `true`: within the limits (or the model has none), the version is active; `false`: it
+    /// is stored as `rejected` and never served to a device.
+    pub passed: bool,
+    /// Every limit broken, naming axis, figure, value and limit.
+    pub reasons: Vec<String>,
 }
 
 fn result_response(status: StatusCode, outcome: &UploadOutcome) -> Response {
@@ -140,11 +155,15 @@ fn result_response(status: StatusCode, outcome: &UploadOutcome) -> Response {
         session_id: outcome.session_id,
         serial: v.serial.clone(),
         version: v.version,
-        status: VersionStatus::of(v.active),
+        status: VersionStatus::of(v.active, v.rejected_reasons.is_some()),
         created_at: v.created_at.clone(),
         algorithm_version: v.algorithm_version.clone(),
         location: location.clone(),
         rms: v.rms.into(),
+        acceptance: Acceptance {
+            passed: v.rejected_reasons.is_none(),
+            reasons: v.rejected_reasons.clone().unwrap_or_default(),
+        },
     };
     let mut response = (status, Json(body)).into_response();
     if let Ok(value) = HeaderValue::from_str(&location) {
@@ -259,6 +278,7 @@ fn ingest_and_fit(
     body: &[u8],
     format: SessionFormat,
     options: &Options,
+    limits: Option<&Limits>,
 ) -> Result<Fitted, ApiError> {
     let parsed = read_session(body, format, &options.ingest)
         .map_err(|e| ApiError::InvalidSession(e.to_string()))?;
@@ -283,6 +303,12 @@ fn ingest_and_fit(
             "the fit produced non-finite RMS figures (e.g. a zero stage-1 error)".into(),
         ));
     }
+    let violations = limits.map(|l| evaluate(&set, l)).unwrap_or_default();
+    let rejected_reasons = (!violations.is_empty())
+        .then(|| violations.into_iter().map(|v| v.reason).collect::<Vec<_>>());
+    if rejected_reasons.is_some() {
+        super::observability::record_fit_rejected();
+    }
     let coefficients_json =
         serde_json::to_string(&set).map_err(|e| ApiError::Internal(e.to_string()))?;
     let steps_json =
@@ -292,6 +318,7 @@ fn ingest_and_fit(
             coefficients_json,
             algorithm_version: set.algorithm_version.clone(),
             rms,
+            rejected_reasons,
         },
         steps_json,
         rows: parsed.rows,
@@ -370,7 +397,7 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     }
 }
 
-/// Upload a session: ingest, fit, store the raw bytes and a new active version.
+/// Upload a session: ingest, fit, judge against the limits, store the bytes and a new version.
 ///
 /// The same bytes for the same device (same SHA-256), or a repeated `Idempotency-Key`, return
 /// the existing result with 200 instead of a new version.
@@ -378,7 +405,6 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     params(
         ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
         ("Idempotency-Key" = Option<String>, Header, description = "Replays of a key return the first result"),
-        ("X-Actor" = Option<String>, Header, description = "Who uploads, for the audit trail"),
         UploadQuery
     ),
     request_body(description = "The session: CSV (`axis,rate_dps,gx,gy,gz[,t_s][,temp_c]`) or the JSON form; optionally gzip (`Content-Encoding: gzip`)",
@@ -387,7 +413,7 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
             (Object = "application/json")
         )),
     responses(
-        (status = 201, description = "Stored; a new version, now active", body = UploadResult,
+        (status = 201, description = "Stored; a new version: active if it passed the acceptance limits of the device's model, else `rejected` (see `acceptance`)", body = UploadResult,
             headers(("Location" = String, description = "The new version"))),
         (status = 200, description = "These bytes or this idempotency key were seen before: the existing result", body = UploadResult,
             headers(("Location" = String, description = "The existing version"))),
@@ -399,6 +425,7 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     ))]
 pub async fn upload(
     State(app): State<AppState>,
+    caller: Caller,
     AppPath(raw_serial): AppPath<String>,
     AppQuery(q): AppQuery<UploadQuery>,
     headers: HeaderMap,
@@ -425,7 +452,7 @@ pub async fn upload(
     }
     check_encoding(&headers, &body)?;
     let key = idempotency_key(&headers)?;
-    let actor = actor(&headers, operator.as_deref(), station.as_deref());
+    let actor = caller.name.clone();
     let sha256: String = Sha256::digest(&body)
         .iter()
         .map(|b| format!("{b:02x}"))
@@ -438,9 +465,18 @@ pub async fn upload(
         return Ok(result_response(StatusCode::OK, &existing));
     }
     let size_bytes = body.len() as i64;
+    let judged_model = match &model {
+        Some(m) => Some(m.clone()),
+        None => app
+            .repo
+            .device(serial.as_str())
+            .await?
+            .and_then(|d| d.model),
+    };
+    let limits = limits_of(&app, judged_model.as_deref()).await?;
     let job_body = body.clone();
     let (fitted, raw, client_gzip) = run_blocking(&app, move || {
-        let fitted = ingest_and_fit(&job_body, format, &options)?;
+        let fitted = ingest_and_fit(&job_body, format, &options, limits.as_ref())?;
         let (raw, client_gzip) = keep_raw(&job_body)?;
         Ok((fitted, raw, client_gzip))
     })
@@ -462,6 +498,7 @@ pub async fn upload(
         settings_json: serde_json::to_string(&settings_of(&fitted.fit))
             .unwrap_or_else(|_| "{}".into()),
         idempotency_key: key.clone(),
+        uploaded_by: Some(caller.token_id),
         fit: fitted.fit,
     };
     match app.repo.insert_upload(upload).await {
@@ -671,12 +708,11 @@ pub async fn get_raw(
 /// Refit a stored session with other options: a new version, made active.
 #[utoipa::path(post, path = "/sessions/{id}/fit", tag = "sessions",
     params(
-        ("id" = i64, Path, description = "Session id"),
-        ("X-Actor" = Option<String>, Header, description = "Who refits, for the audit trail")
+        ("id" = i64, Path, description = "Session id")
     ),
     request_body(content = FitOptions, description = "Fit options; all optional", content_type = "application/json"),
     responses(
-        (status = 201, description = "A new version, now active", body = UploadResult,
+        (status = 201, description = "A new version: active if it passed the acceptance limits, else `rejected`", body = UploadResult,
             headers(("Location" = String, description = "The new version"))),
         (status = 400, description = "Invalid id, options or JSON", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
@@ -686,11 +722,11 @@ pub async fn get_raw(
 pub async fn refit(
     State(app): State<AppState>,
     AppPath(id): AppPath<i64>,
-    headers: HeaderMap,
+    caller: Caller,
     AppJson(body): AppJson<FitOptions>,
 ) -> Result<Response, ApiError> {
-    let operator = label("operator", body.operator)?;
-    let actor = actor(&headers, operator.as_deref(), None);
+    label("operator", body.operator)?;
+    let actor = caller.name;
     let options = options(
         body.linear_range_dps,
         body_segmentation(body.segmentation)?,
@@ -710,8 +746,13 @@ pub async fn refit(
     } else {
         SessionFormat::Csv
     };
+    let judged_model = app.repo.device(&meta.serial).await?.and_then(|d| d.model);
+    let limits = limits_of(&app, judged_model.as_deref()).await?;
     // Stored bytes are gzip; the readers decompress gzip themselves.
-    let fitted = run_blocking(&app, move || ingest_and_fit(&raw.raw, format, &options)).await?;
+    let fitted = run_blocking(&app, move || {
+        ingest_and_fit(&raw.raw, format, &options, limits.as_ref())
+    })
+    .await?;
     let outcome = app
         .repo
         .insert_refit(id, &actor, fitted.fit)

@@ -50,6 +50,8 @@ pub struct SessionMeta {
     pub row_count: i64,
     pub steps_json: String,
     pub settings_json: String,
+    /// Id of the token that uploaded it (`None` for uploads from before access control).
+    pub uploaded_by: Option<i64>,
 }
 
 /// The stored raw upload.
@@ -83,6 +85,8 @@ pub struct Version {
     /// The engine's coefficient-set JSON exactly as stored.
     pub coefficients_json: String,
     pub rms: [AxisRms; 3],
+    /// Why the acceptance limits rejected it; `None`: accepted.
+    pub rejected_reasons: Option<Vec<String>>,
 }
 
 /// The active version of a device, with a generation that orders changes (larger is newer).
@@ -110,6 +114,8 @@ pub struct NewUpload {
     pub steps_json: String,
     pub settings_json: String,
     pub idempotency_key: Option<String>,
+    /// Id of the uploading token.
+    pub uploaded_by: Option<i64>,
     pub fit: NewFit,
 }
 
@@ -119,6 +125,8 @@ pub struct NewFit {
     pub coefficients_json: String,
     pub algorithm_version: String,
     pub rms: [AxisRms; 3],
+    /// `Some(reasons)`: outside the model's acceptance limits; stored, never made active.
+    pub rejected_reasons: Option<Vec<String>>,
 }
 
 /// What a write produced.
@@ -152,6 +160,7 @@ pub struct HistoryRow {
     pub session_id: i64,
     pub created_at: String,
     pub active: bool,
+    pub rejected: bool,
     pub rms: [AxisRms; 3],
 }
 
@@ -164,6 +173,35 @@ pub struct AuditEvent {
     pub serial: String,
     pub session_id: Option<i64>,
     pub version: Option<i64>,
+}
+
+/// An API token as stored (its SHA-256, never the token).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TokenRecord {
+    pub id: i64,
+    pub name: String,
+    pub role: crate::auth::Role,
+    pub serial_prefix: Option<String>,
+    pub created_at: String,
+    pub revoked_at: Option<String>,
+}
+
+/// The acceptance limits of a device model, as stored (JSON of `calib::acceptance::Limits`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelLimits {
+    pub model: String,
+    pub limits_json: String,
+    pub updated_at: String,
+    pub updated_by: String,
+}
+
+/// A token to store.
+#[derive(Clone, Debug)]
+pub struct NewToken {
+    pub name: String,
+    pub role: crate::auth::Role,
+    pub serial_prefix: Option<String>,
+    pub token_sha256: String,
 }
 
 #[async_trait]
@@ -179,8 +217,8 @@ pub trait Repository: Send + Sync + 'static {
         sha256: &str,
         idempotency_key: Option<&str>,
     ) -> StoreResult<Option<UploadOutcome>>;
-    /// Stores the session, allocates the next version, stores it and makes it active, with the
-    /// audit events, all in one transaction.
+    /// Stores the session, allocates the next version, stores it and makes it active (unless
+    /// rejected), with the audit events, all in one transaction.
     async fn insert_upload(&self, upload: NewUpload) -> StoreResult<UploadOutcome>;
     /// A refit of a stored session: a new version, made active, audited; one transaction.
     async fn insert_refit(
@@ -195,7 +233,8 @@ pub trait Repository: Send + Sync + 'static {
     async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>>;
     async fn versions(&self, serial: &str) -> StoreResult<Vec<Version>>;
     async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>>;
-    /// Makes `version` the active one; `None` when the version does not exist.
+    /// Makes `version` the active one; `None` when the version does not exist; a conflict when
+    /// it was rejected.
     async fn activate(
         &self,
         serial: &str,
@@ -204,6 +243,17 @@ pub trait Repository: Send + Sync + 'static {
     ) -> StoreResult<Option<ActiveVersion>>;
     async fn history(&self, filter: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)>;
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>>;
+    async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>>;
+    /// Sets (replaces) a model's limits.
+    async fn set_limits(&self, limits: ModelLimits) -> StoreResult<()>;
+    /// Stores a token; a name already taken is a conflict.
+    async fn insert_token(&self, token: NewToken) -> StoreResult<TokenRecord>;
+    /// The token with this hash, revoked or not.
+    async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>>;
+    async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>>;
+    /// Revokes the token named `name`; `None` when there is none; revoking twice keeps the
+    /// first time.
+    async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>>;
 }
 
 /// Now as RFC 3339 UTC with milliseconds, e.g. `2026-12-12T15:17:16.123Z`.

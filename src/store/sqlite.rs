@@ -3,9 +3,9 @@
 //! are allocated without gaps or duplicates.
 
 use super::{
-    ActiveVersion, AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, NewFit, NewUpload,
-    RawSession, Repository, SessionMeta, StoreError, StoreResult, UploadOutcome, Version,
-    now_rfc3339,
+    ActiveVersion, AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
+    NewToken, NewUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult, TokenRecord,
+    UploadOutcome, Version, now_rfc3339,
 };
 use async_trait::async_trait;
 use sqlx::sqlite::{
@@ -26,7 +26,7 @@ const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, 
     c.coefficients_json, c.algorithm_version, \
     c.rms_raw_x, c.rms_raw_y, c.rms_raw_z, c.rms_stage1_x, c.rms_stage1_y, c.rms_stage1_z, \
     c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z, c.reduction_x, c.reduction_y, c.reduction_z, \
-    (a.version IS NOT NULL) AS active";
+    c.rejected_reasons, (a.version IS NOT NULL) AS active";
 
 #[derive(FromRow)]
 struct VersionRow {
@@ -49,6 +49,7 @@ struct VersionRow {
     reduction_x: f64,
     reduction_y: f64,
     reduction_z: f64,
+    rejected_reasons: Option<String>,
     active: bool,
 }
 
@@ -88,6 +89,10 @@ impl From<VersionRow> for Version {
             algorithm_version: r.algorithm_version,
             coefficients_json: r.coefficients_json,
             rms,
+            // Written by this file only, as a JSON array of strings.
+            rejected_reasons: r
+                .rejected_reasons
+                .map(|j| serde_json::from_str(&j).unwrap_or_else(|_| vec![j.clone()])),
         }
     }
 }
@@ -136,6 +141,7 @@ struct SessionRow {
     row_count: i64,
     steps_json: String,
     settings_json: String,
+    uploaded_by: Option<i64>,
 }
 
 impl From<SessionRow> for SessionMeta {
@@ -152,12 +158,40 @@ impl From<SessionRow> for SessionMeta {
             row_count: r.row_count,
             steps_json: r.steps_json,
             settings_json: r.settings_json,
+            uploaded_by: r.uploaded_by,
         }
     }
 }
 
 const SESSION_SELECT: &str = "SELECT id, serial, station, operator, uploaded_at, content_type, \
-    sha256, size_bytes, row_count, steps_json, settings_json FROM sessions";
+    sha256, size_bytes, row_count, steps_json, settings_json, uploaded_by FROM sessions";
+
+#[derive(FromRow)]
+struct TokenRow {
+    id: i64,
+    name: String,
+    role: String,
+    serial_prefix: Option<String>,
+    created_at: String,
+    revoked_at: Option<String>,
+}
+
+impl TryFrom<TokenRow> for TokenRecord {
+    type Error = StoreError;
+    fn try_from(r: TokenRow) -> StoreResult<Self> {
+        Ok(TokenRecord {
+            role: r.role.parse().map_err(StoreError::Corrupt)?,
+            id: r.id,
+            name: r.name,
+            serial_prefix: r.serial_prefix,
+            created_at: r.created_at,
+            revoked_at: r.revoked_at,
+        })
+    }
+}
+
+const TOKEN_SELECT: &str =
+    "SELECT id, name, role, serial_prefix, created_at, revoked_at FROM api_tokens";
 
 #[derive(FromRow)]
 struct RawRow {
@@ -253,8 +287,8 @@ impl SqliteRepository {
             "INSERT INTO coefficient_sets (serial, version, session_id, created_at, created_by, \
              coefficients_json, algorithm_version, rms_raw_x, rms_raw_y, rms_raw_z, \
              rms_stage1_x, rms_stage1_y, rms_stage1_z, rms_stage2_x, rms_stage2_y, rms_stage2_z, \
-             reduction_x, reduction_y, reduction_z) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+             reduction_x, reduction_y, reduction_z, rejected_reasons) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
         )
         .bind(serial)
         .bind(next)
@@ -275,10 +309,20 @@ impl SqliteRepository {
         .bind(x.reduction_pct)
         .bind(y.reduction_pct)
         .bind(z.reduction_pct)
+        .bind(
+            fit.rejected_reasons
+                .as_ref()
+                .map(|r| serde_json::to_string(r).unwrap_or_else(|_| "[]".into())),
+        )
         .execute(&mut **tx)
         .await?;
         audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
-        let generation = set_active_in(tx, serial, next, actor, &now).await?;
+        // A rejected version is stored but the device keeps what it had.
+        let generation = if fit.rejected_reasons.is_none() {
+            set_active_in(tx, serial, next, actor, &now).await?
+        } else {
+            0
+        };
         let version = Self::version_in(tx, serial, next)
             .await?
             .ok_or_else(|| StoreError::Corrupt("version vanished after insert".into()))?;
@@ -417,7 +461,8 @@ impl Repository for SqliteRepository {
         let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
             "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
              client_gzip, sha256, size_bytes, row_count, steps_json, settings_json, \
-             idempotency_key) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+             idempotency_key, uploaded_by) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) \
+             RETURNING id",
         )
         .bind(&u.serial)
         .bind(&u.station)
@@ -432,6 +477,7 @@ impl Repository for SqliteRepository {
         .bind(&u.steps_json)
         .bind(&u.settings_json)
         .bind(&u.idempotency_key)
+        .bind(u.uploaded_by)
         .fetch_one(&mut *tx)
         .await;
         let (session_id,) = match inserted {
@@ -566,8 +612,15 @@ impl Repository for SqliteRepository {
         actor: &str,
     ) -> StoreResult<Option<ActiveVersion>> {
         let mut tx = self.writer.begin().await?;
-        if Self::version_in(&mut tx, serial, version).await?.is_none() {
+        let Some(existing) = Self::version_in(&mut tx, serial, version).await? else {
             return Ok(None);
+        };
+        if let Some(reasons) = &existing.rejected_reasons {
+            return Err(StoreError::Conflict(format!(
+                "version {version} of {serial:?} was rejected by the acceptance limits ({}); a \
+                 rejected version cannot be activated",
+                reasons.join("; ")
+            )));
         }
         let now = now_rfc3339();
         let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
@@ -624,6 +677,7 @@ impl Repository for SqliteRepository {
                     session_id: r.v.session_id,
                     created_at: r.v.created_at,
                     active: r.v.active,
+                    rejected: r.v.rejected_reasons.is_some(),
                     rms,
                 }
             })
@@ -651,5 +705,102 @@ impl Repository for SqliteRepository {
                 version: r.version,
             })
             .collect())
+    }
+
+    async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
+        let now = now_rfc3339();
+        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
+            "INSERT INTO api_tokens (name, role, serial_prefix, token_sha256, created_at) \
+             VALUES (?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(&t.name)
+        .bind(t.role.as_str())
+        .bind(&t.serial_prefix)
+        .bind(&t.token_sha256)
+        .bind(&now)
+        .fetch_one(&self.writer)
+        .await;
+        let (id,) = match inserted {
+            Ok(id) => id,
+            Err(e) if unique_violation(&e) => {
+                return Err(StoreError::Conflict(format!(
+                    "a token named {:?} exists already",
+                    t.name
+                )));
+            }
+            Err(e) => return Err(e.into()),
+        };
+        Ok(TokenRecord {
+            id,
+            name: t.name,
+            role: t.role,
+            serial_prefix: t.serial_prefix,
+            created_at: now,
+            revoked_at: None,
+        })
+    }
+
+    async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>> {
+        let sql = format!("{TOKEN_SELECT} WHERE token_sha256 = ?");
+        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .bind(token_sha256)
+            .fetch_optional(&self.reader)
+            .await?;
+        row.map(TokenRecord::try_from).transpose()
+    }
+
+    async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>> {
+        let sql = format!("{TOKEN_SELECT} ORDER BY id");
+        let rows = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .fetch_all(&self.reader)
+            .await?;
+        rows.into_iter().map(TokenRecord::try_from).collect()
+    }
+
+    async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>> {
+        sqlx::query("UPDATE api_tokens SET revoked_at = COALESCE(revoked_at, ?) WHERE name = ?")
+            .bind(now_rfc3339())
+            .bind(name)
+            .execute(&self.writer)
+            .await?;
+        let sql = format!("{TOKEN_SELECT} WHERE name = ?");
+        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .bind(name)
+            .fetch_optional(&self.writer)
+            .await?;
+        row.map(TokenRecord::try_from).transpose()
+    }
+
+    async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>> {
+        let row: Option<(String, String, String, String)> = sqlx::query_as(
+            "SELECT model, limits_json, updated_at, updated_by FROM model_limits WHERE model = ?",
+        )
+        .bind(model)
+        .fetch_optional(&self.reader)
+        .await?;
+        Ok(
+            row.map(|(model, limits_json, updated_at, updated_by)| ModelLimits {
+                model,
+                limits_json,
+                updated_at,
+                updated_by,
+            }),
+        )
+    }
+
+    async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {
+        sqlx::query(
+            "INSERT INTO model_limits (model, limits_json, updated_at, updated_by) \
+             VALUES (?, ?, ?, ?) ON CONFLICT (model) DO UPDATE SET \
+             limits_json = excluded.limits_json, updated_at = excluded.updated_at, \
+             updated_by = excluded.updated_by",
+        )
+        .bind(&l.model)
+        .bind(&l.limits_json)
+        .bind(&l.updated_at)
+        .bind(&l.updated_by)
+        .execute(&self.writer)
+        .await?;
+        Ok(())
     }
 }
