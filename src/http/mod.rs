@@ -36,7 +36,11 @@ pub const DEFAULT_BODY_LIMIT: usize = 64 * 1024 * 1024;
 
 /// What every handler can reach.
 #[derive(Clone)]
-pub struct AppState {
+pub struct AppState(Arc<AppShared>);
+
+/// The shared part of [`AppState`]: one allocation, so that the per-request clones axum makes of
+/// the state cost one reference count, not one per field.
+pub struct AppShared {
     pub repo: Arc<dyn Repository>,
     pub cache: Arc<cache::ActiveCache>,
     /// Bounds the CPU-bound ingest + fit jobs running at once.
@@ -48,6 +52,13 @@ pub struct AppState {
     pub tokens: Arc<auth::TokenCache>,
 }
 
+impl std::ops::Deref for AppState {
+    type Target = AppShared;
+    fn deref(&self) -> &AppShared {
+        &self.0
+    }
+}
+
 impl AppState {
     pub fn new(
         repo: Arc<dyn Repository>,
@@ -55,14 +66,14 @@ impl AppState {
         fit_workers: usize,
         signing_key: Arc<crate::signing::Keypair>,
     ) -> Self {
-        AppState {
+        AppState(Arc::new(AppShared {
             repo,
             cache: Arc::default(),
             fits: Arc::new(Semaphore::new(fit_workers.max(1))),
             body_limit,
             signing_key,
             tokens: Arc::new(auth::TokenCache::new(auth::TOKEN_CACHE_TTL)),
-        }
+        }))
     }
 }
 
