@@ -261,6 +261,8 @@ fn body_segmentation(value: Option<serde_json::Value>) -> Result<Segmentation, A
 struct Fitted {
     fit: NewFit,
     steps_json: String,
+    /// The fit settings of the new set, stored with the session.
+    settings_json: String,
     rows: u64,
 }
 
@@ -313,6 +315,8 @@ fn ingest_and_fit(
         serde_json::to_string(&set).map_err(|e| ApiError::Internal(e.to_string()))?;
     let steps_json =
         serde_json::to_string(&parsed.steps).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let settings_json =
+        serde_json::to_string(&set.settings).map_err(|e| ApiError::Internal(e.to_string()))?;
     Ok(Fitted {
         fit: NewFit {
             coefficients_json,
@@ -321,6 +325,7 @@ fn ingest_and_fit(
             rejected_reasons,
         },
         steps_json,
+        settings_json,
         rows: parsed.rows,
     })
 }
@@ -495,8 +500,7 @@ pub async fn upload(
         size_bytes,
         row_count: fitted.rows as i64,
         steps_json: fitted.steps_json,
-        settings_json: serde_json::to_string(&settings_of(&fitted.fit))
-            .unwrap_or_else(|_| "{}".into()),
+        settings_json: fitted.settings_json,
         idempotency_key: key.clone(),
         uploaded_by: Some(caller.token_id),
         fit: fitted.fit,
@@ -519,14 +523,6 @@ pub async fn upload(
         }
         Err(e) => Err(e.into()),
     }
-}
-
-/// The settings stored with the session: those of the coefficient set just fitted.
-fn settings_of(fit: &NewFit) -> serde_json::Value {
-    serde_json::from_str::<serde_json::Value>(&fit.coefficients_json)
-        .ok()
-        .and_then(|v| v.get("settings").cloned())
-        .unwrap_or(serde_json::Value::Null)
 }
 
 /// The raw bytes to store: the client's gzip untouched, else our gzip of the exact bytes.
