@@ -458,10 +458,16 @@ pub async fn upload(
     check_encoding(&headers, &body)?;
     let key = idempotency_key(&headers)?;
     let actor = caller.name.clone();
-    let sha256: String = Sha256::digest(&body)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
+    // Hashing a body of up to the size limit takes milliseconds: not on a runtime worker.
+    let hashed = body.clone();
+    let sha256: String = tokio::task::spawn_blocking(move || {
+        Sha256::digest(&hashed)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("hashing task failed: {e}")))?;
     if let Some(existing) = app
         .repo
         .find_upload(serial.as_str(), &sha256, key.as_deref())
