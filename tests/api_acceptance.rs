@@ -150,12 +150,7 @@ async fn a_fit_within_the_limits_becomes_active() {
 #[tokio::test]
 async fn limits_are_validated_and_read_back_with_who_set_them() {
     let app = spawn_app().await;
-    let r = app
-        .client
-        .get(app.api("/models/MG-300/limits"))
-        .send()
-        .await
-        .unwrap();
+    let r = app.get("/models/MG-300/limits").await;
     assert_eq!(r.status(), 404);
 
     for bad in [

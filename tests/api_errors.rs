@@ -181,14 +181,7 @@ async fn a_wrong_method_is_a_405_problem_and_a_bad_path_parameter_a_400_problem(
         problem(app.client.delete(app.api("/devices")).send().await.unwrap()).await;
     assert_eq!(status, 405);
     assert_problem(405, &headers, &body);
-    let (status, headers, body) = problem(
-        app.client
-            .get(app.api("/sessions/not-a-number"))
-            .send()
-            .await
-            .unwrap(),
-    )
-    .await;
+    let (status, headers, body) = problem(app.get("/sessions/not-a-number").await).await;
     assert_eq!(status, 400);
     assert_problem(400, &headers, &body);
     app.stop().await;

@@ -33,12 +33,7 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
     );
 
     // A device fetches it.
-    let r = app
-        .client
-        .get(app.api("/devices/GYRO-0001/coefficients"))
-        .send()
-        .await
-        .unwrap();
+    let r = app.get("/devices/GYRO-0001/coefficients").await;
     assert_eq!(r.status(), 200);
     let etag = r.headers()["etag"].to_str().unwrap().to_string();
     assert!(etag.starts_with("\"v1-"), "{etag}");
@@ -101,12 +96,7 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
         .await
         .unwrap();
     assert_eq!(r.status(), 200);
-    let r = app
-        .client
-        .get(app.api("/devices/GYRO-0001/coefficients"))
-        .send()
-        .await
-        .unwrap();
+    let r = app.get("/devices/GYRO-0001/coefficients").await;
     assert_eq!(r.headers()["etag"].to_str().unwrap(), etag);
     let fetched: serde_json::Value = r.json().await.unwrap();
     assert_eq!(fetched["version"], 1);
@@ -160,20 +150,14 @@ async fn the_stored_coefficients_are_served_byte_identical_to_the_version_endpoi
     let app = spawn_app().await;
     assert_eq!(app.upload_csv("D1", session_csv(3), "").await.status(), 201);
     let active = app
-        .client
-        .get(app.api("/devices/D1/coefficients"))
-        .send()
+        .get("/devices/D1/coefficients")
         .await
-        .unwrap()
         .bytes()
         .await
         .unwrap();
     let v1 = app
-        .client
-        .get(app.api("/devices/D1/coefficients/versions/1"))
-        .send()
+        .get("/devices/D1/coefficients/versions/1")
         .await
-        .unwrap()
         .bytes()
         .await
         .unwrap();
@@ -236,11 +220,8 @@ async fn after_a_restart_on_the_same_file_everything_is_there_and_raw_bytes_are_
     assert_eq!(r.status(), 201);
     let second: serde_json::Value = r.json().await.unwrap();
     let coefficients_before = app
-        .client
-        .get(app.api("/devices/GYRO-9/coefficients"))
-        .send()
+        .get("/devices/GYRO-9/coefficients")
         .await
-        .unwrap()
         .bytes()
         .await
         .unwrap();
@@ -252,28 +233,19 @@ async fn after_a_restart_on_the_same_file_everything_is_there_and_raw_bytes_are_
     assert_eq!(device["versions"], 2);
     assert_eq!(device["active_version"], 2);
     let raw = app
-        .client
-        .get(app.api(&format!("/sessions/{}/raw", first["session_id"])))
-        .send()
-        .await
-        .unwrap();
+        .get(&format!("/sessions/{}/raw", first["session_id"]))
+        .await;
     assert_eq!(raw.headers()["content-type"], "text/csv");
     assert_eq!(raw.bytes().await.unwrap().as_ref(), &csv[..]);
     // The gzip upload comes back as the very same gzip bytes (reqwest here does not decode).
     let raw = app
-        .client
-        .get(app.api(&format!("/sessions/{}/raw", second["session_id"])))
-        .send()
-        .await
-        .unwrap();
+        .get(&format!("/sessions/{}/raw", second["session_id"]))
+        .await;
     assert_eq!(raw.headers()["content-encoding"], "gzip");
     assert_eq!(raw.bytes().await.unwrap().as_ref(), &gz[..]);
     let coefficients_after = app
-        .client
-        .get(app.api("/devices/GYRO-9/coefficients"))
-        .send()
+        .get("/devices/GYRO-9/coefficients")
         .await
-        .unwrap()
         .bytes()
         .await
         .unwrap();

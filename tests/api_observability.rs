@@ -57,12 +57,7 @@ async fn metrics_count_requests_by_route_template_uploads_and_fits() {
         201
     );
     for _ in 0..2 {
-        let r = app
-            .client
-            .get(app.api("/devices/MET-1/coefficients"))
-            .send()
-            .await
-            .unwrap();
+        let r = app.get("/devices/MET-1/coefficients").await;
         assert_eq!(r.status(), 200);
     }
     let r = app.client.get(app.url("/metrics")).send().await.unwrap();

@@ -132,12 +132,7 @@ async fn bad_qa_filters_are_400_problems() {
         "?axis=w",
         "?serial=%20x",
     ] {
-        let r = app
-            .client
-            .get(app.api(&format!("/qa/rms-history{query}")))
-            .send()
-            .await
-            .unwrap();
+        let r = app.get(&format!("/qa/rms-history{query}")).await;
         assert_eq!(r.status(), 400, "{query}");
         assert_eq!(r.headers()["content-type"], "application/problem+json");
     }

@@ -65,13 +65,17 @@ impl TestApp {
             .expect("request")
     }
 
-    pub async fn json(&self, path: &str) -> serde_json::Value {
-        let r = self
-            .client
+    /// `GET /api/v1{path}` with the admin client.
+    pub async fn get(&self, path: &str) -> reqwest::Response {
+        self.client
             .get(self.api(path))
             .send()
             .await
-            .expect("request");
+            .expect("request")
+    }
+
+    pub async fn json(&self, path: &str) -> serde_json::Value {
+        let r = self.get(path).await;
         assert_eq!(r.status(), 200, "GET {path}");
         r.json().await.expect("json")
     }
