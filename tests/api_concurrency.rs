@@ -5,6 +5,25 @@ mod support;
 use std::collections::BTreeSet;
 use support::{session_csv, spawn_app};
 
+/// Uploads a CSV session; the status and the version the answer names.
+async fn upload_status_and_version(
+    client: reqwest::Client,
+    url: String,
+    body: Vec<u8>,
+) -> (u16, Option<i64>) {
+    let r = client
+        .post(url)
+        .header("content-type", "text/csv")
+        .body(body)
+        .send()
+        .await
+        .unwrap();
+    (
+        r.status().as_u16(),
+        r.json::<serde_json::Value>().await.unwrap()["version"].as_i64(),
+    )
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn sixteen_concurrent_uploads_for_one_device_get_versions_1_to_16_without_gap_or_duplicate() {
     let app = spawn_app().await;
@@ -64,19 +83,7 @@ async fn concurrent_uploads_for_different_devices_all_succeed() {
             let client = app.client.clone();
             let url = app.api(&format!("/devices/DEV-{i}/sessions"));
             let body = session_csv(200 + i);
-            tokio::spawn(async move {
-                let r = client
-                    .post(url)
-                    .header("content-type", "text/csv")
-                    .body(body)
-                    .send()
-                    .await
-                    .unwrap();
-                (
-                    r.status().as_u16(),
-                    r.json::<serde_json::Value>().await.unwrap()["version"].as_i64(),
-                )
-            })
+            tokio::spawn(async move { upload_status_and_version(client, url, body).await })
         })
         .collect();
     for h in handles {
@@ -102,19 +109,7 @@ async fn the_same_bytes_uploaded_concurrently_make_one_version() {
             let client = app.client.clone();
             let url = app.api("/devices/TWIN/sessions");
             let body = body.clone();
-            tokio::spawn(async move {
-                let r = client
-                    .post(url)
-                    .header("content-type", "text/csv")
-                    .body(body)
-                    .send()
-                    .await
-                    .unwrap();
-                (
-                    r.status().as_u16(),
-                    r.json::<serde_json::Value>().await.unwrap()["version"].as_i64(),
-                )
-            })
+            tokio::spawn(async move { upload_status_and_version(client, url, body).await })
         })
         .collect();
     let mut statuses = Vec::new();
