@@ -65,12 +65,15 @@ pub fn generate_token() -> Result<String, getrandom::Error> {
 
 /// The stored form of a token: SHA-256 of its text, hex.
 pub fn token_hash(token: &str) -> String {
-    hex(&Sha256::digest(token.as_bytes()))
+    hex(&token_digest(token))
 }
 
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
+/// The SHA-256 of a token, as bytes (what [`token_hash`] writes in hex).
+pub fn token_digest(token: &str) -> [u8; 32] {
+    Sha256::digest(token.as_bytes()).into()
 }
+
+use crate::hex::encode as hex;
 
 /// Checks a token name: 1 to 128 characters, no control characters.
 pub fn check_name(name: &str) -> Result<(), String> {

@@ -19,6 +19,7 @@ pub mod auth;
 pub mod calib;
 pub mod cli;
 pub mod firmware;
+pub mod hex;
 pub mod http;
 pub mod ingest;
 pub mod server;

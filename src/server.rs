@@ -116,7 +116,9 @@ impl Server {
         self,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<(), ServerError> {
-        let result = axum::serve(self.listener, app(self.state))
+        crate::http::observability::spawn_metrics_upkeep();
+        let app = axum::ServiceExt::<axum::extract::Request>::into_make_service(app(self.state));
+        let result = axum::serve(self.listener, app)
             .with_graceful_shutdown(shutdown)
             .await
             .map_err(ServerError::Serve);

@@ -60,6 +60,15 @@ async fn metrics_count_requests_by_route_template_uploads_and_fits() {
         let r = app.get("/devices/MET-1/coefficients").await;
         assert_eq!(r.status(), 200);
     }
+    // Refused before the handler: still counted under its route, not as unmatched.
+    let r = app
+        .client
+        .get(app.url("/api/v1/devices/MET-1/coefficients"))
+        .bearer_auth("gyc_not-a-token")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 401);
     let r = app.client.get(app.url("/metrics")).send().await.unwrap();
     assert_eq!(r.status(), 200);
     assert!(
@@ -78,6 +87,15 @@ async fn metrics_count_requests_by_route_template_uploads_and_fits() {
     assert_eq!(
         sample(&text, "gyrocal_http_requests_total", &fetch),
         Some(2.0),
+        "{text}"
+    );
+    let refused = [
+        "route=\"/api/v1/devices/{serial}/coefficients\"",
+        "status=\"401\"",
+    ];
+    assert_eq!(
+        sample(&text, "gyrocal_http_requests_total", &refused),
+        Some(1.0),
         "{text}"
     );
     assert!(

@@ -12,7 +12,7 @@ async fn public_key(app: &TestApp) -> [u8; 32] {
     let doc = app.json("/signing-key").await;
     assert_eq!(doc["algorithm"], "ed25519");
     assert_eq!(doc["canonical_form"], "gyrocal-binary/1");
-    signing::unhex(doc["public_key"].as_str().unwrap())
+    gyrocal::hex::decode(doc["public_key"].as_str().unwrap())
         .unwrap()
         .try_into()
         .unwrap()
@@ -36,7 +36,7 @@ fn fields_of(doc: &serde_json::Value) -> (FirmwareSet, [u8; 64]) {
         doc["version"].as_u64().unwrap() as u32,
         &set,
     );
-    let signature = signing::unhex(doc["signature"]["value"].as_str().unwrap())
+    let signature = gyrocal::hex::decode(doc["signature"]["value"].as_str().unwrap())
         .unwrap()
         .try_into()
         .unwrap();

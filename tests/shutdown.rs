@@ -118,6 +118,18 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
         lines.iter().any(|l| l.contains("shutting down")),
         "{lines:?}"
     );
+    // The upload's log line carries the caller's request id and the route template.
+    let logged = lines
+        .iter()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["message"] == "response" && v["span"]["request_id"] == "shutdown-upload-1")
+        .unwrap_or_else(|| panic!("no response line for the upload: {lines:?}"));
+    assert_eq!(logged["status"], 201, "{logged}");
+    assert_eq!(
+        logged["span"]["route"], "/api/v1/devices/{serial}/sessions",
+        "{logged}"
+    );
+    assert_eq!(logged["span"]["path"], "/api/v1/devices/SHUT-1/sessions");
 
     // The version is stored: a restarted server serves it.
     let app = support::spawn_app_in(dir, gyrocal::http::DEFAULT_BODY_LIMIT).await;

@@ -14,7 +14,7 @@
 
 use super::AppState;
 use super::error::ApiError;
-use crate::auth::{Role, token_hash};
+use crate::auth::{Role, token_digest};
 use crate::store::Repository;
 use axum::extract::{FromRequestParts, MatchedPath, RawPathParams, Request, State};
 use axum::http::request::Parts;
@@ -47,8 +47,8 @@ impl<S: Send + Sync> FromRequestParts<S> for Caller {
     async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, Self::Rejection> {
         parts
             .extensions
-            .get::<Caller>()
-            .cloned()
+            .get::<Arc<Caller>>()
+            .map(|caller| Caller::clone(caller))
             .ok_or_else(|| ApiError::Unauthorized("this operation needs a bearer token".into()))
     }
 }
@@ -56,10 +56,10 @@ impl<S: Send + Sync> FromRequestParts<S> for Caller {
 /// When a token was looked up, and who holds it (`None`: no such token, or revoked).
 type Lookup = (Instant, Option<Arc<Caller>>);
 
-/// Token hash -> the last lookup.
+/// Token digest -> the last lookup.
 pub struct TokenCache {
     ttl: Duration,
-    map: RwLock<HashMap<String, Lookup>>,
+    map: RwLock<HashMap<[u8; 32], Lookup>>,
 }
 
 impl TokenCache {
@@ -76,15 +76,15 @@ impl TokenCache {
         repo: &dyn Repository,
         token: &str,
     ) -> Result<Option<Arc<Caller>>, ApiError> {
-        let hash = token_hash(token);
+        let digest = token_digest(token);
         if let Ok(map) = self.map.read()
-            && let Some((at, caller)) = map.get(&hash)
+            && let Some((at, caller)) = map.get(&digest)
             && at.elapsed() < self.ttl
         {
             return Ok(caller.clone());
         }
         let caller = repo
-            .token_by_hash(&hash)
+            .token_by_hash(&crate::hex::encode(&digest))
             .await?
             .filter(|t| t.revoked_at.is_none())
             .map(|t| {
@@ -99,7 +99,7 @@ impl TokenCache {
             if map.len() >= TOKEN_CACHE_MAX {
                 map.clear();
             }
-            map.insert(hash, (Instant::now(), caller.clone()));
+            map.insert(digest, (Instant::now(), caller.clone()));
         }
         Ok(caller)
     }
@@ -241,12 +241,9 @@ pub async fn authorize(
     next: Next,
 ) -> Result<Response, ApiError> {
     let (mut parts, body) = req.into_parts();
-    let path = parts
-        .extensions
-        .get::<MatchedPath>()
-        .map(|p| p.as_str().to_string())
-        .unwrap_or_default();
-    let roles = match access(&parts.method, &path) {
+    let route = parts.extensions.get::<MatchedPath>().cloned();
+    let path = route.as_ref().map_or("", |p| p.as_str());
+    let roles = match access(&parts.method, path) {
         Access::Public => return Ok(next.run(Request::from_parts(parts, body)).await),
         Access::Roles(roles) => roles,
     };
@@ -284,7 +281,7 @@ pub async fn authorize(
             "session {id} was uploaded by another token; a station token reads only its own"
         )));
     }
-    parts.extensions.insert((*caller).clone());
+    parts.extensions.insert(caller);
     Ok(next.run(Request::from_parts(parts, body)).await)
 }
 

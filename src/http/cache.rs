@@ -30,7 +30,7 @@ pub struct CachedActive {
 
 fn etag(version: i64, body: &[u8], suffix: &str) -> HeaderValue {
     let digest = Sha256::digest(body);
-    let hex: String = digest[..12].iter().map(|b| format!("{b:02x}")).collect();
+    let hex = crate::hex::encode(&digest[..12]);
     let etag = format!("\"v{version}-{hex}{suffix}\"");
     HeaderValue::from_str(&etag).unwrap_or(HeaderValue::from_static("\"0\""))
 }
@@ -57,7 +57,7 @@ impl CachedActive {
                 ",\"signature\":{{\"algorithm\":\"{}\",\"canonical_form\":\"gyrocal-binary/{}\",\"value\":\"{}\"}}}}",
                 signing::ALGORITHM,
                 firmware::LAYOUT_VERSION,
-                signing::hex(signature)
+                crate::hex::encode(signature)
             )
             .as_bytes(),
         );

@@ -56,8 +56,10 @@ fn etag_matches(headers: &HeaderMap, etag: &str) -> bool {
 pub async fn active(
     State(app): State<AppState>,
     AppPath(raw): AppPath<String>,
-    headers: HeaderMap,
+    // The whole request rather than a `HeaderMap`, which would be a copy of every header.
+    request: axum::extract::Request,
 ) -> Result<Response, ApiError> {
+    let headers = request.headers();
     let serial = serial(&raw)?;
     let entry = match app.cache.get(serial.as_str()) {
         Some(entry) => entry,
@@ -73,10 +75,10 @@ pub async fn active(
             )
         }
     };
-    let (rendered, content_type) = super::negotiate::representation(&entry, &headers);
+    let (rendered, content_type) = super::negotiate::representation(&entry, headers);
     let etag = rendered.etag.to_str().unwrap_or("");
     let vary = (header::VARY, axum::http::HeaderValue::from_static("accept"));
-    if etag_matches(&headers, etag) {
+    if etag_matches(headers, etag) {
         return Ok((
             StatusCode::NOT_MODIFIED,
             [(header::ETAG, rendered.etag.clone()), vary],

@@ -174,6 +174,23 @@ pub fn problem_response(problem: &Problem) -> Response {
     response
 }
 
+/// Adds `instance` (the request path) to a problem document and re-renders it; other responses
+/// pass unchanged. Called once, at the edge, where the path is known.
+pub fn with_instance(mut response: Response, path: &str) -> Response {
+    let Some(mut problem) = response.extensions_mut().remove::<Problem>() else {
+        return response;
+    };
+    problem.instance = Some(path.to_string());
+    let mut rendered = problem_response(&problem);
+    *rendered.extensions_mut() = std::mem::take(response.extensions_mut());
+    for (name, value) in response.headers() {
+        if name != header::CONTENT_LENGTH && name != header::CONTENT_TYPE {
+            rendered.headers_mut().insert(name.clone(), value.clone());
+        }
+    }
+    rendered
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         if let ApiError::Internal(message) = &self {
@@ -187,7 +204,7 @@ impl IntoResponse for ApiError {
                 HeaderValue::from_static("Bearer realm=\"gyrocal\""),
             );
         }
-        // The problem middleware adds `instance` (the request path) and re-renders.
+        // The edge adds `instance` (the request path) and re-renders: see `with_instance`.
         response.extensions_mut().insert(problem);
         response
     }

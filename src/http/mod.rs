@@ -14,6 +14,7 @@ pub mod limits;
 pub mod negotiate;
 pub mod observability;
 pub mod qa;
+pub mod request_id;
 pub mod sessions;
 pub mod signing_key;
 pub mod types;
@@ -22,12 +23,13 @@ pub use error::{ApiError, Problem};
 
 use crate::store::Repository;
 use axum::Router;
-use axum::extract::{DefaultBodyLimit, Request};
+use axum::extract::{DefaultBodyLimit, Request, State};
 use axum::http::Method;
 use axum::middleware::{self, Next};
-use axum::response::Response;
+use axum::response::{IntoResponse, Response};
 use std::sync::Arc;
 use tokio::sync::Semaphore;
+use tower::Layer;
 use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 
@@ -126,25 +128,39 @@ pub fn openapi_json() -> String {
     s
 }
 
-/// The whole application.
-pub fn app(state: AppState) -> Router {
+/// The whole application: the router inside the edge ([`observability::EdgeLayer`]).
+pub fn app(state: AppState) -> observability::Edge<DefaultBodyLimitService<Router>> {
     let (api, mut spec) = routers().split_for_parts();
     auth::document(&mut spec);
     let limit = state.body_limit;
-    // Access control runs on every API route (public ones are let through by its table).
-    let api = api.route_layer(middleware::from_fn_with_state(
-        state.clone(),
-        auth::authorize,
-    ));
-    let app = api
-        .merge(health::plain_router())
+    // Per matched route: the route template for logs and metrics, and access control on the API
+    // (public routes are let through by its table).
+    let api = api.route_layer(middleware::from_fn_with_state(state.clone(), api_route));
+    let plain = health::plain_router()
         .merge(docs::router(spec))
+        .merge(observability::router())
+        .route_layer(middleware::from_fn(observability::marked));
+    let router = api
+        .merge(plain)
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
-        .layer(middleware::from_fn(problem_instance))
-        .layer(DefaultBodyLimit::max(limit))
-        .merge(observability::router());
-    observability::layer(app.with_state(state))
+        .with_state(state);
+    observability::EdgeLayer.layer(DefaultBodyLimit::max(limit).layer(router))
+}
+
+/// The body limit applied to the whole router.
+pub type DefaultBodyLimitService<S> = <DefaultBodyLimit as Layer<S>>::Service;
+
+/// What runs on every matched API route: [`observability::mark_route`], then [`auth::authorize`].
+async fn api_route(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    let route = observability::mark_route(&req);
+    let mut response = auth::authorize(State(state), req, next)
+        .await
+        .unwrap_or_else(IntoResponse::into_response);
+    if let Some(route) = route {
+        response.extensions_mut().insert(route);
+    }
+    response
 }
 
 async fn not_found(method: Method, uri: axum::http::Uri) -> ApiError {
@@ -153,24 +169,4 @@ async fn not_found(method: Method, uri: axum::http::Uri) -> ApiError {
 
 async fn method_not_allowed(method: Method, uri: axum::http::Uri) -> ApiError {
     ApiError::MethodNotAllowed(format!("{method} is not allowed on {}", uri.path()))
-}
-
-/// Adds `instance` (the request path) to every problem document.
-async fn problem_instance(req: Request, next: Next) -> Response {
-    let path = req.uri().path().to_string();
-    let mut response = next.run(req).await;
-    if let Some(mut problem) = response.extensions_mut().remove::<Problem>() {
-        problem.instance = Some(path);
-        let headers = response.headers().clone();
-        let mut rendered = error::problem_response(&problem);
-        for (name, value) in headers.iter() {
-            if name != axum::http::header::CONTENT_LENGTH
-                && name != axum::http::header::CONTENT_TYPE
-            {
-                rendered.headers_mut().insert(name.clone(), value.clone());
-            }
-        }
-        return rendered;
-    }
-    response
 }

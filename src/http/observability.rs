@@ -1,8 +1,10 @@
 //! Request ids, structured request logs and Prometheus metrics.
 //!
 //! - Every request gets an `x-request-id` (the caller's, if it sent a usable one, else a new
-//!   UUID: [`usable_request_id`]); it is echoed in the response and recorded on the request's
-//!   span, so every log line of the request carries it (`request_id`).
+//!   UUID: [`request_id`]); it is echoed in the response and recorded on the request's span, so
+//!   every log line of the request carries it (`request_id`), with its `route` template.
+//! - All of it runs in one service around the whole application ([`EdgeLayer`]), not in layers
+//!   repeated on every route: the device fetch is the hot path of the service.
 //! - `/metrics` (Prometheus text format, no authentication) exposes:
 //!   - `gyrocal_http_requests_total{method, route, status}` and
 //!     `gyrocal_http_request_duration_seconds{method, route, status}` (histogram), `route` being
@@ -16,18 +18,26 @@
 //!
 //! The metrics recorder is process-global (the `metrics` facade): servers in one process share it.
 
+use super::request_id;
 use axum::Router;
 use axum::extract::{MatchedPath, Request};
-use axum::http::{HeaderValue, header};
-use axum::middleware::{self, Next};
+use axum::http::{HeaderValue, Method, StatusCode, header};
+use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
+use metrics::{Counter, Histogram};
 use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle};
-use std::sync::OnceLock;
+use std::cell::RefCell;
+use std::collections::HashMap;
+use std::convert::Infallible;
+use std::fmt::Write;
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::{Arc, LazyLock, OnceLock, RwLock};
+use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
-use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
-use tower_http::trace::TraceLayer;
-use tracing::Span;
+use tower::{Layer, Service};
+use tracing::{Instrument, Span};
 
 /// The route of session uploads, whose requests also count as uploads.
 const UPLOAD_ROUTE: &str = "/api/v1/devices/{serial}/sessions";
@@ -100,80 +110,179 @@ pub fn router<S: Clone + Send + Sync + 'static>() -> Router<S> {
     Router::new().route("/metrics", get(render_metrics))
 }
 
-fn route_of(req: &Request) -> String {
-    req.extensions()
-        .get::<MatchedPath>()
-        .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string())
+/// The matched route template, put on the response by the per-route layer so that the edge
+/// (outside the router, where routing has not happened yet) can label logs and metrics with it.
+#[derive(Clone)]
+pub struct RouteTemplate(pub MatchedPath);
+
+/// Marks the request span and the response with the matched route (per-route layers call it).
+pub fn mark_route(req: &Request) -> Option<RouteTemplate> {
+    let route = req.extensions().get::<MatchedPath>()?.clone();
+    Span::current().record("route", route.as_str());
+    Some(RouteTemplate(route))
 }
 
-async fn count_request(req: Request, next: Next) -> Response {
-    let started = Instant::now();
-    let method = req.method().as_str().to_string();
-    let route = route_of(&req);
-    let response = next.run(req).await;
-    let status = response.status().as_u16().to_string();
-    let elapsed = started.elapsed().as_secs_f64();
-    if method == "POST" && route == UPLOAD_ROUTE {
-        metrics::counter!("gyrocal_uploads_total", "status" => status.clone()).increment(1);
+/// A route layer for routes without access control: [`mark_route`] only.
+pub async fn marked(req: Request, next: Next) -> Response {
+    let route = mark_route(&req);
+    let mut response = next.run(req).await;
+    if let Some(route) = route {
+        response.extensions_mut().insert(route);
     }
-    let labels = [("method", method), ("route", route), ("status", status)];
-    metrics::counter!("gyrocal_http_requests_total", &labels).increment(1);
-    metrics::histogram!("gyrocal_http_request_duration_seconds", &labels).record(elapsed);
     response
 }
 
-/// Wraps the application: request id (outermost, so every inner layer sees it), the request
-/// span and log line, the metrics, and the request id copied onto the response.
-pub fn layer(app: Router) -> Router {
-    metrics_handle();
-    app.layer(middleware::from_fn(count_request))
-        .layer(PropagateRequestIdLayer::x_request_id())
-        .layer(
-            TraceLayer::new_for_http()
-                .make_span_with(|req: &Request| {
-                    let request_id = req
-                        .headers()
-                        .get("x-request-id")
-                        .and_then(|v| v.to_str().ok())
-                        .unwrap_or("");
-                    tracing::info_span!(
-                        "request",
-                        request_id = %request_id,
-                        method = %req.method(),
-                        route = %route_of(req),
-                        path = %req.uri().path(),
-                    )
-                })
-                .on_response(|res: &Response, latency: Duration, _span: &Span| {
-                    tracing::info!(
-                        status = res.status().as_u16(),
-                        latency_ms = latency.as_secs_f64() * 1000.0,
-                        "response"
-                    );
-                }),
-        )
-        .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
-        .layer(middleware::from_fn(drop_unusable_request_id))
+/// The handles of one `(method, route, status)` series, so that a request costs a map lookup
+/// and atomic increments rather than building and hashing a labelled key each time.
+struct Series {
+    requests: Counter,
+    duration: Histogram,
+    uploads: Option<Counter>,
 }
 
-/// A caller's request id is kept if it is 1 to 128 of `A-Z a-z 0-9 - _ . : /`; anything else
-/// (too long, spaces, quotes) is dropped so that a new UUID replaces it in logs and responses.
-pub fn usable_request_id(value: &[u8]) -> bool {
-    (1..=128).contains(&value.len())
-        && value
-            .iter()
-            .all(|b| b.is_ascii_alphanumeric() || b"-_.:/".contains(b))
-}
-
-async fn drop_unusable_request_id(mut req: Request, next: Next) -> Response {
-    if req
-        .headers()
-        .get("x-request-id")
-        .is_some_and(|v| !usable_request_id(v.as_bytes()))
-    {
-        req.headers_mut().remove("x-request-id");
+/// Methods other than the standard ones are counted as `other`: an unmatched request may carry
+/// any token as its method, and labels must stay a bounded set.
+fn method_label(method: &Method) -> &'static str {
+    match *method {
+        Method::GET => "GET",
+        Method::HEAD => "HEAD",
+        Method::POST => "POST",
+        Method::PUT => "PUT",
+        Method::DELETE => "DELETE",
+        Method::PATCH => "PATCH",
+        Method::OPTIONS => "OPTIONS",
+        Method::TRACE => "TRACE",
+        Method::CONNECT => "CONNECT",
+        _ => "other",
     }
-    next.run(req).await
+}
+
+fn count_request(method: &Method, route: &str, status: StatusCode, elapsed: Duration) {
+    static SERIES: LazyLock<RwLock<HashMap<String, Arc<Series>>>> = LazyLock::new(Default::default);
+    thread_local! {
+        static KEY: RefCell<String> = const { RefCell::new(String::new()) };
+    }
+    let method = method_label(method);
+    let series = KEY.with_borrow_mut(|key| {
+        key.clear();
+        let _ = write!(key, "{method} {} {route}", status.as_str());
+        if let Some(series) = SERIES
+            .read()
+            .ok()
+            .and_then(|m| m.get(key.as_str()).cloned())
+        {
+            return series;
+        }
+        let labels = [
+            ("method", method.to_string()),
+            ("route", route.to_string()),
+            ("status", status.as_str().to_string()),
+        ];
+        let series = Arc::new(Series {
+            requests: metrics::counter!("gyrocal_http_requests_total", &labels),
+            duration: metrics::histogram!("gyrocal_http_request_duration_seconds", &labels),
+            uploads: (method == "POST" && route == UPLOAD_ROUTE).then(|| {
+                metrics::counter!("gyrocal_uploads_total", "status" => status.as_str().to_string())
+            }),
+        });
+        if let Ok(mut map) = SERIES.write() {
+            map.insert(key.clone(), series.clone());
+        }
+        series
+    });
+    series.requests.increment(1);
+    series.duration.record(elapsed.as_secs_f64());
+    if let Some(uploads) = &series.uploads {
+        uploads.increment(1);
+    }
+}
+
+/// Histograms accumulate samples until upkeep folds them into their buckets; without it their
+/// memory grows with every request between scrapes. Runs upkeep every few seconds.
+pub fn spawn_metrics_upkeep() {
+    if let Some(handle) = metrics_handle() {
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_secs(5));
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            loop {
+                tick.tick().await;
+                handle.run_upkeep();
+            }
+        });
+    }
+}
+
+/// The edge: wraps the whole application (once, not per route) with the request id (the
+/// caller's if usable, else a new UUID, on the request and echoed on the response), the request
+/// span and its log line, the metrics, and the `instance` of problem documents.
+#[derive(Clone)]
+pub struct EdgeLayer;
+
+impl<S> Layer<S> for EdgeLayer {
+    type Service = Edge<S>;
+    fn layer(&self, inner: S) -> Edge<S> {
+        metrics_handle();
+        Edge { inner }
+    }
+}
+
+#[derive(Clone)]
+pub struct Edge<S> {
+    inner: S,
+}
+
+impl<S> Service<Request> for Edge<S>
+where
+    S: Service<Request, Response = Response, Error = Infallible> + Clone + Send + 'static,
+    S::Future: Send + 'static,
+{
+    type Response = Response;
+    type Error = Infallible;
+    type Future = Pin<Box<dyn Future<Output = Result<Response, Infallible>> + Send>>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Infallible>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, mut req: Request) -> Self::Future {
+        let started = Instant::now();
+        let id = match req.headers().get(request_id::HEADER) {
+            Some(id) if request_id::usable(id.as_bytes()) => id.clone(),
+            _ => {
+                let id = request_id::new_uuid();
+                req.headers_mut().insert(request_id::HEADER, id.clone());
+                id
+            }
+        };
+        let method = req.method().clone();
+        let uri = req.uri().clone();
+        let span = tracing::info_span!(
+            "request",
+            request_id = %id.to_str().unwrap_or(""),
+            method = %method,
+            route = tracing::field::Empty,
+            path = %uri.path(),
+        );
+        let ready = self.inner.clone();
+        let mut inner = std::mem::replace(&mut self.inner, ready);
+        Box::pin(async move {
+            let Ok(response) = inner.call(req).instrument(span.clone()).await;
+            let mut response = super::error::with_instance(response, uri.path());
+            let elapsed = started.elapsed();
+            span.in_scope(|| {
+                tracing::info!(
+                    status = response.status().as_u16(),
+                    latency_ms = elapsed.as_secs_f64() * 1000.0,
+                    "response"
+                );
+            });
+            let route = response.extensions().get::<RouteTemplate>();
+            let route = route.map_or("unmatched", |r| r.0.as_str());
+            count_request(&method, route, response.status(), elapsed);
+            response.headers_mut().insert(request_id::HEADER, id);
+            Ok(response)
+        })
+    }
 }
 
 /// How `serve` writes its logs.
