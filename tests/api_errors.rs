@@ -237,3 +237,43 @@ async fn health_and_readiness_answer() {
     }
     app.stop().await;
 }
+
+#[tokio::test]
+async fn uploads_refused_before_their_body_is_read_leave_the_connection_usable() {
+    let app = spawn_app().await;
+    // One pooled connection: every request reuses it, so a connection the server closed after
+    // refusing an unread body would fail the next request with a broken pipe or a reset.
+    let client = reqwest::Client::builder()
+        .pool_max_idle_per_host(1)
+        .build()
+        .unwrap();
+    let (station, _) =
+        gyrocal::cli::token::create_token(&app.repo, gyrocal::auth::Role::Station, "st", None)
+            .await
+            .unwrap();
+    let body = session_csv(1);
+    for round in 0..10 {
+        for (query, token, status) in [
+            ("?joins=zigzag", Some(station.as_str()), 400),
+            ("", None, 401),
+            ("", Some("gyc_not-a-token"), 401),
+        ] {
+            let mut request = client
+                .post(app.api(&format!("/devices/D1/sessions{query}")))
+                .header("content-type", "text/csv")
+                .body(body.clone());
+            if let Some(token) = token {
+                request = request.bearer_auth(token);
+            }
+            let response = request
+                .send()
+                .await
+                .unwrap_or_else(|e| panic!("round {round}, {query:?}: {e:?}"));
+            assert_eq!(response.status(), status, "round {round}, {query:?}");
+        }
+        let health = client.get(app.url("/healthz")).send().await.unwrap();
+        assert_eq!(health.status(), 200);
+    }
+    assert_nothing_written(&app).await;
+    app.stop().await;
+}

@@ -17,6 +17,10 @@ pub struct ServeArgs {
     /// Fits running at once (default: the number of cores).
     #[arg(long, env = "GYROCAL_FIT_WORKERS")]
     pub fit_workers: Option<usize>,
+    /// Threads serving HTTP, each with its own runtime and listening socket (default: the
+    /// number of cores).
+    #[arg(long, env = "GYROCAL_HTTP_THREADS")]
+    pub http_threads: Option<usize>,
     /// Ed25519 signing key file, created (mode 0600) if missing [default: gyrocal-signing.key
     /// next to the database].
     #[arg(long, env = "GYROCAL_SIGNING_KEY")]
@@ -34,7 +38,11 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     if let Some(n) = args.fit_workers {
         config.fit_workers = n.max(1);
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
+    if let Some(n) = args.http_threads {
+        config.http_threads = n.max(1);
+    }
+    // This thread serves the first listener; `Server::run` starts one thread for each other.
+    let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .map_err(CliError::Output)?;

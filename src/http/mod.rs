@@ -7,6 +7,7 @@ pub mod cache;
 pub mod coefficients;
 pub mod devices;
 pub mod docs;
+pub mod drain;
 pub mod error;
 pub mod extract;
 pub mod health;
@@ -129,7 +130,10 @@ pub fn openapi_json() -> String {
 }
 
 /// The whole application: the router inside the edge ([`observability::EdgeLayer`]).
-pub fn app(state: AppState) -> observability::Edge<DefaultBodyLimitService<Router>> {
+pub type Application = observability::Edge<<DefaultBodyLimit as Layer<Router>>::Service>;
+
+/// The whole application, ready to serve.
+pub fn app(state: AppState) -> Application {
     let (api, mut spec) = routers().split_for_parts();
     auth::document(&mut spec);
     let limit = state.body_limit;
@@ -147,9 +151,6 @@ pub fn app(state: AppState) -> observability::Edge<DefaultBodyLimitService<Route
         .with_state(state);
     observability::EdgeLayer.layer(DefaultBodyLimit::max(limit).layer(router))
 }
-
-/// The body limit applied to the whole router.
-pub type DefaultBodyLimitService<S> = <DefaultBodyLimit as Layer<S>>::Service;
 
 /// What runs on every matched API route: [`observability::mark_route`], then [`auth::authorize`].
 async fn api_route(State(state): State<AppState>, req: Request, next: Next) -> Response {

@@ -254,6 +254,7 @@ where
                 id
             }
         };
+        let req = super::drain::drain_unread_body(req);
         let method = req.method().clone();
         let uri = req.uri().clone();
         let span = tracing::info_span!(

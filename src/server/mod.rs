@@ -1,9 +1,12 @@
 //! The calibration service: configuration, startup (database, migrations), serving, graceful
 //! shutdown.
 
-use crate::http::{AppState, DEFAULT_BODY_LIMIT, app};
+mod listeners;
+
+use crate::http::{AppState, Application, DEFAULT_BODY_LIMIT, app};
 use crate::store::{SqliteRepository, StoreError};
 use std::future::Future;
+use std::io;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -16,6 +19,9 @@ pub struct ServerConfig {
     pub body_limit: usize,
     /// Ingest + fit jobs at once; default: the number of cores.
     pub fit_workers: usize,
+    /// Threads serving HTTP, each with its own runtime and socket ([`listeners`]); default: the
+    /// number of cores.
+    pub http_threads: usize,
     /// The Ed25519 signing key file; default: `gyrocal-signing.key` next to the database.
     pub signing_key: Option<PathBuf>,
 }
@@ -26,7 +32,8 @@ impl ServerConfig {
             listen,
             database: database.into(),
             body_limit: DEFAULT_BODY_LIMIT,
-            fit_workers: std::thread::available_parallelism().map_or(2, |n| n.get()),
+            fit_workers: cores(),
+            http_threads: cores(),
             signing_key: None,
         }
     }
@@ -38,6 +45,10 @@ impl ServerConfig {
             .clone()
             .unwrap_or_else(|| default_signing_key_path(&self.database))
     }
+}
+
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get())
 }
 
 /// `gyrocal-signing.key` beside the file of a `sqlite:` URL.
@@ -71,7 +82,7 @@ pub enum ServerError {
 
 /// A server bound to its address, with its database open and migrated.
 pub struct Server {
-    listener: tokio::net::TcpListener,
+    listeners: listeners::ListenerGroup,
     repo: Arc<SqliteRepository>,
     state: AppState,
 }
@@ -87,7 +98,7 @@ impl Server {
                 source,
             },
         )?);
-        let listener = tokio::net::TcpListener::bind(config.listen)
+        let listeners = listeners::ListenerGroup::bind(config.listen, config.http_threads)
             .await
             .map_err(|source| ServerError::Bind {
                 addr: config.listen,
@@ -100,31 +111,88 @@ impl Server {
             signing_key,
         );
         Ok(Server {
-            listener,
+            listeners,
             repo,
             state,
         })
     }
 
     pub fn local_addr(&self) -> Result<SocketAddr, ServerError> {
-        self.listener.local_addr().map_err(ServerError::Serve)
+        Ok(self.listeners.addr)
     }
 
-    /// Serves until `shutdown` completes, then finishes in-flight requests and closes the
-    /// database.
+    /// Serves until `shutdown` completes, then finishes in-flight requests on every serving
+    /// thread and closes the database. The first listener is served on the caller's runtime,
+    /// each other one on a thread of its own.
     pub async fn run(
         self,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<(), ServerError> {
         crate::http::observability::spawn_metrics_upkeep();
-        let app = axum::ServiceExt::<axum::extract::Request>::into_make_service(app(self.state));
-        let result = axum::serve(self.listener, app)
-            .with_graceful_shutdown(shutdown)
-            .await
-            .map_err(ServerError::Serve);
+        let app = app(self.state);
+        let (stop, stopped) = tokio::sync::watch::channel(false);
+        let mut sockets = self.listeners.listeners.into_iter();
+        let first = sockets.next();
+        let mut threads = Vec::new();
+        for (n, socket) in sockets.enumerate() {
+            let app = app.clone();
+            let mut stopped = stopped.clone();
+            let thread = std::thread::Builder::new()
+                .name(format!("gyrocal-http-{}", n + 1))
+                .spawn(move || {
+                    listeners::thread_runtime()?.block_on(async move {
+                        let stop = async move {
+                            let _ = stopped.wait_for(|stop| *stop).await;
+                        };
+                        serve_on(socket, app, stop).await
+                    })
+                });
+            match thread {
+                Ok(thread) => threads.push(thread),
+                Err(e) => {
+                    let _ = stop.send(true);
+                    return Err(ServerError::Serve(e));
+                }
+            }
+        }
+        let result = match first {
+            Some(socket) => {
+                let stop_all = async move {
+                    shutdown.await;
+                    let _ = stop.send(true);
+                };
+                serve_on(socket, app, stop_all).await
+            }
+            None => Ok(()),
+        };
+        // Joining blocks: off the runtime, which the other threads' requests may still need.
+        let others = tokio::task::spawn_blocking(move || {
+            threads
+                .into_iter()
+                .map(|t| {
+                    t.join()
+                        .unwrap_or_else(|_| Err(io::Error::other("an HTTP thread panicked")))
+                })
+                .collect::<Result<Vec<()>, io::Error>>()
+        })
+        .await
+        .unwrap_or_else(|e| Err(io::Error::other(e)));
         self.repo.close().await;
-        result
+        result.and(others.map(drop)).map_err(ServerError::Serve)
     }
+}
+
+/// Serves `app` on one listening socket, on the current runtime, until `stop` completes.
+async fn serve_on(
+    socket: std::net::TcpListener,
+    app: Application,
+    stop: impl Future<Output = ()> + Send + 'static,
+) -> io::Result<()> {
+    let listener = tokio::net::TcpListener::from_std(socket)?;
+    let app = axum::ServiceExt::<axum::extract::Request>::into_make_service(app);
+    axum::serve(listener, app)
+        .with_graceful_shutdown(stop)
+        .await
 }
 
 /// Completes on ctrl-c or SIGTERM.

@@ -1,0 +1,62 @@
+//! Serving on several threads, each with its own single-threaded runtime and its own listening
+//! socket on the same address (`SO_REUSEPORT`): the kernel spreads new connections over the
+//! sockets, and a request is read, answered and written on one thread, with none of the
+//! cross-thread wake-ups of a work-stealing runtime. That is nginx's model (a worker a core),
+//! and on the device fetch it gives more requests a second and a shorter latency tail.
+//!
+//! The trade-off is that connections stay on the thread that accepted them; nothing CPU-bound
+//! runs on these threads (ingest and fits run on the blocking pool), so a busy connection
+//! delays the others on its thread by no more than a request's I/O.
+
+use std::io;
+use std::net::SocketAddr;
+use tokio::net::{TcpListener, TcpSocket};
+
+/// Listening sockets sharing one address, one for each serving thread.
+pub struct ListenerGroup {
+    pub addr: SocketAddr,
+    pub listeners: Vec<std::net::TcpListener>,
+}
+
+impl ListenerGroup {
+    /// Binds `count` sockets (at least one) to `addr`. Port 0 picks a free port for all of them.
+    ///
+    /// With `SO_REUSEPORT` another process of the same user could bind the same port and
+    /// silently take a share of the connections, so a fixed port is first bound alone, without
+    /// the option: a port that is already in use, by anyone, fails here as it should.
+    pub async fn bind(addr: SocketAddr, count: usize) -> io::Result<Self> {
+        // Elsewhere a second socket on the address would fail to bind: one thread serves.
+        #[cfg(not(unix))]
+        let count = 1;
+        if addr.port() != 0 {
+            drop(std::net::TcpListener::bind(addr)?);
+        }
+        let first = listen(addr)?;
+        let addr = first.local_addr()?;
+        let mut listeners = vec![first.into_std()?];
+        for _ in 1..count.max(1) {
+            listeners.push(listen(addr)?.into_std()?);
+        }
+        Ok(ListenerGroup { addr, listeners })
+    }
+}
+
+fn listen(addr: SocketAddr) -> io::Result<TcpListener> {
+    let socket = if addr.is_ipv4() {
+        TcpSocket::new_v4()?
+    } else {
+        TcpSocket::new_v6()?
+    };
+    socket.set_reuseaddr(true)?;
+    #[cfg(unix)]
+    socket.set_reuseport(true)?;
+    socket.bind(addr)?;
+    socket.listen(1024)
+}
+
+/// A runtime for one serving thread.
+pub fn thread_runtime() -> io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+}
