@@ -26,7 +26,7 @@ ENV GYROCAL_LISTEN=0.0.0.0:8080 \
     GYROCAL_DATABASE=sqlite:///data/gyrocal.db \
     GYROCAL_SIGNING_KEY=/data/gyrocal-signing.key \
     GYROCAL_LOG_FORMAT=json \
-    RUST_LOG=gyrocal=info,tower_http=warn
+    RUST_LOG=gyrocal=info
 
 USER gyrocal:gyrocal
 WORKDIR /data

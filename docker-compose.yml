@@ -14,7 +14,8 @@ services:
       GYROCAL_LOG_FORMAT: "json"
       GYROCAL_BODY_LIMIT: "67108864"
       # GYROCAL_FIT_WORKERS: "2"
-      RUST_LOG: "gyrocal=info,tower_http=warn"
+      # GYROCAL_HTTP_THREADS: "2"
+      RUST_LOG: "gyrocal=info"
     volumes:
       - gyrocal-data:/data
     healthcheck:

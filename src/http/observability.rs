@@ -299,7 +299,7 @@ pub enum LogFormat {
 /// Installs the process's log subscriber (`RUST_LOG` filters; default `gyrocal=info`).
 pub fn init_logging(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| "gyrocal=info,tower_http=warn".into());
+        .unwrap_or_else(|_| "gyrocal=info".into());
     let builder = tracing_subscriber::fmt().with_env_filter(filter);
     let _ = match format {
         LogFormat::Text => builder.try_init(),

@@ -60,3 +60,39 @@ pub fn thread_runtime() -> io::Result<tokio::runtime::Runtime> {
         .enable_all()
         .build()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_group_shares_one_free_port() {
+        let group = ListenerGroup::bind("127.0.0.1:0".parse().unwrap(), 3)
+            .await
+            .unwrap();
+        assert_ne!(group.addr.port(), 0);
+        let expected = if cfg!(unix) { 3 } else { 1 };
+        assert_eq!(group.listeners.len(), expected);
+        for listener in &group.listeners {
+            assert_eq!(listener.local_addr().unwrap(), group.addr);
+        }
+    }
+
+    #[tokio::test]
+    async fn a_port_in_use_fails_whether_its_owner_shares_it_or_not() {
+        let plain = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = plain.local_addr().unwrap();
+        assert!(ListenerGroup::bind(addr, 2).await.is_err());
+
+        // Another server's group (SO_REUSEPORT set on its sockets) is not joined either.
+        let other = ListenerGroup::bind("127.0.0.1:0".parse().unwrap(), 2)
+            .await
+            .unwrap();
+        let error = ListenerGroup::bind(other.addr, 2).await.err();
+        assert_eq!(
+            error.map(|e| e.kind()),
+            Some(io::ErrorKind::AddrInUse),
+            "joined another server's port"
+        );
+    }
+}
