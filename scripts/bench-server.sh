@@ -2,11 +2,14 @@
 # Server benchmark on loopback: device fetches/s and latency against nginx serving the same
 # JSON body as a static file, then standard-session uploads + fits per second.
 # Needs: wrk, nginx (Debian: apt-get install wrk nginx-light). Everything on 127.0.0.1.
-# Usage: scripts/bench-server.sh [DURATION_S=10] [CONNECTIONS=64]
+# The fetch comparison alternates nginx and gyrocal ROUNDS times and prints the median of each
+# (this machine is shared and noisy); then one upload run.
+# Usage: scripts/bench-server.sh [DURATION_S=10] [CONNECTIONS=64] [ROUNDS=3]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DURATION=${1:-10}
 CONNECTIONS=${2:-64}
+ROUNDS=${3:-3}
 APP_PORT=18080
 NGINX_PORT=18081
 WORK=$(mktemp -d)
@@ -61,13 +64,34 @@ nginx -p "$WORK" -c "$WORK/nginx.conf"
 NGINX_STARTED=1
 sleep 0.3
 
+# One wrk run: prints "requests/s p50_ms p99_ms".
+fetch_run() {
+    wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency "$@" | awk '
+        function ms(v) { if (v ~ /us$/) return v / 1000; if (v ~ /ms$/) return v + 0; return v * 1000 }
+        /Requests\/sec/ { rps = $2 } / 50%/ { p50 = ms($2) } / 99%/ { p99 = ms($2) }
+        END { printf "%.0f %.3f %.3f\n", rps, p50, p99 }'
+}
+median() { sort -n | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }'; }
+
+: > "$WORK/nginx.txt"
+: > "$WORK/gyrocal.txt"
 echo
-echo "== nginx, static file (same body)"
-wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency "http://127.0.0.1:$NGINX_PORT/api/v1/devices/BENCH-0/coefficients"
-echo
-echo "== gyrocal, GET /api/v1/devices/BENCH-0/coefficients"
-wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency -H "Authorization: Bearer $DEVICE" \
-    "http://127.0.0.1:$APP_PORT/api/v1/devices/BENCH-0/coefficients"
+echo "== device fetch, $CONNECTIONS connections, ${DURATION}s x $ROUNDS rounds (req/s, p50 ms, p99 ms)"
+for round in $(seq "$ROUNDS"); do
+    n=$(fetch_run "http://127.0.0.1:$NGINX_PORT/api/v1/devices/BENCH-0/coefficients")
+    g=$(fetch_run -H "Authorization: Bearer $DEVICE" \
+        "http://127.0.0.1:$APP_PORT/api/v1/devices/BENCH-0/coefficients")
+    echo "round $round: nginx $n | gyrocal $g"
+    echo "$n" >> "$WORK/nginx.txt"
+    echo "$g" >> "$WORK/gyrocal.txt"
+done
+for who in nginx gyrocal; do
+    f="$WORK/$who.txt"
+    printf "median %-8s %8s req/s  p50 %6s ms  p99 %6s ms\n" "$who" \
+        "$(cut -d' ' -f1 "$f" | median)" "$(cut -d' ' -f2 "$f" | median)" "$(cut -d' ' -f3 "$f" | median)"
+done
+awk 'NR == FNR { n[FNR] = $1; next } { r = $1 / n[FNR]; printf "round %d: gyrocal / nginx = %.0f%%\n", FNR, 100 * r }' \
+    "$WORK/nginx.txt" "$WORK/gyrocal.txt"
 
 cat > "$WORK/upload.lua" <<'LUA'
 local counter = 0
