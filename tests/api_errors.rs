@@ -217,14 +217,7 @@ async fn refit_body_rejections_are_problems() {
         assert_problem(expected, &headers, &problem_body);
     }
     // Nothing but the first version was written.
-    assert_eq!(
-        app.json("/devices/D1/coefficients/versions")
-            .await
-            .as_array()
-            .unwrap()
-            .len(),
-        1
-    );
+    assert_eq!(app.version_count("D1").await, 1);
     app.stop().await;
 }
 

@@ -50,13 +50,7 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
     set.validate().unwrap();
 
     // Same ETag: 304 without a body.
-    let r = app
-        .client
-        .get(app.api("/devices/GYRO-0001/coefficients"))
-        .header("if-none-match", &etag)
-        .send()
-        .await
-        .unwrap();
+    let r = app.fetch_if_none_match("GYRO-0001", &etag).await;
     assert_eq!(r.status(), 304);
     assert_eq!(r.headers()["etag"].to_str().unwrap(), etag);
     assert!(r.bytes().await.unwrap().is_empty());
@@ -75,13 +69,7 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
     assert_eq!(r.status(), 201);
     let second: serde_json::Value = r.json().await.unwrap();
     assert_eq!(second["version"], 2);
-    let r = app
-        .client
-        .get(app.api("/devices/GYRO-0001/coefficients"))
-        .header("if-none-match", &etag)
-        .send()
-        .await
-        .unwrap();
+    let r = app.fetch_if_none_match("GYRO-0001", &etag).await;
     assert_eq!(r.status(), 200);
     let fetched: serde_json::Value = r.json().await.unwrap();
     assert_eq!(fetched["version"], 2);
@@ -184,14 +172,7 @@ async fn an_idempotency_key_seen_before_returns_the_first_result() {
     assert_eq!(r.status(), 200);
     let body: serde_json::Value = r.json().await.unwrap();
     assert_eq!(body["version"], 1);
-    assert_eq!(
-        app.json("/devices/D2/coefficients/versions")
-            .await
-            .as_array()
-            .unwrap()
-            .len(),
-        1
-    );
+    assert_eq!(app.version_count("D2").await, 1);
     app.stop().await;
 }
 

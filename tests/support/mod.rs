@@ -79,6 +79,24 @@ impl TestApp {
         assert_eq!(r.status(), 200, "GET {path}");
         r.json().await.expect("json")
     }
+
+    /// The device fetch of `serial`'s active set with `If-None-Match: etag`.
+    pub async fn fetch_if_none_match(&self, serial: &str, etag: &str) -> reqwest::Response {
+        self.client
+            .get(self.api(&format!("/devices/{serial}/coefficients")))
+            .header("if-none-match", etag)
+            .send()
+            .await
+            .expect("request")
+    }
+
+    /// How many coefficient-set versions `serial` has.
+    pub async fn version_count(&self, serial: &str) -> usize {
+        let versions = self
+            .json(&format!("/devices/{serial}/coefficients/versions"))
+            .await;
+        versions.as_array().expect("a list of versions").len()
+    }
 }
 
 pub async fn spawn_app() -> TestApp {
