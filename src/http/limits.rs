@@ -111,7 +111,7 @@ fn doc(stored: ModelLimits, limits: Limits) -> ModelLimitsDoc {
 
 /// Get a model's acceptance limits.
 #[utoipa::path(get, path = "/models/{model}/limits", tag = "limits",
-    params(("model" = String, Path, description = "Device model or part number")),
+    params(("model" = String, Path, min_length = 1, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$", description = "Device model or part number: 1 to 128 characters, no control characters")),
     responses(
         (status = 200, description = "The model's limits", body = ModelLimitsDoc),
         (status = 400, description = "Invalid model name", body = Problem, content_type = "application/problem+json"),
@@ -133,7 +133,7 @@ pub async fn get_limits(
 
 /// Set (replace) a model's acceptance limits. Later uploads and refits are judged by them.
 #[utoipa::path(put, path = "/models/{model}/limits", tag = "limits",
-    params(("model" = String, Path, description = "Device model or part number")),
+    params(("model" = String, Path, min_length = 1, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$", description = "Device model or part number: 1 to 128 characters, no control characters")),
     request_body(content = LimitsDoc, content_type = "application/json"),
     responses(
         (status = 200, description = "The limits, now in force", body = ModelLimitsDoc),

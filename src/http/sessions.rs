@@ -97,18 +97,94 @@ pub struct FitOptions {
     pub linear_range_dps: Option<f64>,
     /// `"auto"` or `{"manual": {"x": [[lo, hi], ...] | null, "y": ..., "z": ...}}`.
     #[serde(default)]
-    #[schema(value_type = Value)]
+    #[schema(schema_with = segmentation_schema)]
     pub segmentation: Option<serde_json::Value>,
     pub joins: Option<JoinsParam>,
     #[schema(minimum = 1, maximum = 10000000)]
+    #[serde(default, deserialize_with = "integral")]
     pub min_samples: Option<u64>,
     #[schema(minimum = 1, maximum = 64)]
+    #[serde(default, deserialize_with = "integral")]
     pub max_segments: Option<usize>,
     #[schema(minimum = 2, maximum = 1000)]
+    #[serde(default, deserialize_with = "integral")]
     pub min_steps_per_segment: Option<usize>,
     /// Who asks for the refit (checked; the audit actor is the token's name).
     #[schema(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
     pub operator: Option<String>,
+}
+
+/// An optional non-negative integer of a JSON body. JSON Schema's `integer`, which the spec
+/// promises, includes integral numbers written with a fraction (`3.0`); serde's integers do not.
+fn integral<'de, D, T>(deserializer: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: TryFrom<u64>,
+{
+    use serde::de::Error;
+    let Some(number) = Option::<serde_json::Number>::deserialize(deserializer)? else {
+        return Ok(None);
+    };
+    let whole = number.as_u64().or_else(|| {
+        number
+            .as_f64()
+            .filter(|f| f.fract() == 0.0 && (0.0..=u64::MAX as f64).contains(f))
+            .map(|f| f as u64)
+    });
+    whole
+        .and_then(|w| T::try_from(w).ok())
+        .map(Some)
+        .ok_or_else(|| D::Error::custom(format!("{number} is not a non-negative integer")))
+}
+
+/// The schema of [`FitOptions::segmentation`]: what [`Segmentation`] deserialises from (the field
+/// is a free JSON value only so that a wrong one gets this API's own 422 message), or `null`
+/// for `auto`.
+fn segmentation_schema() -> utoipa::openapi::schema::Schema {
+    use utoipa::openapi::schema::{
+        AdditionalProperties, ArrayBuilder, KnownFormat, ObjectBuilder, OneOfBuilder, SchemaFormat,
+        Type,
+    };
+    let range = ArrayBuilder::new()
+        .items(
+            ObjectBuilder::new()
+                .schema_type(Type::Number)
+                .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double))),
+        )
+        .min_items(Some(2))
+        .max_items(Some(2))
+        .description(Some("`[lo, hi]`, deg/s, with `lo < hi`"));
+    let axis = OneOfBuilder::new()
+        .item(ArrayBuilder::new().items(range).min_items(Some(1)))
+        .item(ObjectBuilder::new().schema_type(Type::Null))
+        .description(Some(
+            "The axis's ranges; `null` or absent: the axis is segmented automatically",
+        ))
+        .build();
+    let axis = utoipa::openapi::schema::Schema::OneOf(axis);
+    let manual = ObjectBuilder::new()
+        .schema_type(Type::Object)
+        .property("x", axis.clone())
+        .property("y", axis.clone())
+        .property("z", axis);
+    OneOfBuilder::new()
+        .item(
+            ObjectBuilder::new()
+                .schema_type(Type::String)
+                .enum_values(Some(["auto"])),
+        )
+        .item(
+            ObjectBuilder::new()
+                .schema_type(Type::Object)
+                .property("manual", manual)
+                .required("manual")
+                .additional_properties(Some(AdditionalProperties::FreeForm(false))),
+        )
+        .item(ObjectBuilder::new().schema_type(Type::Null))
+        .description(Some(
+            "`\"auto\"` (the default, also `null`) or `{\"manual\": {\"x\": [[lo, hi], ...] | null, \"y\": ..., \"z\": ...}}`",
+        ))
+        .into()
 }
 
 /// What an upload or refit produced.
@@ -409,12 +485,12 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
 #[utoipa::path(post, path = "/devices/{serial}/sessions", tag = "sessions",
     params(
         ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
-        ("Idempotency-Key" = Option<String>, Header, description = "Replays of a key return the first result"),
+        ("Idempotency-Key" = Option<String>, Header, max_length = 200, pattern = "^[\\x21-\\x7E]([\\x20-\\x7E]{0,198}[\\x21-\\x7E])?$", description = "Replays of a key return the first result: 1 to 200 visible ASCII characters"),
         UploadQuery
     ),
-    request_body(description = "The session: CSV (`axis,rate_dps,gx,gy,gz[,t_s][,temp_c]`) or the JSON form; optionally gzip (`Content-Encoding: gzip`)",
+    request_body(description = "The session: CSV (header `axis,rate_dps,gx,gy,gz[,t_s][,temp_c]`, then one sample a line, e.g. `x,-300,-301.2,0.4,-0.2`; each step, an axis and a rate, needs at least `min_samples` samples, 100 by default) or the JSON form; optionally gzip (`Content-Encoding: gzip`)",
         content(
-            (String = "text/csv", example = "axis,rate_dps,gx,gy,gz\nx,-300,-301.2,0.4,-0.2\n"),
+            (String = "text/csv"),
             (Object = "application/json")
         )),
     responses(
@@ -751,8 +827,13 @@ pub async fn refit(
     let judged_model = app.repo.device(&meta.serial).await?.and_then(|d| d.model);
     let limits = limits_of(&app, judged_model.as_deref()).await?;
     // Stored bytes are gzip; the readers decompress gzip themselves.
+    // The stored session was readable when it was uploaded: if it is not now, the options (a
+    // larger `min_samples`) are why, and the session cannot be fitted with them (422).
     let fitted = run_blocking(&app, move || {
-        ingest_and_fit(&raw.raw, format, &options, limits.as_ref())
+        ingest_and_fit(&raw.raw, format, &options, limits.as_ref()).map_err(|e| match e {
+            ApiError::InvalidSession(message) => ApiError::Unfittable(message),
+            other => other,
+        })
     })
     .await?;
     let outcome = app
