@@ -1,0 +1,79 @@
+"""Drives the running server through a Python client generated from openapi/openapi.json.
+
+Usage (scripts/schemathesis.sh runs it): python generated_client_smoke.py BASE_URL TOKEN SERIAL
+with the generated package `gyrocal_client` on PYTHONPATH and one session uploaded for SERIAL.
+
+Each call must come back as the operation's success model, parsed by the generated code from
+the server's real response: a field the spec names but the server leaves out, or a type that
+differs, fails here as it would in any client generated from the spec.
+"""
+
+import sys
+
+from gyrocal_client import AuthenticatedClient
+from gyrocal_client.api.coefficients import activate, active, get_version, list_versions
+from gyrocal_client.api.devices import device_audit, get_device, list_devices
+from gyrocal_client.api.health import healthz, readyz
+from gyrocal_client.api.limits import get_limits, put_limits
+from gyrocal_client.api.qa import rms_history, summary
+from gyrocal_client.api.sessions import get_raw, get_session, list_sessions, refit
+from gyrocal_client.api.signing import signing_key
+from gyrocal_client.models import (
+    FitOptions,
+    FitOptionsSegmentationType1,
+    FitOptionsSegmentationType1Manual,
+    LimitsDoc,
+    Problem,
+)
+
+
+def expect(name, result, kind=None):
+    if result is None or isinstance(result, Problem):
+        sys.exit(f"generated client: {name} did not succeed: {result!r}")
+    if kind is not None and not isinstance(result, kind):
+        sys.exit(f"generated client: {name} returned {type(result).__name__}, not {kind.__name__}")
+    print(f"generated client: {name}: {type(result).__name__}")
+    return result
+
+
+def main():
+    base, token, serial = sys.argv[1:4]
+    client = AuthenticatedClient(base_url=base, token=token, raise_on_unexpected_status=True)
+    with client:
+        expect("healthz", healthz.sync(client=client))
+        expect("readyz", readyz.sync(client=client))
+        expect("signing_key", signing_key.sync(client=client))
+        devices = expect("list_devices", list_devices.sync(client=client), list)
+        if not any(d.serial == serial for d in devices):
+            sys.exit(f"generated client: {serial} is not in list_devices")
+        expect("get_device", get_device.sync(serial, client=client))
+        expect("device_audit", device_audit.sync(serial, client=client))
+        expect("active", active.sync(serial, client=client))
+        versions = expect("list_versions", list_versions.sync(serial, client=client), list)
+        expect("get_version", get_version.sync(serial, versions[0].version, client=client))
+        sessions = expect("list_sessions", list_sessions.sync(serial, client=client), list)
+        session_id = sessions[0].id
+        expect("get_session", get_session.sync(session_id, client=client))
+        raw = get_raw.sync_detailed(session_id, client=client)
+        if raw.status_code != 200 or not raw.content:
+            sys.exit(f"generated client: get_raw answered {raw.status_code}")
+        print("generated client: get_raw: 200")
+        manual = FitOptionsSegmentationType1Manual.from_dict(
+            {"x": [[-300.0, -50.0], [60.0, 300.0]], "y": None, "z": None}
+        )
+        options = FitOptions(
+            linear_range_dps=50.0,
+            segmentation=FitOptionsSegmentationType1(manual=manual),
+        )
+        result = expect("refit", refit.sync(session_id, client=client, body=options))
+        expect("activate", activate.sync(serial, result.version, client=client))
+        limits = LimitsDoc(max_rms_stage2_dps=0.5, min_scale_factor=0.9, max_scale_factor=1.1)
+        expect("put_limits", put_limits.sync("ST-MODEL", client=client, body=limits))
+        expect("get_limits", get_limits.sync("ST-MODEL", client=client))
+        expect("summary", summary.sync(client=client))
+        expect("rms_history", rms_history.sync(client=client))
+    print("generated client: every operation parsed")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,80 @@
+"""Schemathesis hooks for scripts/schemathesis.sh (loaded through SCHEMATHESIS_HOOKS).
+
+Every check stays enabled. The one hook below drops a `positive_data_acceptance` (ST202,
+"schema-valid request rejected") failure only where the request is valid by the schema but not
+by a rule that JSON Schema cannot state, and only when the server's problem document names
+exactly that rule. Any other rejection of schema-valid data (a wrong status, a problem of
+another type, a 5xx) still fails the run, as does every other check on the same response.
+
+The false positives, each with the problem type it must carry to be dropped:
+
+* POST /api/v1/devices/{serial}/sessions, 400 `invalid-session` or 422 `unfittable-session`:
+  the body's schema is "a string" (text/csv) or "an object" (JSON); whether that text is a
+  calibration session (a CSV header, numbers, at least `min_samples` samples per step, enough
+  steps to fit) is the content of the document, not its shape. Schemathesis' random strings are
+  never sessions.
+* POST /api/v1/devices/{serial}/sessions, 400 `bad-request` with "segmentation must be": the
+  `segmentation` query parameter is JSON inside a query string; its pattern `^(auto|\\{.*\\})$`
+  is as far as a string parameter's schema can describe JSON.
+* POST /api/v1/sessions/{id}/fit, 422 `unfittable-session`: whether a stored session can be
+  fitted with the options depends on its data (e.g. manual ranges need `lo < hi` and steps
+  inside each segment; `min_samples` above the session's samples per step; more segments than
+  steps). The options' types and bounds are in the schema; a body that breaks them is answered
+  422 `invalid-body` or 400 `bad-request`, which this hook does not drop.
+* PUT /api/v1/models/{model}/limits, 400 `bad-request` with "is larger than max_scale_factor":
+  `min_scale_factor <= max_scale_factor` compares two fields, which JSON Schema cannot express.
+"""
+
+import json
+
+import schemathesis
+
+# (method, path) -> [(status, problem type suffix, required substring of `detail` or None)]
+SEMANTIC_REJECTIONS = {
+    ("POST", "/api/v1/devices/{serial}/sessions"): [
+        (400, "invalid-session", None),
+        (422, "unfittable-session", None),
+        (400, "bad-request", "segmentation must be"),
+    ],
+    ("POST", "/api/v1/sessions/{id}/fit"): [
+        (422, "unfittable-session", None),
+    ],
+    ("PUT", "/api/v1/models/{model}/limits"): [
+        (400, "bad-request", "is larger than max_scale_factor"),
+    ],
+}
+
+
+def _problem(response):
+    try:
+        return json.loads(response.content)
+    except (ValueError, TypeError):
+        return None
+
+
+@schemathesis.hook
+def filter_failure(context, failure, case, response):
+    """Keep every failure except a ST202 that the table above explains."""
+    if getattr(failure, "code", None) != "ST202":
+        return True
+    rules = SEMANTIC_REJECTIONS.get((case.operation.method.upper(), case.operation.path))
+    if not rules:
+        return True
+    content_type = response.headers.get("content-type", [""])
+    if isinstance(content_type, list):
+        content_type = content_type[0] if content_type else ""
+    if not content_type.startswith("application/problem+json"):
+        return True
+    problem = _problem(response)
+    if not isinstance(problem, dict):
+        return True
+    kind = str(problem.get("type", ""))
+    detail = str(problem.get("detail", ""))
+    for status, suffix, needle in rules:
+        if (
+            response.status_code == status
+            and kind == f"urn:gyrocal:problem:{suffix}"
+            and (needle is None or needle in detail)
+        ):
+            return False
+    return True
