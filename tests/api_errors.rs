@@ -228,6 +228,43 @@ async fn refit_body_rejections_are_problems() {
     app.stop().await;
 }
 
+/// What schemathesis found: the spec's integer options include `3.0`, and a refit that the
+/// stored session cannot meet is 422 (cannot be fitted with these options), not 400.
+#[tokio::test]
+async fn refit_options_are_read_as_the_spec_states() {
+    let app = spawn_app().await;
+    let up: serde_json::Value = app
+        .upload_csv("D1", session_csv(1), "")
+        .await
+        .json()
+        .await
+        .unwrap();
+    let url = app.api(&format!("/sessions/{}/fit", up["session_id"]));
+    let post = |body: &'static str| {
+        app.client
+            .post(&url)
+            .header("content-type", "application/json")
+            .body(body)
+            .send()
+    };
+    let r = post("{\"min_samples\": 100.0, \"min_steps_per_segment\": 3.0, \"max_segments\": 4.0}")
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201, "{}", r.text().await.unwrap());
+    let (status, headers, body) = problem(post("{\"min_samples\": 2.5}").await.unwrap()).await;
+    assert_eq!(status, 422, "{body}");
+    assert_problem(422, &headers, &body);
+    assert_eq!(body["type"], "urn:gyrocal:problem:invalid-body", "{body}");
+    let (status, headers, body) = problem(post("{\"min_samples\": 10000000}").await.unwrap()).await;
+    assert_eq!(status, 422, "{body}");
+    assert_problem(422, &headers, &body);
+    assert_eq!(
+        body["type"], "urn:gyrocal:problem:unfittable-session",
+        "{body}"
+    );
+    app.stop().await;
+}
+
 #[tokio::test]
 async fn health_and_readiness_answer() {
     let app = spawn_app().await;
