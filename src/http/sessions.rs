@@ -137,6 +137,106 @@ where
         .ok_or_else(|| D::Error::custom(format!("{number} is not a non-negative integer")))
 }
 
+/// The request-body schema of a session's CSV form (docs/session-format.md): non-empty text.
+pub struct CsvSessionDoc;
+
+impl utoipa::PartialSchema for CsvSessionDoc {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        utoipa::openapi::schema::ObjectBuilder::new()
+            .schema_type(utoipa::openapi::schema::Type::String)
+            .min_length(Some(1))
+            .description(Some(
+                "A session in the CSV form of docs/session-format.md: the header \
+                 `axis,rate_dps,gx,gy,gz[,t_s][,temp_c]`, then one sample a line, e.g. \
+                 `x,-300,-301.2,0.4,-0.2`.",
+            ))
+            .into()
+    }
+}
+
+impl ToSchema for CsvSessionDoc {}
+
+/// The request-body schema of a session's JSON form (docs/session-format.md): its shape. The
+/// rules across fields are in its description; breaking one is a 400 `invalid-session`.
+pub struct JsonSessionDoc;
+
+impl utoipa::PartialSchema for JsonSessionDoc {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{
+            AdditionalProperties, ArrayBuilder, KnownFormat, ObjectBuilder, SchemaFormat, Type,
+        };
+        let number = || {
+            ObjectBuilder::new()
+                .schema_type(Type::Number)
+                .format(Some(SchemaFormat::KnownFormat(KnownFormat::Double)))
+        };
+        let per_sample = |what: &str| {
+            ArrayBuilder::new()
+                .items(number())
+                .min_items(Some(1))
+                .description(Some(format!(
+                    "{what}, one per sample (as many as `samples`), in every step or in none"
+                )))
+        };
+        let sample = ArrayBuilder::new()
+            .items(number())
+            .min_items(Some(3))
+            .max_items(Some(3))
+            .description(Some("`[gx, gy, gz]`, deg/s"));
+        let step = ObjectBuilder::new()
+            .schema_type(Type::Object)
+            .property(
+                "axis",
+                ObjectBuilder::new()
+                    .schema_type(Type::String)
+                    // A pattern, not an enum of six: generators make one enum key of `x` and `X`.
+                    .pattern(Some("^[xyzXYZ]$"))
+                    .description(Some(
+                        "The table axis of the step: `x`, `y` or `z`, any case",
+                    )),
+            )
+            .required("axis")
+            .property(
+                "rate_dps",
+                number().description(Some("Commanded table rate, deg/s")),
+            )
+            .required("rate_dps")
+            .property(
+                "samples",
+                ArrayBuilder::new()
+                    .items(sample)
+                    .min_items(Some(1))
+                    .description(Some(
+                        "The samples; a step (axis and rate, steps with both equal pooled) needs \
+                         at least `min_samples`, 100 by default",
+                    )),
+            )
+            .required("samples")
+            .property("temp_c", per_sample("Temperature, degrees C"))
+            .property("t_s", per_sample("Time stamp, s"))
+            .additional_properties(Some(AdditionalProperties::FreeForm(false)));
+        ObjectBuilder::new()
+            .schema_type(Type::Object)
+            .description(Some(
+                "A session in the JSON form of docs/session-format.md: the rate-table steps \
+                 with their samples.",
+            ))
+            .property(
+                "format",
+                ObjectBuilder::new()
+                    .schema_type(Type::String)
+                    .enum_values(Some([crate::ingest::JSON_FORMAT]))
+                    .description(Some("If present, exactly this")),
+            )
+            .property("steps", ArrayBuilder::new().items(step).min_items(Some(1)))
+            .required("steps")
+            .additional_properties(Some(AdditionalProperties::FreeForm(false)))
+            .into()
+    }
+}
+
+impl ToSchema for JsonSessionDoc {}
+
 /// The schema of [`FitOptions::segmentation`]: what [`Segmentation`] deserialises from (the field
 /// is a free JSON value only so that a wrong one gets this API's own 422 message), or `null`
 /// for `auto`.
@@ -488,10 +588,10 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
         ("Idempotency-Key" = Option<String>, Header, max_length = 200, pattern = "^[\\x21-\\x7E]([\\x20-\\x7E]{0,198}[\\x21-\\x7E])?$", description = "Replays of a key return the first result: 1 to 200 visible ASCII characters"),
         UploadQuery
     ),
-    request_body(description = "The session: CSV (header `axis,rate_dps,gx,gy,gz[,t_s][,temp_c]`, then one sample a line, e.g. `x,-300,-301.2,0.4,-0.2`; each step, an axis and a rate, needs at least `min_samples` samples, 100 by default) or the JSON form; optionally gzip (`Content-Encoding: gzip`)",
+    request_body(description = "The session, CSV or JSON (docs/session-format.md); optionally gzip (`Content-Encoding: gzip`). Each step, an axis and a rate, needs at least `min_samples` samples (100 by default); each axis at least 3 distinct rates.",
         content(
-            (String = "text/csv"),
-            (Object = "application/json")
+            (CsvSessionDoc = "text/csv"),
+            (JsonSessionDoc = "application/json")
         )),
     responses(
         (status = 201, description = "Stored; a new version: active if it passed the acceptance limits of the device's model, else `rejected` (see `acceptance`)", body = UploadResult,
@@ -746,7 +846,7 @@ pub async fn get_session(
     params(("id" = i64, Path, description = "Session id")),
     responses(
         (status = 200, description = "The original bytes", content(
-            (String = "text/csv"),
+            (CsvSessionDoc = "text/csv"),
             (Object = "application/json")
         )),
         (status = 400, description = "Invalid id", body = Problem, content_type = "application/problem+json"),
