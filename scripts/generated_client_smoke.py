@@ -1,13 +1,17 @@
 """Drives the running server through a Python client generated from openapi/openapi.json.
 
-Usage (scripts/schemathesis.sh runs it): python generated_client_smoke.py BASE_URL TOKEN SERIAL
-with the generated package `gyrocal_client` on PYTHONPATH and one session uploaded for SERIAL.
+Usage (scripts/schemathesis.sh runs it):
+    python generated_client_smoke.py BASE_URL TOKEN SERIAL SESSION_CSV
+with the generated package `gyrocal_client` on PYTHONPATH and SESSION_CSV uploaded for SERIAL.
+It uploads the same session again in the JSON form (the generator has no text/csv bodies) for
+another device, twice with one Idempotency-Key: 201, then the first result with 200.
 
 Each call must come back as the operation's success model, parsed by the generated code from
 the server's real response: a field the spec names but the server leaves out, or a type that
 differs, fails here as it would in any client generated from the spec.
 """
 
+import csv
 import sys
 
 from gyrocal_client import AuthenticatedClient
@@ -16,12 +20,13 @@ from gyrocal_client.api.devices import device_audit, get_device, list_devices
 from gyrocal_client.api.health import healthz, readyz
 from gyrocal_client.api.limits import get_limits, put_limits
 from gyrocal_client.api.qa import rms_history, summary
-from gyrocal_client.api.sessions import get_raw, get_session, list_sessions, refit
+from gyrocal_client.api.sessions import get_raw, get_session, list_sessions, refit, upload
 from gyrocal_client.api.signing import signing_key
 from gyrocal_client.models import (
     FitOptions,
     FitOptionsSegmentationType1,
     FitOptionsSegmentationType1Manual,
+    JsonSessionDoc,
     LimitsDoc,
     Problem,
 )
@@ -36,10 +41,34 @@ def expect(name, result, kind=None):
     return result
 
 
+def json_session(path):
+    """The CSV session in the JSON form: one step object per (axis, rate)."""
+    steps = {}
+    with open(path, newline="", encoding="utf-8") as f:
+        for row in csv.DictReader(f):
+            key = (row["axis"], float(row["rate_dps"]))
+            steps.setdefault(key, []).append([float(row[c]) for c in ("gx", "gy", "gz")])
+    return JsonSessionDoc.from_dict(
+        {
+            "format": "gyrocal-session/1",
+            "steps": [
+                {"axis": axis, "rate_dps": rate, "samples": samples}
+                for (axis, rate), samples in steps.items()
+            ],
+        }
+    )
+
+
 def main():
-    base, token, serial = sys.argv[1:4]
+    base, token, serial, session_csv = sys.argv[1:5]
     client = AuthenticatedClient(base_url=base, token=token, raise_on_unexpected_status=True)
     with client:
+        body = json_session(session_csv)
+        for expected in (201, 200):
+            r = upload.sync_detailed("ST-JSON", client=client, body=body, idempotency_key="st-json-1")
+            if r.status_code != expected:
+                sys.exit(f"generated client: JSON upload answered {r.status_code}, not {expected}")
+            expect(f"upload ({expected})", r.parsed)
         expect("healthz", healthz.sync(client=client))
         expect("readyz", readyz.sync(client=client))
         expect("signing_key", signing_key.sync(client=client))

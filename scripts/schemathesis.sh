@@ -53,6 +53,7 @@ if [ ! -x "$VENV/bin/schemathesis" ] || [ ! -x "$VENV/bin/openapi-python-client"
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r "$REQS"
 fi
 export PATH="$VENV/bin:$PATH"   # openapi-python-client formats with the venv's ruff
+export PYTHONDONTWRITEBYTECODE=1   # no __pycache__ in scripts/ from the hooks module
 schemathesis --version
 
 echo "== build ($PROFILE profile)"
@@ -111,7 +112,7 @@ if [ "$GEN_STATUS" -ne 0 ] || [ -n "$OTHER" ]; then
     GEN_STATUS=1
 else
     PYTHONPATH="$WORK/pkg" "$VENV/bin/python" "$ROOT/scripts/generated_client_smoke.py" \
-        "$BASE" "$TOKEN" ST-0001 || GEN_STATUS=$?
+        "$BASE" "$TOKEN" ST-0001 "$WORK/session.csv" || GEN_STATUS=$?
 fi
 
 echo "== result"

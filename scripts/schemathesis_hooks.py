@@ -26,8 +26,12 @@ The false positives, each with the problem type it must carry to be dropped:
 """
 
 import json
+import os
 
 import schemathesis
+
+# If set, each dropped failure is appended to this file (operation, status, type, detail).
+DROPPED_LOG = os.environ.get("GYROCAL_ST_DROPPED_LOG")
 
 # (method, path) -> [(status, problem type suffix, required substring of `detail` or None)]
 SEMANTIC_REJECTIONS = {
@@ -76,5 +80,8 @@ def filter_failure(context, failure, case, response):
             and kind == f"urn:gyrocal:problem:{suffix}"
             and (needle is None or needle in detail)
         ):
+            if DROPPED_LOG:
+                with open(DROPPED_LOG, "a", encoding="utf-8") as log:
+                    print(case.operation.label, status, suffix, detail[:120], sep="\t", file=log)
             return False
     return True
