@@ -21,7 +21,8 @@
 #      and fails on any warning it prints about the spec, then drives the server with it
 #      (scripts/generated_client_smoke.py);
 #   5. stops the server; exits non-zero on any failure.
-# Runtime on the 2-core machine: about 1.5 min after the build (the first run adds ~30 s of pip).
+# Runtime on the 2-core machine: about 1 min once `cargo test` has built the dev binary, pip
+# install from PyPI included (~35 s of it is schemathesis); on a fresh checkout the dev build comes on top.
 # Needs python3 (3.11 with venv and pip), cargo, curl; network only for PyPI on the first run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
