@@ -190,13 +190,8 @@ async fn a_wrong_method_is_a_405_problem_and_a_bad_path_parameter_a_400_problem(
 #[tokio::test]
 async fn refit_body_rejections_are_problems() {
     let app = spawn_app().await;
-    let up: serde_json::Value = app
-        .upload_csv("D1", session_csv(1), "")
-        .await
-        .json()
-        .await
-        .unwrap();
-    let url = app.api(&format!("/sessions/{}/fit", up["session_id"]));
+    let up = app.upload_created("D1", session_csv(1)).await;
+    let url = app.refit_url(&up);
     let cases: [(Option<&str>, &str, u16); 4] = [
         (Some("application/json"), "{not json", 400),
         (Some("application/json"), "{\"unknown_option\": 1}", 422),
@@ -226,13 +221,8 @@ async fn refit_body_rejections_are_problems() {
 #[tokio::test]
 async fn refit_options_are_read_as_the_spec_states() {
     let app = spawn_app().await;
-    let up: serde_json::Value = app
-        .upload_csv("D1", session_csv(1), "")
-        .await
-        .json()
-        .await
-        .unwrap();
-    let url = app.api(&format!("/sessions/{}/fit", up["session_id"]));
+    let up = app.upload_created("D1", session_csv(1)).await;
+    let url = app.refit_url(&up);
     let post = |body: &'static str| {
         app.client
             .post(&url)

@@ -243,15 +243,10 @@ async fn after_a_restart_on_the_same_file_everything_is_there_and_raw_bytes_are_
 #[tokio::test]
 async fn a_refit_with_other_options_makes_a_new_active_version() {
     let app = spawn_app().await;
-    let up: serde_json::Value = app
-        .upload_csv("D3", session_csv(8), "")
-        .await
-        .json()
-        .await
-        .unwrap();
+    let up = app.upload_created("D3", session_csv(8)).await;
     let r = app
         .client
-        .post(app.api(&format!("/sessions/{}/fit", up["session_id"])))
+        .post(app.refit_url(&up))
         .json(&serde_json::json!({"joins": "independent", "linear_range_dps": 100.0, "operator": "carol"}))
         .send()
         .await

@@ -65,6 +65,18 @@ impl TestApp {
             .expect("request")
     }
 
+    /// Uploads `body` for `serial` and returns the created result (asserting 201).
+    pub async fn upload_created(&self, serial: &str, body: Vec<u8>) -> serde_json::Value {
+        let r = self.upload_csv(serial, body, "").await;
+        assert_eq!(r.status(), 201, "upload for {serial}");
+        r.json().await.expect("json")
+    }
+
+    /// `POST /api/v1/sessions/{id}/fit`, the refit URL of an upload's result.
+    pub fn refit_url(&self, upload: &serde_json::Value) -> String {
+        self.api(&format!("/sessions/{}/fit", upload["session_id"]))
+    }
+
     /// `GET /api/v1{path}` with the admin client.
     pub async fn get(&self, path: &str) -> reqwest::Response {
         self.client
