@@ -15,12 +15,13 @@ pub fn encode(bytes: &[u8]) -> String {
 /// Hex (either case, surrounding whitespace ignored) back to bytes; `None` if it is not hex.
 pub fn decode(text: &str) -> Option<Vec<u8>> {
     let text = text.trim();
-    if !text.len().is_multiple_of(2) || !text.is_ascii() {
+    if !text.len().is_multiple_of(2) {
         return None;
     }
-    (0..text.len())
-        .step_by(2)
-        .map(|i| u8::from_str_radix(&text[i..i + 2], 16).ok())
+    let nibble = |c: u8| char::from(c).to_digit(16).map(|d| d as u8);
+    text.as_bytes()
+        .chunks_exact(2)
+        .map(|pair| Some(nibble(pair[0])? << 4 | nibble(pair[1])?))
         .collect()
 }
 
@@ -43,6 +44,8 @@ mod tests {
         assert_eq!(decode("abc"), None);
         assert_eq!(decode("zz"), None);
         assert_eq!(decode("é0"), None);
+        assert_eq!(decode("+f+f"), None, "a sign is not a digit");
+        assert_eq!(decode("-1"), None);
         assert_eq!(decode(""), Some(vec![]));
     }
 }

@@ -3,9 +3,17 @@
 //! usable. Otherwise the server closes a connection whose request it did not read, and a client
 //! that is still sending the body, or that reuses the connection for its next request, gets a
 //! broken pipe or a reset instead of the answer.
+//!
+//! Not drained, so that the server closes the connection as before:
+//! - a request with `Expect: 100-continue`: reading its body would make hyper send
+//!   `100 Continue` and invite the client to send what nobody will read, and a client that was
+//!   refused may rightly never send it;
+//! - a body declared larger than [`DRAIN_LIMIT`]; one without a declared length is read up to
+//!   that much, for at most [`DRAIN_TIME`].
 
 use axum::body::Body;
 use axum::extract::Request;
+use axum::http::header;
 use bytes::Bytes;
 use http_body::{Body as _, Frame, SizeHint};
 use http_body_util::BodyExt;
@@ -13,20 +21,26 @@ use std::pin::Pin;
 use std::task::{Context, Poll};
 use std::time::Duration;
 
-/// At most this much of an unread body is read and dropped; past it the connection is closed.
-const DRAIN_LIMIT: usize = 64 * 1024 * 1024;
+/// At most this much of an unread body is read and dropped (a standard session is 3 MB).
+pub const DRAIN_LIMIT: u64 = 16 * 1024 * 1024;
 /// And for at most this long.
-const DRAIN_TIME: Duration = Duration::from_secs(30);
+pub const DRAIN_TIME: Duration = Duration::from_secs(10);
 
-/// Wraps the body of a request that may have one; requests without a body pass untouched.
+/// Wraps the body of a request that may have one and may be drained; others pass untouched.
 pub fn drain_unread_body(req: Request) -> Request {
-    let has_body = req
-        .headers()
-        .contains_key(axum::http::header::CONTENT_LENGTH)
-        || req
-            .headers()
-            .contains_key(axum::http::header::TRANSFER_ENCODING);
-    if !has_body {
+    let headers = req.headers();
+    if headers.contains_key(header::EXPECT) {
+        return req;
+    }
+    let declared = headers
+        .get(header::CONTENT_LENGTH)
+        .map(|v| v.to_str().ok().and_then(|v| v.parse::<u64>().ok()));
+    let drainable = match declared {
+        Some(Some(length)) => length > 0 && length <= DRAIN_LIMIT,
+        Some(None) => false,
+        None => headers.contains_key(header::TRANSFER_ENCODING),
+    };
+    if !drainable {
         return req;
     }
     req.map(|body| {
@@ -85,9 +99,9 @@ impl Drop for Draining {
 }
 
 async fn drain(mut body: Body) {
-    let mut read = 0usize;
+    let mut read = 0u64;
     while let Some(Ok(frame)) = body.frame().await {
-        read += frame.data_ref().map_or(0, Bytes::len);
+        read += frame.data_ref().map_or(0, |d| d.len() as u64);
         if read > DRAIN_LIMIT {
             return;
         }

@@ -185,7 +185,8 @@ pub fn with_instance(mut response: Response, path: &str) -> Response {
     *rendered.extensions_mut() = std::mem::take(response.extensions_mut());
     for (name, value) in response.headers() {
         if name != header::CONTENT_LENGTH && name != header::CONTENT_TYPE {
-            rendered.headers_mut().insert(name.clone(), value.clone());
+            // `append`: a header sent several times (Vary, WWW-Authenticate) keeps every value.
+            rendered.headers_mut().append(name.clone(), value.clone());
         }
     }
     rendered

@@ -1,5 +1,6 @@
 //! Extractors whose rejections are [`ApiError`]s, and request-level domain types.
 
+use super::AppState;
 use super::error::ApiError;
 use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::request::Parts;
@@ -60,22 +61,35 @@ where
     }
 }
 
-/// The request body as bytes, within the configured limit; too large is 413.
+/// The request body as bytes, within the configured limit; too large is 413, answered before
+/// any of the body is read when `Content-Length` already says so (and so without inviting a
+/// client that sent `Expect: 100-continue` to send it).
 pub struct AppBody(pub bytes::Bytes);
 
-impl<S> FromRequest<S> for AppBody
-where
-    S: Send + Sync,
-{
+impl FromRequest<AppState> for AppBody {
     type Rejection = ApiError;
 
-    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+    async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
+        let declared = req
+            .headers()
+            .get(axum::http::header::CONTENT_LENGTH)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.parse::<u64>().ok());
+        if let Some(length) = declared
+            && length > state.body_limit as u64
+        {
+            return Err(ApiError::PayloadTooLarge(format!(
+                "the request body is {length} bytes; the server's body limit is {} bytes",
+                state.body_limit
+            )));
+        }
         match bytes::Bytes::from_request(req, state).await {
             Ok(b) => Ok(AppBody(b)),
             Err(r) if r.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE => {
-                Err(ApiError::PayloadTooLarge(
-                    "the request body is larger than the server's body limit".into(),
-                ))
+                Err(ApiError::PayloadTooLarge(format!(
+                    "the request body is larger than the server's body limit of {} bytes",
+                    state.body_limit
+                )))
             }
             Err(r) => Err(r.into()),
         }

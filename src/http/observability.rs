@@ -33,11 +33,15 @@ use std::convert::Infallible;
 use std::fmt::Write;
 use std::future::Future;
 use std::pin::Pin;
-use std::sync::{Arc, LazyLock, OnceLock, RwLock};
+use std::rc::Rc;
+use std::sync::OnceLock;
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 use tower::{Layer, Service};
 use tracing::{Instrument, Span};
+
+/// The route label of requests that matched no route (404, 405 fallbacks).
+const UNMATCHED: &str = "unmatched";
 
 /// The route of session uploads, whose requests also count as uploads.
 const UPLOAD_ROUTE: &str = "/api/v1/devices/{serial}/sessions";
@@ -157,38 +161,40 @@ fn method_label(method: &Method) -> &'static str {
     }
 }
 
+/// The series handles, per serving thread (no lock shared between threads on the hot path; the
+/// handles of one series on different threads update the same registered metric).
+#[derive(Default)]
+struct SeriesCache {
+    key: String,
+    series: HashMap<String, Rc<Series>>,
+}
+
 fn count_request(method: &Method, route: &str, status: StatusCode, elapsed: Duration) {
-    static SERIES: LazyLock<RwLock<HashMap<String, Arc<Series>>>> = LazyLock::new(Default::default);
     thread_local! {
-        static KEY: RefCell<String> = const { RefCell::new(String::new()) };
+        static CACHE: RefCell<SeriesCache> = RefCell::default();
     }
     let method = method_label(method);
-    let series = KEY.with_borrow_mut(|key| {
+    let series = CACHE.with_borrow_mut(|cache| {
+        let SeriesCache { key, series } = cache;
         key.clear();
         let _ = write!(key, "{method} {} {route}", status.as_str());
-        if let Some(series) = SERIES
-            .read()
-            .ok()
-            .and_then(|m| m.get(key.as_str()).cloned())
-        {
-            return series;
+        if let Some(found) = series.get(key.as_str()) {
+            return found.clone();
         }
         let labels = [
             ("method", method.to_string()),
             ("route", route.to_string()),
             ("status", status.as_str().to_string()),
         ];
-        let series = Arc::new(Series {
+        let created = Rc::new(Series {
             requests: metrics::counter!("gyrocal_http_requests_total", &labels),
             duration: metrics::histogram!("gyrocal_http_request_duration_seconds", &labels),
             uploads: (method == "POST" && route == UPLOAD_ROUTE).then(|| {
                 metrics::counter!("gyrocal_uploads_total", "status" => status.as_str().to_string())
             }),
         });
-        if let Ok(mut map) = SERIES.write() {
-            map.insert(key.clone(), series.clone());
-        }
-        series
+        series.insert(key.clone(), created.clone());
+        created
     });
     series.requests.increment(1);
     series.duration.record(elapsed.as_secs_f64());
@@ -278,7 +284,10 @@ where
                 );
             });
             let route = response.extensions().get::<RouteTemplate>();
-            let route = route.map_or("unmatched", |r| r.0.as_str());
+            let route = route.map_or(UNMATCHED, |r| r.0.as_str());
+            if route == UNMATCHED {
+                span.record("route", UNMATCHED);
+            }
             count_request(&method, route, response.status(), elapsed);
             response.headers_mut().insert(request_id::HEADER, id);
             Ok(response)

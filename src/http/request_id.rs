@@ -4,10 +4,10 @@
 //! a system call per request: a request id has to be unique, not secret, and the device fetch
 //! answers tens of thousands of requests a second.
 
-use axum::http::HeaderValue;
+use axum::http::{HeaderName, HeaderValue};
 use std::cell::Cell;
 
-pub const HEADER: &str = "x-request-id";
+pub const HEADER: HeaderName = HeaderName::from_static("x-request-id");
 
 /// A caller's request id is kept if it is 1 to 128 of `A-Z a-z 0-9 - _ . : /`; anything else
 /// (too long, spaces, quotes) is replaced so that logs and responses never carry it.

@@ -1,0 +1,155 @@
+//! What happens on the connection around a request: `Expect: 100-continue`, refused bodies,
+//! graceful shutdown across serving threads. Raw TCP where the client library would hide it.
+mod support;
+
+use gyrocal::auth::Role;
+use gyrocal::server::{Server, ServerConfig};
+use std::time::{Duration, Instant};
+use support::{TestApp, client_with, session_csv_with, spawn_app, spawn_app_in};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpStream;
+
+/// Everything the server sends within `wait`, and whether it closed the connection (and when).
+async fn read_for(stream: &mut TcpStream, wait: Duration) -> (String, Option<Duration>) {
+    let started = Instant::now();
+    let deadline = tokio::time::Instant::now() + wait;
+    let mut out = Vec::new();
+    let mut buf = [0u8; 16 * 1024];
+    loop {
+        match tokio::time::timeout_at(deadline, stream.read(&mut buf)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => return (text(out), Some(started.elapsed())),
+            Ok(Ok(n)) => out.extend_from_slice(&buf[..n]),
+            Err(_) => return (text(out), None),
+        }
+    }
+}
+
+fn text(bytes: Vec<u8>) -> String {
+    String::from_utf8_lossy(&bytes).into_owned()
+}
+
+/// Sends a request head announcing a body of `length` bytes with `Expect: 100-continue`, sends
+/// no body, and returns what came back within 5 s.
+async fn expecting(app: &TestApp, head: &str, length: usize) -> (String, Option<Duration>) {
+    let mut stream = TcpStream::connect(app.addr).await.unwrap();
+    let request = format!(
+        "{head}\r\nhost: gyrocal\r\ncontent-length: {length}\r\nexpect: 100-continue\r\n\r\n"
+    );
+    stream.write_all(request.as_bytes()).await.unwrap();
+    read_for(&mut stream, Duration::from_secs(5)).await
+}
+
+#[tokio::test]
+async fn a_request_refused_before_its_body_never_invites_the_body_and_is_closed_promptly() {
+    let app = spawn_app_in(tempfile::TempDir::new().unwrap(), 1000).await;
+    let admin = app.token(Role::Admin, "conn-admin", None).await;
+    let cases = [
+        // No token: 401.
+        (
+            "POST /api/v1/devices/C1/sessions HTTP/1.1\r\ncontent-type: text/csv".to_string(),
+            100_000,
+            "401",
+        ),
+        // Declared over the body limit (1000 bytes here): 413 before a byte is read.
+        (
+            format!(
+                "POST /api/v1/devices/C1/sessions HTTP/1.1\r\ncontent-type: text/csv\r\n\
+                 authorization: Bearer {admin}"
+            ),
+            50_000_000,
+            "413",
+        ),
+        // A handler that takes no body at all.
+        (
+            format!("GET /api/v1/devices HTTP/1.1\r\nauthorization: Bearer {admin}"),
+            100_000,
+            "200",
+        ),
+    ];
+    for (head, length, status) in cases {
+        let (got, closed) = expecting(&app, &head, length).await;
+        let first = got.lines().next().unwrap_or("");
+        assert!(
+            !got.contains("100 Continue"),
+            "invited a body nobody reads: {got}"
+        );
+        assert!(first.starts_with(&format!("HTTP/1.1 {status}")), "{got}");
+        // The client never sends the body it was not asked for: the server must not wait for it.
+        assert!(closed.is_some(), "still open after 5 s: {got}");
+    }
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn an_unread_body_is_drained_and_the_next_request_on_the_connection_is_answered() {
+    let app = spawn_app().await;
+    let mut stream = TcpStream::connect(app.addr).await.unwrap();
+    let mut request = b"POST /api/v1/devices/C2/sessions HTTP/1.1\r\nhost: gyrocal\r\n\
+        content-type: text/csv\r\ncontent-length: 300000\r\n\r\n"
+        .to_vec();
+    request.extend_from_slice(&[b'a'; 300_000]);
+    request
+        .extend_from_slice(b"GET /healthz HTTP/1.1\r\nhost: gyrocal\r\nconnection: close\r\n\r\n");
+    stream.write_all(&request).await.unwrap();
+    let (got, closed) = read_for(&mut stream, Duration::from_secs(10)).await;
+    assert!(got.starts_with("HTTP/1.1 401"), "{got}");
+    let second = got.find("HTTP/1.1 200").map(|at| &got[at..]);
+    assert!(
+        second.is_some_and(|s| s.contains("\"status\"")),
+        "no answer to the second request: {got}"
+    );
+    assert!(closed.is_some());
+    app.stop().await;
+}
+
+/// Graceful shutdown with four serving threads: every upload in flight, whichever thread
+/// accepted its connection, finishes with 201 and the server stops cleanly.
+#[tokio::test]
+async fn shutdown_finishes_the_uploads_in_flight_on_every_serving_thread() {
+    let dir = tempfile::TempDir::new().unwrap();
+    let database = format!("sqlite://{}", dir.path().join("gyrocal.db").display());
+    let mut config = ServerConfig::new("127.0.0.1:0".parse().unwrap(), database.clone());
+    config.http_threads = 4;
+    let server = Server::bind(&config).await.unwrap();
+    let addr = server.local_addr().unwrap();
+    let repo = gyrocal::store::SqliteRepository::connect(&database)
+        .await
+        .unwrap();
+    let (token, _) = gyrocal::cli::token::create_token(&repo, Role::Station, "conn-st", None)
+        .await
+        .unwrap();
+    repo.close().await;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let running = tokio::spawn(server.run(async {
+        let _ = stopped.await;
+    }));
+    // 400 samples a step: each upload takes long enough to be in flight at the signal.
+    let body = session_csv_with(1, 400);
+    let uploads: Vec<_> = (0..12)
+        .map(|i| {
+            // A client each: a connection each, spread over the threads by the kernel.
+            let client = client_with(&token);
+            let body = body.clone();
+            tokio::spawn(async move {
+                client
+                    .post(format!("http://{addr}/api/v1/devices/C3-{i}/sessions"))
+                    .header("content-type", "text/csv")
+                    .body(body)
+                    .send()
+                    .await
+                    .map(|r| r.status().as_u16())
+                    .map_err(|e| e.to_string())
+            })
+        })
+        .collect();
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let _ = stop.send(());
+    for upload in uploads {
+        assert_eq!(upload.await.unwrap(), Ok(201));
+    }
+    let result = tokio::time::timeout(Duration::from_secs(60), running)
+        .await
+        .expect("the server stops")
+        .unwrap();
+    assert!(result.is_ok(), "{result:?}");
+}
