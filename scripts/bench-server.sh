@@ -64,19 +64,25 @@ nginx -p "$WORK" -c "$WORK/nginx.conf"
 NGINX_STARTED=1
 sleep 0.3
 
-# One wrk run: prints "requests/s p50_ms p99_ms".
+# One wrk run: prints "requests/s p50 p90 p99 p99.9" (latencies in ms, from wrk's histogram).
+cat > "$WORK/percentiles.lua" <<'LUA'
+function done(summary, latency, requests)
+    io.write(string.format("%.0f %.3f %.3f %.3f %.3f\n",
+        summary.requests / (summary.duration / 1e6),
+        latency:percentile(50) / 1000, latency:percentile(90) / 1000,
+        latency:percentile(99) / 1000, latency:percentile(99.9) / 1000))
+end
+LUA
 fetch_run() {
-    wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" --latency "$@" | awk '
-        function ms(v) { if (v ~ /us$/) return v / 1000; if (v ~ /ms$/) return v + 0; return v * 1000 }
-        /Requests\/sec/ { rps = $2 } / 50%/ { p50 = ms($2) } / 99%/ { p99 = ms($2) }
-        END { printf "%.0f %.3f %.3f\n", rps, p50, p99 }'
+    wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" -s "$WORK/percentiles.lua" "$@" | tail -n 1
 }
 median() { sort -n | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }'; }
 
 : > "$WORK/nginx.txt"
 : > "$WORK/gyrocal.txt"
 echo
-echo "== device fetch, $CONNECTIONS connections, ${DURATION}s x $ROUNDS rounds (req/s, p50 ms, p99 ms)"
+echo "== device fetch, $CONNECTIONS connections, ${DURATION}s x $ROUNDS rounds"
+echo "   (req/s, then p50 p90 p99 p99.9 latency in ms)"
 for round in $(seq "$ROUNDS"); do
     n=$(fetch_run "http://127.0.0.1:$NGINX_PORT/api/v1/devices/BENCH-0/coefficients")
     g=$(fetch_run -H "Authorization: Bearer $DEVICE" \
@@ -87,8 +93,10 @@ for round in $(seq "$ROUNDS"); do
 done
 for who in nginx gyrocal; do
     f="$WORK/$who.txt"
-    printf "median %-8s %8s req/s  p50 %6s ms  p99 %6s ms\n" "$who" \
-        "$(cut -d' ' -f1 "$f" | median)" "$(cut -d' ' -f2 "$f" | median)" "$(cut -d' ' -f3 "$f" | median)"
+    printf "median %-8s %8s req/s  p50 %s  p90 %s  p99 %s  p99.9 %s ms\n" "$who" \
+        "$(cut -d' ' -f1 "$f" | median)" "$(cut -d' ' -f2 "$f" | median)" \
+        "$(cut -d' ' -f3 "$f" | median)" "$(cut -d' ' -f4 "$f" | median)" \
+        "$(cut -d' ' -f5 "$f" | median)"
 done
 awk 'NR == FNR { n[FNR] = $1; next } { r = $1 / n[FNR]; printf "round %d: gyrocal / nginx = %.0f%%\n", FNR, 100 * r }' \
     "$WORK/nginx.txt" "$WORK/gyrocal.txt"
