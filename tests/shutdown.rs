@@ -125,6 +125,7 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
         .find(|v| v["message"] == "response" && v["span"]["request_id"] == "shutdown-upload-1")
         .unwrap_or_else(|| panic!("no response line for the upload: {lines:?}"));
     assert_eq!(logged["status"], 201, "{logged}");
+    assert!(logged["latency_us"].is_u64(), "{logged}");
     assert_eq!(
         logged["span"]["route"], "/api/v1/devices/{serial}/sessions",
         "{logged}"

@@ -279,7 +279,7 @@ where
             span.in_scope(|| {
                 tracing::info!(
                     status = response.status().as_u16(),
-                    latency_ms = elapsed.as_secs_f64() * 1000.0,
+                    latency_us = u64::try_from(elapsed.as_micros()).unwrap_or(u64::MAX),
                     "response"
                 );
             });
@@ -309,7 +309,10 @@ pub enum LogFormat {
 pub fn init_logging(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| "gyrocal=info".into());
-    let builder = tracing_subscriber::fmt().with_env_filter(filter);
+    // Colour only on a terminal: escape codes in a log file or a collector are noise.
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stdout()));
     let _ = match format {
         LogFormat::Text => builder.try_init(),
         LogFormat::Json => builder
