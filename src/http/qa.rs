@@ -33,7 +33,7 @@ pub enum AxisParam {
 /// (`2026-12-12`), compared with the version's creation time; `to` is exclusive.
 #[derive(Debug, Default, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
-pub struct HistoryQuery {
+pub struct QaFilter {
     #[param(pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$")]
     pub serial: Option<String>,
     #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
@@ -47,31 +47,18 @@ pub struct HistoryQuery {
     /// Only this axis (default: all three).
     #[param(inline)]
     pub axis: Option<AxisParam>,
+}
+
+/// Paging of the history, read from the same query string as its [`QaFilter`].
+#[derive(Debug, Default, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct Paging {
     /// Page size, 1 to 1000 (default 100).
     #[param(minimum = 1, maximum = 1000)]
     pub limit: Option<i64>,
     /// Rows to skip (default 0).
     #[param(minimum = 0)]
     pub offset: Option<i64>,
-}
-
-/// Filters of the summary (as the history's, without paging).
-#[derive(Debug, Default, Deserialize, IntoParams)]
-#[into_params(parameter_in = Query)]
-pub struct SummaryQuery {
-    #[param(pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$")]
-    pub serial: Option<String>,
-    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
-    pub model: Option<String>,
-    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
-    pub station: Option<String>,
-    #[param(pattern = "^[0-9]{4}-[0-9]{2}-[0-9]{2}[0-9T:.Z]{0,20}$")]
-    pub from: Option<String>,
-    #[param(pattern = "^[0-9]{4}-[0-9]{2}-[0-9]{2}[0-9T:.Z]{0,20}$")]
-    pub to: Option<String>,
-    /// Only this axis (default: all three).
-    #[param(inline)]
-    pub axis: Option<AxisParam>,
 }
 
 /// One version in the history.
@@ -121,7 +108,7 @@ fn check_time(name: &str, v: Option<String>) -> Result<Option<String>, ApiError>
     }
 }
 
-fn filter(q: HistoryQuery, limit: i64, offset: i64) -> Result<HistoryFilter, ApiError> {
+fn filter(q: QaFilter, limit: i64, offset: i64) -> Result<HistoryFilter, ApiError> {
     Ok(HistoryFilter {
         serial: match q.serial {
             Some(s) => Some(serial(&s)?.as_str().to_string()),
@@ -166,7 +153,7 @@ fn csv_field(s: &str) -> String {
 
 /// RMS history of coefficient-set versions, paginated; CSV with `Accept: text/csv`.
 #[utoipa::path(get, path = "/qa/rms-history", tag = "qa",
-    params(HistoryQuery),
+    params(QaFilter, Paging),
     responses(
         (status = 200, description = "A page of versions with their per-axis RMS, oldest first; as CSV (one line per version and axis) with Accept: text/csv",
             content(
@@ -178,11 +165,12 @@ fn csv_field(s: &str) -> String {
     ))]
 pub async fn rms_history(
     State(app): State<AppState>,
-    AppQuery(q): AppQuery<HistoryQuery>,
+    AppQuery(q): AppQuery<QaFilter>,
+    AppQuery(page): AppQuery<Paging>,
     headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let limit = q.limit.unwrap_or(100);
-    let offset = q.offset.unwrap_or(0);
+    let limit = page.limit.unwrap_or(100);
+    let offset = page.offset.unwrap_or(0);
     if !(1..=1000).contains(&limit) {
         return Err(ApiError::BadRequest("limit must be from 1 to 1000".into()));
     }
@@ -315,24 +303,16 @@ fn stats(mut v: Vec<f64>) -> Stats {
 ///
 /// Yield: `passed` versions were within the model's acceptance limits, `failed` were rejected.
 #[utoipa::path(get, path = "/qa/summary", tag = "qa",
-    params(SummaryQuery),
+    params(QaFilter),
     responses(
         (status = 200, description = "One group per model and station", body = Vec<SummaryGroup>),
         (status = 400, description = "Invalid filter", body = Problem, content_type = "application/problem+json")
     ))]
 pub async fn summary(
     State(app): State<AppState>,
-    AppQuery(q): AppQuery<SummaryQuery>,
+    AppQuery(q): AppQuery<QaFilter>,
 ) -> Result<Json<Vec<SummaryGroup>>, ApiError> {
     let axis = q.axis;
-    let q = HistoryQuery {
-        serial: q.serial,
-        model: q.model,
-        station: q.station,
-        from: q.from,
-        to: q.to,
-        ..HistoryQuery::default()
-    };
     let (rows, _) = app.repo.history(&filter(q, i64::MAX, 0)?).await?;
     let mut groups: BTreeMap<(Option<String>, Option<String>), Vec<&HistoryRow>> = BTreeMap::new();
     for row in &rows {
