@@ -58,6 +58,10 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
         .recv_timeout(Duration::from_secs(30))
         .expect("the server logs its address");
 
+    // A request that matches no route: logged with route `unmatched`.
+    let nope = reqwest::get(format!("http://{addr}/nope")).await.unwrap();
+    assert_eq!(nope.status(), 404);
+
     // Start an upload: headers and half the body, so the request is in flight.
     let body = support::session_csv(1);
     let mut conn = tokio::net::TcpStream::connect(&addr).await.unwrap();
@@ -131,6 +135,13 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
         "{logged}"
     );
     assert_eq!(logged["span"]["path"], "/api/v1/devices/SHUT-1/sessions");
+    let unmatched = lines
+        .iter()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["message"] == "response" && v["span"]["path"] == "/nope")
+        .unwrap_or_else(|| panic!("no response line for /nope: {lines:?}"));
+    assert_eq!(unmatched["span"]["route"], "unmatched", "{unmatched}");
+    assert_eq!(unmatched["status"], 404);
 
     // The version is stored: a restarted server serves it.
     let app = support::spawn_app_in(dir, gyrocal::http::DEFAULT_BODY_LIMIT).await;

@@ -152,16 +152,15 @@ pub fn app(state: AppState) -> Application {
     observability::EdgeLayer.layer(DefaultBodyLimit::max(limit).layer(router))
 }
 
-/// What runs on every matched API route: [`observability::mark_route`], then [`auth::authorize`].
+/// What runs on every matched API route: [`auth::authorize`], inside
+/// [`observability::with_route`].
 async fn api_route(State(state): State<AppState>, req: Request, next: Next) -> Response {
-    let route = observability::mark_route(&req);
-    let mut response = auth::authorize(State(state), req, next)
-        .await
-        .unwrap_or_else(IntoResponse::into_response);
-    if let Some(route) = route {
-        response.extensions_mut().insert(route);
-    }
-    response
+    observability::with_route(req, |req| async move {
+        auth::authorize(State(state), req, next)
+            .await
+            .unwrap_or_else(IntoResponse::into_response)
+    })
+    .await
 }
 
 async fn not_found(method: Method, uri: axum::http::Uri) -> ApiError {

@@ -119,21 +119,26 @@ pub fn router<S: Clone + Send + Sync + 'static>() -> Router<S> {
 #[derive(Clone)]
 pub struct RouteTemplate(pub MatchedPath);
 
-/// Marks the request span and the response with the matched route (per-route layers call it).
-pub fn mark_route(req: &Request) -> Option<RouteTemplate> {
-    let route = req.extensions().get::<MatchedPath>()?.clone();
-    Span::current().record("route", route.as_str());
-    Some(RouteTemplate(route))
-}
-
-/// A route layer for routes without access control: [`mark_route`] only.
-pub async fn marked(req: Request, next: Next) -> Response {
-    let route = mark_route(&req);
-    let mut response = next.run(req).await;
+/// Runs `handle` on a matched request with its route template recorded on the request span and
+/// put on the response (per-route layers call it).
+pub async fn with_route<F>(req: Request, handle: impl FnOnce(Request) -> F) -> Response
+where
+    F: Future<Output = Response>,
+{
+    let route = req.extensions().get::<MatchedPath>().cloned();
+    if let Some(route) = &route {
+        Span::current().record("route", route.as_str());
+    }
+    let mut response = handle(req).await;
     if let Some(route) = route {
-        response.extensions_mut().insert(route);
+        response.extensions_mut().insert(RouteTemplate(route));
     }
     response
+}
+
+/// A route layer for routes without access control: [`with_route`] only.
+pub async fn marked(req: Request, next: Next) -> Response {
+    with_route(req, |req| next.run(req)).await
 }
 
 /// The handles of one `(method, route, status)` series, so that a request costs a map lookup
@@ -276,6 +281,13 @@ where
             let Ok(response) = inner.call(req).instrument(span.clone()).await;
             let mut response = super::error::with_instance(response, uri.path());
             let elapsed = started.elapsed();
+            let route = match response.extensions().get::<RouteTemplate>() {
+                Some(route) => route.0.as_str(),
+                None => {
+                    span.record("route", UNMATCHED);
+                    UNMATCHED
+                }
+            };
             span.in_scope(|| {
                 tracing::info!(
                     status = response.status().as_u16(),
@@ -283,11 +295,6 @@ where
                     "response"
                 );
             });
-            let route = response.extensions().get::<RouteTemplate>();
-            let route = route.map_or(UNMATCHED, |r| r.0.as_str());
-            if route == UNMATCHED {
-                span.record("route", UNMATCHED);
-            }
             count_request(&method, route, response.status(), elapsed);
             response.headers_mut().insert(request_id::HEADER, id);
             Ok(response)
