@@ -32,12 +32,8 @@ pub fn drain_unread_body(req: Request) -> Request {
     if headers.contains_key(header::EXPECT) {
         return req;
     }
-    let declared = headers
-        .get(header::CONTENT_LENGTH)
-        .map(|v| v.to_str().ok().and_then(|v| v.parse::<u64>().ok()));
-    let drainable = match declared {
-        Some(Some(length)) => length > 0 && length <= DRAIN_LIMIT,
-        Some(None) => false,
+    let drainable = match super::extract::declared_length(headers) {
+        Some(length) => length > 0 && length <= DRAIN_LIMIT,
         None => headers.contains_key(header::TRANSFER_ENCODING),
     };
     if !drainable {

@@ -70,12 +70,7 @@ impl FromRequest<AppState> for AppBody {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
-        let declared = req
-            .headers()
-            .get(axum::http::header::CONTENT_LENGTH)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.parse::<u64>().ok());
-        if let Some(length) = declared
+        if let Some(length) = declared_length(req.headers())
             && length > state.body_limit as u64
         {
             return Err(ApiError::PayloadTooLarge(format!(
@@ -94,6 +89,16 @@ impl FromRequest<AppState> for AppBody {
             Err(r) => Err(r.into()),
         }
     }
+}
+
+/// The body length the request declares in `Content-Length` (hyper has refused a malformed one).
+pub fn declared_length(headers: &axum::http::HeaderMap) -> Option<u64> {
+    headers
+        .get(axum::http::header::CONTENT_LENGTH)?
+        .to_str()
+        .ok()?
+        .parse()
+        .ok()
 }
 
 /// The longest serial number accepted.
