@@ -174,22 +174,18 @@ pub fn problem_response(problem: &Problem) -> Response {
     response
 }
 
-/// Adds `instance` (the request path) to a problem document and re-renders it; other responses
-/// pass unchanged. Called once, at the edge, where the path is known.
-pub fn with_instance(mut response: Response, path: &str) -> Response {
-    let Some(mut problem) = response.extensions_mut().remove::<Problem>() else {
-        return response;
+/// Adds `instance` (the request path) to a problem document: the body is rendered again, the
+/// status, headers and extensions stay. Other responses pass unchanged. Called once, at the edge,
+/// where the path is known.
+pub fn with_instance(response: Response, path: &str) -> Response {
+    let (mut parts, body) = response.into_parts();
+    let Some(mut problem) = parts.extensions.remove::<Problem>() else {
+        return Response::from_parts(parts, body);
     };
     problem.instance = Some(path.to_string());
-    let mut rendered = problem_response(&problem);
-    *rendered.extensions_mut() = std::mem::take(response.extensions_mut());
-    for (name, value) in response.headers() {
-        if name != header::CONTENT_LENGTH && name != header::CONTENT_TYPE {
-            // `append`: a header sent several times (Vary, WWW-Authenticate) keeps every value.
-            rendered.headers_mut().append(name.clone(), value.clone());
-        }
-    }
-    rendered
+    parts.headers.remove(header::CONTENT_LENGTH);
+    let body = serde_json::to_vec(&problem).unwrap_or_default();
+    Response::from_parts(parts, axum::body::Body::from(body))
 }
 
 impl IntoResponse for ApiError {
