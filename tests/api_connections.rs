@@ -5,7 +5,7 @@ mod support;
 use gyrocal::auth::Role;
 use gyrocal::server::{Server, ServerConfig};
 use std::time::{Duration, Instant};
-use support::{TestApp, client_with, session_csv_with, spawn_app, spawn_app_in};
+use support::{TestApp, session_csv_with, spawn_app, spawn_app_in};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 
@@ -123,29 +123,30 @@ async fn shutdown_finishes_the_uploads_in_flight_on_every_serving_thread() {
     let running = tokio::spawn(server.run(async {
         let _ = stopped.await;
     }));
-    // 400 samples a step: each upload takes long enough to be in flight at the signal.
-    let body = session_csv_with(1, 400);
-    let uploads: Vec<_> = (0..12)
-        .map(|i| {
-            // A client each: a connection each, spread over the threads by the kernel.
-            let client = client_with(&token);
-            let body = body.clone();
-            tokio::spawn(async move {
-                client
-                    .post(format!("http://{addr}/api/v1/devices/C3-{i}/sessions"))
-                    .header("content-type", "text/csv")
-                    .body(body)
-                    .send()
-                    .await
-                    .map(|r| r.status().as_u16())
-                    .map_err(|e| e.to_string())
-            })
-        })
-        .collect();
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    // Twelve connections (spread over the threads by the kernel), each with its upload's head
+    // and half its body sent: in flight, for certain, when the signal comes.
+    let body = session_csv_with(1, 100);
+    let half = body.len() / 2;
+    let mut streams = Vec::new();
+    for i in 0..12 {
+        let mut stream = TcpStream::connect(addr).await.unwrap();
+        let head = format!(
+            "POST /api/v1/devices/C3-{i}/sessions HTTP/1.1\r\nhost: gyrocal\r\n\
+             content-type: text/csv\r\nauthorization: Bearer {token}\r\n\
+             content-length: {}\r\nconnection: close\r\n\r\n",
+            body.len()
+        );
+        stream.write_all(head.as_bytes()).await.unwrap();
+        stream.write_all(&body[..half]).await.unwrap();
+        streams.push(stream);
+    }
     let _ = stop.send(());
-    for upload in uploads {
-        assert_eq!(upload.await.unwrap(), Ok(201));
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    for (i, mut stream) in streams.into_iter().enumerate() {
+        stream.write_all(&body[half..]).await.unwrap();
+        let (got, closed) = read_for(&mut stream, Duration::from_secs(60)).await;
+        assert!(got.starts_with("HTTP/1.1 201"), "upload {i}: {got}");
+        assert!(closed.is_some(), "upload {i}: connection left open");
     }
     let result = tokio::time::timeout(Duration::from_secs(60), running)
         .await
