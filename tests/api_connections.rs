@@ -123,29 +123,34 @@ async fn shutdown_finishes_the_uploads_in_flight_on_every_serving_thread() {
     let running = tokio::spawn(server.run(async {
         let _ = stopped.await;
     }));
-    // Twelve connections (spread over the threads by the kernel), each with its upload's head
-    // and half its body sent: in flight, for certain, when the signal comes.
+    // Twelve connections (spread over the threads by the kernel), each upload in its handler
+    // when the signal comes: `Expect: 100-continue` makes the server say `100 Continue` when the
+    // handler starts reading the body, and only then is the body sent.
     let body = session_csv_with(1, 100);
-    let half = body.len() / 2;
     let mut streams = Vec::new();
     for i in 0..12 {
         let mut stream = TcpStream::connect(addr).await.unwrap();
         let head = format!(
             "POST /api/v1/devices/C3-{i}/sessions HTTP/1.1\r\nhost: gyrocal\r\n\
              content-type: text/csv\r\nauthorization: Bearer {token}\r\n\
-             content-length: {}\r\nconnection: close\r\n\r\n",
+             content-length: {}\r\nexpect: 100-continue\r\nconnection: close\r\n\r\n",
             body.len()
         );
         stream.write_all(head.as_bytes()).await.unwrap();
-        stream.write_all(&body[..half]).await.unwrap();
+        let mut interim = [0u8; 25];
+        tokio::time::timeout(Duration::from_secs(30), stream.read_exact(&mut interim))
+            .await
+            .expect("100 Continue within 30 s")
+            .unwrap();
+        assert!(interim.starts_with(b"HTTP/1.1 100 Continue"), "upload {i}");
         streams.push(stream);
     }
     let _ = stop.send(());
     tokio::time::sleep(Duration::from_millis(200)).await;
     for (i, mut stream) in streams.into_iter().enumerate() {
-        stream.write_all(&body[half..]).await.unwrap();
+        stream.write_all(&body).await.unwrap();
         let (got, closed) = read_for(&mut stream, Duration::from_secs(60)).await;
-        assert!(got.starts_with("HTTP/1.1 201"), "upload {i}: {got}");
+        assert!(got.contains("HTTP/1.1 201"), "upload {i}: {got}");
         assert!(closed.is_some(), "upload {i}: connection left open");
     }
     let result = tokio::time::timeout(Duration::from_secs(60), running)
