@@ -15,7 +15,10 @@ use tokio::net::{TcpListener, TcpSocket};
 /// Listening sockets sharing one address, one for each serving thread.
 pub struct ListenerGroup {
     pub addr: SocketAddr,
-    pub listeners: Vec<std::net::TcpListener>,
+    /// Served on the caller's runtime.
+    pub first: std::net::TcpListener,
+    /// One more thread each.
+    pub others: Vec<std::net::TcpListener>,
 }
 
 impl ListenerGroup {
@@ -33,11 +36,14 @@ impl ListenerGroup {
         }
         let first = listen(addr)?;
         let addr = first.local_addr()?;
-        let mut listeners = vec![first.into_std()?];
-        for _ in 1..count.max(1) {
-            listeners.push(listen(addr)?.into_std()?);
-        }
-        Ok(ListenerGroup { addr, listeners })
+        let others = (1..count.max(1))
+            .map(|_| listen(addr)?.into_std())
+            .collect::<io::Result<_>>()?;
+        Ok(ListenerGroup {
+            addr,
+            first: first.into_std()?,
+            others,
+        })
     }
 }
 
@@ -72,8 +78,8 @@ mod tests {
             .unwrap();
         assert_ne!(group.addr.port(), 0);
         let expected = if cfg!(unix) { 3 } else { 1 };
-        assert_eq!(group.listeners.len(), expected);
-        for listener in &group.listeners {
+        assert_eq!(1 + group.others.len(), expected);
+        for listener in std::iter::once(&group.first).chain(&group.others) {
             assert_eq!(listener.local_addr().unwrap(), group.addr);
         }
     }

@@ -131,10 +131,8 @@ impl Server {
         crate::http::observability::spawn_metrics_upkeep();
         let app = app(self.state);
         let (stop, stopped) = tokio::sync::watch::channel(false);
-        let mut sockets = self.listeners.listeners.into_iter();
-        let first = sockets.next();
         let mut threads = Vec::new();
-        for (n, socket) in sockets.enumerate() {
+        for (n, socket) in self.listeners.others.into_iter().enumerate() {
             let app = app.clone();
             let mut stopped = stopped.clone();
             let thread = std::thread::Builder::new()
@@ -155,16 +153,11 @@ impl Server {
                 }
             }
         }
-        let result = match first {
-            Some(socket) => {
-                let stop_all = async move {
-                    shutdown.await;
-                    let _ = stop.send(true);
-                };
-                serve_on(socket, app, stop_all).await
-            }
-            None => Ok(()),
+        let stop_all = async move {
+            shutdown.await;
+            let _ = stop.send(true);
         };
+        let result = serve_on(self.listeners.first, app, stop_all).await;
         // Joining blocks: off the runtime, which the other threads' requests may still need.
         let others = tokio::task::spawn_blocking(move || {
             threads
