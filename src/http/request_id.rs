@@ -24,16 +24,15 @@ thread_local! {
 
 fn seed() -> u64 {
     let mut bytes = [0u8; 8];
-    if getrandom::fill(&mut bytes).is_err() {
-        // No OS randomness: the clock and the thread still make ids unique enough to correlate
-        // logs, which is all they are for.
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
-        let thread = &bytes as *const _ as u64;
-        return nanos ^ thread.rotate_left(32);
+    if getrandom::fill(&mut bytes).is_ok() {
+        return u64::from_le_bytes(bytes);
     }
-    u64::from_le_bytes(bytes)
+    // No OS randomness: std's per-thread hasher keys and the clock still make ids unique enough
+    // to correlate logs, which is all they are for.
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    std::hash::BuildHasher::hash_one(&std::hash::RandomState::new(), nanos)
 }
 
 /// wyrand: 64 random bits per step, passes BigCrush, one multiply.
