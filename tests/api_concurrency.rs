@@ -32,17 +32,9 @@ async fn sixteen_concurrent_uploads_for_one_device_get_versions_1_to_16_without_
         let client = app.client.clone();
         let url = app.api("/devices/SAME-1/sessions");
         tokio::spawn(async move {
-            let r = client
-                .post(url)
-                .header("content-type", "text/csv")
-                .body(body)
-                .send()
-                .await
-                .unwrap();
-            assert_eq!(r.status(), 201);
-            r.json::<serde_json::Value>().await.unwrap()["version"]
-                .as_i64()
-                .unwrap()
+            let (status, version) = upload_status_and_version(client, url, body).await;
+            assert_eq!(status, 201);
+            version.unwrap()
         })
     });
     let mut versions = Vec::new();
