@@ -636,14 +636,9 @@ pub async fn upload(
     let actor = caller.name.clone();
     // Hashing a body of up to the size limit takes milliseconds: not on a runtime worker.
     let hashed = body.clone();
-    let sha256: String = tokio::task::spawn_blocking(move || {
-        Sha256::digest(&hashed)
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect()
-    })
-    .await
-    .map_err(|e| ApiError::Internal(format!("hashing task failed: {e}")))?;
+    let sha256 = tokio::task::spawn_blocking(move || crate::hex::encode(&Sha256::digest(&hashed)))
+        .await
+        .map_err(|e| ApiError::Internal(format!("hashing task failed: {e}")))?;
     if let Some(existing) = app
         .repo
         .find_upload(serial.as_str(), &sha256, key.as_deref())
