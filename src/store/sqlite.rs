@@ -13,7 +13,7 @@ use sqlx::sqlite::{
 };
 // Every dynamic SQL string here is assembled from constants of this file only; values are
 // always bound, never formatted in.
-use sqlx::{AssertSqlSafe, FromRow, Sqlite, Transaction};
+use sqlx::{AssertSqlSafe, FromRow, Sqlite, SqliteExecutor, Transaction};
 use std::str::FromStr;
 use std::time::Duration;
 
@@ -249,24 +249,6 @@ impl SqliteRepository {
         self.writer.close().await;
     }
 
-    async fn version_in(
-        tx: &mut Transaction<'_, Sqlite>,
-        serial: &str,
-        version: i64,
-    ) -> StoreResult<Option<Version>> {
-        let sql = format!(
-            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
-             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE c.serial = ? AND c.version = ?"
-        );
-        let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .bind(version)
-            .fetch_optional(&mut **tx)
-            .await?;
-        Ok(row.map(Version::from))
-    }
-
     /// Inserts the next version of `serial` for `session_id`, makes it active, audits both.
     async fn insert_version_in(
         tx: &mut Transaction<'_, Sqlite>,
@@ -323,7 +305,7 @@ impl SqliteRepository {
         } else {
             0
         };
-        let version = Self::version_in(tx, serial, next)
+        let version = version_of(&mut **tx, serial, next)
             .await?
             .ok_or_else(|| StoreError::Corrupt("version vanished after insert".into()))?;
         Ok(UploadOutcome {
@@ -332,6 +314,25 @@ impl SqliteRepository {
             generation,
         })
     }
+}
+
+/// One version of `serial`, read through `executor`: a pool, or the connection of a transaction.
+async fn version_of<'e>(
+    executor: impl SqliteExecutor<'e>,
+    serial: &str,
+    version: i64,
+) -> StoreResult<Option<Version>> {
+    let sql = format!(
+        "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
+         LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+         WHERE c.serial = ? AND c.version = ?"
+    );
+    let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+        .bind(serial)
+        .bind(version)
+        .fetch_optional(executor)
+        .await?;
+    Ok(row.map(Version::from))
 }
 
 async fn audit_in(
@@ -592,17 +593,7 @@ impl Repository for SqliteRepository {
     }
 
     async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>> {
-        let sql = format!(
-            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
-             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE c.serial = ? AND c.version = ?"
-        );
-        let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .bind(version)
-            .fetch_optional(&self.reader)
-            .await?;
-        Ok(row.map(Version::from))
+        version_of(&self.reader, serial, version).await
     }
 
     async fn activate(
@@ -612,7 +603,7 @@ impl Repository for SqliteRepository {
         actor: &str,
     ) -> StoreResult<Option<ActiveVersion>> {
         let mut tx = self.writer.begin().await?;
-        let Some(existing) = Self::version_in(&mut tx, serial, version).await? else {
+        let Some(existing) = version_of(&mut *tx, serial, version).await? else {
             return Ok(None);
         };
         if let Some(reasons) = &existing.rejected_reasons {
@@ -624,7 +615,7 @@ impl Repository for SqliteRepository {
         }
         let now = now_rfc3339();
         let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
-        let v = Self::version_in(&mut tx, serial, version)
+        let v = version_of(&mut *tx, serial, version)
             .await?
             .ok_or_else(|| StoreError::Corrupt("version vanished".into()))?;
         tx.commit().await?;
