@@ -603,7 +603,7 @@ impl Repository for SqliteRepository {
         actor: &str,
     ) -> StoreResult<Option<ActiveVersion>> {
         let mut tx = self.writer.begin().await?;
-        let Some(existing) = version_of(&mut *tx, serial, version).await? else {
+        let Some(mut existing) = version_of(&mut *tx, serial, version).await? else {
             return Ok(None);
         };
         if let Some(reasons) = &existing.rejected_reasons {
@@ -615,12 +615,11 @@ impl Repository for SqliteRepository {
         }
         let now = now_rfc3339();
         let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
-        let v = version_of(&mut *tx, serial, version)
-            .await?
-            .ok_or_else(|| StoreError::Corrupt("version vanished".into()))?;
         tx.commit().await?;
+        // The row just read, now the active one: nothing else about it changed.
+        existing.active = true;
         Ok(Some(ActiveVersion {
-            version: v,
+            version: existing,
             generation,
         }))
     }
