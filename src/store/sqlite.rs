@@ -255,7 +255,7 @@ impl SqliteRepository {
         serial: &str,
         session_id: i64,
         actor: &str,
-        fit: &NewFit,
+        fit: NewFit,
     ) -> StoreResult<UploadOutcome> {
         let now = now_rfc3339();
         let (next,): (i64,) = sqlx::query_as(
@@ -305,9 +305,19 @@ impl SqliteRepository {
         } else {
             0
         };
-        let version = version_of(&mut **tx, serial, next)
-            .await?
-            .ok_or_else(|| StoreError::Corrupt("version vanished after insert".into()))?;
+        // The version as just written: nothing to read back.
+        let version = Version {
+            serial: serial.to_string(),
+            version: next,
+            session_id,
+            created_at: now,
+            created_by: actor.to_string(),
+            active: fit.rejected_reasons.is_none(),
+            algorithm_version: fit.algorithm_version,
+            coefficients_json: fit.coefficients_json,
+            rms: fit.rms,
+            rejected_reasons: fit.rejected_reasons,
+        };
         Ok(UploadOutcome {
             session_id,
             version,
@@ -501,7 +511,7 @@ impl Repository for SqliteRepository {
         )
         .await?;
         let outcome =
-            Self::insert_version_in(&mut tx, &u.serial, session_id, &u.actor, &u.fit).await?;
+            Self::insert_version_in(&mut tx, &u.serial, session_id, &u.actor, u.fit).await?;
         tx.commit().await?;
         Ok(outcome)
     }
@@ -520,7 +530,7 @@ impl Repository for SqliteRepository {
         let Some((serial,)) = serial else {
             return Ok(None);
         };
-        let outcome = Self::insert_version_in(&mut tx, &serial, session_id, actor, &fit).await?;
+        let outcome = Self::insert_version_in(&mut tx, &serial, session_id, actor, fit).await?;
         tx.commit().await?;
         Ok(Some(outcome))
     }
