@@ -20,7 +20,7 @@ use crate::calib::coefficients::CoefficientSet;
 use crate::calib::fit::fit;
 use crate::calib::settings::{FitSettings, Joins, Segmentation};
 use crate::ingest::{IngestOptions, SessionFormat, read_session};
-use crate::store::{AxisRms, NewFit, NewUpload, UploadOutcome};
+use crate::store::{ActiveVersion, AxisRms, NewFit, NewUpload, UploadOutcome};
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -684,7 +684,7 @@ pub async fn upload(
     };
     match app.repo.insert_upload(upload).await {
         Ok(outcome) => {
-            refresh_cache(&app, serial.as_str()).await;
+            cache_outcome(&app, &outcome);
             Ok(result_response(StatusCode::CREATED, &outcome))
         }
         Err(crate::store::StoreError::Conflict(message)) => {
@@ -715,17 +715,22 @@ fn keep_raw(body: &[u8]) -> Result<(Vec<u8>, bool), ApiError> {
         .map_err(|e| ApiError::Internal(format!("compressing the raw session: {e}")))
 }
 
-/// Loads the active version after a write and caches it (newest generation wins).
-pub async fn refresh_cache(app: &AppState, serial: &str) {
-    match app.repo.active_version(serial).await {
-        Ok(Some(active)) => match CachedActive::render(&active, &app.signing_key) {
-            Ok(entry) => {
-                app.cache.put(serial, entry);
-            }
-            Err(e) => tracing::error!(error = %e, serial, "rendering the coefficient cache"),
-        },
-        Ok(None) => {}
-        Err(e) => tracing::error!(error = %e, serial, "refreshing the coefficient cache"),
+/// Caches the version a write made active (newest generation wins). A rejected version was not
+/// made active: the device keeps what it had, and so does the cache.
+fn cache_outcome(app: &AppState, outcome: &UploadOutcome) {
+    if !outcome.version.active {
+        return;
+    }
+    let active = ActiveVersion {
+        version: outcome.version.clone(),
+        generation: outcome.generation,
+    };
+    let serial = active.version.serial.as_str();
+    match CachedActive::render(&active, &app.signing_key) {
+        Ok(entry) => {
+            app.cache.put(serial, entry);
+        }
+        Err(e) => tracing::error!(error = %e, serial, "rendering the coefficient cache"),
     }
 }
 
@@ -936,6 +941,6 @@ pub async fn refit(
         .insert_refit(id, &actor, fitted.fit)
         .await?
         .ok_or_else(|| no_session(id))?;
-    refresh_cache(&app, &outcome.version.serial).await;
+    cache_outcome(&app, &outcome);
     Ok(result_response(StatusCode::CREATED, &outcome))
 }
