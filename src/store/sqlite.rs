@@ -190,8 +190,7 @@ impl TryFrom<TokenRow> for TokenRecord {
     }
 }
 
-const TOKEN_SELECT: &str =
-    "SELECT id, name, role, serial_prefix, created_at, revoked_at FROM api_tokens";
+const TOKEN_COLUMNS: &str = "id, name, role, serial_prefix, created_at, revoked_at";
 
 #[derive(FromRow)]
 struct RawRow {
@@ -741,7 +740,7 @@ impl Repository for SqliteRepository {
     }
 
     async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>> {
-        let sql = format!("{TOKEN_SELECT} WHERE token_sha256 = ?");
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens WHERE token_sha256 = ?");
         let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
             .bind(token_sha256)
             .fetch_optional(&self.reader)
@@ -750,7 +749,7 @@ impl Repository for SqliteRepository {
     }
 
     async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>> {
-        let sql = format!("{TOKEN_SELECT} ORDER BY id");
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens ORDER BY id");
         let rows = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
             .fetch_all(&self.reader)
             .await?;
@@ -758,13 +757,12 @@ impl Repository for SqliteRepository {
     }
 
     async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>> {
-        sqlx::query("UPDATE api_tokens SET revoked_at = COALESCE(revoked_at, ?) WHERE name = ?")
-            .bind(now_rfc3339())
-            .bind(name)
-            .execute(&self.writer)
-            .await?;
-        let sql = format!("{TOKEN_SELECT} WHERE name = ?");
+        let sql = format!(
+            "UPDATE api_tokens SET revoked_at = COALESCE(revoked_at, ?) WHERE name = ? \
+             RETURNING {TOKEN_COLUMNS}"
+        );
         let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .bind(now_rfc3339())
             .bind(name)
             .fetch_optional(&self.writer)
             .await?;
