@@ -123,17 +123,24 @@ fn filter(q: QaFilter, limit: i64, offset: i64) -> Result<HistoryFilter, ApiErro
     })
 }
 
-fn axes_of(row: &HistoryRow, axis: Option<AxisParam>) -> BTreeMap<String, AxisRmsDoc> {
+/// The axes a query asks for (all three, or only `axis`): each one's index in `[x, y, z]` and
+/// its name.
+fn wanted_axes(axis: Option<AxisParam>) -> impl Iterator<Item = (usize, &'static str)> {
     [
         ("x", AxisParam::X),
         ("y", AxisParam::Y),
         ("z", AxisParam::Z),
     ]
     .into_iter()
-    .zip(row.rms)
-    .filter(|((_, a), _)| axis.is_none_or(|want| want == *a))
-    .map(|((name, _), rms)| (name.to_string(), rms.into()))
-    .collect()
+    .enumerate()
+    .filter(move |(_, (_, a))| axis.is_none_or(|want| want == *a))
+    .map(|(i, (name, _))| (i, name))
+}
+
+fn axes_of(row: &HistoryRow, axis: Option<AxisParam>) -> BTreeMap<String, AxisRmsDoc> {
+    wanted_axes(axis)
+        .map(|(i, name)| (name.to_string(), row.rms[i].into()))
+        .collect()
 }
 
 fn wants_csv(headers: &HeaderMap) -> bool {
@@ -329,28 +336,21 @@ pub async fn summary(
                 .map(|r| r.serial.as_str())
                 .collect::<std::collections::BTreeSet<_>>()
                 .len();
-            let axes = [
-                ("x", AxisParam::X),
-                ("y", AxisParam::Y),
-                ("z", AxisParam::Z),
-            ]
-            .into_iter()
-            .enumerate()
-            .filter(|(_, (_, a))| axis.is_none_or(|want| want == *a))
-            .map(|(i, (name, _))| {
-                let col = |f: fn(&crate::store::AxisRms) -> f64| {
-                    stats(rows.iter().map(|r| f(&r.rms[i])).collect())
-                };
-                (
-                    name.to_string(),
-                    AxisSummary {
-                        rms_stage1_dps: col(|r| r.rms_stage1_dps),
-                        rms_stage2_dps: col(|r| r.rms_stage2_dps),
-                        reduction_pct: col(|r| r.reduction_pct),
-                    },
-                )
-            })
-            .collect();
+            let axes = wanted_axes(axis)
+                .map(|(i, name)| {
+                    let col = |f: fn(&crate::store::AxisRms) -> f64| {
+                        stats(rows.iter().map(|r| f(&r.rms[i])).collect())
+                    };
+                    (
+                        name.to_string(),
+                        AxisSummary {
+                            rms_stage1_dps: col(|r| r.rms_stage1_dps),
+                            rms_stage2_dps: col(|r| r.rms_stage2_dps),
+                            reduction_pct: col(|r| r.reduction_pct),
+                        },
+                    )
+                })
+                .collect();
             SummaryGroup {
                 model,
                 station,
