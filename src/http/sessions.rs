@@ -913,18 +913,17 @@ pub async fn refit(
         body.max_segments,
         body.min_steps_per_segment,
     )?;
-    let meta = app.repo.session(id).await?.ok_or_else(|| no_session(id))?;
     let raw = app
         .repo
         .raw_session(id)
         .await?
         .ok_or_else(|| no_session(id))?;
-    let format = if meta.content_type == "application/json" {
+    let format = if raw.content_type == "application/json" {
         SessionFormat::Json
     } else {
         SessionFormat::Csv
     };
-    let judged_model = app.repo.device(&meta.serial).await?.and_then(|d| d.model);
+    let judged_model = app.repo.device(&raw.serial).await?.and_then(|d| d.model);
     let limits = limits_of(&app, judged_model.as_deref()).await?;
     // Stored bytes are gzip; the readers decompress gzip themselves.
     // The stored session was readable when it was uploaded: if it is not now, the options (a

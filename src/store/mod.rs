@@ -57,6 +57,8 @@ pub struct SessionMeta {
 /// The stored raw upload.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RawSession {
+    /// The device it was recorded on.
+    pub serial: String,
     pub content_type: String,
     /// Gzip bytes; when `client_gzip` they are exactly what the client sent.
     pub raw: Vec<u8>,

@@ -194,6 +194,7 @@ const TOKEN_COLUMNS: &str = "id, name, role, serial_prefix, created_at, revoked_
 
 #[derive(FromRow)]
 struct RawRow {
+    serial: String,
     content_type: String,
     raw: Vec<u8>,
     client_gzip: bool,
@@ -554,12 +555,13 @@ impl Repository for SqliteRepository {
 
     async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>> {
         let row = sqlx::query_as::<_, RawRow>(
-            "SELECT content_type, raw, client_gzip FROM sessions WHERE id = ?",
+            "SELECT serial, content_type, raw, client_gzip FROM sessions WHERE id = ?",
         )
         .bind(id)
         .fetch_optional(&self.reader)
         .await?;
         Ok(row.map(|r| RawSession {
+            serial: r.serial,
             content_type: r.content_type,
             raw: r.raw,
             client_gzip: r.client_gzip,
