@@ -3,6 +3,7 @@
 //! whenever a write changes it.
 
 use super::error::ApiError;
+use super::types::{version_json, with_member};
 use crate::calib::coefficients::CoefficientSet;
 use crate::firmware::{self, FirmwareSet};
 use crate::signing::{self, Keypair};
@@ -49,18 +50,13 @@ impl CachedActive {
             .map_err(|e| ApiError::Internal(format!("binary form of {}: {e}", v.serial)))?;
         let (_, signature) = firmware::split_signature(&binary)
             .ok_or_else(|| ApiError::Internal("signed form too short".into()))?;
-        let mut json = super::types::version_json(v);
-        // `json` is an object: replace its closing brace with the signature member.
-        json.pop();
-        json.extend_from_slice(
-            format!(
-                ",\"signature\":{{\"algorithm\":\"{}\",\"canonical_form\":\"gyrocal-binary/{}\",\"value\":\"{}\"}}}}",
-                signing::ALGORITHM,
-                firmware::LAYOUT_VERSION,
-                crate::hex::encode(signature)
-            )
-            .as_bytes(),
+        let signature = format!(
+            "{{\"algorithm\":\"{}\",\"canonical_form\":\"gyrocal-binary/{}\",\"value\":\"{}\"}}",
+            signing::ALGORITHM,
+            firmware::LAYOUT_VERSION,
+            crate::hex::encode(signature)
         );
+        let json = with_member(version_json(v), "signature", signature.as_bytes());
         Ok(CachedActive {
             generation: active.generation,
             version: v.version,

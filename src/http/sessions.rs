@@ -13,7 +13,7 @@ use super::devices::unknown;
 use super::error::{ApiError, Problem};
 use super::extract::{AppBody, AppJson, AppPath, AppQuery, label, serial};
 use super::limits::limits_of;
-use super::types::{AxesRms, VersionStatus};
+use super::types::{AxesRms, VersionStatus, with_member};
 use crate::calib::acceptance::{Limits, evaluate};
 use crate::calib::axis_map::AxisMap;
 use crate::calib::coefficients::CoefficientSet;
@@ -830,12 +830,8 @@ pub async fn get_session(
 ) -> Result<Response, ApiError> {
     let s = app.repo.session(id).await?.ok_or_else(|| no_session(id))?;
     // The stored steps are the engine's JSON; splice them in unchanged.
-    let mut out =
-        serde_json::to_vec(&summary(&s)).map_err(|e| ApiError::Internal(e.to_string()))?;
-    out.pop();
-    out.extend_from_slice(b",\"steps\":");
-    out.extend_from_slice(s.steps_json.as_bytes());
-    out.push(b'}');
+    let meta = serde_json::to_vec(&summary(&s)).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let out = with_member(meta, "steps", s.steps_json.as_bytes());
     Ok(([(header::CONTENT_TYPE, "application/json")], out).into_response())
 }
 

@@ -139,16 +139,24 @@ pub struct SignatureDoc {
 
 /// Renders a version with the stored coefficient JSON spliced in unchanged.
 pub fn version_json(v: &Version) -> Vec<u8> {
-    let mut out = serde_json::to_vec(&VersionSummary::from(v)).unwrap_or_else(|_| b"{}".to_vec());
-    // `out` is an object: replace its closing brace with the coefficients member.
-    out.pop();
-    if out.len() > 1 {
-        out.push(b',');
+    let summary = serde_json::to_vec(&VersionSummary::from(v)).unwrap_or_else(|_| b"{}".to_vec());
+    with_member(summary, "coefficients", v.coefficients_json.as_bytes())
+}
+
+/// The serialised JSON object `object` with one more member, `name` (a plain key, not escaped),
+/// whose value is the JSON text `value`, spliced in byte for byte.
+pub fn with_member(mut object: Vec<u8>, name: &str, value: &[u8]) -> Vec<u8> {
+    // Replace the object's closing brace with the new member.
+    object.pop();
+    if object.len() > 1 {
+        object.push(b',');
     }
-    out.extend_from_slice(b"\"coefficients\":");
-    out.extend_from_slice(v.coefficients_json.as_bytes());
-    out.push(b'}');
-    out
+    object.push(b'"');
+    object.extend_from_slice(name.as_bytes());
+    object.extend_from_slice(b"\":");
+    object.extend_from_slice(value);
+    object.push(b'}');
+    object
 }
 
 /// One stage-2 segment: `out = v - (k*v + b)` for `lo <= v < hi`.
