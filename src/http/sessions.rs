@@ -467,16 +467,18 @@ fn ingest_and_fit(
         .map_err(|e| ApiError::Unfittable(e.to_string()))?
         .coefficients;
     let rms = axis_rms(&set);
-    if rms.iter().any(|r| {
-        ![
-            r.rms_raw_dps,
-            r.rms_stage1_dps,
-            r.rms_stage2_dps,
-            r.reduction_pct,
-        ]
+    if rms
         .iter()
-        .all(|v| v.is_finite())
-    }) {
+        .flat_map(|r| {
+            [
+                r.rms_raw_dps,
+                r.rms_stage1_dps,
+                r.rms_stage2_dps,
+                r.reduction_pct,
+            ]
+        })
+        .any(|v| !v.is_finite())
+    {
         return Err(ApiError::Unfittable(
             "the fit produced non-finite RMS figures (e.g. a zero stage-1 error)".into(),
         ));
