@@ -13,14 +13,14 @@ use super::devices::unknown;
 use super::error::{ApiError, Problem};
 use super::extract::{AppBody, AppJson, AppPath, AppQuery, label, serial};
 use super::limits::limits_of;
-use super::types::{AxesRms, VersionStatus};
+use super::types::{AxesRms, VersionStatus, with_member};
 use crate::calib::acceptance::{Limits, evaluate};
 use crate::calib::axis_map::AxisMap;
 use crate::calib::coefficients::CoefficientSet;
 use crate::calib::fit::fit;
 use crate::calib::settings::{FitSettings, Joins, Segmentation};
 use crate::ingest::{IngestOptions, SessionFormat, read_session};
-use crate::store::{AxisRms, NewFit, NewUpload, UploadOutcome};
+use crate::store::{ActiveVersion, AxisRms, NewFit, NewUpload, UploadOutcome};
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -467,16 +467,18 @@ fn ingest_and_fit(
         .map_err(|e| ApiError::Unfittable(e.to_string()))?
         .coefficients;
     let rms = axis_rms(&set);
-    if rms.iter().any(|r| {
-        ![
-            r.rms_raw_dps,
-            r.rms_stage1_dps,
-            r.rms_stage2_dps,
-            r.reduction_pct,
-        ]
+    if rms
         .iter()
-        .all(|v| v.is_finite())
-    }) {
+        .flat_map(|r| {
+            [
+                r.rms_raw_dps,
+                r.rms_stage1_dps,
+                r.rms_stage2_dps,
+                r.reduction_pct,
+            ]
+        })
+        .any(|v| !v.is_finite())
+    {
         return Err(ApiError::Unfittable(
             "the fit produced non-finite RMS figures (e.g. a zero stage-1 error)".into(),
         ));
@@ -636,14 +638,9 @@ pub async fn upload(
     let actor = caller.name.clone();
     // Hashing a body of up to the size limit takes milliseconds: not on a runtime worker.
     let hashed = body.clone();
-    let sha256: String = tokio::task::spawn_blocking(move || {
-        Sha256::digest(&hashed)
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect()
-    })
-    .await
-    .map_err(|e| ApiError::Internal(format!("hashing task failed: {e}")))?;
+    let sha256 = tokio::task::spawn_blocking(move || crate::hex::encode(&Sha256::digest(&hashed)))
+        .await
+        .map_err(|e| ApiError::Internal(format!("hashing task failed: {e}")))?;
     if let Some(existing) = app
         .repo
         .find_upload(serial.as_str(), &sha256, key.as_deref())
@@ -689,7 +686,7 @@ pub async fn upload(
     };
     match app.repo.insert_upload(upload).await {
         Ok(outcome) => {
-            refresh_cache(&app, serial.as_str()).await;
+            cache_outcome(&app, &outcome);
             Ok(result_response(StatusCode::CREATED, &outcome))
         }
         Err(crate::store::StoreError::Conflict(message)) => {
@@ -720,17 +717,22 @@ fn keep_raw(body: &[u8]) -> Result<(Vec<u8>, bool), ApiError> {
         .map_err(|e| ApiError::Internal(format!("compressing the raw session: {e}")))
 }
 
-/// Loads the active version after a write and caches it (newest generation wins).
-pub async fn refresh_cache(app: &AppState, serial: &str) {
-    match app.repo.active_version(serial).await {
-        Ok(Some(active)) => match CachedActive::render(&active, &app.signing_key) {
-            Ok(entry) => {
-                app.cache.put(serial, entry);
-            }
-            Err(e) => tracing::error!(error = %e, serial, "rendering the coefficient cache"),
-        },
-        Ok(None) => {}
-        Err(e) => tracing::error!(error = %e, serial, "refreshing the coefficient cache"),
+/// Caches the version a write made active (newest generation wins). A rejected version was not
+/// made active: the device keeps what it had, and so does the cache.
+fn cache_outcome(app: &AppState, outcome: &UploadOutcome) {
+    if !outcome.version.active {
+        return;
+    }
+    let active = ActiveVersion {
+        version: outcome.version.clone(),
+        generation: outcome.generation,
+    };
+    let serial = active.version.serial.as_str();
+    match CachedActive::render(&active, &app.signing_key) {
+        Ok(entry) => {
+            app.cache.put(serial, entry);
+        }
+        Err(e) => tracing::error!(error = %e, serial, "rendering the coefficient cache"),
     }
 }
 
@@ -830,12 +832,8 @@ pub async fn get_session(
 ) -> Result<Response, ApiError> {
     let s = app.repo.session(id).await?.ok_or_else(|| no_session(id))?;
     // The stored steps are the engine's JSON; splice them in unchanged.
-    let mut out =
-        serde_json::to_vec(&summary(&s)).map_err(|e| ApiError::Internal(e.to_string()))?;
-    out.pop();
-    out.extend_from_slice(b",\"steps\":");
-    out.extend_from_slice(s.steps_json.as_bytes());
-    out.push(b'}');
+    let meta = serde_json::to_vec(&summary(&s)).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let out = with_member(meta, "steps", s.steps_json.as_bytes());
     Ok(([(header::CONTENT_TYPE, "application/json")], out).into_response())
 }
 
@@ -913,18 +911,17 @@ pub async fn refit(
         body.max_segments,
         body.min_steps_per_segment,
     )?;
-    let meta = app.repo.session(id).await?.ok_or_else(|| no_session(id))?;
     let raw = app
         .repo
         .raw_session(id)
         .await?
         .ok_or_else(|| no_session(id))?;
-    let format = if meta.content_type == "application/json" {
+    let format = if raw.content_type == "application/json" {
         SessionFormat::Json
     } else {
         SessionFormat::Csv
     };
-    let judged_model = app.repo.device(&meta.serial).await?.and_then(|d| d.model);
+    let judged_model = app.repo.device(&raw.serial).await?.and_then(|d| d.model);
     let limits = limits_of(&app, judged_model.as_deref()).await?;
     // Stored bytes are gzip; the readers decompress gzip themselves.
     // The stored session was readable when it was uploaded: if it is not now, the options (a
@@ -941,6 +938,6 @@ pub async fn refit(
         .insert_refit(id, &actor, fitted.fit)
         .await?
         .ok_or_else(|| no_session(id))?;
-    refresh_cache(&app, &outcome.version.serial).await;
+    cache_outcome(&app, &outcome);
     Ok(result_response(StatusCode::CREATED, &outcome))
 }

@@ -13,7 +13,7 @@ use sqlx::sqlite::{
 };
 // Every dynamic SQL string here is assembled from constants of this file only; values are
 // always bound, never formatted in.
-use sqlx::{AssertSqlSafe, FromRow, Sqlite, Transaction};
+use sqlx::{AssertSqlSafe, FromRow, Sqlite, SqliteExecutor, Transaction};
 use std::str::FromStr;
 use std::time::Duration;
 
@@ -190,11 +190,11 @@ impl TryFrom<TokenRow> for TokenRecord {
     }
 }
 
-const TOKEN_SELECT: &str =
-    "SELECT id, name, role, serial_prefix, created_at, revoked_at FROM api_tokens";
+const TOKEN_COLUMNS: &str = "id, name, role, serial_prefix, created_at, revoked_at";
 
 #[derive(FromRow)]
 struct RawRow {
+    serial: String,
     content_type: String,
     raw: Vec<u8>,
     client_gzip: bool,
@@ -249,31 +249,13 @@ impl SqliteRepository {
         self.writer.close().await;
     }
 
-    async fn version_in(
-        tx: &mut Transaction<'_, Sqlite>,
-        serial: &str,
-        version: i64,
-    ) -> StoreResult<Option<Version>> {
-        let sql = format!(
-            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
-             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE c.serial = ? AND c.version = ?"
-        );
-        let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .bind(version)
-            .fetch_optional(&mut **tx)
-            .await?;
-        Ok(row.map(Version::from))
-    }
-
     /// Inserts the next version of `serial` for `session_id`, makes it active, audits both.
     async fn insert_version_in(
         tx: &mut Transaction<'_, Sqlite>,
         serial: &str,
         session_id: i64,
         actor: &str,
-        fit: &NewFit,
+        fit: NewFit,
     ) -> StoreResult<UploadOutcome> {
         let now = now_rfc3339();
         let (next,): (i64,) = sqlx::query_as(
@@ -323,15 +305,44 @@ impl SqliteRepository {
         } else {
             0
         };
-        let version = Self::version_in(tx, serial, next)
-            .await?
-            .ok_or_else(|| StoreError::Corrupt("version vanished after insert".into()))?;
+        // The version as just written: nothing to read back.
+        let version = Version {
+            serial: serial.to_string(),
+            version: next,
+            session_id,
+            created_at: now,
+            created_by: actor.to_string(),
+            active: fit.rejected_reasons.is_none(),
+            algorithm_version: fit.algorithm_version,
+            coefficients_json: fit.coefficients_json,
+            rms: fit.rms,
+            rejected_reasons: fit.rejected_reasons,
+        };
         Ok(UploadOutcome {
             session_id,
             version,
             generation,
         })
     }
+}
+
+/// One version of `serial`, read through `executor`: a pool, or the connection of a transaction.
+async fn version_of<'e>(
+    executor: impl SqliteExecutor<'e>,
+    serial: &str,
+    version: i64,
+) -> StoreResult<Option<Version>> {
+    let sql = format!(
+        "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
+         LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+         WHERE c.serial = ? AND c.version = ?"
+    );
+    let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+        .bind(serial)
+        .bind(version)
+        .fetch_optional(executor)
+        .await?;
+    Ok(row.map(Version::from))
 }
 
 async fn audit_in(
@@ -500,7 +511,7 @@ impl Repository for SqliteRepository {
         )
         .await?;
         let outcome =
-            Self::insert_version_in(&mut tx, &u.serial, session_id, &u.actor, &u.fit).await?;
+            Self::insert_version_in(&mut tx, &u.serial, session_id, &u.actor, u.fit).await?;
         tx.commit().await?;
         Ok(outcome)
     }
@@ -519,7 +530,7 @@ impl Repository for SqliteRepository {
         let Some((serial,)) = serial else {
             return Ok(None);
         };
-        let outcome = Self::insert_version_in(&mut tx, &serial, session_id, actor, &fit).await?;
+        let outcome = Self::insert_version_in(&mut tx, &serial, session_id, actor, fit).await?;
         tx.commit().await?;
         Ok(Some(outcome))
     }
@@ -544,12 +555,13 @@ impl Repository for SqliteRepository {
 
     async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>> {
         let row = sqlx::query_as::<_, RawRow>(
-            "SELECT content_type, raw, client_gzip FROM sessions WHERE id = ?",
+            "SELECT serial, content_type, raw, client_gzip FROM sessions WHERE id = ?",
         )
         .bind(id)
         .fetch_optional(&self.reader)
         .await?;
         Ok(row.map(|r| RawSession {
+            serial: r.serial,
             content_type: r.content_type,
             raw: r.raw,
             client_gzip: r.client_gzip,
@@ -592,17 +604,7 @@ impl Repository for SqliteRepository {
     }
 
     async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>> {
-        let sql = format!(
-            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
-             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE c.serial = ? AND c.version = ?"
-        );
-        let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .bind(version)
-            .fetch_optional(&self.reader)
-            .await?;
-        Ok(row.map(Version::from))
+        version_of(&self.reader, serial, version).await
     }
 
     async fn activate(
@@ -612,7 +614,7 @@ impl Repository for SqliteRepository {
         actor: &str,
     ) -> StoreResult<Option<ActiveVersion>> {
         let mut tx = self.writer.begin().await?;
-        let Some(existing) = Self::version_in(&mut tx, serial, version).await? else {
+        let Some(mut existing) = version_of(&mut *tx, serial, version).await? else {
             return Ok(None);
         };
         if let Some(reasons) = &existing.rejected_reasons {
@@ -624,12 +626,11 @@ impl Repository for SqliteRepository {
         }
         let now = now_rfc3339();
         let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
-        let v = Self::version_in(&mut tx, serial, version)
-            .await?
-            .ok_or_else(|| StoreError::Corrupt("version vanished".into()))?;
         tx.commit().await?;
+        // The row just read, now the active one: nothing else about it changed.
+        existing.active = true;
         Ok(Some(ActiveVersion {
-            version: v,
+            version: existing,
             generation,
         }))
     }
@@ -741,7 +742,7 @@ impl Repository for SqliteRepository {
     }
 
     async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>> {
-        let sql = format!("{TOKEN_SELECT} WHERE token_sha256 = ?");
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens WHERE token_sha256 = ?");
         let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
             .bind(token_sha256)
             .fetch_optional(&self.reader)
@@ -750,7 +751,7 @@ impl Repository for SqliteRepository {
     }
 
     async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>> {
-        let sql = format!("{TOKEN_SELECT} ORDER BY id");
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens ORDER BY id");
         let rows = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
             .fetch_all(&self.reader)
             .await?;
@@ -758,13 +759,12 @@ impl Repository for SqliteRepository {
     }
 
     async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>> {
-        sqlx::query("UPDATE api_tokens SET revoked_at = COALESCE(revoked_at, ?) WHERE name = ?")
-            .bind(now_rfc3339())
-            .bind(name)
-            .execute(&self.writer)
-            .await?;
-        let sql = format!("{TOKEN_SELECT} WHERE name = ?");
+        let sql = format!(
+            "UPDATE api_tokens SET revoked_at = COALESCE(revoked_at, ?) WHERE name = ? \
+             RETURNING {TOKEN_COLUMNS}"
+        );
         let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .bind(now_rfc3339())
             .bind(name)
             .fetch_optional(&self.writer)
             .await?;
