@@ -63,9 +63,8 @@ pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<Fit, FitError> {
         let errors = session.axes[axis].clone();
         let (max_jump_dps, monotonic) = stage2::continuity(&segments[axis]);
         let cv_rms_stage2_dps =
-            stage2::cross_validate(&points[axis], &fits[axis].knots, settings.joins).map(
-                |errors| (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt(),
-            );
+            stage2::cross_validate(&points[axis], &fits[axis].knots, settings.joins)
+                .map(|errors| metrics::rms(errors.into_iter()));
         let a = axis.index();
         AxisFitMetrics {
             jumps_within_noise: max_jump_dps <= errors.noise_floor_dps,

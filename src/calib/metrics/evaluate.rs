@@ -36,7 +36,8 @@ fn row(correction: &Correction<'_>, step: &Step) -> StepRow {
     }
 }
 
-fn rms(values: impl Iterator<Item = f64>) -> f64 {
+/// Root mean square of the values, 0 for none.
+pub(crate) fn rms(values: impl Iterator<Item = f64>) -> f64 {
     let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v * v, n + 1));
     if n == 0 { 0.0 } else { (sum / n as f64).sqrt() }
 }

@@ -6,6 +6,7 @@ mod evaluate;
 mod scale_factor;
 
 pub use evaluate::evaluate;
+pub(crate) use evaluate::rms;
 
 use super::axis::Axis;
 use super::axis_map::AxisMap;
