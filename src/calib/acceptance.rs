@@ -158,7 +158,7 @@ mod tests {
     use crate::calib::fit::fit;
     use crate::calib::settings::FitSettings;
     use crate::calib::simulator::{DeviceModel, SessionPlan, simulate};
-    use crate::calib::steps::{Step, StepAccumulator};
+    use crate::calib::steps::from_samples;
 
     /// A real fit of the paper's device, with its figures then set to round numbers.
     fn set() -> CoefficientSet {
@@ -166,22 +166,7 @@ mod tests {
             samples_per_step: 50,
             ..SessionPlan::default()
         };
-        let mut steps: Vec<Step> = Vec::new();
-        let mut current: Option<(Axis, f64, StepAccumulator)> = None;
-        for s in simulate(&DeviceModel::paper(), &plan) {
-            match &mut current {
-                Some((a, r, acc)) if *a == s.axis && *r == s.rate_dps => acc.push(s.gyro),
-                _ => {
-                    if let Some((a, r, acc)) = current.take() {
-                        steps.push(acc.finish(a, r));
-                    }
-                    let mut acc = StepAccumulator::new();
-                    acc.push(s.gyro);
-                    current = Some((s.axis, s.rate_dps, acc));
-                }
-            }
-        }
-        steps.extend(current.map(|(a, r, acc)| acc.finish(a, r)));
+        let steps = from_samples(simulate(&DeviceModel::paper(), &plan));
         let mut set = fit(&steps, &FitSettings::default()).unwrap().coefficients;
         for axis in Axis::ALL {
             let m = &mut set.metrics.axes[axis];

@@ -145,6 +145,33 @@ impl Step {
     }
 }
 
+/// Reduces a stream of samples to its steps, each run of consecutive samples of one axis and rate
+/// a step, as ingest does for a simulated session. For tests in the calib tree, which do not
+/// depend on ingest.
+#[cfg(test)]
+pub(crate) fn from_samples(samples: impl Iterator<Item = super::sample::Sample>) -> Vec<Step> {
+    let mut out = Vec::new();
+    let mut current: Option<(Axis, f64, StepAccumulator)> = None;
+    for s in samples {
+        match &mut current {
+            Some((axis, rate, acc)) if *axis == s.axis && *rate == s.rate_dps => acc.push(s.gyro),
+            _ => {
+                if let Some((axis, rate, acc)) = current.take() {
+                    out.push(acc.finish(axis, rate));
+                }
+                let mut acc = StepAccumulator::new();
+                acc.push(s.gyro);
+                current = Some((s.axis, s.rate_dps, acc));
+            }
+        }
+        if let (Some(t), Some((_, _, acc))) = (s.temp_c, &mut current) {
+            acc.push_temperature(t);
+        }
+    }
+    out.extend(current.map(|(axis, rate, acc)| acc.finish(axis, rate)));
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,5 +1,5 @@
 use super::*;
-use crate::calib::steps::{Step, StepAccumulator};
+use crate::calib::steps::from_samples as steps;
 
 fn plan_with(rates_dps: Vec<f64>, samples_per_step: usize) -> SessionPlan {
     SessionPlan {
@@ -7,30 +7,6 @@ fn plan_with(rates_dps: Vec<f64>, samples_per_step: usize) -> SessionPlan {
         samples_per_step,
         ..SessionPlan::default()
     }
-}
-
-/// Reduces a session to its steps, as ingest does.
-fn steps(samples: impl Iterator<Item = Sample>) -> Vec<Step> {
-    let mut out = Vec::new();
-    let mut current: Option<(Axis, f64, StepAccumulator)> = None;
-    for s in samples {
-        match &mut current {
-            Some((axis, rate, acc)) if *axis == s.axis && *rate == s.rate_dps => acc.push(s.gyro),
-            _ => {
-                if let Some((axis, rate, acc)) = current.take() {
-                    out.push(acc.finish(axis, rate));
-                }
-                let mut acc = StepAccumulator::new();
-                acc.push(s.gyro);
-                current = Some((s.axis, s.rate_dps, acc));
-            }
-        }
-        if let (Some(t), Some((_, _, acc))) = (s.temp_c, &mut current) {
-            acc.push_temperature(t);
-        }
-    }
-    out.extend(current.map(|(axis, rate, acc)| acc.finish(axis, rate)));
-    out
 }
 
 #[test]
