@@ -184,13 +184,6 @@ fn parameters(m: usize, joins: Joins) -> f64 {
     }
 }
 
-/// Chi-square of the continuous curve with knots at the given points, infinite if it has none.
-fn continuous_chi2(points: &[Point], indices: &[usize], knots: &mut Vec<f64>) -> f64 {
-    knots.clear();
-    knots.extend(indices.iter().map(|&i| points[i].x));
-    spline::fit(points, knots).map_or(f64::INFINITY, |(_, chi2)| chi2)
-}
-
 /// Moves interior knots to neighbouring steps while that lowers the continuous curve's chi2.
 ///
 /// The dynamic programme's breakpoints are optimal for lines fitted independently; joining them
@@ -198,7 +191,7 @@ fn continuous_chi2(points: &[Point], indices: &[usize], knots: &mut Vec<f64>) ->
 /// programme's answer closes that gap at the cost of a few refits.
 fn refine(points: &[Point], indices: &mut [usize], min_gap: usize) -> f64 {
     let mut knots = Vec::with_capacity(indices.len());
-    let mut best = continuous_chi2(points, indices, &mut knots);
+    let mut best = knots_chi2(points, indices, Joins::Continuous, &mut knots);
     for _sweep in 0..8 {
         let mut improved = false;
         for j in 1..indices.len().saturating_sub(1) {
@@ -207,7 +200,7 @@ fn refine(points: &[Point], indices: &mut [usize], min_gap: usize) -> f64 {
                     continue;
                 }
                 let original = std::mem::replace(&mut indices[j], candidate);
-                let chi2 = continuous_chi2(points, indices, &mut knots);
+                let chi2 = knots_chi2(points, indices, Joins::Continuous, &mut knots);
                 if chi2 < best {
                     best = chi2;
                     improved = true;
@@ -293,11 +286,11 @@ fn select(
 /// Chi-square of the curve on the breakpoints at the given points, infinite if it cannot be
 /// fitted.
 fn knots_chi2(points: &[Point], indices: &[usize], joins: Joins, knots: &mut Vec<f64>) -> f64 {
+    knots.clear();
+    knots.extend(indices.iter().map(|&i| points[i].x));
     match joins {
-        Joins::Continuous => continuous_chi2(points, indices, knots),
+        Joins::Continuous => spline::fit(points, knots).map_or(f64::INFINITY, |(_, chi2)| chi2),
         Joins::Independent => {
-            knots.clear();
-            knots.extend(indices.iter().map(|&i| points[i].x));
             fit_on_knots(points, knots, joins).map_or(f64::INFINITY, |s| chi2(points, &s))
         }
     }
