@@ -129,13 +129,8 @@ pub fn cross_validate(points: &[Point], knots: &[f64], joins: Joins) -> Option<V
         .enumerate()
         .map(|(held_out, p)| {
             rest.clear();
-            rest.extend(
-                points
-                    .iter()
-                    .enumerate()
-                    .filter(|(i, _)| *i != held_out)
-                    .map(|(_, q)| *q),
-            );
+            rest.extend_from_slice(&points[..held_out]);
+            rest.extend_from_slice(&points[held_out + 1..]);
             let segments = fit_on_knots(&rest, knots, joins).ok()?;
             let s = segment::find(&segments, p.x)?;
             Some(p.x - s.error_at(p.x) - p.rate_dps)
