@@ -4,6 +4,7 @@ use super::error::IngestError;
 use crate::calib::axis::Axis;
 use crate::calib::steps::StepAccumulator;
 use std::collections::HashMap;
+use std::collections::hash_map::Entry;
 
 /// A session with more distinct (axis, rate) pairs than this is not a rate-table session; the
 /// cap keeps a hostile upload from growing memory one accumulator per row.
@@ -34,23 +35,24 @@ pub(crate) fn rate_key(rate_dps: f64) -> u64 {
 impl StepTable {
     /// The slot of the step `(axis, rate_dps)`, created empty on first sight at `line`.
     pub fn slot(&mut self, axis: Axis, rate_dps: f64, line: u64) -> Result<usize, IngestError> {
-        let next = self.entries.len();
-        let slot = *self.index.entry((axis, rate_key(rate_dps))).or_insert(next);
-        if slot == next {
-            if next == MAX_STEPS {
-                self.index.remove(&(axis, rate_key(rate_dps)));
-                return Err(IngestError::TooManySteps {
-                    line,
-                    limit: MAX_STEPS,
-                });
-            }
-            self.entries.push(StepEntry {
-                axis,
-                rate_dps: rate_dps + 0.0,
-                first_line: line,
-                accumulator: StepAccumulator::new(),
+        let vacant = match self.index.entry((axis, rate_key(rate_dps))) {
+            Entry::Occupied(occupied) => return Ok(*occupied.get()),
+            Entry::Vacant(vacant) => vacant,
+        };
+        let slot = self.entries.len();
+        if slot == MAX_STEPS {
+            return Err(IngestError::TooManySteps {
+                line,
+                limit: MAX_STEPS,
             });
         }
+        vacant.insert(slot);
+        self.entries.push(StepEntry {
+            axis,
+            rate_dps: rate_dps + 0.0,
+            first_line: line,
+            accumulator: StepAccumulator::new(),
+        });
         Ok(slot)
     }
 
