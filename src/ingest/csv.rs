@@ -14,7 +14,7 @@
 
 use super::Collected;
 use super::decompress::Source;
-use super::error::{IngestError, excerpt};
+use super::error::{IngestError, cut, excerpt};
 use super::number::{self, NumberError};
 use super::table::StepTable;
 use crate::calib::axis::Axis;
@@ -106,13 +106,7 @@ fn describe_header(names: &[String]) -> String {
         .map(|n| format!("{n:?}"))
         .collect::<Vec<_>>()
         .join(", ");
-    if list.chars().count() > HEADER_EXCERPT_CHARS {
-        let mut cut: String = list.chars().take(HEADER_EXCERPT_CHARS).collect();
-        cut.push('…');
-        cut
-    } else {
-        list
-    }
+    cut(&list, HEADER_EXCERPT_CHARS)
 }
 
 impl Layout {

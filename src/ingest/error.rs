@@ -176,10 +176,14 @@ impl IngestError {
 /// Input text as it may appear in a message: lossily decoded and cut to [`EXCERPT_CHARS`]
 /// characters.
 pub(crate) fn excerpt(bytes: &[u8]) -> String {
-    let text = String::from_utf8_lossy(bytes);
-    let mut chars = text.chars();
-    let mut out: String = chars.by_ref().take(EXCERPT_CHARS).collect();
-    if chars.next().is_some() {
+    cut(&String::from_utf8_lossy(bytes), EXCERPT_CHARS)
+}
+
+/// `text` cut to `chars` characters, a cut marked with `…`.
+pub(crate) fn cut(text: &str, chars: usize) -> String {
+    let mut rest = text.chars();
+    let mut out: String = rest.by_ref().take(chars).collect();
+    if rest.next().is_some() {
         out.push('…');
     }
     out
