@@ -105,9 +105,10 @@ pub enum IngestError {
     },
 
     #[error(
-        "axis {axis}: only {} distinct rate(s) ({}), at least 3 required",
+        "axis {axis}: only {} distinct rate(s) ({}), at least {} required",
         .rates.len(),
-        list_rates(.rates)
+        list_rates(.rates),
+        super::MIN_RATES_PER_AXIS
     )]
     TooFewRates { axis: Axis, rates: Vec<f64> },
 
