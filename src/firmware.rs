@@ -125,8 +125,8 @@ pub fn encode_unsigned(set: &FirmwareSet) -> Result<Vec<u8>, EncodeError> {
     let algorithm =
         ascii_field(&set.algorithm_version, ALGORITHM_LEN).ok_or(EncodeError::Algorithm)?;
     let mut counts = [0u16; 3];
-    for (i, (axis, segments)) in set.segments.iter().enumerate() {
-        counts[i] = u16::try_from(segments.len())
+    for (axis, segments) in set.segments.iter() {
+        counts[axis.index()] = u16::try_from(segments.len())
             .ok()
             .filter(|n| *n > 0)
             .ok_or(EncodeError::Segments(axis, segments.len()))?;
@@ -300,11 +300,8 @@ pub fn decode(bytes: &[u8]) -> Result<FirmwareSet, DecodeError> {
             "segment counts do not match the length",
         ));
     }
-    let mut next = 0;
-    let segments = AxisMap::try_from_fn(|_| {
-        let n = usize::from(counts[next]);
-        next += 1;
-        (0..n)
+    let segments = AxisMap::try_from_fn(|axis| {
+        (0..counts[axis.index()])
             .map(|_| {
                 let (lo, hi, k, b) = (r.f64()?, r.f64()?, r.f64()?, r.f64()?);
                 Ok(Segment {
