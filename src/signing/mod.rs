@@ -59,9 +59,7 @@ impl Keypair {
     pub fn generate() -> Result<Self, KeyError> {
         let mut seed = [0u8; 32];
         getrandom::fill(&mut seed).map_err(|e| KeyError::Random(e.to_string()))?;
-        Ok(Keypair {
-            key: SigningKey::from_bytes(&seed),
-        })
+        Ok(Self::from_seed(seed))
     }
 
     pub fn from_seed(seed: [u8; 32]) -> Self {
