@@ -39,7 +39,7 @@ pub struct FitArgs {
 #[derive(Debug, Args)]
 pub struct SessionArgs {
     /// Fewest samples a step must have.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = IngestOptions::default().min_samples)]
     pub min_samples: u64,
     /// Session format; by default JSON for `.json` files and CSV otherwise.
     #[arg(long, value_enum)]
