@@ -2,7 +2,7 @@ use super::CliError;
 use crate::calib::simulator::{self, DeviceModel, SessionPlan};
 use crate::ingest::{self, CsvColumns};
 use clap::{Args, ValueEnum};
-use std::io::{BufWriter, Write};
+use std::io::Write;
 
 #[derive(Debug, Args)]
 pub struct SimulateArgs {
@@ -122,10 +122,8 @@ pub fn run(args: &SimulateArgs, out: impl Write) -> Result<(), CliError> {
         temperature: args.temperature,
         decimals: args.decimals.0,
     };
-    let mut out = BufWriter::with_capacity(1 << 16, out);
-    ingest::write_csv(&mut out, simulator::simulate(&device, &plan), columns)
-        .and_then(|()| out.flush())
-        .map_err(CliError::Output)
+    // `write_csv` buffers and flushes its output itself.
+    ingest::write_csv(out, simulator::simulate(&device, &plan), columns).map_err(CliError::Output)
 }
 
 #[cfg(test)]
