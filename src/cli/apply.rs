@@ -25,19 +25,18 @@ pub fn run(args: &ApplyArgs, out: impl Write) -> Result<(), CliError> {
     let mut out = Some(out);
     let mut writer: Option<CsvWriter<_>> = None;
     ingest::for_each_csv_sample(reader, |sample| {
-        // The columns are known from the first sample; the writer (and its header) start there.
-        if writer.is_none()
-            && let Some(out) = out.take()
-        {
-            let columns = CsvColumns {
-                time: sample.t_s.is_some(),
-                temperature: sample.temp_c.is_some(),
-                decimals: args.decimals,
-            };
-            writer = Some(CsvWriter::new(out, columns)?);
-        }
-        let Some(writer) = writer.as_mut() else {
-            return Ok(());
+        let writer = match &mut writer {
+            Some(writer) => writer,
+            // The columns are known from the first sample; the writer (and its header) start there.
+            None => {
+                let columns = CsvColumns {
+                    time: sample.t_s.is_some(),
+                    temperature: sample.temp_c.is_some(),
+                    decimals: args.decimals,
+                };
+                let out = out.take().expect("only the first sample starts the writer");
+                writer.insert(CsvWriter::new(out, columns)?)
+            }
         };
         writer.write(&Sample {
             gyro: set.apply(sample.gyro),
