@@ -105,9 +105,10 @@ pub enum IngestError {
     },
 
     #[error(
-        "axis {axis}: only {} distinct rate(s) ({}), at least 3 required",
+        "axis {axis}: only {} distinct rate(s) ({}), at least {} required",
         .rates.len(),
-        list_rates(.rates)
+        list_rates(.rates),
+        super::MIN_RATES_PER_AXIS
     )]
     TooFewRates { axis: Axis, rates: Vec<f64> },
 
@@ -176,10 +177,14 @@ impl IngestError {
 /// Input text as it may appear in a message: lossily decoded and cut to [`EXCERPT_CHARS`]
 /// characters.
 pub(crate) fn excerpt(bytes: &[u8]) -> String {
-    let text = String::from_utf8_lossy(bytes);
-    let mut chars = text.chars();
-    let mut out: String = chars.by_ref().take(EXCERPT_CHARS).collect();
-    if chars.next().is_some() {
+    cut(&String::from_utf8_lossy(bytes), EXCERPT_CHARS)
+}
+
+/// `text` cut to `chars` characters, a cut marked with `…`.
+pub(crate) fn cut(text: &str, chars: usize) -> String {
+    let mut rest = text.chars();
+    let mut out: String = rest.by_ref().take(chars).collect();
+    if rest.next().is_some() {
         out.push('…');
     }
     out
