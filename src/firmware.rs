@@ -20,6 +20,11 @@ use crate::calib::segment::Segment;
 pub const MAGIC: [u8; 4] = *b"GYRO";
 /// The layout version this code writes and reads.
 pub const LAYOUT_VERSION: u16 = 1;
+
+/// The name of the canonical form signatures are made over, as JSON documents cite it.
+pub fn canonical_form() -> String {
+    format!("gyrocal-binary/{LAYOUT_VERSION}")
+}
 /// The fixed part before the segments.
 pub const HEADER_LEN: usize = 264;
 /// One segment: `lo, hi, k, b`, four f64.

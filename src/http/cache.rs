@@ -51,9 +51,9 @@ impl CachedActive {
         let (_, signature) = firmware::split_signature(&binary)
             .ok_or_else(|| ApiError::Internal("signed form too short".into()))?;
         let signature = format!(
-            "{{\"algorithm\":\"{}\",\"canonical_form\":\"gyrocal-binary/{}\",\"value\":\"{}\"}}",
+            "{{\"algorithm\":\"{}\",\"canonical_form\":\"{}\",\"value\":\"{}\"}}",
             signing::ALGORITHM,
-            firmware::LAYOUT_VERSION,
+            firmware::canonical_form(),
             crate::hex::encode(signature)
         );
         let json = with_member(version_json(v), "signature", signature.as_bytes());

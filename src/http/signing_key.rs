@@ -36,6 +36,6 @@ pub async fn signing_key(State(app): State<AppState>) -> Json<SigningKeyDoc> {
     Json(SigningKeyDoc {
         algorithm: signing::ALGORITHM.into(),
         public_key: app.signing_key.public_key_hex(),
-        canonical_form: format!("gyrocal-binary/{}", crate::firmware::LAYOUT_VERSION),
+        canonical_form: crate::firmware::canonical_form(),
     })
 }
