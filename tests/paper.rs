@@ -50,7 +50,13 @@ fn table_two_ranges_fitted_independently_give_back_the_papers_lines() {
     let mut knots: Vec<f64> = TABLE2.iter().flat_map(|r| [r.lo_dps, r.hi_dps]).collect();
     knots.sort_by(f64::total_cmp);
     knots.dedup();
-    let fit = stage2::fit(&points, Breaks::Fixed(&knots), Joins::Independent).unwrap();
+    let fit = stage2::fit(
+        &points,
+        Breaks::Fixed(&knots),
+        Joins::Independent,
+        &gyrocal::calib::budget::Budget::UNLIMITED,
+    )
+    .unwrap();
     // Eight ranges and the gap [-50, 60] the paper leaves: nine segments.
     assert_eq!(fit.segments.len(), 9);
 

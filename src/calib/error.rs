@@ -1,4 +1,5 @@
 use super::axis::Axis;
+use super::budget::OutOfBudget;
 
 /// Why a session could not be fitted, or a coefficient set could not be used.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -21,6 +22,9 @@ pub enum FitError {
     InvalidSettings(String),
     #[error("axis {axis}: {message}")]
     Segmentation { axis: Axis, message: String },
+    /// The fit stopped at its deadline or was cancelled (a server's bound, not the data's fault).
+    #[error(transparent)]
+    OutOfBudget(#[from] OutOfBudget),
     #[error("step on axis {axis} at {rate_dps} deg/s has a non-finite value in {field}")]
     NonFiniteStep {
         axis: Axis,

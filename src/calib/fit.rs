@@ -2,13 +2,14 @@
 
 use super::axis::Axis;
 use super::axis_map::AxisMap;
+use super::budget::Budget;
 use super::coefficients::{ALGORITHM_VERSION, CoefficientSet, Range};
 use super::correction::Correction;
 use super::error::FitError;
 use super::metrics::{self, AxisFitMetrics, FitDiagnostics, FitMetrics, Stage1Metrics};
 use super::settings::{FitSettings, Segmentation};
 use super::stage1;
-use super::stage2::{self, Breaks, Point};
+use super::stage2::{self, Breaks, Point, Stage2Error};
 use super::steps::Step;
 use std::collections::BTreeMap;
 
@@ -23,8 +24,17 @@ pub struct Fit {
     pub diagnostics: FitDiagnostics,
 }
 
-/// Fits bias, matrix and stage-2 segments to the steps of a session.
+/// Fits bias, matrix and stage-2 segments to the steps of a session, with no time bound.
 pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<Fit, FitError> {
+    fit_within(steps, settings, &Budget::UNLIMITED)
+}
+
+/// [`fit`], stopping with [`FitError::OutOfBudget`] once `budget` runs out.
+pub fn fit_within(
+    steps: &[Step],
+    settings: &FitSettings,
+    budget: &Budget,
+) -> Result<Fit, FitError> {
     check_steps(steps)?;
     check_settings(settings)?;
     let stage1 = stage1::fit(steps, settings.linear_range_dps)?;
@@ -48,8 +58,14 @@ pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<Fit, FitError> {
         },
     };
     let fits = AxisMap::try_from_fn(|axis| {
-        stage2::fit(&points[axis], breaks(axis), settings.joins)
-            .map_err(|message| FitError::Segmentation { axis, message })
+        stage2::fit(&points[axis], breaks(axis), settings.joins, budget).map_err(|e| match e {
+            Stage2Error::Unfittable(message) => FitError::Segmentation { axis, message },
+            Stage2Error::OutOfBudget(out) => FitError::OutOfBudget(out),
+        })
+    })?;
+    let cv_rms = AxisMap::try_from_fn(|axis| {
+        stage2::cross_validate(&points[axis], &fits[axis].knots, settings.joins, budget)
+            .map(|errors| errors.map(|e| metrics::rms(e.into_iter())))
     })?;
     let segments = AxisMap::from_fn(|axis| fits[axis].segments.clone());
     let correction = Correction {
@@ -62,9 +78,7 @@ pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<Fit, FitError> {
     let axes = AxisMap::from_fn(|axis| {
         let errors = session.axes[axis].clone();
         let (max_jump_dps, monotonic) = stage2::continuity(&segments[axis]);
-        let cv_rms_stage2_dps =
-            stage2::cross_validate(&points[axis], &fits[axis].knots, settings.joins)
-                .map(|errors| metrics::rms(errors.into_iter()));
+        let cv_rms_stage2_dps = cv_rms[axis];
         let a = axis.index();
         AxisFitMetrics {
             jumps_within_noise: max_jump_dps <= errors.noise_floor_dps,

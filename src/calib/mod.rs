@@ -13,6 +13,7 @@
 pub mod acceptance;
 pub mod axis;
 pub mod axis_map;
+pub mod budget;
 pub mod coefficients;
 pub mod correction;
 pub mod error;

@@ -7,6 +7,7 @@
 //! table: `best[m][q] = min over p of best[m-1][p] + cost(p, q)`.
 
 use super::line_costs::LineCosts;
+use crate::calib::budget::{Budget, OutOfBudget};
 
 pub struct Breakpoints {
     n: usize,
@@ -18,20 +19,26 @@ pub struct Breakpoints {
 }
 
 impl Breakpoints {
-    pub fn new(line_costs: &LineCosts, n: usize, min_points: usize) -> Self {
+    pub fn new(
+        line_costs: &LineCosts,
+        n: usize,
+        min_points: usize,
+        budget: &Budget,
+    ) -> Result<Self, OutOfBudget> {
         let min_gap = min_points.max(2) - 1;
         let mut costs = vec![f64::INFINITY; n * n];
         for p in 0..n {
+            budget.check()?;
             for q in (p + min_gap)..n {
                 costs[p * n + q] = line_costs.cost(p, q);
             }
         }
-        Breakpoints {
+        Ok(Breakpoints {
             n,
             min_gap,
             costs,
             layers: Vec::new(),
-        }
+        })
     }
 
     /// Most segments the points can hold.
@@ -41,16 +48,16 @@ impl Breakpoints {
 
     /// The best knot indices with `m` segments (`m + 1` knots), extending the table as needed;
     /// `None` when `m` segments do not fit.
-    pub fn knots(&mut self, m: usize) -> Option<Vec<usize>> {
+    pub fn knots(&mut self, m: usize, budget: &Budget) -> Result<Option<Vec<usize>>, OutOfBudget> {
         if m == 0 || m > self.max_segments() {
-            return None;
+            return Ok(None);
         }
         while self.layers.len() < m {
-            self.extend();
+            self.extend(budget)?;
         }
         let last = self.n - 1;
         if !self.layers[m - 1].0[last].is_finite() {
-            return None;
+            return Ok(None);
         }
         let mut knots = vec![last];
         let mut q = last;
@@ -59,10 +66,10 @@ impl Breakpoints {
             knots.push(q);
         }
         knots.reverse();
-        Some(knots)
+        Ok(Some(knots))
     }
 
-    fn extend(&mut self) {
+    fn extend(&mut self, budget: &Budget) -> Result<(), OutOfBudget> {
         let n = self.n;
         let mut best = vec![f64::INFINITY; n];
         let mut from = vec![0usize; n];
@@ -72,6 +79,7 @@ impl Breakpoints {
             }
             Some((previous, _)) => {
                 for q in 0..n {
+                    budget.check()?;
                     let last_start = q.saturating_sub(self.min_gap - 1);
                     for (p, reach) in previous[..last_start].iter().enumerate() {
                         let candidate = reach + self.costs[p * n + q];
@@ -84,6 +92,7 @@ impl Breakpoints {
             }
         }
         self.layers.push((best, from));
+        Ok(())
     }
 }
 
@@ -127,9 +136,10 @@ mod tests {
             })
             .collect();
         let costs = LineCosts::new(&points);
-        let mut dp = Breakpoints::new(&costs, points.len(), 3);
+        let budget = Budget::unlimited();
+        let mut dp = Breakpoints::new(&costs, points.len(), 3, &budget).unwrap();
         for m in 1..=4 {
-            let knots = dp.knots(m).unwrap();
+            let knots = dp.knots(m, &budget).unwrap().unwrap();
             let total: f64 = knots.windows(2).map(|w| costs.cost(w[0], w[1])).sum();
             let expected = brute_force(&costs, points.len(), m, 2);
             assert!(
@@ -139,6 +149,6 @@ mod tests {
             assert!(knots.windows(2).all(|w| w[1] - w[0] >= 2));
         }
         assert_eq!(dp.max_segments(), 6);
-        assert!(dp.knots(7).is_none());
+        assert!(dp.knots(7, &budget).unwrap().is_none());
     }
 }

@@ -26,6 +26,7 @@ mod independent;
 mod line_costs;
 mod spline;
 
+use super::budget::{Budget, OutOfBudget};
 use super::segment::{self, Segment};
 use super::settings::Joins;
 use breakpoints::Breakpoints;
@@ -79,9 +80,30 @@ pub struct AxisFit {
     pub candidates: Vec<Candidate>,
 }
 
+/// Why stage 2 of one axis did not produce a curve.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Stage2Error {
+    /// What kept the fit from succeeding, e.g. a manual segment with no steps.
+    #[error("{0}")]
+    Unfittable(String),
+    #[error(transparent)]
+    OutOfBudget(#[from] OutOfBudget),
+}
+
+impl From<String> for Stage2Error {
+    fn from(message: String) -> Self {
+        Stage2Error::Unfittable(message)
+    }
+}
+
 /// Fits the stage-2 segments of one axis. `points` must be sorted by `x` and hold at least two
-/// steps. The error names what kept the fit from succeeding.
-pub fn fit(points: &[Point], breaks: Breaks<'_>, joins: Joins) -> Result<AxisFit, String> {
+/// steps. The automatic selection checks `budget` between units of work.
+pub fn fit(
+    points: &[Point],
+    breaks: Breaks<'_>,
+    joins: Joins,
+    budget: &Budget,
+) -> Result<AxisFit, Stage2Error> {
     match breaks {
         Breaks::Fixed(knots) => {
             let segments = fit_on_knots(points, knots, joins)?;
@@ -95,7 +117,7 @@ pub fn fit(points: &[Point], breaks: Breaks<'_>, joins: Joins) -> Result<AxisFit
         Breaks::Auto {
             min_steps_per_segment,
             max_segments,
-        } => select(points, min_steps_per_segment, max_segments, joins),
+        } => select(points, min_steps_per_segment, max_segments, joins, budget),
     }
 }
 
@@ -122,20 +144,28 @@ pub fn continuity(segments: &[Segment]) -> (f64, bool) {
 /// folds of an axis would cost some 60 selections per fit, and one step moves the breakpoints of
 /// a well-determined curve rarely and by one step at most. The fully honest figure, with nothing
 /// fitted on the data judged, is a held-out session (`evaluate`).
-pub fn cross_validate(points: &[Point], knots: &[f64], joins: Joins) -> Option<Vec<f64>> {
+pub fn cross_validate(
+    points: &[Point],
+    knots: &[f64],
+    joins: Joins,
+    budget: &Budget,
+) -> Result<Option<Vec<f64>>, OutOfBudget> {
     let mut rest = Vec::with_capacity(points.len().saturating_sub(1));
-    points
-        .iter()
-        .enumerate()
-        .map(|(held_out, p)| {
-            rest.clear();
-            rest.extend_from_slice(&points[..held_out]);
-            rest.extend_from_slice(&points[held_out + 1..]);
-            let segments = fit_on_knots(&rest, knots, joins).ok()?;
-            let s = segment::find(&segments, p.x)?;
-            Some(p.x - s.error_at(p.x) - p.rate_dps)
-        })
-        .collect()
+    let mut errors = Vec::with_capacity(points.len());
+    for (held_out, p) in points.iter().enumerate() {
+        budget.check()?;
+        rest.clear();
+        rest.extend_from_slice(&points[..held_out]);
+        rest.extend_from_slice(&points[held_out + 1..]);
+        let Ok(segments) = fit_on_knots(&rest, knots, joins) else {
+            return Ok(None);
+        };
+        let Some(s) = segment::find(&segments, p.x) else {
+            return Ok(None);
+        };
+        errors.push(p.x - s.error_at(p.x) - p.rate_dps);
+    }
+    Ok(Some(errors))
 }
 
 fn fit_on_knots(points: &[Point], knots: &[f64], joins: Joins) -> Result<Vec<Segment>, String> {
@@ -184,12 +214,18 @@ fn parameters(m: usize, joins: Joins) -> f64 {
 /// The dynamic programme's breakpoints are optimal for lines fitted independently; joining them
 /// into one continuous curve can favour a knot a step or two away. Coordinate descent from the
 /// programme's answer closes that gap at the cost of a few refits.
-fn refine(points: &[Point], indices: &mut [usize], min_gap: usize) -> f64 {
+fn refine(
+    points: &[Point],
+    indices: &mut [usize],
+    min_gap: usize,
+    budget: &Budget,
+) -> Result<f64, OutOfBudget> {
     let mut knots = Vec::with_capacity(indices.len());
     let mut best = knots_chi2(points, indices, Joins::Continuous, &mut knots);
     for _sweep in 0..8 {
         let mut improved = false;
         for j in 1..indices.len().saturating_sub(1) {
+            budget.check()?;
             for candidate in [indices[j] - 1, indices[j] + 1] {
                 if candidate < indices[j - 1] + min_gap || candidate + min_gap > indices[j + 1] {
                     continue;
@@ -208,7 +244,7 @@ fn refine(points: &[Point], indices: &mut [usize], min_gap: usize) -> f64 {
             break;
         }
     }
-    best
+    Ok(best)
 }
 
 fn select(
@@ -216,16 +252,17 @@ fn select(
     min_steps_per_segment: usize,
     max_segments: Option<usize>,
     joins: Joins,
-) -> Result<AxisFit, String> {
+    budget: &Budget,
+) -> Result<AxisFit, Stage2Error> {
     let min_points = min_steps_per_segment.max(2);
     if points.len() < min_points {
-        return Err(format!(
+        return Err(Stage2Error::Unfittable(format!(
             "{} steps cannot hold a segment of {min_points} steps",
             points.len()
-        ));
+        )));
     }
     let line_costs = LineCosts::new(points);
-    let mut table = Breakpoints::new(&line_costs, points.len(), min_points);
+    let mut table = Breakpoints::new(&line_costs, points.len(), min_points, budget)?;
     let log_n = (points.len() as f64).ln();
     let bic = |m: usize, chi2: f64| chi2 + parameters(m, joins) * log_n;
     let limit = max_segments.unwrap_or(usize::MAX).min(table.max_segments());
@@ -239,7 +276,7 @@ fn select(
         if bic(m, 0.0) >= best_bic {
             break;
         }
-        let Some(indices) = table.knots(m) else {
+        let Some(indices) = table.knots(m, budget)? else {
             break;
         };
         let chi2 = knots_chi2(points, &indices, joins, &mut knots);
@@ -253,7 +290,7 @@ fn select(
     {
         let end = (lead + 2).min(tried.len());
         for (indices, chi2) in &mut tried[lead.saturating_sub(1)..end] {
-            *chi2 = refine(points, indices, min_points - 1);
+            *chi2 = refine(points, indices, min_points - 1, budget)?;
         }
     }
     let candidates: Vec<Candidate> = tried
@@ -303,6 +340,8 @@ fn argmin(values: impl Iterator<Item = f64>) -> Option<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const NO_LIMIT: Budget = Budget::UNLIMITED;
 
     /// A small Gaussian source for the tests of this module (the simulator has the real one).
     struct Normal(u64);
@@ -359,7 +398,13 @@ mod tests {
         let sigma = 0.1 / 500f64.sqrt();
         let exact = (0..10)
             .filter(|&seed| {
-                let fit = fit(&points(curve, sigma, seed), AUTO, Joins::Continuous).unwrap();
+                let fit = fit(
+                    &points(curve, sigma, seed),
+                    AUTO,
+                    Joins::Continuous,
+                    &NO_LIMIT,
+                )
+                .unwrap();
                 let (jump, monotonic) = continuity(&fit.segments);
                 assert!(jump < 1e-12 && monotonic);
                 // A breakpoint sits on the step at the kink: x = rate + error, and the error's
@@ -383,7 +428,11 @@ mod tests {
         let single = (0..20)
             .filter(|&seed| {
                 let p = points(|x| 0.001 * x - 0.02, sigma, seed);
-                fit(&p, AUTO, Joins::Continuous).unwrap().segments.len() == 1
+                fit(&p, AUTO, Joins::Continuous, &NO_LIMIT)
+                    .unwrap()
+                    .segments
+                    .len()
+                    == 1
             })
             .count();
         // BIC's penalty of 2 ln 61 = 8.2 per added segment is beaten by noise alone when the best
@@ -397,8 +446,10 @@ mod tests {
     fn cross_validated_error_of_the_right_model_is_close_to_the_noise() {
         let sigma = 0.0045;
         let p = points(curve, sigma, 3);
-        let knots = fit(&p, AUTO, Joins::Continuous).unwrap().knots;
-        let errors = cross_validate(&p, &knots, Joins::Continuous).unwrap();
+        let knots = fit(&p, AUTO, Joins::Continuous, &NO_LIMIT).unwrap().knots;
+        let errors = cross_validate(&p, &knots, Joins::Continuous, &NO_LIMIT)
+            .unwrap()
+            .unwrap();
         let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
         // A held-out step carries its own noise plus the fit's error at that point: about
         // sigma * sqrt(1 + p/n) = 1.08 sigma for p = 10, n = 61; the outermost steps extrapolate
@@ -411,8 +462,8 @@ mod tests {
     fn independent_segments_jump_and_continuous_ones_do_not() {
         let sigma = 0.0045;
         let p = points(curve, sigma, 11);
-        let independent = fit(&p, AUTO, Joins::Independent).unwrap();
-        let continuous = fit(&p, AUTO, Joins::Continuous).unwrap();
+        let independent = fit(&p, AUTO, Joins::Independent, &NO_LIMIT).unwrap();
+        let continuous = fit(&p, AUTO, Joins::Continuous, &NO_LIMIT).unwrap();
         assert!(continuity(&independent.segments).0 > 1e-6);
         assert!(continuity(&continuous.segments).0 < 1e-12);
     }
@@ -420,7 +471,7 @@ mod tests {
     #[test]
     fn fixed_breakpoints_reproduce_a_manual_segmentation() {
         let p = points(curve, 0.0045, 5);
-        let fit = fit(&p, Breaks::Fixed(&KNOTS), Joins::Continuous).unwrap();
+        let fit = fit(&p, Breaks::Fixed(&KNOTS), Joins::Continuous, &NO_LIMIT).unwrap();
         assert_eq!(fit.segments.len(), 5);
         assert_eq!(fit.segments[0].lo, None);
         assert_eq!(fit.segments[0].hi, Some(-150.0));
@@ -432,7 +483,16 @@ mod tests {
     #[test]
     fn breakpoints_with_no_steps_between_them_are_an_error() {
         let p = points(curve, 0.0045, 5);
-        let err = fit(&p, Breaks::Fixed(&[0.0, 1.0, 2.0, 3.0]), Joins::Independent).unwrap_err();
-        assert_eq!(err, "the segment [1, 2] holds fewer than two steps");
+        let err = fit(
+            &p,
+            Breaks::Fixed(&[0.0, 1.0, 2.0, 3.0]),
+            Joins::Independent,
+            &NO_LIMIT,
+        )
+        .unwrap_err();
+        assert_eq!(
+            err,
+            Stage2Error::Unfittable("the segment [1, 2] holds fewer than two steps".into())
+        );
     }
 }
