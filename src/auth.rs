@@ -75,7 +75,8 @@ pub fn token_digest(token: &str) -> [u8; 32] {
 
 use crate::hex::encode as hex;
 
-/// Checks a token name: 1 to 128 characters, no control characters.
+/// Checks a token name (the audit trail's actor): 1 to 128 characters, no control characters,
+/// no bidirectional controls (the rule of every label, [`crate::http::extract::label`]).
 pub fn check_name(name: &str) -> Result<(), String> {
     if name.trim().is_empty() || name.chars().count() > 128 {
         return Err("a token name needs 1 to 128 characters".into());
@@ -83,7 +84,56 @@ pub fn check_name(name: &str) -> Result<(), String> {
     if name.chars().any(char::is_control) {
         return Err("a token name must not contain control characters".into());
     }
+    if let Some(c) = name
+        .chars()
+        .find(|&c| crate::http::extract::is_bidi_control(c))
+    {
+        return Err(format!(
+            "a token name must not contain U+{:04X}, a bidirectional control character, which \
+             can make it display as another name",
+            c as u32
+        ));
+    }
     Ok(())
+}
+
+/// Which serial numbers a device token may read.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum SerialScope {
+    /// Only those starting with this prefix, itself a valid start of a serial number.
+    Prefix(String),
+    /// Every serial number: what an admin asks for explicitly (`--any-serial`).
+    Any,
+}
+
+impl SerialScope {
+    /// A prefix by the serial-number rule ([`crate::http::extract::Serial::parse`]): every
+    /// non-empty start of a valid serial number is itself one, so the rule is the same. An empty
+    /// prefix would match every device, so it is refused: say [`SerialScope::Any`] instead.
+    pub fn prefix(prefix: &str) -> Result<Self, String> {
+        if prefix.is_empty() {
+            return Err(
+                "--serial-prefix is empty, which would let the token read every device; \
+                 give a prefix such as GYRO- or, for no restriction, --any-serial"
+                    .into(),
+            );
+        }
+        crate::http::extract::Serial::parse(prefix)
+            .map(|_| SerialScope::Prefix(prefix.to_string()))
+            .map_err(|rule| {
+                format!(
+                    "--serial-prefix {prefix:?} is not the start of a valid serial number: {rule}"
+                )
+            })
+    }
+
+    /// The prefix to store (`None`: every serial number).
+    pub fn stored(&self) -> Option<&str> {
+        match self {
+            SerialScope::Prefix(p) => Some(p),
+            SerialScope::Any => None,
+        }
+    }
 }
 
 #[cfg(test)]

@@ -2,9 +2,12 @@
 //!
 //! `create` prints the token once, alone on the last line of stdout; only its SHA-256 is
 //! stored. A running server notices a revoke within its token cache time (2 s).
+//!
+//! A device token says which serial numbers it may read: `--serial-prefix P` (P a valid start
+//! of a serial number, never empty) or, explicitly, `--any-serial`.
 
 use super::CliError;
-use crate::auth::{Role, check_name, generate_token, token_hash};
+use crate::auth::{Role, SerialScope, check_name, generate_token, token_hash};
 use crate::store::{NewToken, Repository, SqliteRepository, StoreError, TokenRecord};
 use clap::{Args, Subcommand};
 use std::io::Write;
@@ -33,9 +36,13 @@ pub enum TokenCommand {
         /// A unique name; the audit trail names the token by it.
         #[arg(long)]
         name: String,
-        /// Device tokens only: serial numbers this token may read start with this.
-        #[arg(long)]
+        /// Device tokens: serial numbers this token may read start with this (1 to 64 of
+        /// A-Z a-z 0-9 - _ ., not starting with '.').
+        #[arg(long, conflicts_with = "any_serial")]
         serial_prefix: Option<String>,
+        /// Device tokens: may read every serial number (instead of --serial-prefix).
+        #[arg(long)]
+        any_serial: bool,
     },
     /// List the tokens (never the tokens themselves).
     List,
@@ -56,6 +63,8 @@ impl clap::ValueEnum for Role {
 }
 
 /// Creates a token in `repo` and returns its text (the CLI and the tests use this).
+/// `serial_prefix`: `Some` for a device token restricted to it (checked, never empty); `None`
+/// for no restriction (the CLI asks for `--any-serial` to say so).
 pub async fn create_token(
     repo: &dyn Repository,
     role: Role,
@@ -68,13 +77,17 @@ pub async fn create_token(
             "--serial-prefix applies to device tokens only".into(),
         ));
     }
+    let scope = match serial_prefix {
+        Some(prefix) => SerialScope::prefix(prefix).map_err(CliError::Usage)?,
+        None => SerialScope::Any,
+    };
     let token = generate_token()
         .map_err(|e| CliError::Usage(format!("no random numbers from the OS: {e}")))?;
     let record = repo
         .insert_token(NewToken {
             name: name.to_string(),
             role,
-            serial_prefix: serial_prefix.filter(|p| !p.is_empty()).map(str::to_string),
+            serial_prefix: scope.stored().map(str::to_string),
             token_sha256: token_hash(&token),
         })
         .await
@@ -111,7 +124,20 @@ async fn command(
             role,
             name,
             serial_prefix,
+            any_serial,
         } => {
+            if *role == Role::Device && serial_prefix.is_none() && !any_serial {
+                return Err(CliError::Usage(
+                    "a device token needs --serial-prefix PREFIX (the serial numbers it may \
+                     read start with it) or, to read every device, --any-serial"
+                        .into(),
+                ));
+            }
+            if *role != Role::Device && *any_serial {
+                return Err(CliError::Usage(
+                    "--any-serial applies to device tokens only".into(),
+                ));
+            }
             let (token, record) = create_token(repo, *role, name, serial_prefix.as_deref()).await?;
             writeln!(
                 out,

@@ -143,6 +143,7 @@ pub static RULES: std::sync::LazyLock<Vec<Rule>> = std::sync::LazyLock::new(|| {
         r(Method::GET, "/api/v1/devices", Roles(QA)),
         r(Method::GET, "/api/v1/devices/{serial}", Roles(QA)),
         r(Method::GET, "/api/v1/devices/{serial}/audit", Roles(QA)),
+        r(Method::PUT, "/api/v1/devices/{serial}/model", Roles(ADMIN)),
         r(
             Method::POST,
             "/api/v1/devices/{serial}/sessions",
@@ -211,10 +212,18 @@ pub fn roles_text(roles: &[Role]) -> String {
 }
 
 fn bearer(parts: &Parts) -> Result<&str, ApiError> {
-    let value = parts
-        .headers
-        .get(header::AUTHORIZATION)
+    let mut values = parts.headers.get_all(header::AUTHORIZATION).iter();
+    let value = values
+        .next()
         .ok_or_else(|| ApiError::Unauthorized("this operation needs a bearer token".into()))?;
+    // Which of two credentials counts is a question a proxy and this server could answer
+    // differently: neither does.
+    if values.next().is_some() {
+        return Err(ApiError::BadRequest(format!(
+            "the request has {} Authorization headers; send exactly one",
+            parts.headers.get_all(header::AUTHORIZATION).iter().count()
+        )));
+    }
     let value = value
         .to_str()
         .map_err(|_| ApiError::Unauthorized("the Authorization header is not ASCII".into()))?;
@@ -298,12 +307,26 @@ pub fn document(spec: &mut utoipa::openapi::OpenApi) {
     spec.components
         .get_or_insert_with(Components::default)
         .add_security_scheme("bearer", SecurityScheme::Http(scheme));
-    let problem = |description: &str| {
+    let problem_response = |description: &str| {
         let mut r = Resp::new(description);
         r.content.insert(
             super::error::PROBLEM_JSON.to_string(),
             RefOr::T(Content::new(Some(Ref::from_schema_name("Problem")))),
         );
+        r
+    };
+    let problem = |description: &str| RefOr::T(problem_response(description));
+    // Every write may meet a database another process holds locked.
+    let busy = || {
+        let mut r = problem_response(
+            "The database is locked by another process; try again after `Retry-After` seconds",
+        );
+        let seconds = utoipa::openapi::schema::ObjectBuilder::new()
+            .schema_type(utoipa::openapi::schema::Type::Integer)
+            .minimum(Some(0));
+        let mut header = utoipa::openapi::header::Header::new(seconds);
+        header.description = Some("Seconds to wait before trying again".into());
+        r.headers.insert("Retry-After".into(), RefOr::T(header));
         RefOr::T(r)
     };
     for (path, item) in spec.paths.paths.iter_mut() {
@@ -350,6 +373,16 @@ pub fn document(spec: &mut utoipa::openapi::OpenApi) {
             op.responses
                 .responses
                 .insert("403".into(), problem("The token's role may not do this"));
+            op.responses
+                .responses
+                .entry("400".into())
+                .or_insert_with(|| problem("More than one Authorization header"));
+            if method != Method::GET {
+                op.responses
+                    .responses
+                    .entry("503".into())
+                    .or_insert_with(busy);
+            }
         }
     }
 }

@@ -1,12 +1,18 @@
-//! Devices: listing, one device, its audit trail.
+//! Devices: listing, one device, its audit trail, and its model (set by an admin).
+//!
+//! A device's model decides which acceptance limits judge its fits. It is set when the device is
+//! first seen (the `model` of its first upload that names one) or by an admin with
+//! `PUT /devices/{serial}/model`; an upload never changes it. Model names are matched exactly,
+//! case included: `MG-300` and `mg-300` are two models.
 
 use super::AppState;
+use super::auth::Caller;
 use super::error::{ApiError, Problem};
-use super::extract::{AppPath, serial};
+use super::extract::{AppJson, AppPath, label, serial};
 use crate::store::{AuditEvent, Device};
 use axum::Json;
 use axum::extract::State;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -16,7 +22,7 @@ use utoipa_axum::routes;
     "first_seen": "2026-12-12T15:17:16.123Z", "active_version": 2, "versions": 2, "sessions": 2}))]
 pub struct DeviceDoc {
     pub serial: String,
-    /// Model or part number.
+    /// Model or part number: whose acceptance limits judge the device's fits.
     pub model: Option<String>,
     pub revision: Option<String>,
     pub first_seen: String,
@@ -48,11 +54,13 @@ pub struct AuditEventDoc {
     pub id: i64,
     pub at: String,
     pub actor: String,
-    /// `upload`, `fit` or `activate`.
+    /// `upload`, `fit`, `activate` or `model` (an admin set the device's model).
     pub action: String,
     pub serial: String,
     pub session_id: Option<i64>,
     pub version: Option<i64>,
+    /// What changed, for `model`: e.g. `model "MG-300" -> "MG-400"`.
+    pub detail: Option<String>,
 }
 
 impl From<AuditEvent> for AuditEventDoc {
@@ -65,6 +73,7 @@ impl From<AuditEvent> for AuditEventDoc {
             serial: e.serial,
             session_id: e.session_id,
             version: e.version,
+            detail: e.detail,
         }
     }
 }
@@ -74,6 +83,53 @@ pub fn router() -> OpenApiRouter<AppState> {
         .routes(routes!(list_devices))
         .routes(routes!(get_device))
         .routes(routes!(device_audit))
+        .routes(routes!(put_model))
+}
+
+/// The body of `PUT /devices/{serial}/model`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields, expecting = "an object with the member `model`")]
+#[schema(example = json!({"model": "MG-300"}))]
+pub struct ModelDoc {
+    /// The device's model or part number: 1 to 128 characters, no control or bidirectional
+    /// control characters; matched exactly, case included.
+    #[schema(
+        min_length = 1,
+        max_length = 128,
+        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
+    )]
+    pub model: String,
+}
+
+/// Set (or change) a device's model: later uploads and refits are judged by that model's
+/// acceptance limits, and an upload naming another model is refused (409).
+///
+/// A device not seen yet is created with it, so its model is fixed before its first upload.
+/// Versions stored earlier keep the model they were judged by (QA counts them under it). A
+/// change is audited (`model`, with the old and the new model).
+#[utoipa::path(put, path = "/devices/{serial}/model", tag = "devices",
+    params(("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number")),
+    request_body(content = ModelDoc, content_type = "application/json"),
+    responses(
+        (status = 200, description = "The device, with its model", body = DeviceDoc),
+        (status = 400, description = "Invalid serial number, model or JSON", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Body is not an object with a `model` string", body = Problem, content_type = "application/problem+json")
+    ))]
+pub async fn put_model(
+    State(app): State<AppState>,
+    AppPath(raw): AppPath<String>,
+    caller: Caller,
+    AppJson(body): AppJson<ModelDoc>,
+) -> Result<Json<DeviceDoc>, ApiError> {
+    let serial = serial(&raw)?;
+    let model = label("model", Some(body.model))?
+        .ok_or_else(|| ApiError::BadRequest("model is empty".into()))?;
+    let device = app
+        .repo
+        .set_model(serial.as_str(), &model, &caller.name)
+        .await?;
+    Ok(Json(device.into()))
 }
 
 /// List all devices.

@@ -9,6 +9,9 @@ use utoipa::ToSchema;
 
 pub const PROBLEM_JSON: &str = "application/problem+json";
 
+/// The `Retry-After` of a 503 for a busy database, seconds.
+pub const RETRY_AFTER_SECS: u64 = 2;
+
 /// An RFC 9457 problem document; every error response of this API is one.
 #[derive(Clone, Debug, Serialize, ToSchema)]
 #[schema(example = json!({
@@ -59,6 +62,13 @@ pub enum ApiError {
     Unfittable(String),
     #[error("{0}")]
     Unavailable(String),
+    /// The database could not take a write in time (locked by another process): 503 with
+    /// `Retry-After`.
+    #[error("{0}")]
+    Busy(String),
+    /// An `Idempotency-Key` this caller used before for other bytes: 422, nothing written.
+    #[error("{0}")]
+    IdempotencyKeyReused(String),
     /// An extractor's rejection: its status and its text.
     #[error("{detail}")]
     Rejection { status: StatusCode, detail: String },
@@ -71,6 +81,16 @@ impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
         match e {
             StoreError::Conflict(m) => ApiError::Conflict(m),
+            e @ StoreError::ModelConflict { .. } => ApiError::Conflict(e.to_string()),
+            StoreError::Busy(e) => {
+                super::observability::record_db_error();
+                tracing::warn!(error = %e, "the database is busy");
+                ApiError::Busy(format!(
+                    "the database is locked by another connection and could not take the write \
+                     within {} s; try again in {RETRY_AFTER_SECS} s",
+                    crate::store::sqlite::WRITE_BUSY_TIMEOUT.as_secs()
+                ))
+            }
             other => {
                 super::observability::record_db_error();
                 ApiError::Internal(other.to_string())
@@ -132,6 +152,16 @@ impl ApiError {
                 StatusCode::SERVICE_UNAVAILABLE,
                 "unavailable",
                 "Service unavailable",
+            ),
+            Busy(_) => (
+                StatusCode::SERVICE_UNAVAILABLE,
+                "database-busy",
+                "The database is busy",
+            ),
+            IdempotencyKeyReused(_) => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "idempotency-key-reused",
+                "Idempotency key reused with another body",
             ),
             Rejection { status, .. } => match status.as_u16() {
                 413 => (*status, "payload-too-large", "Payload too large"),
@@ -200,6 +230,11 @@ impl IntoResponse for ApiError {
                 header::WWW_AUTHENTICATE,
                 HeaderValue::from_static("Bearer realm=\"gyrocal\""),
             );
+        }
+        if matches!(self, ApiError::Busy(_)) {
+            response
+                .headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECS));
         }
         // The edge adds `instance` (the request path) and re-renders: see `with_instance`.
         response.extensions_mut().insert(problem);

@@ -8,7 +8,10 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-/// `axum::Json` with problem+json rejections.
+/// A JSON body (`application/json` or `application/*+json`) with problem+json rejections whose
+/// text is in this API's words: where in the document (a path like `limits.max_rms_stage2_dps`)
+/// and what was expected there, never a Rust type ([`domain_words`]). A body that is not JSON is
+/// 400, JSON of the wrong shape 422, another content type 415.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct AppJson<T>(pub T);
 
@@ -20,12 +23,118 @@ where
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        let axum::Json(value) = axum::Json::<T>::from_request(req, state).await?;
-        Ok(AppJson(value))
+        if !json_content_type(req.headers()) {
+            return Err(ApiError::UnsupportedMediaType(
+                "the body must be JSON, sent with Content-Type: application/json".into(),
+            ));
+        }
+        let bytes = bytes::Bytes::from_request(req, state).await?;
+        json_body(&bytes).map(AppJson)
     }
 }
 
-/// `axum::extract::Query` with problem+json rejections.
+/// `application/json`, or another `application/...+json` type, parameters aside.
+fn json_content_type(headers: &axum::http::HeaderMap) -> bool {
+    let Some(value) = headers
+        .get(axum::http::header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+    else {
+        return false;
+    };
+    let essence = value.split(';').next().unwrap_or("").trim();
+    let essence = essence.to_ascii_lowercase();
+    essence == "application/json"
+        || essence
+            .strip_prefix("application/")
+            .is_some_and(|sub| sub.len() > "+json".len() && sub.ends_with("+json"))
+}
+
+/// Reads a JSON document into `T`, naming the place and the expectation of a mismatch.
+fn json_body<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    use serde_json::error::Category;
+    let mut deserializer = serde_json::Deserializer::from_slice(bytes);
+    let value = serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let at = if path == "." {
+            String::new()
+        } else {
+            format!(" at {path}")
+        };
+        let misfit = |message: String| ApiError::Rejection {
+            status: axum::http::StatusCode::UNPROCESSABLE_ENTITY,
+            detail: format!("the JSON body does not fit{at}: {message}"),
+        };
+        match inner.classify() {
+            Category::Data => misfit(domain_words(&inner.to_string())),
+            // serde_json reports a value of the wrong kind where an enum's string is expected
+            // (`{"joins": 3}`) as a syntax error; the document is JSON all the same.
+            _ if serde_json::from_slice::<serde::de::IgnoredAny>(bytes).is_ok() => misfit(format!(
+                "a value of the wrong type at line {} column {}",
+                inner.line(),
+                inner.column()
+            )),
+            Category::Syntax | Category::Eof | Category::Io => {
+                ApiError::BadRequest(format!("the body is not valid JSON: {inner}"))
+            }
+        }
+    })?;
+    deserializer
+        .end()
+        .map_err(|e| ApiError::BadRequest(format!("the body is not valid JSON: {e}")))?;
+    Ok(value)
+}
+
+/// Rewrites serde's message for a value of the wrong type into the words of a JSON document:
+/// serde names the Rust type it wanted (`expected struct LimitsDoc`, `expected f64`, `expected
+/// u64`) and calls an object a `map`, an array a `sequence` and null a `unit value`.
+pub fn domain_words(message: &str) -> String {
+    let (head, tail) = match message.split_once(", expected ") {
+        Some((head, tail)) => (head, Some(tail)),
+        None => (message, None),
+    };
+    let head = match head.strip_prefix("invalid type: ") {
+        Some(found) => format!("invalid type: {}", json_kind(found)),
+        None => head.to_string(),
+    };
+    let Some(tail) = tail else { return head };
+    // The expectation runs to serde_json's position (` at line L column C`), if any.
+    let (expected, position) = match tail.find(" at line ") {
+        Some(i) => tail.split_at(i),
+        None => (tail, ""),
+    };
+    format!("{head}, expected {}{position}", expected_words(expected))
+}
+
+fn json_kind(found: &str) -> String {
+    match found {
+        "map" => "an object".into(),
+        "sequence" => "an array".into(),
+        "unit value" => "null".into(),
+        other => other.to_string(),
+    }
+}
+
+fn expected_words(expected: &str) -> String {
+    let word = expected.split_whitespace().next().unwrap_or("");
+    match word {
+        "struct" | "map" | "a map" => "a JSON object".into(),
+        "enum" => "one of the values the documentation lists".into(),
+        "tuple" | "sequence" => "a JSON array".into(),
+        "f32" | "f64" => "a number".into(),
+        "u8" | "u16" | "u32" | "u64" | "u128" | "usize" => "a non-negative integer".into(),
+        "i8" | "i16" | "i32" | "i64" | "i128" | "isize" => "an integer".into(),
+        "char" => "a single character".into(),
+        "option" => "a value or null".into(),
+        _ if expected == "a sequence" => "a JSON array".into(),
+        _ if expected == "a map" => "a JSON object".into(),
+        _ => expected.to_string(),
+    }
+}
+
+/// A query string read into `T`, with problem+json rejections (400) naming the parameter. A
+/// parameter whose percent-decoded bytes are not UTF-8 (`station=%FF`) is refused here, before
+/// the form decoder would replace them with U+FFFD.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct AppQuery<T>(pub T);
 
@@ -37,10 +146,63 @@ where
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
-        let axum::extract::Query(value) =
-            axum::extract::Query::<T>::from_request_parts(parts, state).await?;
-        Ok(AppQuery(value))
+        check_query_utf8(parts.uri.query().unwrap_or_default())?;
+        match axum::extract::Query::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Query(value)) => Ok(AppQuery(value)),
+            Err(rejection) => {
+                let text = rejection.body_text();
+                let what = text
+                    .strip_prefix("Failed to deserialize query string: ")
+                    .unwrap_or(&text);
+                Err(ApiError::BadRequest(format!(
+                    "invalid query parameter {}",
+                    domain_words(what)
+                )))
+            }
+        }
     }
+}
+
+/// Every name and value of a query string percent-decodes to UTF-8.
+fn check_query_utf8(query: &str) -> Result<(), ApiError> {
+    for pair in query.split('&').filter(|p| !p.is_empty()) {
+        let (name, value) = pair.split_once('=').unwrap_or((pair, ""));
+        let name_bytes = percent_decode(name);
+        let Ok(name_text) = std::str::from_utf8(&name_bytes) else {
+            return Err(ApiError::BadRequest(format!(
+                "the query parameter name {name:?} is not UTF-8 once percent-decoded"
+            )));
+        };
+        if std::str::from_utf8(&percent_decode(value)).is_err() {
+            return Err(ApiError::BadRequest(format!(
+                "query parameter {name_text}: the value {value:?} is not UTF-8 once percent-decoded"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// `%XX` to the byte XX (a `%` without two hex digits stays as it is, as the form decoder does).
+fn percent_decode(text: &str) -> Vec<u8> {
+    let bytes = text.as_bytes();
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut i = 0;
+    while i < bytes.len() {
+        let hex = |b: u8| (b as char).to_digit(16);
+        if bytes[i] == b'%'
+            && let (Some(hi), Some(lo)) = (
+                bytes.get(i + 1).copied().and_then(hex),
+                bytes.get(i + 2).copied().and_then(hex),
+            )
+        {
+            out.push((hi * 16 + lo) as u8);
+            i += 3;
+        } else {
+            out.push(bytes[i]);
+            i += 1;
+        }
+    }
+    out
 }
 
 /// `axum::extract::Path` with problem+json rejections.
@@ -158,7 +320,22 @@ pub fn serial(raw: &str) -> Result<Serial, ApiError> {
     Serial::parse(raw).map_err(ApiError::BadRequest)
 }
 
-/// A free-text label (station, operator, model): at most 128 characters, no control characters.
+/// The JSON Schema pattern of a [`label`]: no control characters (C0, DEL, C1) and no
+/// bidirectional controls ([`is_bidi_control`]).
+pub const LABEL_PATTERN: &str =
+    "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$";
+
+/// Unicode's Bidi_Control characters: the marks ALM, LRM and RLM (U+061C, U+200E, U+200F), the
+/// embeddings and overrides LRE, RLE, PDF, LRO, RLO (U+202A-U+202E) and the isolates LRI, RLI,
+/// FSI, PDI (U+2066-U+2069). In a label they make text display as other text (`st1` + RLO +
+/// `7` looks like another station in a report), and no station, operator or model name needs
+/// them.
+pub fn is_bidi_control(c: char) -> bool {
+    matches!(c, '\u{061C}' | '\u{200E}' | '\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}')
+}
+
+/// A free-text label (station, operator, model, revision): at most 128 characters, no control
+/// characters, no bidirectional controls.
 pub fn label(name: &str, value: Option<String>) -> Result<Option<String>, ApiError> {
     match value {
         None => Ok(None),
@@ -169,6 +346,13 @@ pub fn label(name: &str, value: Option<String>) -> Result<Option<String>, ApiErr
         Some(v) if v.chars().any(char::is_control) => Err(ApiError::BadRequest(format!(
             "{name} contains a control character"
         ))),
-        Some(v) => Ok(Some(v)),
+        Some(v) => match v.chars().find(|&c| is_bidi_control(c)) {
+            Some(c) => Err(ApiError::BadRequest(format!(
+                "{name} contains U+{:04X}, a bidirectional control character, which can make \
+                 it display as other text",
+                c as u32
+            ))),
+            None => Ok(Some(v)),
+        },
     }
 }

@@ -2,6 +2,7 @@
 
 use super::AppState;
 use super::error::{ApiError, Problem};
+use crate::store::StoreError;
 use axum::Json;
 use axum::extract::State;
 use axum::routing::get;
@@ -39,21 +40,40 @@ pub async fn healthz() -> Json<Health> {
     })
 }
 
-/// Readiness: the database answers.
+/// Readiness: the database answers and can take a write now.
+///
+/// The write check takes SQLite's write lock and lets it go (`BEGIN IMMEDIATE; ROLLBACK`), so a
+/// database another process holds locked (or a read-only one) makes the server not ready: the
+/// uploads it would take would fail. It waits at most the write busy timeout (2 s).
 #[utoipa::path(get, path = "/readyz", tag = "health",
     responses(
-        (status = 200, description = "The database is reachable", body = Health),
-        (status = 503, description = "The database is not reachable", body = Problem, content_type = "application/problem+json")
+        (status = 200, description = "The database is reachable and takes writes", body = Health),
+        (status = 503, description = "The database is not reachable, or cannot take a write (locked by another process, read-only); `detail` says which", body = Problem, content_type = "application/problem+json")
     ))]
 pub async fn readyz(State(app): State<AppState>) -> Result<Json<Health>, ApiError> {
-    match app.repo.ping().await {
+    if let Err(e) = app.repo.ping().await {
+        tracing::error!(error = %e, "readiness check failed: reading");
+        return Err(ApiError::Unavailable(
+            "the database is not reachable".into(),
+        ));
+    }
+    match app.repo.writable().await {
         Ok(()) => Ok(Json(Health {
             status: "ok".into(),
         })),
+        Err(StoreError::Busy(e)) => {
+            tracing::warn!(error = %e, "readiness check failed: the database is locked");
+            Err(ApiError::Unavailable(format!(
+                "the database cannot take a write: another connection has held it locked for \
+                 more than {} s, so uploads would fail",
+                crate::store::sqlite::WRITE_BUSY_TIMEOUT.as_secs()
+            )))
+        }
         Err(e) => {
-            tracing::error!(error = %e, "readiness check failed");
+            tracing::error!(error = %e, "readiness check failed: writing");
             Err(ApiError::Unavailable(
-                "the database is not reachable".into(),
+                "the database cannot take a write (e.g. it is read-only); uploads would fail"
+                    .into(),
             ))
         }
     }

@@ -21,7 +21,7 @@ pub fn router() -> OpenApiRouter<AppState> {
 /// Acceptance limits; each optional, each applied to every axis. A fit outside any of them is
 /// stored as a `rejected` version and never served to a device.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, expecting = "an object of acceptance limits")]
 #[schema(example = json!({"max_rms_stage2_dps": 0.2, "max_abs_bias_dps": 1.0,
     "min_scale_factor": 0.98, "max_scale_factor": 1.02, "max_nonlinearity_ppm": 2000.0,
     "min_reduction_pct": 20.0}))]
@@ -111,7 +111,7 @@ fn doc(stored: ModelLimits, limits: Limits) -> ModelLimitsDoc {
 
 /// Get a model's acceptance limits.
 #[utoipa::path(get, path = "/models/{model}/limits", tag = "limits",
-    params(("model" = String, Path, min_length = 1, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$", description = "Device model or part number: 1 to 128 characters, no control characters")),
+    params(("model" = String, Path, min_length = 1, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$", description = "Device model or part number: 1 to 128 characters, no control or bidirectional control characters")),
     responses(
         (status = 200, description = "The model's limits", body = ModelLimitsDoc),
         (status = 400, description = "Invalid model name", body = Problem, content_type = "application/problem+json"),
@@ -133,7 +133,7 @@ pub async fn get_limits(
 
 /// Set (replace) a model's acceptance limits. Later uploads and refits are judged by them.
 #[utoipa::path(put, path = "/models/{model}/limits", tag = "limits",
-    params(("model" = String, Path, min_length = 1, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$", description = "Device model or part number: 1 to 128 characters, no control characters")),
+    params(("model" = String, Path, min_length = 1, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$", description = "Device model or part number: 1 to 128 characters, no control or bidirectional control characters")),
     request_body(content = LimitsDoc, content_type = "application/json"),
     responses(
         (status = 200, description = "The limits, now in force", body = ModelLimitsDoc),

@@ -30,15 +30,22 @@ pub enum AxisParam {
 }
 
 /// Filters of the QA queries. Times are RFC 3339 UTC (`2026-12-12T00:00:00Z`) or dates
-/// (`2026-12-12`), compared with the version's creation time; `to` is exclusive.
+/// (`2026-12-12`), compared with the version's creation time; `to` is exclusive. `model` is the
+/// model a version was judged by.
 #[derive(Debug, Default, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct QaFilter {
     #[param(pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$")]
     pub serial: Option<String>,
-    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
+    #[param(
+        max_length = 128,
+        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
+    )]
     pub model: Option<String>,
-    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
+    #[param(
+        max_length = 128,
+        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
+    )]
     pub station: Option<String>,
     #[param(pattern = "^[0-9]{4}-[0-9]{2}-[0-9]{2}[0-9T:.Z]{0,20}$")]
     pub from: Option<String>,
@@ -65,6 +72,8 @@ pub struct Paging {
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 pub struct HistoryItem {
     pub serial: String,
+    /// The model whose acceptance limits judged the version (the device's model then, which
+    /// may differ from its model now).
     pub model: Option<String>,
     pub station: Option<String>,
     pub operator: Option<String>,
@@ -268,6 +277,7 @@ pub struct AxisSummary {
 /// One model and station.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 pub struct SummaryGroup {
+    /// The model the group's versions were judged by.
     pub model: Option<String>,
     pub station: Option<String>,
     /// Coefficient-set versions in the group.

@@ -11,7 +11,7 @@ use super::auth::Caller;
 use super::cache::CachedActive;
 use super::devices::unknown;
 use super::error::{ApiError, Problem};
-use super::extract::{AppBody, AppJson, AppPath, AppQuery, label, serial};
+use super::extract::{AppBody, AppJson, AppPath, AppQuery, domain_words, label, serial};
 use super::limits::limits_of;
 use super::types::{AxesRms, VersionStatus, with_member};
 use crate::calib::acceptance::{Limits, evaluate};
@@ -20,7 +20,9 @@ use crate::calib::coefficients::CoefficientSet;
 use crate::calib::fit::fit;
 use crate::calib::settings::{FitSettings, Joins, Segmentation};
 use crate::ingest::{IngestOptions, SessionFormat, read_session};
-use crate::store::{ActiveVersion, AxisRms, NewFit, NewUpload, UploadOutcome};
+use crate::store::{
+    ActiveVersion, AxisRms, CallerKey, NewFit, NewUpload, PriorUpload, StoreError, UploadOutcome,
+};
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -57,16 +59,30 @@ pub enum JoinsParam {
 #[into_params(parameter_in = Query)]
 pub struct UploadQuery {
     /// Test station that recorded the session.
-    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
+    #[param(
+        max_length = 128,
+        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
+    )]
     pub station: Option<String>,
     /// Operator who ran it (session metadata; the audit actor is the token's name).
-    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
+    #[param(
+        max_length = 128,
+        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
+    )]
     pub operator: Option<String>,
-    /// Model or part number of the device.
-    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
+    /// Model or part number of the device, for a device that has none yet (it then keeps it).
+    /// A device with a model is judged by its own model's limits: another value here is 409.
+    /// Matched exactly, case included.
+    #[param(
+        max_length = 128,
+        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
+    )]
     pub model: Option<String>,
     /// Hardware revision of the device.
-    #[param(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
+    #[param(
+        max_length = 128,
+        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
+    )]
     pub revision: Option<String>,
     /// Fit stage 1 only on steps with |rate| <= this, deg/s (default: all steps).
     #[param(minimum = 0.001, maximum = 100000.0)]
@@ -90,7 +106,7 @@ pub struct UploadQuery {
 
 /// Fit options of a refit (JSON body).
 #[derive(Debug, Default, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, expecting = "an object of fit options")]
 #[schema(example = json!({"linear_range_dps": 50.0, "segmentation": {"manual": {"x": [[-300.0, -50.0], [60.0, 300.0]], "y": null, "z": null}}, "joins": "independent"}))]
 pub struct FitOptions {
     #[schema(minimum = 0.001, maximum = 100000.0)]
@@ -110,7 +126,10 @@ pub struct FitOptions {
     #[serde(default, deserialize_with = "integral")]
     pub min_steps_per_segment: Option<usize>,
     /// Who asks for the refit (checked; the audit actor is the token's name).
-    #[schema(max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F]*$")]
+    #[schema(
+        max_length = 128,
+        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
+    )]
     pub operator: Option<String>,
 }
 
@@ -413,7 +432,8 @@ fn query_segmentation(text: Option<&str>) -> Result<Segmentation, ApiError> {
             .map(Segmentation::Manual)
             .map_err(|e| {
                 ApiError::BadRequest(format!(
-                    "segmentation must be `auto` or JSON like {{\"x\": [[-300,-50],[60,300]], \"y\": null, \"z\": null}}: {e}"
+                    "segmentation must be `auto` or JSON like {{\"x\": [[-300,-50],[60,300]], \"y\": null, \"z\": null}}: {}",
+                    domain_words(&e.to_string())
                 ))
             }),
     }
@@ -426,7 +446,8 @@ fn body_segmentation(value: Option<serde_json::Value>) -> Result<Segmentation, A
             ApiError::Rejection {
                 status: StatusCode::UNPROCESSABLE_ENTITY,
                 detail: format!(
-                    "segmentation must be \"auto\" or {{\"manual\": {{\"x\": [[lo, hi], ...] or null, \"y\": ..., \"z\": ...}}}}: {e}"
+                    "segmentation must be \"auto\" or {{\"manual\": {{\"x\": [[lo, hi], ...] or null, \"y\": ..., \"z\": ...}}}}: {}",
+                    domain_words(&e.to_string())
                 ),
             }
         }),
@@ -582,12 +603,19 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
 
 /// Upload a session: ingest, fit, judge against the limits, store the bytes and a new version.
 ///
-/// The same bytes for the same device (same SHA-256), or a repeated `Idempotency-Key`, return
-/// the existing result with 200 instead of a new version.
+/// The same bytes for the same device (same SHA-256, whoever sent them first), or this token's
+/// `Idempotency-Key` for this device again with the same bytes, return the existing result with
+/// 200 instead of a new version. The key again with other bytes is 422 and stores nothing. Keys
+/// are scoped to the token and the device: another token's key is another key.
+///
+/// The device's model decides the acceptance limits: `model` names it only for a device that
+/// has none yet; a device with a model (set when first seen, or by an admin with
+/// `PUT /devices/{serial}/model`) is judged by it, and another `model` is 409. Model names are
+/// matched exactly, case included.
 #[utoipa::path(post, path = "/devices/{serial}/sessions", tag = "sessions",
     params(
         ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
-        ("Idempotency-Key" = Option<String>, Header, max_length = 200, pattern = "^[\\x21-\\x7E]([\\x20-\\x7E]{0,198}[\\x21-\\x7E])?$", description = "Replays of a key return the first result: 1 to 200 visible ASCII characters"),
+        ("Idempotency-Key" = Option<String>, Header, max_length = 200, pattern = "^[\\x21-\\x7E]([\\x20-\\x7E]{0,198}[\\x21-\\x7E])?$", description = "1 to 200 visible ASCII characters, scoped to the token and the device: the same key with the same body returns the first result (200); with another body, 422 and nothing stored"),
         UploadQuery
     ),
     request_body(description = "The session, CSV or JSON (docs/session-format.md); optionally gzip (`Content-Encoding: gzip`). Each step, an axis and a rate, needs at least `min_samples` samples (100 by default); each axis at least 3 distinct rates.",
@@ -601,10 +629,10 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
         (status = 200, description = "These bytes or this idempotency key were seen before: the existing result", body = UploadResult,
             headers(("Location" = String, description = "The existing version"))),
         (status = 400, description = "Invalid serial, parameter or session (CSV/JSON errors name line and column)", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "A conflicting upload", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`model` differs from the device's model (both named), or a conflicting upload", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body larger than the limit", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Missing or unsupported content type or encoding", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "The session parses but cannot be fitted", body = Problem, content_type = "application/problem+json")
+        (status = 422, description = "The session parses but cannot be fitted (`unfittable-session`), or this token used the Idempotency-Key for this device with another body (`idempotency-key-reused`; nothing stored)", body = Problem, content_type = "application/problem+json")
     ))]
 pub async fn upload(
     State(app): State<AppState>,
@@ -641,21 +669,36 @@ pub async fn upload(
     let sha256 = tokio::task::spawn_blocking(move || crate::hex::encode(&Sha256::digest(&hashed)))
         .await
         .map_err(|e| ApiError::Internal(format!("hashing task failed: {e}")))?;
-    if let Some(existing) = app
+    let caller_key = key.as_deref().map(|key| CallerKey {
+        token_id: caller.token_id,
+        key,
+    });
+    if let Some(prior) = app
         .repo
-        .find_upload(serial.as_str(), &sha256, key.as_deref())
+        .find_upload(serial.as_str(), &sha256, caller_key)
         .await?
     {
-        return Ok(result_response(StatusCode::OK, &existing));
+        return replay(prior, &sha256, key.as_deref());
     }
     let size_bytes = body.len() as i64;
-    let judged_model = match &model {
-        Some(m) => Some(m.clone()),
-        None => app
-            .repo
-            .device(serial.as_str())
-            .await?
-            .and_then(|d| d.model),
+    // The device's own model judges it; the upload's `model` only names the model of a device
+    // that has none yet.
+    let device_model = app
+        .repo
+        .device(serial.as_str())
+        .await?
+        .and_then(|d| d.model);
+    let judged_model = match (device_model, model) {
+        (Some(device), Some(request)) if device != request => {
+            return Err(StoreError::ModelConflict {
+                serial: serial.as_str().to_string(),
+                device: Some(device),
+                request: Some(request),
+            }
+            .into());
+        }
+        (Some(device), _) => Some(device),
+        (None, request) => request,
     };
     let limits = limits_of(&app, judged_model.as_deref()).await?;
     let job_body = body.clone();
@@ -667,7 +710,7 @@ pub async fn upload(
     .await?;
     let upload = NewUpload {
         serial: serial.as_str().to_string(),
-        model,
+        model: judged_model,
         revision,
         station,
         operator,
@@ -689,19 +732,36 @@ pub async fn upload(
             cache_outcome(&app, &outcome);
             Ok(result_response(StatusCode::CREATED, &outcome))
         }
-        Err(crate::store::StoreError::Conflict(message)) => {
-            // A concurrent identical upload won the race: answer with its result.
+        Err(StoreError::Conflict(message)) => {
+            // A concurrent upload of the same bytes or key won the race: answer as if it had
+            // come first.
             match app
                 .repo
-                .find_upload(serial.as_str(), &sha256, key.as_deref())
+                .find_upload(serial.as_str(), &sha256, caller_key)
                 .await?
             {
-                Some(existing) => Ok(result_response(StatusCode::OK, &existing)),
+                Some(prior) => replay(prior, &sha256, key.as_deref()),
                 None => Err(ApiError::Conflict(message)),
             }
         }
         Err(e) => Err(e.into()),
     }
+}
+
+/// The answer to an upload that repeats an earlier one: its result (200), unless the caller's
+/// idempotency key came with other bytes than the first time (422, nothing written).
+fn replay(prior: PriorUpload, sha256: &str, key: Option<&str>) -> Result<Response, ApiError> {
+    if prior.by_key && prior.sha256 != sha256 {
+        return Err(ApiError::IdempotencyKeyReused(format!(
+            "Idempotency-Key {:?} was used by this token for session {} of this device with \
+             another body (SHA-256 {}; this body's is {sha256}); nothing was stored. Use a new \
+             key for a new session",
+            key.unwrap_or_default(),
+            prior.outcome.session_id,
+            prior.sha256
+        )));
+    }
+    Ok(result_response(StatusCode::OK, &prior.outcome))
 }
 
 /// The raw bytes to store: the client's gzip untouched, else our gzip of the exact bytes.
@@ -892,6 +952,7 @@ pub async fn get_raw(
             headers(("Location" = String, description = "The new version"))),
         (status = 400, description = "Invalid id, options or JSON", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The device's model changed while the refit ran", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Invalid options, or the session cannot be fitted with them", body = Problem, content_type = "application/problem+json")
     ))]
@@ -935,7 +996,7 @@ pub async fn refit(
     .await?;
     let outcome = app
         .repo
-        .insert_refit(id, &actor, fitted.fit)
+        .insert_refit(id, &actor, judged_model.as_deref(), fitted.fit)
         .await?
         .ok_or_else(|| no_session(id))?;
     cache_outcome(&app, &outcome);

@@ -69,16 +69,22 @@ impl Keypair {
     }
 
     /// Loads the key at `path`, or creates it (mode 0600, parent directories too) if missing.
+    /// An existing key file that group or others may read or write is used, with a warning
+    /// ([`warn_if_shared`]): refusing it would stop a running service at its next restart over
+    /// a mode that `chmod 600` fixes, and the warning says so.
     pub fn load_or_create(path: &Path) -> Result<Self, KeyError> {
         let io = |source| KeyError::Io {
             path: path.to_path_buf(),
             source,
         };
         match std::fs::read_to_string(path) {
-            Ok(text) => Self::parse(&text).map_err(|reason| KeyError::Corrupt {
-                path: path.to_path_buf(),
-                reason,
-            }),
+            Ok(text) => {
+                warn_if_shared(path, "signing key");
+                Self::parse(&text).map_err(|reason| KeyError::Corrupt {
+                    path: path.to_path_buf(),
+                    reason,
+                })
+            }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
                 let key = Self::generate()?;
                 if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -143,6 +149,29 @@ impl Keypair {
         bytes.extend_from_slice(&signature);
         Ok(bytes)
     }
+}
+
+/// Warns (tracing `warn`, naming the path and the mode) when a file holding secrets or the
+/// root of trust is readable or writable by group or others.
+pub fn warn_if_shared(path: &Path, what: &str) {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        if let Ok(meta) = std::fs::metadata(path) {
+            let mode = meta.permissions().mode() & 0o777;
+            if mode & 0o077 != 0 {
+                tracing::warn!(
+                    path = %path.display(),
+                    mode = %format!("{mode:04o}"),
+                    "the {what} file {} is mode {mode:04o}: group or others may read or write \
+                     it; chmod 600 it",
+                    path.display()
+                );
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = (path, what);
 }
 
 fn verifying_key(public_key: &[u8; 32]) -> Result<VerifyingKey, VerifyError> {

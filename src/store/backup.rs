@@ -16,17 +16,40 @@ pub struct BackupReport {
 }
 
 /// Copies the database at `url` into the new file `out` (which must not exist) and checks the
-/// copy (`PRAGMA integrity_check`).
+/// copy (`PRAGMA integrity_check`). The file is created mode 0600 before SQLite fills it (it
+/// holds everything the database does); if the copy fails it is removed.
 pub async fn backup(url: &str, out: &Path) -> StoreResult<BackupReport> {
-    if out.exists() {
-        return Err(StoreError::Conflict(format!(
-            "{} exists; a backup is written to a new file",
-            out.display()
-        )));
-    }
     let target = out
         .to_str()
         .ok_or_else(|| StoreError::Conflict(format!("{} is not UTF-8", out.display())))?;
+    create_private(out)?;
+    let copied = copy_into(url, out, target).await;
+    if copied.is_err() {
+        let _ = std::fs::remove_file(out);
+    }
+    copied
+}
+
+/// Creates `out` empty, mode 0600; an existing file is a conflict. `VACUUM INTO` accepts an
+/// empty file as its target.
+fn create_private(out: &Path) -> StoreResult<()> {
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true).create_new(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
+    match options.open(out) {
+        Ok(_) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            Err(StoreError::Conflict(format!(
+                "{} exists; a backup is written to a new file",
+                out.display()
+            )))
+        }
+        Err(e) => Err(StoreError::Conflict(format!("{}: {e}", out.display()))),
+    }
+}
+
+async fn copy_into(url: &str, out: &Path, target: &str) -> StoreResult<BackupReport> {
     let mut source = SqliteConnectOptions::from_str(url)?
         .create_if_missing(false)
         .busy_timeout(Duration::from_secs(30))

@@ -15,8 +15,25 @@ pub enum StoreError {
     /// A uniqueness rule was broken (e.g. the same upload twice racing).
     #[error("conflict: {0}")]
     Conflict(String),
+    /// A write would judge a device by another model than the one it has (an upload naming a
+    /// different `model`, or the model changed while the fit ran).
+    #[error(
+        "device {serial} has the model {}; this request gives {}. A device's model is set when \
+         the device is first seen, or by an admin (PUT /api/v1/devices/{serial}/model), never by \
+         an upload; model names are matched exactly, case included",
+        quoted(.device), quoted(.request)
+    )]
+    ModelConflict {
+        serial: String,
+        device: Option<String>,
+        request: Option<String>,
+    },
+    /// The database is locked by another connection (SQLITE_BUSY or SQLITE_LOCKED after the
+    /// busy timeout), or no connection to write with came free in time: try again later.
+    #[error("the database is busy: {0}")]
+    Busy(#[source] sqlx::Error),
     #[error("database error: {0}")]
-    Database(#[from] sqlx::Error),
+    Database(#[source] sqlx::Error),
     #[error("migration error: {0}")]
     Migrate(#[from] sqlx::migrate::MigrateError),
     #[error("stored data is corrupt: {0}")]
@@ -24,6 +41,36 @@ pub enum StoreError {
 }
 
 pub type StoreResult<T> = Result<T, StoreError>;
+
+impl From<sqlx::Error> for StoreError {
+    fn from(e: sqlx::Error) -> Self {
+        if is_busy(&e) {
+            StoreError::Busy(e)
+        } else {
+            StoreError::Database(e)
+        }
+    }
+}
+
+/// SQLITE_BUSY (5) or SQLITE_LOCKED (6), in any of their extended forms (the low byte of an
+/// extended result code is the primary code), or a pool that gave no connection in time.
+fn is_busy(e: &sqlx::Error) -> bool {
+    match e {
+        sqlx::Error::PoolTimedOut => true,
+        sqlx::Error::Database(d) => d
+            .code()
+            .and_then(|c| c.parse::<i32>().ok())
+            .is_some_and(|code| matches!(code & 0xff, 5 | 6)),
+        _ => false,
+    }
+}
+
+fn quoted(model: &Option<String>) -> String {
+    match model {
+        Some(m) => format!("{m:?}"),
+        None => "no model".into(),
+    }
+}
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Device {
@@ -102,6 +149,8 @@ pub struct ActiveVersion {
 #[derive(Clone, Debug)]
 pub struct NewUpload {
     pub serial: String,
+    /// The model whose limits judged the fit (the device's, or the upload's for a device
+    /// without one).
     pub model: Option<String>,
     pub revision: Option<String>,
     pub station: Option<String>,
@@ -115,6 +164,7 @@ pub struct NewUpload {
     pub row_count: i64,
     pub steps_json: String,
     pub settings_json: String,
+    /// Scoped to `uploaded_by` and `serial`.
     pub idempotency_key: Option<String>,
     /// Id of the uploading token.
     pub uploaded_by: Option<i64>,
@@ -155,6 +205,7 @@ pub struct HistoryFilter {
 #[derive(Clone, Debug, PartialEq)]
 pub struct HistoryRow {
     pub serial: String,
+    /// The model whose acceptance limits judged the version (not the device's model now).
     pub model: Option<String>,
     pub station: Option<String>,
     pub operator: Option<String>,
@@ -175,6 +226,26 @@ pub struct AuditEvent {
     pub serial: String,
     pub session_id: Option<i64>,
     pub version: Option<i64>,
+    /// What changed, for actions whose row does not say it all (`model`: old and new model).
+    pub detail: Option<String>,
+}
+
+/// An idempotency key as its caller sent it: keys are scoped to the token and the device.
+#[derive(Clone, Copy, Debug)]
+pub struct CallerKey<'a> {
+    pub token_id: i64,
+    pub key: &'a str,
+}
+
+/// An earlier upload that a new one repeats: the same bytes for the device, or the same
+/// idempotency key of the same caller for the device.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PriorUpload {
+    pub outcome: UploadOutcome,
+    /// SHA-256 of the earlier upload's bytes.
+    pub sha256: String,
+    /// Found by the caller's idempotency key (else by the bytes' SHA-256).
+    pub by_key: bool,
 }
 
 /// An API token as stored (its SHA-256, never the token).
@@ -210,25 +281,38 @@ pub struct NewToken {
 pub trait Repository: Send + Sync + 'static {
     /// The database answers.
     async fn ping(&self) -> StoreResult<()>;
+    /// The database can take a write now: it takes the write lock and lets it go
+    /// (`BEGIN IMMEDIATE; ROLLBACK`), waiting at most the write busy timeout.
+    async fn writable(&self) -> StoreResult<()>;
     async fn list_devices(&self) -> StoreResult<Vec<Device>>;
     async fn device(&self, serial: &str) -> StoreResult<Option<Device>>;
-    /// An earlier upload of this device with the same SHA-256 or the same idempotency key.
+    /// An earlier upload of this device by this caller with the same idempotency key (found
+    /// first), else one with the same SHA-256 by anyone.
     async fn find_upload(
         &self,
         serial: &str,
         sha256: &str,
-        idempotency_key: Option<&str>,
-    ) -> StoreResult<Option<UploadOutcome>>;
+        key: Option<CallerKey<'_>>,
+    ) -> StoreResult<Option<PriorUpload>>;
     /// Stores the session, allocates the next version, stores it and makes it active (unless
-    /// rejected), with the audit events, all in one transaction.
+    /// rejected), with the audit events, all in one transaction. `upload.model` is the model
+    /// the fit was judged by: it becomes the device's model if the device has none, and a device
+    /// with another model is a [`StoreError::ModelConflict`] with nothing written.
     async fn insert_upload(&self, upload: NewUpload) -> StoreResult<UploadOutcome>;
     /// A refit of a stored session: a new version, made active, audited; one transaction.
+    /// `judged_model` is the model whose limits judged it; if the device's model is another one
+    /// by then, a [`StoreError::ModelConflict`].
     async fn insert_refit(
         &self,
         session_id: i64,
         actor: &str,
+        judged_model: Option<&str>,
         fit: NewFit,
     ) -> StoreResult<Option<UploadOutcome>>;
+    /// Sets a device's model (an admin's decision), creating the device if it is not known yet;
+    /// audited as `model` when it changes. Versions stored earlier keep the model they were
+    /// judged by.
+    async fn set_model(&self, serial: &str, model: &str, actor: &str) -> StoreResult<Device>;
     async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>>;
     async fn session(&self, id: i64) -> StoreResult<Option<SessionMeta>>;
     async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>>;

@@ -1,11 +1,21 @@
 //! The SQLite implementation of [`Repository`]: WAL, foreign keys, a busy timeout, a pool of
 //! readers and a single-connection writer pool, so writes are serialised and version numbers
 //! are allocated without gaps or duplicates.
+//!
+//! A write waits at most [`WRITE_BUSY_TIMEOUT`] for a lock another process holds (and at most
+//! [`WRITER_ACQUIRE_TIMEOUT`] for the writer connection); then it fails with
+//! [`StoreError::Busy`], which the API answers 503 with `Retry-After`. Write transactions start
+//! with `BEGIN IMMEDIATE`, so they wait for the lock once, up front, and never fail half-way for
+//! a lock taken after their first read.
+//!
+//! A database file this code creates is created mode 0600 (SQLite gives its `-wal` and `-shm`
+//! files the database file's mode); an existing one readable or writable by group or others is
+//! warned about.
 
 use super::{
-    ActiveVersion, AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
-    NewToken, NewUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult, TokenRecord,
-    UploadOutcome, Version, now_rfc3339,
+    ActiveVersion, AuditEvent, AxisRms, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits,
+    NewFit, NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError,
+    StoreResult, TokenRecord, UploadOutcome, Version, now_rfc3339,
 };
 use async_trait::async_trait;
 use sqlx::sqlite::{
@@ -14,8 +24,23 @@ use sqlx::sqlite::{
 // Every dynamic SQL string here is assembled from constants of this file only; values are
 // always bound, never formatted in.
 use sqlx::{AssertSqlSafe, FromRow, Sqlite, SqliteExecutor, Transaction};
+use std::path::Path;
 use std::str::FromStr;
 use std::time::Duration;
+
+/// How long a write waits for a lock held by another connection (another process: the CLI, a
+/// backup, an operator's `sqlite3`) before it fails as [`StoreError::Busy`].
+pub const WRITE_BUSY_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// How long a read waits for a lock (in WAL mode reads wait only in rare cases, e.g. while
+/// another process recovers the WAL).
+pub const READ_BUSY_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// How long a write waits for the one writer connection, which writes one transaction at a time.
+pub const WRITER_ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// How every write transaction starts: with the write lock, or a busy error, before any read.
+const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";
 
 pub struct SqliteRepository {
     reader: SqlitePool,
@@ -202,7 +227,7 @@ struct RawRow {
 
 #[derive(FromRow)]
 struct HistoryDbRow {
-    model: Option<String>,
+    judged_model: Option<String>,
     station: Option<String>,
     operator: Option<String>,
     #[sqlx(flatten)]
@@ -218,6 +243,7 @@ struct AuditRow {
     serial: String,
     session_id: Option<i64>,
     version: Option<i64>,
+    detail: Option<String>,
 }
 
 impl SqliteRepository {
@@ -229,16 +255,20 @@ impl SqliteRepository {
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Normal)
             .foreign_keys(true)
-            .busy_timeout(Duration::from_secs(10));
+            .busy_timeout(WRITE_BUSY_TIMEOUT);
+        if !(url.contains(":memory:") || url.contains("mode=memory")) {
+            prepare_file(options.get_filename())?;
+        }
         let writer = SqlitePoolOptions::new()
             .max_connections(1)
+            .acquire_timeout(WRITER_ACQUIRE_TIMEOUT)
             .connect_with(options.clone())
             .await?;
         sqlx::migrate!("./migrations").run(&writer).await?;
         let readers = std::thread::available_parallelism().map_or(4, |n| n.get().max(2) * 2);
         let reader = SqlitePoolOptions::new()
             .max_connections(readers as u32)
-            .connect_with(options.read_only(true))
+            .connect_with(options.read_only(true).busy_timeout(READ_BUSY_TIMEOUT))
             .await?;
         Ok(Self { reader, writer })
     }
@@ -249,14 +279,28 @@ impl SqliteRepository {
         self.writer.close().await;
     }
 
-    /// Inserts the next version of `serial` for `session_id`, makes it active, audits both.
+    /// Inserts the next version of `serial` for `session_id`, judged by `judged_model`, makes it
+    /// active, audits both. The device's model must be `judged_model`.
     async fn insert_version_in(
         tx: &mut Transaction<'_, Sqlite>,
         serial: &str,
         session_id: i64,
         actor: &str,
+        judged_model: Option<&str>,
         fit: NewFit,
     ) -> StoreResult<UploadOutcome> {
+        let (device_model,): (Option<String>,) =
+            sqlx::query_as("SELECT model FROM devices WHERE serial = ?")
+                .bind(serial)
+                .fetch_one(&mut **tx)
+                .await?;
+        if device_model.as_deref() != judged_model {
+            return Err(StoreError::ModelConflict {
+                serial: serial.to_string(),
+                device: device_model,
+                request: judged_model.map(str::to_string),
+            });
+        }
         let now = now_rfc3339();
         let (next,): (i64,) = sqlx::query_as(
             "SELECT COALESCE(MAX(version), 0) + 1 FROM coefficient_sets WHERE serial = ?",
@@ -269,8 +313,8 @@ impl SqliteRepository {
             "INSERT INTO coefficient_sets (serial, version, session_id, created_at, created_by, \
              coefficients_json, algorithm_version, rms_raw_x, rms_raw_y, rms_raw_z, \
              rms_stage1_x, rms_stage1_y, rms_stage1_z, rms_stage2_x, rms_stage2_y, rms_stage2_z, \
-             reduction_x, reduction_y, reduction_z, rejected_reasons) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+             reduction_x, reduction_y, reduction_z, rejected_reasons, judged_model) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
         )
         .bind(serial)
         .bind(next)
@@ -296,6 +340,7 @@ impl SqliteRepository {
                 .as_ref()
                 .map(|r| serde_json::to_string(r).unwrap_or_else(|_| "[]".into())),
         )
+        .bind(judged_model)
         .execute(&mut **tx)
         .await?;
         audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
@@ -354,9 +399,23 @@ async fn audit_in(
     session_id: Option<i64>,
     version: Option<i64>,
 ) -> StoreResult<i64> {
+    audit_detail_in(tx, at, actor, action, serial, session_id, version, None).await
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn audit_detail_in(
+    tx: &mut Transaction<'_, Sqlite>,
+    at: &str,
+    actor: &str,
+    action: &str,
+    serial: &str,
+    session_id: Option<i64>,
+    version: Option<i64>,
+    detail: Option<&str>,
+) -> StoreResult<i64> {
     let (id,): (i64,) = sqlx::query_as(
-        "INSERT INTO audit_events (at, actor, action, serial, session_id, version) \
-         VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+        "INSERT INTO audit_events (at, actor, action, serial, session_id, version, detail) \
+         VALUES (?, ?, ?, ?, ?, ?, ?) RETURNING id",
     )
     .bind(at)
     .bind(actor)
@@ -364,9 +423,33 @@ async fn audit_in(
     .bind(serial)
     .bind(session_id)
     .bind(version)
+    .bind(detail)
     .fetch_one(&mut **tx)
     .await?;
     Ok(id)
+}
+
+/// Before SQLite opens `path`: creates the file mode 0600 if it does not exist (SQLite would
+/// create it 0644 under the usual umask), and warns if an existing one is open to group or
+/// others.
+fn prepare_file(path: &Path) -> StoreResult<()> {
+    if path.as_os_str().is_empty() {
+        return Ok(());
+    }
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true).create_new(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
+    match options.open(path) {
+        // SQLite takes an empty file for an empty database.
+        Ok(_) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            crate::signing::warn_if_shared(path, "database");
+            Ok(())
+        }
+        // A missing directory and the like: SQLite reports it in its words when it opens.
+        Err(_) => Ok(()),
+    }
 }
 
 /// Makes `version` active and returns the new generation (the id of its audit event).
@@ -406,6 +489,12 @@ impl Repository for SqliteRepository {
         Ok(())
     }
 
+    async fn writable(&self) -> StoreResult<()> {
+        let tx = self.writer.begin_with(BEGIN_WRITE).await?;
+        tx.rollback().await?;
+        Ok(())
+    }
+
     async fn list_devices(&self) -> StoreResult<Vec<Device>> {
         let sql = format!("{DEVICE_SELECT} ORDER BY d.serial");
         let rows = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
@@ -427,40 +516,57 @@ impl Repository for SqliteRepository {
         &self,
         serial: &str,
         sha256: &str,
-        idempotency_key: Option<&str>,
-    ) -> StoreResult<Option<UploadOutcome>> {
-        // The version first fitted from the session (a refit adds later ones).
+        key: Option<CallerKey<'_>>,
+    ) -> StoreResult<Option<PriorUpload>> {
+        // The session found by the caller's key first, else by the bytes; of it, the version
+        // first fitted from it (a refit adds later ones).
         let sql = format!(
-            "SELECT {VERSION_COLUMNS} FROM sessions s \
+            "SELECT {VERSION_COLUMNS}, s.sha256 AS session_sha256, \
+             (?3 IS NOT NULL AND s.uploaded_by = ?3 AND s.scoped_idempotency_key = ?4) AS by_key \
+             FROM sessions s \
              JOIN coefficient_sets c ON c.session_id = s.id \
              LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE s.serial = ? AND (s.sha256 = ? OR (? IS NOT NULL AND s.idempotency_key = ?)) \
-             ORDER BY c.version LIMIT 1"
+             WHERE s.serial = ?1 AND (s.sha256 = ?2 \
+                OR (?3 IS NOT NULL AND s.uploaded_by = ?3 AND s.scoped_idempotency_key = ?4)) \
+             ORDER BY by_key DESC, c.version LIMIT 1"
         );
-        let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+        #[derive(FromRow)]
+        struct Row {
+            #[sqlx(flatten)]
+            v: VersionRow,
+            session_sha256: String,
+            by_key: bool,
+        }
+        let row = sqlx::query_as::<_, Row>(AssertSqlSafe(sql))
             .bind(serial)
             .bind(sha256)
-            .bind(idempotency_key)
-            .bind(idempotency_key)
-            .fetch_optional(&self.writer)
+            .bind(key.map(|k| k.token_id))
+            .bind(key.map(|k| k.key))
+            .fetch_optional(&self.reader)
             .await?;
         Ok(row.map(|r| {
-            let v = Version::from(r);
-            UploadOutcome {
-                session_id: v.session_id,
-                version: v,
-                generation: 0,
+            let v = Version::from(r.v);
+            PriorUpload {
+                outcome: UploadOutcome {
+                    session_id: v.session_id,
+                    version: v,
+                    generation: 0,
+                },
+                sha256: r.session_sha256,
+                by_key: r.by_key,
             }
         }))
     }
 
     async fn insert_upload(&self, u: NewUpload) -> StoreResult<UploadOutcome> {
-        let mut tx = self.writer.begin().await?;
+        let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
         let now = now_rfc3339();
+        // An upload gives a device its model only if it has none; [`Self::insert_version_in`]
+        // then refuses a fit judged by any other model than the device's.
         sqlx::query(
             "INSERT INTO devices (serial, model, revision, first_seen) VALUES (?, ?, ?, ?) \
              ON CONFLICT (serial) DO UPDATE SET \
-             model = COALESCE(excluded.model, devices.model), \
+             model = COALESCE(devices.model, excluded.model), \
              revision = COALESCE(excluded.revision, devices.revision)",
         )
         .bind(&u.serial)
@@ -472,7 +578,7 @@ impl Repository for SqliteRepository {
         let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
             "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
              client_gzip, sha256, size_bytes, row_count, steps_json, settings_json, \
-             idempotency_key, uploaded_by) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) \
+             scoped_idempotency_key, uploaded_by) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) \
              RETURNING id",
         )
         .bind(&u.serial)
@@ -510,8 +616,15 @@ impl Repository for SqliteRepository {
             None,
         )
         .await?;
-        let outcome =
-            Self::insert_version_in(&mut tx, &u.serial, session_id, &u.actor, u.fit).await?;
+        let outcome = Self::insert_version_in(
+            &mut tx,
+            &u.serial,
+            session_id,
+            &u.actor,
+            u.model.as_deref(),
+            u.fit,
+        )
+        .await?;
         tx.commit().await?;
         Ok(outcome)
     }
@@ -520,9 +633,10 @@ impl Repository for SqliteRepository {
         &self,
         session_id: i64,
         actor: &str,
+        judged_model: Option<&str>,
         fit: NewFit,
     ) -> StoreResult<Option<UploadOutcome>> {
-        let mut tx = self.writer.begin().await?;
+        let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
         let serial: Option<(String,)> = sqlx::query_as("SELECT serial FROM sessions WHERE id = ?")
             .bind(session_id)
             .fetch_optional(&mut *tx)
@@ -530,9 +644,54 @@ impl Repository for SqliteRepository {
         let Some((serial,)) = serial else {
             return Ok(None);
         };
-        let outcome = Self::insert_version_in(&mut tx, &serial, session_id, actor, fit).await?;
+        let outcome =
+            Self::insert_version_in(&mut tx, &serial, session_id, actor, judged_model, fit).await?;
         tx.commit().await?;
         Ok(Some(outcome))
+    }
+
+    async fn set_model(&self, serial: &str, model: &str, actor: &str) -> StoreResult<Device> {
+        let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
+        let now = now_rfc3339();
+        let before: Option<(Option<String>,)> =
+            sqlx::query_as("SELECT model FROM devices WHERE serial = ?")
+                .bind(serial)
+                .fetch_optional(&mut *tx)
+                .await?;
+        let detail = match &before {
+            Some((Some(old),)) if old == model => None,
+            Some((Some(old),)) => Some(format!("model {old:?} -> {model:?}")),
+            Some((None,)) | None => Some(format!("model set to {model:?}")),
+        };
+        if let Some(detail) = &detail {
+            sqlx::query(
+                "INSERT INTO devices (serial, model, first_seen) VALUES (?, ?, ?) \
+                 ON CONFLICT (serial) DO UPDATE SET model = excluded.model",
+            )
+            .bind(serial)
+            .bind(model)
+            .bind(&now)
+            .execute(&mut *tx)
+            .await?;
+            audit_detail_in(
+                &mut tx,
+                &now,
+                actor,
+                "model",
+                serial,
+                None,
+                None,
+                Some(detail),
+            )
+            .await?;
+        }
+        let sql = format!("{DEVICE_SELECT} WHERE d.serial = ?");
+        let device = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_one(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(device.into())
     }
 
     async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>> {
@@ -613,7 +772,7 @@ impl Repository for SqliteRepository {
         version: i64,
         actor: &str,
     ) -> StoreResult<Option<ActiveVersion>> {
-        let mut tx = self.writer.begin().await?;
+        let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
         let Some(mut existing) = version_of(&mut *tx, serial, version).await? else {
             return Ok(None);
         };
@@ -636,15 +795,15 @@ impl Repository for SqliteRepository {
     }
 
     async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {
+        // Each version counts under the model it was judged by, not the device's model now.
         let filter = "FROM coefficient_sets c \
-             JOIN devices d ON d.serial = c.serial \
              JOIN sessions s ON s.id = c.session_id \
              LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE (?1 IS NULL OR c.serial = ?1) AND (?2 IS NULL OR d.model = ?2) \
+             WHERE (?1 IS NULL OR c.serial = ?1) AND (?2 IS NULL OR c.judged_model = ?2) \
              AND (?3 IS NULL OR s.station = ?3) AND (?4 IS NULL OR c.created_at >= ?4) \
              AND (?5 IS NULL OR c.created_at < ?5)";
         let sql = format!(
-            "SELECT d.model, s.station, s.operator, {VERSION_COLUMNS} {filter} \
+            "SELECT c.judged_model, s.station, s.operator, {VERSION_COLUMNS} {filter} \
              ORDER BY c.created_at, c.serial, c.version LIMIT ?6 OFFSET ?7"
         );
         let rows = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
@@ -671,7 +830,7 @@ impl Repository for SqliteRepository {
                 let rms = rms_of(&r.v);
                 HistoryRow {
                     serial: r.v.serial,
-                    model: r.model,
+                    model: r.judged_model,
                     station: r.station,
                     operator: r.operator,
                     version: r.v.version,
@@ -688,7 +847,7 @@ impl Repository for SqliteRepository {
 
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {
         let rows = sqlx::query_as::<_, AuditRow>(
-            "SELECT id, at, actor, action, serial, session_id, version FROM audit_events \
+            "SELECT id, at, actor, action, serial, session_id, version, detail FROM audit_events \
              WHERE serial = ? ORDER BY id",
         )
         .bind(serial)
@@ -704,6 +863,7 @@ impl Repository for SqliteRepository {
                 serial: r.serial,
                 session_id: r.session_id,
                 version: r.version,
+                detail: r.detail,
             })
             .collect())
     }
