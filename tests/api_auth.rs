@@ -284,6 +284,13 @@ fn cases(w: &World) -> Vec<Case> {
             Body::Json(r#"{"max_rms_stage2_dps": 5.0}"#),
             &[Admin],
         ),
+        c(
+            Method::PUT,
+            "/api/v1/devices/{serial}/model",
+            "/api/v1/devices/DEV-A9/model".into(),
+            Body::Json(r#"{"model": "M9"}"#),
+            &[Admin],
+        ),
     ]
 }
 

@@ -168,10 +168,12 @@ async fn an_idempotency_key_seen_before_returns_the_first_result() {
             .send()
     };
     assert_eq!(send(session_csv(4)).await.unwrap().status(), 201);
-    let r = send(session_csv(5)).await.unwrap();
+    let r = send(session_csv(4)).await.unwrap();
     assert_eq!(r.status(), 200);
     let body: serde_json::Value = r.json().await.unwrap();
     assert_eq!(body["version"], 1);
+    // The key again with other bytes is refused (issue 8; tests/policy.rs has the cases).
+    assert_eq!(send(session_csv(5)).await.unwrap().status(), 422);
     assert_eq!(app.version_count("D2").await, 1);
     app.stop().await;
 }
