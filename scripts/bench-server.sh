@@ -30,7 +30,7 @@ echo "standard session: $(($(wc -l < "$WORK/session.csv") - 1)) rows, $(wc -c < 
 
 # Access control is on: a station token to upload, a device token to fetch (from the CLI).
 STATION=$($BIN token create --role station --name bench-station --database "sqlite://$WORK/bench.db" | tail -n 1)
-DEVICE=$($BIN token create --role device --name bench-device --database "sqlite://$WORK/bench.db" | tail -n 1)
+DEVICE=$($BIN token create --role device --name bench-device --any-serial --database "sqlite://$WORK/bench.db" | tail -n 1)
 
 RUST_LOG=warn $BIN serve --listen 127.0.0.1:$APP_PORT --database "sqlite://$WORK/bench.db" &
 APP_PID=$!

@@ -13,6 +13,13 @@ The false positives, each with the problem type it must carry to be dropped:
   calibration session (a CSV header, numbers, at least `min_samples` samples per step, enough
   steps to fit) is the content of the document, not its shape. Schemathesis' random strings are
   never sessions.
+* POST /api/v1/devices/{serial}/sessions, 409 `conflict` with "never by an upload": a device's
+  model is fixed when it is first seen (or by an admin), so a later upload naming another
+  `model` is refused; whether a value is "another" depends on what was stored before, not on
+  the request.
+* POST /api/v1/devices/{serial}/sessions, 422 `idempotency-key-reused`: the same token sent the
+  same `Idempotency-Key` for the device before with other bytes; whether a key was used before
+  is state, not shape.
 * POST /api/v1/devices/{serial}/sessions, 400 `bad-request` with "segmentation must be": the
   `segmentation` query parameter is JSON inside a query string; its pattern `^(auto|\\{.*\\})$`
   is as far as a string parameter's schema can describe JSON.
@@ -39,6 +46,8 @@ SEMANTIC_REJECTIONS = {
         (400, "invalid-session", None),
         (422, "unfittable-session", None),
         (400, "bad-request", "segmentation must be"),
+        (409, "conflict", "never by an upload"),
+        (422, "idempotency-key-reused", None),
     ],
     ("POST", "/api/v1/sessions/{id}/fit"): [
         (422, "unfittable-session", None),
