@@ -5,7 +5,7 @@ mod support;
 use gyrocal::auth::Role;
 use reqwest::Method;
 use std::collections::BTreeSet;
-use support::{TestApp, assert_problem, client_with, session_csv, spawn_app};
+use support::{Served, TestApp, assert_problem, client_with, session_csv, spawn_app};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 enum Who {
@@ -432,12 +432,53 @@ async fn the_spec_declares_bearer_security_and_the_role_of_every_protected_opera
     );
 }
 
+/// A fresh `gyrocal serve` over a new database, with no token in it (its start-up warning says
+/// so): 401 for everything protected, until `gyrocal token create` in another process makes one.
 #[tokio::test]
-async fn a_fresh_server_answers_401_until_a_token_exists_and_a_revoked_token_stops_within_the_cache_time()
- {
+async fn a_fresh_server_answers_401_until_a_token_exists() {
+    let dir = tempfile::TempDir::new().unwrap();
+    let database = support::database_in(dir.path());
+    let server = Served::start(&database, &[]).await;
+    server
+        .wait_for_log(|v| {
+            v["level"] == "WARN"
+                && v["message"]
+                    .as_str()
+                    .is_some_and(|m| m.starts_with("no API tokens exist"))
+        })
+        .await;
+    let anonymous = reqwest::Client::new();
+    let made_up = client_with(&format!("gyc_{}", "0".repeat(64)));
+    for client in [&anonymous, &made_up] {
+        for path in ["/devices", "/qa/summary", "/devices/X/coefficients"] {
+            let r = client.get(server.api(path)).send().await.unwrap();
+            let headers = r.headers().clone();
+            let status = r.status().as_u16();
+            let body: serde_json::Value = r.json().await.unwrap();
+            assert_eq!(status, 401, "{path}: {body}");
+            assert_problem(401, &headers, &body);
+            assert!(headers.contains_key("www-authenticate"), "{path}");
+        }
+    }
+    // Public routes answer without one.
+    let r = anonymous.get(server.url("/readyz")).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+
+    let token = support::create_token_cli(&database, "qa", "first-qa");
+    let qa = client_with(&token);
+    let r = qa.get(server.api("/devices")).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(
+        r.json::<serde_json::Value>().await.unwrap(),
+        serde_json::json!([])
+    );
+    let r = anonymous.get(server.api("/devices")).send().await.unwrap();
+    assert_eq!(r.status(), 401, "still 401 without the token");
+}
+
+#[tokio::test]
+async fn a_revoked_token_stops_within_the_cache_time() {
     let app = spawn_app().await;
-    let r = app.anonymous.get(app.api("/devices")).send().await.unwrap();
-    assert_eq!(r.status(), 401);
     let token = app.token(Role::Qa, "qa-temp", None).await;
     let qa = client_with(&token);
     assert_eq!(

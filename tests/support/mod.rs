@@ -213,3 +213,198 @@ pub fn assert_problem(status: u16, headers: &reqwest::header::HeaderMap, body: &
         assert!(body[field].is_string(), "problem has {field}: {body}");
     }
 }
+
+/// The `gyrocal` binary under test.
+pub const BIN: &str = env!("CARGO_BIN_EXE_gyrocal");
+
+/// A `sqlite://` URL for `gyrocal.db` in `dir`.
+pub fn database_in(dir: &std::path::Path) -> String {
+    format!("sqlite://{}", dir.join("gyrocal.db").display())
+}
+
+/// Runs `gyrocal token ARGS --database DATABASE` as a user would, in another process.
+pub fn token_cli(database: &str, args: &[&str]) -> std::process::Output {
+    std::process::Command::new(BIN)
+        .arg("token")
+        .args(args)
+        .args(["--database", database])
+        .output()
+        .expect("gyrocal token runs")
+}
+
+/// `gyrocal token create --role ROLE --name NAME`: the token, from the last line of stdout.
+pub fn create_token_cli(database: &str, role: &str, name: &str) -> String {
+    let out = token_cli(database, &["create", "--role", role, "--name", name]);
+    assert!(
+        out.status.success(),
+        "token create: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8(out.stdout).expect("utf-8");
+    let last = stdout.lines().last().expect("a last line").to_string();
+    assert!(last.starts_with("gyc_") && !last.contains(' '), "{stdout}");
+    last
+}
+
+/// The outer bound of every wait on an event of a child server: long enough that only a hang
+/// reaches it on a loaded 2-core machine.
+pub const HANG: std::time::Duration = std::time::Duration::from_secs(120);
+
+/// A `gyrocal serve` child process on 127.0.0.1:0 with JSON logs on a pipe, which a thread
+/// collects so that a test can wait for a line. Dropped, it is killed (SIGKILL) and reaped.
+pub struct Served {
+    pub child: std::process::Child,
+    pub addr: SocketAddr,
+    log: Log,
+}
+
+type Log = std::sync::Arc<(std::sync::Mutex<LogState>, tokio::sync::Notify)>;
+
+#[derive(Default)]
+struct LogState {
+    lines: Vec<String>,
+    /// stdout reached its end: the process exited (or closed it).
+    closed: bool,
+}
+
+impl Served {
+    /// Starts `gyrocal serve --database DATABASE EXTRA...` and waits for its "serving" line,
+    /// which carries the bound address.
+    pub async fn start(database: &str, extra: &[&str]) -> Served {
+        let mut child = std::process::Command::new(BIN)
+            .args(["serve", "--listen", "127.0.0.1:0", "--database", database])
+            .args(["--log-format", "json"])
+            .args(extra)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::inherit())
+            .spawn()
+            .expect("gyrocal serve starts");
+        let stdout = child.stdout.take().expect("piped stdout");
+        let log: Log = Default::default();
+        let writer = log.clone();
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(stdout)
+                .lines()
+                .map_while(Result::ok)
+            {
+                writer.0.lock().unwrap().lines.push(line);
+                writer.1.notify_waiters();
+            }
+            writer.0.lock().unwrap().closed = true;
+            writer.1.notify_waiters();
+        });
+        let mut served = Served {
+            child,
+            addr: "0.0.0.0:0".parse().unwrap(),
+            log,
+        };
+        let line = served
+            .wait_for_log(|v| v["message"] == "gyrocal serving" && v["addr"].is_string())
+            .await;
+        served.addr = line["addr"].as_str().unwrap().parse().expect("an address");
+        served
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("http://{}{path}", self.addr)
+    }
+
+    pub fn api(&self, path: &str) -> String {
+        self.url(&format!("/api/v1{path}"))
+    }
+
+    /// Every line logged so far, parsed (lines that are not JSON are skipped).
+    pub fn logs(&self) -> Vec<serde_json::Value> {
+        let state = self.log.0.lock().unwrap();
+        state
+            .lines
+            .iter()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect()
+    }
+
+    /// Waits for the first log line (from the start) that `matches`, up to [`HANG`]; panics if
+    /// the process closes its output first.
+    pub async fn wait_for_log(
+        &self,
+        matches: impl Fn(&serde_json::Value) -> bool,
+    ) -> serde_json::Value {
+        let wait = async {
+            loop {
+                let notified = self.log.1.notified();
+                tokio::pin!(notified);
+                notified.as_mut().enable();
+                {
+                    let state = self.log.0.lock().unwrap();
+                    if let Some(v) = state
+                        .lines
+                        .iter()
+                        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+                        .find(|v| matches(v))
+                    {
+                        return v;
+                    }
+                    assert!(
+                        !state.closed,
+                        "the server's log ended without the line: {:?}",
+                        state.lines
+                    );
+                }
+                notified.await;
+            }
+        };
+        tokio::time::timeout(HANG, wait)
+            .await
+            .unwrap_or_else(|_| panic!("no such log line within {HANG:?}: {:?}", self.logs()))
+    }
+
+    /// Sends SIGTERM (graceful shutdown).
+    pub fn sigterm(&self) {
+        let pid = libc::pid_t::try_from(self.child.id()).expect("a pid");
+        // SAFETY: kill(2) with a pid of our own child and a valid signal number.
+        assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0, "SIGTERM");
+    }
+
+    /// SIGKILL (what `Child::kill` sends on Unix), then reap.
+    pub fn sigkill(&mut self) {
+        self.child.kill().expect("SIGKILL");
+        self.child.wait().expect("reaped");
+    }
+
+    /// Waits for the process to exit (up to [`HANG`]) and returns its status.
+    pub async fn wait_exit(mut self) -> std::process::ExitStatus {
+        let deadline = std::time::Instant::now() + HANG;
+        loop {
+            if let Some(status) = self.child.try_wait().expect("try_wait") {
+                return status;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the server did not exit within {HANG:?}"
+            );
+            // Polling the process state: the event is its exit, this only paces the checks.
+            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        }
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Waits until a new TCP connection to `addr` is refused: every listening socket is closed.
+/// Up to [`HANG`]; the connections made while polling are closed at once.
+pub async fn wait_until_refused(addr: SocketAddr) {
+    let deadline = std::time::Instant::now() + HANG;
+    while tokio::net::TcpStream::connect(addr).await.is_ok() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{addr} still accepts connections after {HANG:?}"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+}
