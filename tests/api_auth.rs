@@ -476,33 +476,57 @@ async fn a_fresh_server_answers_401_until_a_token_exists() {
     assert_eq!(r.status(), 401, "still 401 without the token");
 }
 
+/// `gyrocal token revoke` in another process, against a running server: the token stops working
+/// within `TOKEN_CACHE_TTL` (docs/operations.md, "Revocation takes up to 2 seconds").
+///
+/// No deadline that load could break: the server caches a lookup when it makes it, and every
+/// lookup made before the revoke committed was made before the CLI exited, so it has expired for
+/// any request that starts more than the TTL after that exit, however slowly anything runs. A
+/// 200 to such a request is a revoked token outliving the documented window; otherwise the test
+/// waits for the 401, bounded only against a hang.
 #[tokio::test]
-async fn a_revoked_token_stops_within_the_cache_time() {
-    let app = spawn_app().await;
-    let token = app.token(Role::Qa, "qa-temp", None).await;
+async fn a_token_revoked_through_the_cli_stops_working_within_the_cache_time() {
+    let dir = tempfile::TempDir::new().unwrap();
+    let database = support::database_in(dir.path());
+    let token = support::create_token_cli(&database, "qa", "qa-temp");
+    let server = Served::start(&database, &[]).await;
     let qa = client_with(&token);
-    assert_eq!(
-        qa.get(app.api("/devices")).send().await.unwrap().status(),
-        200
+    // Accepted, and so cached.
+    let r = qa.get(server.api("/devices")).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+
+    let revoke = support::token_cli(&database, &["revoke", "qa-temp"]);
+    let revoked_by = std::time::Instant::now();
+    assert!(
+        revoke.status.success(),
+        "{}",
+        String::from_utf8_lossy(&revoke.stderr)
     );
-    gyrocal::store::Repository::revoke_token(&app.repo, "qa-temp")
-        .await
-        .unwrap();
-    // The server caches lookups for TOKEN_CACHE_TTL (2 s); allow 1 s more for scheduling.
-    let deadline = std::time::Instant::now()
-        + gyrocal::http::auth::TOKEN_CACHE_TTL
-        + std::time::Duration::from_secs(1);
+    let window = gyrocal::http::auth::TOKEN_CACHE_TTL;
+    let mut accepted_after_revoke = 0;
     loop {
-        let status = qa.get(app.api("/devices")).send().await.unwrap().status();
+        let started = std::time::Instant::now();
+        let status = qa
+            .get(server.api("/devices"))
+            .send()
+            .await
+            .unwrap()
+            .status();
         if status == 401 {
             break;
         }
         assert_eq!(status, 200);
+        accepted_after_revoke += 1;
         assert!(
-            std::time::Instant::now() < deadline,
-            "revoked token still accepted"
+            started.duration_since(revoked_by) <= window,
+            "a request started {:?} after the revoke was still accepted (window {window:?})",
+            started.duration_since(revoked_by)
         );
-        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        // Paces the polling only; the assertion is on the answers.
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
     }
-    app.stop().await;
+    eprintln!("accepted {accepted_after_revoke} times after the revoke, then 401");
+    // And it stays revoked.
+    let r = qa.get(server.api("/devices")).send().await.unwrap();
+    assert_eq!(r.status(), 401);
 }
