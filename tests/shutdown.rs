@@ -4,101 +4,58 @@
 
 mod support;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
-use std::time::Duration;
+use support::Served;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 #[tokio::test]
 async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = format!("sqlite://{}", dir.path().join("gyrocal.db").display());
-    let created = Command::new(env!("CARGO_BIN_EXE_gyrocal"))
-        .args([
-            "token",
-            "create",
-            "--role",
-            "station",
-            "--name",
-            "shutdown-station",
-        ])
-        .args(["--database", &database])
-        .output()
-        .expect("gyrocal token create runs");
-    assert!(created.status.success(), "{created:?}");
-    let token = String::from_utf8(created.stdout)
-        .unwrap()
-        .lines()
-        .last()
-        .unwrap()
-        .to_string();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_gyrocal"))
-        .args(["serve", "--listen", "127.0.0.1:0", "--database", &database])
-        .args(["--log-format", "json"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("gyrocal serve starts");
-    // Read the bound address from the startup log line; keep draining the log afterwards.
-    let stdout = child.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel::<String>();
-    let log = std::thread::spawn(move || {
-        let mut lines = Vec::new();
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line)
-                && let Some(addr) = v["addr"].as_str()
-            {
-                let _ = tx.send(addr.to_string());
-            }
-            lines.push(line);
-        }
-        lines
-    });
-    let addr = rx
-        .recv_timeout(Duration::from_secs(30))
-        .expect("the server logs its address");
+    let database = support::database_in(dir.path());
+    let token = support::create_token_cli(&database, "station", "shutdown-station");
+    let mut server = Served::start(&database, &[]).await;
+    let addr = server.addr;
 
     // A request that matches no route: logged with route `unmatched`.
-    let nope = reqwest::get(format!("http://{addr}/nope")).await.unwrap();
+    let nope = reqwest::get(server.url("/nope")).await.unwrap();
     assert_eq!(nope.status(), 404);
 
-    // Start an upload: headers and half the body, so the request is in flight.
+    // Start an upload and make sure its handler is running before the signal: with
+    // `Expect: 100-continue` the server says `100 Continue` when the handler starts reading the
+    // body. Then half the body, so the request is in flight.
     let body = support::session_csv(1);
-    let mut conn = tokio::net::TcpStream::connect(&addr).await.unwrap();
+    let mut conn = tokio::net::TcpStream::connect(addr).await.unwrap();
     let head = format!(
         "POST /api/v1/devices/SHUT-1/sessions HTTP/1.1\r\nHost: {addr}\r\nContent-Type: text/csv\r\n\
          Authorization: Bearer {token}\r\nX-Request-Id: shutdown-upload-1\r\n\
-         Content-Length: {}\r\nConnection: close\r\n\r\n",
+         Content-Length: {}\r\nExpect: 100-continue\r\nConnection: close\r\n\r\n",
         body.len()
     );
     conn.write_all(head.as_bytes()).await.unwrap();
+    let mut interim = [0u8; 25];
+    tokio::time::timeout(support::HANG, conn.read_exact(&mut interim))
+        .await
+        .expect("100 Continue")
+        .unwrap();
+    assert!(
+        interim.starts_with(b"HTTP/1.1 100 Continue"),
+        "{}",
+        String::from_utf8_lossy(&interim)
+    );
     let half = body.len() / 2;
     conn.write_all(&body[..half]).await.unwrap();
     conn.flush().await.unwrap();
-    tokio::time::sleep(Duration::from_millis(300)).await;
 
-    let status = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success());
-    tokio::time::sleep(Duration::from_millis(300)).await;
-
-    // New connections are refused once the listener is closed (allow it a moment).
-    let mut refused = false;
-    for _ in 0..20 {
-        if tokio::net::TcpStream::connect(&addr).await.is_err() {
-            refused = true;
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    assert!(refused, "no new connections after SIGTERM");
+    server.sigterm();
+    server
+        .wait_for_log(|v| v["message"] == "shutting down")
+        .await;
+    // New connections are refused once every listening socket is closed.
+    support::wait_until_refused(addr).await;
 
     // The in-flight upload completes.
     conn.write_all(&body[half..]).await.unwrap();
     let mut response = Vec::new();
-    tokio::time::timeout(Duration::from_secs(60), conn.read_to_end(&mut response))
+    tokio::time::timeout(support::HANG, conn.read_to_end(&mut response))
         .await
         .expect("the response arrives")
         .unwrap();
@@ -112,22 +69,14 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
         "{response}"
     );
 
-    let exit = tokio::task::spawn_blocking(move || child.wait())
-        .await
-        .unwrap()
-        .unwrap();
+    let exit = server.wait_exit().await;
     assert_eq!(exit.code(), Some(0), "exit status 0");
-    let lines = log.join().unwrap();
-    assert!(
-        lines.iter().any(|l| l.contains("shutting down")),
-        "{lines:?}"
-    );
     // The upload's log line carries the caller's request id and the route template.
-    let logged = lines
-        .iter()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .find(|v| v["message"] == "response" && v["span"]["request_id"] == "shutdown-upload-1")
-        .unwrap_or_else(|| panic!("no response line for the upload: {lines:?}"));
+    let logged = server
+        .wait_for_log(|v| {
+            v["message"] == "response" && v["span"]["request_id"] == "shutdown-upload-1"
+        })
+        .await;
     assert_eq!(logged["status"], 201, "{logged}");
     assert!(logged["latency_us"].is_u64(), "{logged}");
     assert_eq!(
@@ -135,11 +84,9 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
         "{logged}"
     );
     assert_eq!(logged["span"]["path"], "/api/v1/devices/SHUT-1/sessions");
-    let unmatched = lines
-        .iter()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .find(|v| v["message"] == "response" && v["span"]["path"] == "/nope")
-        .unwrap_or_else(|| panic!("no response line for /nope: {lines:?}"));
+    let unmatched = server
+        .wait_for_log(|v| v["message"] == "response" && v["span"]["path"] == "/nope")
+        .await;
     assert_eq!(unmatched["span"]["route"], "unmatched", "{unmatched}");
     assert_eq!(unmatched["status"], 404);
 

@@ -373,7 +373,7 @@ impl Served {
     }
 
     /// Waits for the process to exit (up to [`HANG`]) and returns its status.
-    pub async fn wait_exit(mut self) -> std::process::ExitStatus {
+    pub async fn wait_exit(&mut self) -> std::process::ExitStatus {
         let deadline = std::time::Instant::now() + HANG;
         loop {
             if let Some(status) = self.child.try_wait().expect("try_wait") {
