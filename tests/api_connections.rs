@@ -146,7 +146,10 @@ async fn shutdown_finishes_the_uploads_in_flight_on_every_serving_thread() {
         streams.push(stream);
     }
     let _ = stop.send(());
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    // Shutdown has begun on every serving thread once a new connection is refused: each thread
+    // closes its listening socket when it gets the signal. Only then is any body sent, so every
+    // upload below really runs through the graceful shutdown.
+    support::wait_until_refused(addr).await;
     for (i, mut stream) in streams.into_iter().enumerate() {
         stream.write_all(&body).await.unwrap();
         let (got, closed) = read_for(&mut stream, Duration::from_secs(60)).await;
