@@ -1,121 +1,45 @@
 //! SIGKILL in the middle of a stream of uploads, then a restart: the database is intact, every
 //! upload that got a 201 is there with its version, nothing is half-written. Runs the real
-//! binary as a child process on a free port with a temp database; tokens come from the CLI.
+//! binary as a child process on port 0 with a temp database; tokens come from the CLI.
 
 mod support;
 
-use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
-use support::{client_with, session_csv};
-
-const BIN: &str = env!("CARGO_BIN_EXE_gyrocal");
-
-fn token(database: &str, role: &str, name: &str) -> String {
-    let out = Command::new(BIN)
-        .args([
-            "token",
-            "create",
-            "--role",
-            role,
-            "--name",
-            name,
-            "--database",
-            database,
-        ])
-        .output()
-        .expect("gyrocal token create runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8(out.stdout).unwrap();
-    let last = stdout.lines().last().expect("a last line").to_string();
-    assert!(last.starts_with("gyc_") && !last.contains(' '), "{stdout}");
-    last
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// A `gyrocal serve` child process; dropped, it is killed and reaped.
-struct Running(Child);
-
-impl Running {
-    /// SIGKILL (what `Child::kill` sends on Unix), then reap.
-    fn sigkill(&mut self) {
-        self.0.kill().expect("SIGKILL");
-        self.0.wait().expect("reaped");
-    }
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-async fn start(database: &str, port: u16) -> Running {
-    let server = Running(
-        Command::new(BIN)
-            .args([
-                "serve",
-                "--listen",
-                &format!("127.0.0.1:{port}"),
-                "--database",
-                database,
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("gyrocal serve starts"),
-    );
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let url = format!("http://127.0.0.1:{port}/healthz");
-    loop {
-        if let Ok(r) = reqwest::get(&url).await
-            && r.status() == 200
-        {
-            return server;
-        }
-        assert!(Instant::now() < deadline, "server did not come up");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
+use std::time::Instant;
+use support::{Served, client_with, session_csv};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigkill_during_uploads_loses_no_acknowledged_upload_and_leaves_nothing_half_written() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = format!("sqlite://{}", dir.path().join("gyrocal.db").display());
-    let station = token(&database, "station", "station-1");
-    let admin = token(&database, "admin", "admin-1");
-    let port = free_port();
-    let mut server = start(&database, port).await;
-    let base = format!("http://127.0.0.1:{port}/api/v1");
+    let database = support::database_in(dir.path());
+    let station = support::create_token_cli(&database, "station", "station-1");
+    let admin = support::create_token_cli(&database, "admin", "admin-1");
+    let mut server = Served::start(&database, &[]).await;
+    let base = server.api("");
 
-    // Four uploaders, each its own device, sending new sessions back to back.
-    let acked: Arc<Mutex<Vec<(String, i64, i64)>>> = Arc::default();
+    // Four uploaders, each its own device, sending new sessions back to back. Each reports an
+    // acknowledged upload on `acks`, and an upload that failed with the instant it started.
+    let (acks, mut acked_rx) = tokio::sync::mpsc::unbounded_channel::<(String, i64, i64)>();
+    let failed: Arc<Mutex<Vec<Instant>>> = Arc::default();
     let client = client_with(&station);
     let mut workers = Vec::new();
     for w in 0..4u64 {
-        let (client, base, acked) = (client.clone(), base.clone(), acked.clone());
+        let (client, base, acks, failed) =
+            (client.clone(), base.clone(), acks.clone(), failed.clone());
         workers.push(tokio::spawn(async move {
             for i in 0.. {
                 let serial = format!("K-{w}");
+                let started = Instant::now();
                 let r = client
                     .post(format!("{base}/devices/{serial}/sessions"))
                     .header("content-type", "text/csv")
                     .body(session_csv(w * 10_000 + i))
                     .send()
                     .await;
-                let Ok(r) = r else { break };
+                let Ok(r) = r else {
+                    failed.lock().unwrap().push(started);
+                    break;
+                };
                 if r.status() != 201 {
                     break;
                 }
@@ -123,24 +47,42 @@ async fn sigkill_during_uploads_loses_no_acknowledged_upload_and_leaves_nothing_
                 if let (Some(version), Some(session)) =
                     (v["version"].as_i64(), v["session_id"].as_i64())
                 {
-                    acked.lock().unwrap().push((serial, version, session));
+                    let _ = acks.send((serial, version, session));
                 }
             }
         }));
     }
+    drop(acks);
     // Kill once 8 uploads are acknowledged: the others are in flight.
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while acked.lock().unwrap().len() < 8 {
-        assert!(Instant::now() < deadline, "uploads too slow");
-        tokio::time::sleep(Duration::from_millis(5)).await;
+    let mut acked = Vec::new();
+    while acked.len() < 8 {
+        let ack = tokio::time::timeout(support::HANG, acked_rx.recv())
+            .await
+            .expect("uploads hang")
+            .expect("the uploaders stopped before 8 acknowledgements");
+        acked.push(ack);
     }
+    let killed_at = Instant::now();
     server.sigkill();
     for w in workers {
         w.await.unwrap();
     }
-    let acked = acked.lock().unwrap().clone();
+    // Acknowledged between the 8th and the kill.
+    while let Ok(ack) = acked_rx.try_recv() {
+        acked.push(ack);
+    }
+    // The kill cut at least one upload short (one started before it, and failed): otherwise it
+    // fell between uploads and the test proved nothing about a crash mid-upload.
+    let cut = failed
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|started| **started < killed_at)
+        .count();
+    assert!(cut >= 1, "no upload was in flight at the SIGKILL");
 
-    let mut server = start(&database, port).await;
+    let mut server = Served::start(&database, &[]).await;
+    let base = server.api("");
     let admin = client_with(&admin);
     for (serial, version, session) in &acked {
         let r = admin
@@ -204,6 +146,9 @@ async fn sigkill_during_uploads_loses_no_acknowledged_upload_and_leaves_nothing_
         assert_eq!(active, Some(max), "{serial}: the newest version is active");
     }
     pool.close().await;
-    eprintln!("acknowledged before SIGKILL: {}", acked.len());
+    eprintln!(
+        "acknowledged before SIGKILL: {}, cut by it: {cut}",
+        acked.len()
+    );
     server.sigkill();
 }
