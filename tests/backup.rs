@@ -92,11 +92,22 @@ async fn a_backup_taken_while_uploads_run_is_consistent_and_has_the_versions() {
     .await
     .unwrap();
     assert_eq!(orphans, 0);
-    let fk: Vec<(String,)> = sqlx::query_as("PRAGMA foreign_key_check")
-        .fetch_all(&mut copy)
+    let fk: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM pragma_foreign_key_check")
+        .fetch_one(&mut copy)
         .await
-        .unwrap_or_default();
-    assert!(fk.is_empty(), "{fk:?}");
+        .unwrap();
+    assert_eq!(fk, 0, "no dangling references");
+    let without_active: Vec<String> = sqlx::query_scalar(
+        "SELECT DISTINCT c.serial FROM coefficient_sets c WHERE NOT EXISTS \
+         (SELECT 1 FROM active_versions a WHERE a.serial = c.serial)",
+    )
+    .fetch_all(&mut copy)
+    .await
+    .unwrap();
+    assert!(
+        without_active.is_empty(),
+        "devices with versions but none active: {without_active:?}"
+    );
     copy.close().await.unwrap();
 
     // After the uploads, a second backup has all six; an existing file is refused.
