@@ -125,3 +125,132 @@ async fn a_backup_taken_while_uploads_run_is_consistent_and_has_the_versions() {
     assert!(String::from_utf8_lossy(&again.stderr).contains("exists"));
     app.stop().await;
 }
+
+/// docs/operations.md, "Restore", step by step on the real binary: back up a running server,
+/// stop it, move the old database files away, copy the backup in its place (the signing key
+/// stays, mode 0600), start again. The restored server is ready, serves the same public key, the
+/// same signed sets and the exact raw bytes, and has nothing written after the backup.
+#[cfg(unix)]
+#[tokio::test]
+async fn a_restored_backup_serves_the_same_signed_sets_and_raw_bytes() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::TempDir::new().unwrap();
+    let database = support::database_in(dir.path());
+    let station = support::client_with(&support::create_token_cli(&database, "station", "st"));
+    let admin = support::client_with(&support::create_token_cli(&database, "admin", "ops"));
+    let mut server = support::Served::start(&database, &[]).await;
+    let upload = |serial: &'static str, body: Vec<u8>| {
+        let request = station
+            .post(server.api(&format!("/devices/{serial}/sessions")))
+            .header("content-type", "text/csv")
+            .body(body);
+        async move {
+            let r = request.send().await.unwrap();
+            assert_eq!(r.status(), 201);
+            r.json::<serde_json::Value>().await.unwrap()
+        }
+    };
+    let mut uploaded = Vec::new();
+    for (serial, seed) in [("RS-1", 1), ("RS-1", 2), ("RS-2", 3)] {
+        let body = session_csv(seed);
+        let created = upload(serial, body.clone()).await;
+        uploaded.push((serial, created["session_id"].as_i64().unwrap(), body));
+    }
+    // Roll RS-1 back to version 1: the active version is not simply the newest.
+    let r = admin
+        .post(server.api("/devices/RS-1/coefficients/versions/1/activate"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let key = support::signing_key(&server.url("")).await;
+    let mut served = Vec::new();
+    for serial in ["RS-1", "RS-2"] {
+        let r = admin
+            .get(server.api(&format!("/devices/{serial}/coefficients")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200);
+        served.push(r.bytes().await.unwrap());
+    }
+
+    let backups = tempfile::TempDir::new().unwrap();
+    let backup = backups.path().join("gyrocal-backup.db");
+    let out = run_backup(&database, &backup);
+    assert!(out.status.success(), "{out:?}");
+    // Written after the backup: the restore must not have it.
+    upload("RS-3", session_csv(4)).await;
+
+    // 1. Stop the server.
+    server.sigterm();
+    assert_eq!(server.wait_exit().await.code(), Some(0));
+    // 2. Move the old database files away.
+    let old = dir.path().join("old");
+    std::fs::create_dir(&old).unwrap();
+    for name in ["gyrocal.db", "gyrocal.db-wal", "gyrocal.db-shm"] {
+        let from = dir.path().join(name);
+        if from.exists() {
+            std::fs::rename(&from, old.join(name)).unwrap();
+        }
+    }
+    // 3. Copy the backup to the database path; the signing key is where it was, mode 0600.
+    std::fs::copy(&backup, dir.path().join("gyrocal.db")).unwrap();
+    let key_file = dir.path().join("gyrocal-signing.key");
+    let mode = std::fs::metadata(&key_file).unwrap().permissions().mode();
+    assert_eq!(mode & 0o777, 0o600, "{mode:o}");
+    // 4. Start the server and check it.
+    let server = support::Served::start(&database, &[]).await;
+    let r = reqwest::get(server.url("/readyz")).await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(
+        r.json::<serde_json::Value>().await.unwrap(),
+        serde_json::json!({"status": "ok"})
+    );
+    assert_eq!(
+        support::signing_key(&server.url("")).await,
+        key,
+        "the same public key"
+    );
+    // The tokens were in the backup too.
+    for (serial, before) in ["RS-1", "RS-2"].iter().zip(&served) {
+        let r = admin
+            .get(server.api(&format!("/devices/{serial}/coefficients")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200, "{serial}");
+        let after = r.bytes().await.unwrap();
+        assert_eq!(
+            &after, before,
+            "{serial}: the same signed set, byte for byte"
+        );
+        let doc: serde_json::Value = serde_json::from_slice(&after).unwrap();
+        let (version, _) = support::verify_fetched(&key, &doc);
+        assert_eq!(version, 1, "{serial}");
+    }
+    for (serial, session, body) in &uploaded {
+        let r = admin
+            .get(server.api(&format!("/sessions/{session}/raw")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200, "{serial} session {session}");
+        assert!(
+            r.bytes().await.unwrap() == body.as_slice(),
+            "{serial} session {session}: raw bytes"
+        );
+    }
+    let r = admin.get(server.api("/devices/RS-3")).send().await.unwrap();
+    assert_eq!(r.status(), 404, "written after the backup");
+    // The restored database takes new uploads.
+    let r = station
+        .post(server.api("/devices/RS-2/sessions"))
+        .header("content-type", "text/csv")
+        .body(session_csv(5))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    assert_eq!(r.json::<serde_json::Value>().await.unwrap()["version"], 2);
+}

@@ -408,3 +408,41 @@ pub async fn wait_until_refused(addr: SocketAddr) {
         tokio::time::sleep(std::time::Duration::from_millis(10)).await;
     }
 }
+
+/// The public key served at `/api/v1/signing-key` (no token needed).
+pub async fn signing_key(base_url: &str) -> [u8; 32] {
+    let doc: serde_json::Value = reqwest::get(format!("{base_url}/api/v1/signing-key"))
+        .await
+        .expect("request")
+        .json()
+        .await
+        .expect("json");
+    gyrocal::hex::decode(doc["public_key"].as_str().expect("a public key"))
+        .expect("hex")
+        .try_into()
+        .expect("32 bytes")
+}
+
+/// Checks the signature of a fetched coefficient document (`GET .../coefficients`, JSON) the way
+/// firmware does, from its fields, and returns its version and coefficient set.
+pub fn verify_fetched(
+    public_key: &[u8; 32],
+    doc: &serde_json::Value,
+) -> (u32, gyrocal::calib::coefficients::CoefficientSet) {
+    let set: gyrocal::calib::coefficients::CoefficientSet =
+        serde_json::from_value(doc["coefficients"].clone()).expect("a coefficient set");
+    let version = u32::try_from(doc["version"].as_u64().expect("a version")).expect("u32");
+    let fields = gyrocal::firmware::FirmwareSet::from_set(
+        doc["serial"].as_str().expect("a serial"),
+        version,
+        &set,
+    );
+    let signature: [u8; 64] =
+        gyrocal::hex::decode(doc["signature"]["value"].as_str().expect("a signature"))
+            .expect("hex")
+            .try_into()
+            .expect("64 bytes");
+    gyrocal::signing::verify_fields(public_key, &fields, &signature)
+        .unwrap_or_else(|e| panic!("the signature does not verify ({e:?}): {doc}"));
+    (version, set)
+}
