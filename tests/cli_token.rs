@@ -17,6 +17,27 @@ fn stdout(o: &Output) -> String {
     String::from_utf8(o.stdout.clone()).unwrap()
 }
 
+/// `token list`, which must succeed: the row of the token named `name`, split into its columns
+/// (id, name, role, serial_prefix, created_at, revoked_at).
+fn listed(database: &str, name: &str) -> Vec<String> {
+    let o = gyrocal(database, &["list"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let list = stdout(&o);
+    let mut lines = list.lines();
+    assert_eq!(
+        lines.next(),
+        Some("id\tname\trole\tserial_prefix\tcreated_at\trevoked_at"),
+        "{list}"
+    );
+    let rows: Vec<Vec<String>> = lines
+        .map(|l| l.split('\t').map(str::to_string).collect::<Vec<_>>())
+        .filter(|columns| columns[1] == name)
+        .collect();
+    assert_eq!(rows.len(), 1, "one row named {name}: {list}");
+    assert_eq!(rows[0].len(), 6, "{list}");
+    rows[0].clone()
+}
+
 #[test]
 fn create_prints_the_token_once_on_the_last_line_list_never_shows_it_and_revoke_marks_it() {
     let dir = tempfile::TempDir::new().unwrap();
@@ -41,9 +62,12 @@ fn create_prints_the_token_once_on_the_last_line_list_never_shows_it_and_revoke_
     assert_eq!(out.matches(token).count(), 1, "printed once");
 
     let o = gyrocal(&database, &["list"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let list = stdout(&o);
     assert!(list.contains("line-1\tdevice\tGYRO-\t"), "{list}");
     assert!(!list.contains(&token[4..]), "list never shows a token");
+    let before = listed(&database, "line-1");
+    assert_eq!(before[5], "-", "not revoked yet: {before:?}");
     // The stored form is the SHA-256, not the token.
     for file in std::fs::read_dir(dir.path()).unwrap() {
         let bytes = std::fs::read(file.unwrap().path()).unwrap();
@@ -51,12 +75,19 @@ fn create_prints_the_token_once_on_the_last_line_list_never_shows_it_and_revoke_
     }
 
     let o = gyrocal(&database, &["revoke", "line-1"]);
-    assert!(o.status.success());
-    let list = stdout(&gyrocal(&database, &["list"]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout(&o).starts_with("revoked token line-1 at "), "{o:?}");
+    let after = listed(&database, "line-1");
+    // revoked_at is set: an RFC 3339 time, not before the creation (same format, so the
+    // strings compare as the times do).
+    let revoked_at = &after[5];
+    assert_ne!(revoked_at, "-", "revoked_at is set: {after:?}");
     assert!(
-        !list.trim_end().ends_with("\t-"),
-        "revoked_at is set: {list}"
+        revoked_at.len() >= 20 && revoked_at.as_bytes()[10] == b'T',
+        "{after:?}"
     );
+    assert!(revoked_at.as_str() >= after[4].as_str(), "{after:?}");
+    assert_eq!(after[..5], before[..5], "only revoked_at changed");
 }
 
 #[test]
