@@ -11,6 +11,14 @@ async fn problem(r: reqwest::Response) -> (u16, reqwest::header::HeaderMap, serd
     (status, headers, body)
 }
 
+/// The problem's `detail` names what is wrong: it contains every one of `needles`.
+fn assert_detail(body: &serde_json::Value, needles: &[&str]) {
+    let detail = body["detail"].as_str().expect("a detail");
+    for needle in needles {
+        assert!(detail.contains(needle), "{needle:?} not in {detail:?}");
+    }
+}
+
 async fn assert_nothing_written(app: &TestApp) {
     assert_eq!(app.json("/devices").await, serde_json::json!([]));
     assert_eq!(app.json("/qa/rms-history").await["total"], 0);
@@ -42,10 +50,10 @@ async fn a_wrong_or_missing_content_type_is_415_and_writes_nothing() {
         let (status, headers, body) = problem(req.send().await.unwrap()).await;
         assert_eq!(status, 415, "{content_type:?}");
         assert_problem(415, &headers, &body);
-        assert!(
-            body["detail"].as_str().unwrap().contains("text/csv"),
-            "{body}"
-        );
+        assert_detail(&body, &["text/csv", "application/json"]);
+        if let Some(ct) = content_type {
+            assert_detail(&body, &[ct]);
+        }
     }
     let r = app
         .client
@@ -56,7 +64,10 @@ async fn a_wrong_or_missing_content_type_is_415_and_writes_nothing() {
         .send()
         .await
         .unwrap();
-    assert_eq!(r.status(), 415);
+    let (status, headers, body) = problem(r).await;
+    assert_eq!(status, 415);
+    assert_problem(415, &headers, &body);
+    assert_detail(&body, &["br"]);
     assert_nothing_written(&app).await;
     app.stop().await;
 }
@@ -86,9 +97,12 @@ async fn a_body_over_the_limit_is_413_and_writes_nothing() {
     let app = spawn_app_in(tempfile::TempDir::new().unwrap(), 64 * 1024).await;
     let body = session_csv(1);
     assert!(body.len() > 64 * 1024);
+    let length = body.len().to_string();
     let (status, headers, problem_body) = problem(app.upload_csv("D1", body, "").await).await;
     assert_eq!(status, 413);
     assert_problem(413, &headers, &problem_body);
+    // Both sizes: the body's and the limit's.
+    assert_detail(&problem_body, &[&format!("{length} bytes"), "65536 bytes"]);
     assert_nothing_written(&app).await;
     app.stop().await;
 }
@@ -104,6 +118,17 @@ async fn a_session_that_parses_but_cannot_be_fitted_is_422_with_the_engines_mess
     .await;
     assert_eq!(status, 422, "{body}");
     assert_problem(422, &headers, &body);
+    assert_eq!(body["type"], "urn:gyrocal:problem:unfittable-session");
+    // The engine's own message: which axis, the range, how many rates it has and needs.
+    assert_detail(
+        &body,
+        &[
+            "axis x",
+            "1 distinct rates",
+            "linear range of 5 deg/s",
+            "at least 3",
+        ],
+    );
     assert_nothing_written(&app).await;
     app.stop().await;
 }
@@ -126,17 +151,25 @@ async fn invalid_serials_and_parameters_are_400_naming_the_rule() {
             "{serial}: {body}"
         );
     }
-    for query in [
-        "?min_samples=abc",
-        "?joins=zigzag",
-        "?linear_range_dps=-1",
-        "?segmentation=%7Bnot-json",
-        "?max_segments=0",
+    // Each names the parameter and what is wrong with it.
+    for (query, needles) in [
+        ("?min_samples=abc", &["min_samples", "invalid digit"][..]),
+        ("?joins=zigzag", &["joins", "zigzag", "continuous"][..]),
+        (
+            "?linear_range_dps=-1",
+            &["linear_range_dps", "0.001 to 100000"][..],
+        ),
+        (
+            "?segmentation=%7Bnot-json",
+            &["segmentation", "line 1 column 2"][..],
+        ),
+        ("?max_segments=0", &["max_segments", "from 1 to 64"][..]),
     ] {
         let (status, headers, body) =
             problem(app.upload_csv("D1", session_csv(1), query).await).await;
         assert_eq!(status, 400, "{query}: {body}");
         assert_problem(400, &headers, &body);
+        assert_detail(&body, needles);
     }
     assert_nothing_written(&app).await;
     app.stop().await;
@@ -145,21 +178,28 @@ async fn invalid_serials_and_parameters_are_400_naming_the_rule() {
 #[tokio::test]
 async fn unknown_devices_sessions_versions_and_routes_are_404_problems() {
     let app = spawn_app().await;
-    for path in [
-        "/api/v1/devices/NOPE",
-        "/api/v1/devices/NOPE/coefficients",
-        "/api/v1/devices/NOPE/coefficients/versions",
-        "/api/v1/devices/NOPE/coefficients/versions/1",
-        "/api/v1/devices/NOPE/sessions",
-        "/api/v1/sessions/42",
-        "/api/v1/sessions/42/raw",
-        "/api/v1/nothing-here",
+    for (path, needles) in [
+        ("/api/v1/devices/NOPE", &["\"NOPE\""][..]),
+        ("/api/v1/devices/NOPE/coefficients", &["\"NOPE\""][..]),
+        (
+            "/api/v1/devices/NOPE/coefficients/versions",
+            &["\"NOPE\""][..],
+        ),
+        (
+            "/api/v1/devices/NOPE/coefficients/versions/1",
+            &["\"NOPE\"", "version 1"][..],
+        ),
+        ("/api/v1/devices/NOPE/sessions", &["\"NOPE\""][..]),
+        ("/api/v1/sessions/42", &["session with id 42"][..]),
+        ("/api/v1/sessions/42/raw", &["session with id 42"][..]),
+        ("/api/v1/nothing-here", &["GET /api/v1/nothing-here"][..]),
     ] {
         let (status, headers, body) =
             problem(app.client.get(app.url(path)).send().await.unwrap()).await;
         assert_eq!(status, 404, "{path}");
         assert_problem(404, &headers, &body);
         assert_eq!(body["instance"], path);
+        assert_detail(&body, needles);
     }
     let (status, headers, body) = problem(
         app.client
@@ -181,9 +221,11 @@ async fn a_wrong_method_is_a_405_problem_and_a_bad_path_parameter_a_400_problem(
         problem(app.client.delete(app.api("/devices")).send().await.unwrap()).await;
     assert_eq!(status, 405);
     assert_problem(405, &headers, &body);
+    assert_detail(&body, &["DELETE", "/api/v1/devices"]);
     let (status, headers, body) = problem(app.get("/sessions/not-a-number").await).await;
     assert_eq!(status, 400);
     assert_problem(400, &headers, &body);
+    assert_detail(&body, &["not-a-number"]);
     app.stop().await;
 }
 
@@ -192,17 +234,28 @@ async fn refit_body_rejections_are_problems() {
     let app = spawn_app().await;
     let up = app.upload_created("D1", session_csv(1)).await;
     let url = app.refit_url(&up);
-    let cases: [(Option<&str>, &str, u16); 4] = [
-        (Some("application/json"), "{not json", 400),
-        (Some("application/json"), "{\"unknown_option\": 1}", 422),
+    let cases: [(Option<&str>, &str, u16, &[&str]); 4] = [
+        (
+            Some("application/json"),
+            "{not json",
+            400,
+            &["line 1 column 2"],
+        ),
+        (
+            Some("application/json"),
+            "{\"unknown_option\": 1}",
+            422,
+            &["unknown field `unknown_option`"],
+        ),
         (
             Some("application/json"),
             "{\"segmentation\": \"sideways\"}",
             422,
+            &["segmentation", "sideways"],
         ),
-        (None, "{}", 415),
+        (None, "{}", 415, &["application/json"]),
     ];
-    for (content_type, body, expected) in cases {
+    for (content_type, body, expected, needles) in cases {
         let mut req = app.client.post(&url).body(body);
         if let Some(ct) = content_type {
             req = req.header("content-type", ct);
@@ -210,6 +263,7 @@ async fn refit_body_rejections_are_problems() {
         let (status, headers, problem_body) = problem(req.send().await.unwrap()).await;
         assert_eq!(status, expected, "{body}: {problem_body}");
         assert_problem(expected, &headers, &problem_body);
+        assert_detail(&problem_body, needles);
     }
     // Nothing but the first version was written.
     assert_eq!(app.version_count("D1").await, 1);
@@ -238,12 +292,23 @@ async fn refit_options_are_read_as_the_spec_states() {
     assert_eq!(status, 422, "{body}");
     assert_problem(422, &headers, &body);
     assert_eq!(body["type"], "urn:gyrocal:problem:invalid-body", "{body}");
+    assert_detail(&body, &["min_samples", "2.5", "integer"]);
     let (status, headers, body) = problem(post("{\"min_samples\": 10000000}").await.unwrap()).await;
     assert_eq!(status, 422, "{body}");
     assert_problem(422, &headers, &body);
     assert_eq!(
         body["type"], "urn:gyrocal:problem:unfittable-session",
         "{body}"
+    );
+    // The engine names the first step short of samples, where it is, and both counts.
+    assert_detail(
+        &body,
+        &[
+            "axis x, rate -300 deg/s",
+            "line 2",
+            "100 sample(s)",
+            "at least 10000000",
+        ],
     );
     app.stop().await;
 }
