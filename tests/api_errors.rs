@@ -314,11 +314,14 @@ async fn refit_options_are_read_as_the_spec_states() {
 }
 
 #[tokio::test]
-async fn health_and_readiness_answer() {
+async fn health_and_readiness_answer_ok_as_json() {
     let app = spawn_app().await;
     for path in ["/healthz", "/readyz", "/api/v1/healthz", "/api/v1/readyz"] {
-        let r = app.client.get(app.url(path)).send().await.unwrap();
+        let r = app.anonymous.get(app.url(path)).send().await.unwrap();
         assert_eq!(r.status(), 200, "{path}");
+        assert_eq!(r.headers()["content-type"], "application/json", "{path}");
+        let body: serde_json::Value = r.json().await.unwrap();
+        assert_eq!(body, serde_json::json!({"status": "ok"}), "{path}");
     }
     app.stop().await;
 }
