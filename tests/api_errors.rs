@@ -326,6 +326,40 @@ async fn health_and_readiness_answer_ok_as_json() {
     app.stop().await;
 }
 
+/// The database file taken away under a running server (moved, a directory in its place): a
+/// new connection cannot open it, and requests that need one fail with 500, so readiness must
+/// say 503. Today `/readyz` runs `SELECT 1` on an idle pooled connection, which never touches
+/// the file, and answers 200 (`store::sqlite` `ping`).
+#[tokio::test]
+#[ignore = "bug: /readyz stays 200 when the database file is gone; ping is SELECT 1 on a pooled connection (src/store/sqlite.rs)"]
+async fn readiness_fails_when_the_database_file_is_gone() {
+    let app = spawn_app().await;
+    app.upload_created("D1", session_csv(1)).await;
+    let moved = app.dir.path().join("moved");
+    std::fs::create_dir(&moved).unwrap();
+    for name in ["gyrocal.db", "gyrocal.db-wal", "gyrocal.db-shm"] {
+        let from = app.dir.path().join(name);
+        if from.exists() {
+            std::fs::rename(&from, moved.join(name)).unwrap();
+        }
+    }
+    std::fs::create_dir(app.dir.path().join("gyrocal.db")).unwrap();
+    // Readiness may notice at its next check of the database: wait for it, bounded against a
+    // hang only.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let (status, headers, body) = loop {
+        let r = app.anonymous.get(app.url("/readyz")).send().await.unwrap();
+        if r.status() != 200 || std::time::Instant::now() > deadline {
+            break problem(r).await;
+        }
+        // Paces the probe; the assertion is on its answer.
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    };
+    assert_eq!(status, 503, "{body}");
+    assert_problem(503, &headers, &body);
+    assert_detail(&body, &["database"]);
+}
+
 #[tokio::test]
 async fn uploads_refused_before_their_body_is_read_leave_the_connection_usable() {
     let app = spawn_app().await;
