@@ -1,13 +1,14 @@
 //! 32 clients uploading and 64 fetching at once, over loopback, for `GYROCAL_SOAK_SECS` seconds
 //! (default 60, as the issue asks): no error responses, no lost uploads, versions contiguous per
-//! device. The test stops by itself: every client checks the deadline and every request has a
+//! device, and every fetched body is a signed copy of the stored version, never older than the
+//! newest acknowledged before the fetch. The test stops by itself: every client checks the deadline and every request has a
 //! timeout.
 
 mod support;
 
 use gyrocal::auth::Role;
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use support::{client_with, session_csv, spawn_app};
@@ -33,6 +34,13 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
             .await;
         assert_eq!(r.status(), 201);
     }
+    let key = support::signing_key(&app.url("")).await;
+    // The newest acknowledged version of each device: a fetch that starts after an upload was
+    // acknowledged must get that version or a newer one, never a stale set.
+    let newest: Arc<Vec<AtomicI64>> = Arc::new((0..DEVICES).map(|_| AtomicI64::new(1)).collect());
+    // The first body fetched of each version (its signature checked then); every later fetch of
+    // that version must be the same bytes.
+    let bodies: Arc<Mutex<BTreeMap<(String, i64), bytes::Bytes>>> = Arc::default();
     let deadline = Instant::now() + Duration::from_secs(secs);
     let timeout = Duration::from_secs(secs + 120);
     let acked: Arc<Mutex<Vec<(String, i64)>>> = Arc::default();
@@ -40,7 +48,12 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
     let fetches = Arc::new(AtomicU64::new(0));
     let mut tasks = Vec::new();
     for u in 0..UPLOADERS {
-        let (client, acked, errors) = (station.clone(), acked.clone(), errors.clone());
+        let (client, acked, errors, newest) = (
+            station.clone(),
+            acked.clone(),
+            errors.clone(),
+            newest.clone(),
+        );
         let base = app.api("");
         tasks.push(tokio::spawn(async move {
             let mut i = 0;
@@ -57,10 +70,9 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
                 match r {
                     Ok(r) if r.status() == 201 => {
                         let v: serde_json::Value = r.json().await.unwrap_or_default();
-                        acked
-                            .lock()
-                            .unwrap()
-                            .push((serial, v["version"].as_i64().unwrap_or(-1)));
+                        let version = v["version"].as_i64().unwrap_or(-1);
+                        newest[(u % DEVICES) as usize].fetch_max(version, Ordering::SeqCst);
+                        acked.lock().unwrap().push((serial, version));
                     }
                     Ok(r) => {
                         let status = r.status();
@@ -76,11 +88,21 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
         }));
     }
     for f in 0..FETCHERS {
-        let (client, errors, fetches) = (device.clone(), errors.clone(), fetches.clone());
-        let url = app.api(&format!("/devices/SOAK-{}/coefficients", f % DEVICES));
+        let (client, errors, fetches, newest, bodies) = (
+            device.clone(),
+            errors.clone(),
+            fetches.clone(),
+            newest.clone(),
+            bodies.clone(),
+        );
+        let d = (f % DEVICES) as usize;
+        let serial = format!("SOAK-{d}");
+        let url = app.api(&format!("/devices/{serial}/coefficients"));
         tasks.push(tokio::spawn(async move {
             let mut etag = String::new();
+            let mut have = 0;
             while Instant::now() < deadline {
+                let floor = newest[d].load(Ordering::SeqCst);
                 let r = client
                     .get(&url)
                     .header("if-none-match", &etag)
@@ -88,15 +110,38 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
                     .send()
                     .await;
                 fetches.fetch_add(1, Ordering::Relaxed);
-                match r {
-                    Ok(r) if r.status() == 200 || r.status() == 304 => {
-                        if let Some(e) = r.headers().get("etag").and_then(|v| v.to_str().ok()) {
-                            etag = e.to_string();
+                let got = match r {
+                    Ok(r) if r.status() == 200 => {
+                        let tag = r.headers().get("etag").and_then(|v| v.to_str().ok());
+                        let tag = tag.unwrap_or_default().to_string();
+                        match r.bytes().await {
+                            Ok(body) => check_fetched(&key, &serial, floor, have, body, &bodies)
+                                .map(|version| {
+                                    etag = tag;
+                                    have = version;
+                                }),
+                            Err(e) => Err(format!("fetch body: {e}")),
                         }
-                        let _ = r.bytes().await;
                     }
-                    Ok(r) => errors.lock().unwrap().push(format!("fetch {}", r.status())),
-                    Err(e) => errors.lock().unwrap().push(format!("fetch: {e}")),
+                    // The set we hold is still the active one, and no newer one was
+                    // acknowledged before the request.
+                    Ok(r) if r.status() == 304 => {
+                        let tag = r.headers().get("etag").and_then(|v| v.to_str().ok());
+                        if etag.is_empty() || tag != Some(etag.as_str()) {
+                            Err(format!("304 for {etag:?} with ETag {tag:?}"))
+                        } else if have < floor {
+                            Err(format!(
+                                "{serial}: 304 for v{have} after v{floor} was acknowledged"
+                            ))
+                        } else {
+                            Ok(())
+                        }
+                    }
+                    Ok(r) => Err(format!("fetch {}", r.status())),
+                    Err(e) => Err(format!("fetch: {e}")),
+                };
+                if let Err(e) = got {
+                    errors.lock().unwrap().push(e);
                 }
             }
         }));
@@ -140,12 +185,77 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
             "{serial}: every stored version was acknowledged once"
         );
     }
+    // Every version fetched carries the coefficients stored for it.
+    let bodies = bodies.lock().unwrap().clone();
+    for ((serial, version), body) in &bodies {
+        let fetched: serde_json::Value = serde_json::from_slice(body).unwrap();
+        let stored = app
+            .json(&format!(
+                "/devices/{serial}/coefficients/versions/{version}"
+            ))
+            .await;
+        assert_eq!(
+            fetched["coefficients"], stored["coefficients"],
+            "{serial} v{version}"
+        );
+        assert_eq!(
+            fetched["session_id"], stored["session_id"],
+            "{serial} v{version}"
+        );
+    }
+    assert!(
+        bodies.len() as u64 >= DEVICES,
+        "{} versions fetched",
+        bodies.len()
+    );
     eprintln!(
-        "soak {secs} s: {} uploads ({:.1}/s), {} fetches ({:.0}/s), 0 errors",
+        "soak {secs} s: {} uploads ({:.1}/s), {} fetches ({:.0}/s), {} versions fetched and \
+         checked, 0 errors",
         acked.len(),
         acked.len() as f64 / secs as f64,
         fetches.load(Ordering::Relaxed),
-        fetches.load(Ordering::Relaxed) as f64 / secs as f64
+        fetches.load(Ordering::Relaxed) as f64 / secs as f64,
+        bodies.len()
     );
     app.stop().await;
+}
+
+/// A fetched body (200): the device's active set, signed, at least version `floor` (the newest
+/// acknowledged before the request) and `have` (what this fetcher held), and byte for byte the
+/// body fetched of that version before. Returns its version.
+fn check_fetched(
+    key: &[u8; 32],
+    serial: &str,
+    floor: i64,
+    have: i64,
+    body: bytes::Bytes,
+    bodies: &Mutex<BTreeMap<(String, i64), bytes::Bytes>>,
+) -> Result<i64, String> {
+    let doc: serde_json::Value =
+        serde_json::from_slice(&body).map_err(|e| format!("{serial}: not JSON: {e}"))?;
+    let version = doc["version"]
+        .as_i64()
+        .ok_or(format!("{serial}: no version"))?;
+    if doc["serial"] != serial || doc["status"] != "active" {
+        return Err(format!("{serial}: fetched {doc}"));
+    }
+    if version < floor.max(have) {
+        return Err(format!(
+            "{serial}: fetched v{version}, stale: v{floor} was acknowledged, v{have} held"
+        ));
+    }
+    let mut bodies = bodies.lock().unwrap();
+    match bodies.get(&(serial.to_string(), version)) {
+        Some(first) if *first != body => Err(format!("{serial} v{version}: another body")),
+        Some(_) => Ok(version),
+        None => {
+            // Checked once per version: the signature, as firmware checks it.
+            let (signed, _) = support::verify_fetched(key, &doc);
+            if i64::from(signed) != version {
+                return Err(format!("{serial}: signed v{signed} for v{version}"));
+            }
+            bodies.insert((serial.to_string(), version), body);
+            Ok(version)
+        }
+    }
 }
