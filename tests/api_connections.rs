@@ -162,3 +162,98 @@ async fn shutdown_finishes_the_uploads_in_flight_on_every_serving_thread() {
         .unwrap();
     assert!(result.is_ok(), "{result:?}");
 }
+
+/// Writes `body_len` bytes as 64 KiB chunks of a chunked body after `head`, until the server
+/// closes the connection (a write fails) or all is sent; returns the body bytes written, and
+/// everything the server sent until it closed (read concurrently, up to an outer bound).
+async fn send_chunked_until_closed(
+    addr: std::net::SocketAddr,
+    head: &str,
+    body_len: usize,
+) -> (usize, String) {
+    let stream = TcpStream::connect(addr).await.unwrap();
+    let (mut read, mut write) = stream.into_split();
+    let reader = tokio::spawn(async move {
+        let mut out = Vec::new();
+        let _ = tokio::time::timeout(support::HANG, read.read_to_end(&mut out)).await;
+        text(out)
+    });
+    write.write_all(head.as_bytes()).await.unwrap();
+    let chunk = vec![b'a'; 64 * 1024];
+    let framed = [
+        format!("{:x}\r\n", chunk.len()).into_bytes(),
+        chunk,
+        b"\r\n".to_vec(),
+    ]
+    .concat();
+    let mut written = 0;
+    while written < body_len {
+        let sent = tokio::time::timeout(support::HANG, write.write_all(&framed))
+            .await
+            .expect("the server neither reads nor closes");
+        if sent.is_err() {
+            break;
+        }
+        written += 64 * 1024;
+    }
+    if written >= body_len {
+        let _ = write.write_all(b"0\r\n\r\n").await;
+    }
+    let got = reader.await.unwrap();
+    drop(write);
+    (written, got)
+}
+
+/// A refused request's body is drained up to `DRAIN_LIMIT` (16 MiB), no further: a chunked
+/// body (no declared length) longer than that gets its answer, and then the connection is
+/// closed once the server has read past the cap, not after the client has sent all of it.
+/// Within the cap the connection stays usable (the next request on it is answered).
+#[tokio::test]
+async fn a_refused_body_past_the_drain_limit_closes_the_connection() {
+    use gyrocal::http::drain::DRAIN_LIMIT;
+    let app = spawn_app().await;
+    let limit = usize::try_from(DRAIN_LIMIT).unwrap();
+    let head = "POST /api/v1/devices/C4/sessions HTTP/1.1\r\nhost: gyrocal\r\n\
+        content-type: text/csv\r\ntransfer-encoding: chunked\r\n\r\n";
+
+    // 64 MiB offered: the server stops reading a little past 16 MiB and closes. What the client
+    // could still write after that is what the socket buffers (and the server's read buffer)
+    // hold on loopback: 4-6 MiB measured (21-23 MB written in all); 16 MiB is the allowance,
+    // far short of 64 MiB.
+    let (written, got) = send_chunked_until_closed(app.addr, head, 4 * limit).await;
+    eprintln!("closed after {written} bytes of a chunked body (cap {limit})");
+    assert!(got.starts_with("HTTP/1.1 401"), "{got}");
+    assert!(
+        written > limit,
+        "closed after {written} bytes, within the cap"
+    );
+    assert!(
+        written < 2 * limit,
+        "{written} bytes accepted: the drain did not stop at {limit}"
+    );
+
+    // Within the cap: drained, and the next request on the connection is answered.
+    let mut stream = TcpStream::connect(app.addr).await.unwrap();
+    stream.write_all(head.as_bytes()).await.unwrap();
+    let chunk = vec![b'a'; 64 * 1024];
+    for _ in 0..(limit / chunk.len() - 16) {
+        stream
+            .write_all(format!("{:x}\r\n", chunk.len()).as_bytes())
+            .await
+            .unwrap();
+        stream.write_all(&chunk).await.unwrap();
+        stream.write_all(b"\r\n").await.unwrap();
+    }
+    stream
+        .write_all(b"0\r\n\r\nGET /healthz HTTP/1.1\r\nhost: gyrocal\r\nconnection: close\r\n\r\n")
+        .await
+        .unwrap();
+    let (got, closed) = read_for(&mut stream, support::HANG).await;
+    assert!(got.starts_with("HTTP/1.1 401"), "{got}");
+    assert!(
+        got.matches("HTTP/1.1 200").count() == 1,
+        "no answer to the request after a 15 MiB drained body: {got}"
+    );
+    assert!(closed.is_some());
+    app.stop().await;
+}
