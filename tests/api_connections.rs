@@ -257,3 +257,32 @@ async fn a_refused_body_past_the_drain_limit_closes_the_connection() {
     assert!(closed.is_some());
     app.stop().await;
 }
+
+/// A refused request whose body stalls is not drained forever: after `DRAIN_TIME` (10 s, a
+/// constant in src/http/drain.rs) the drain gives up and the connection is closed. The bound
+/// here is DRAIN_TIME plus a generous margin against a hang, not a measurement; a body timeout
+/// of the connection that closes it sooner satisfies the claim as well.
+#[tokio::test]
+async fn a_stalled_drain_gives_up_and_closes_the_connection() {
+    use gyrocal::http::drain::DRAIN_TIME;
+    let app = spawn_app().await;
+    let mut stream = TcpStream::connect(app.addr).await.unwrap();
+    // Declared 1 MiB (within the drain limit, so it is drained), 64 KiB sent, then nothing.
+    stream
+        .write_all(
+            b"POST /api/v1/devices/C5/sessions HTTP/1.1\r\nhost: gyrocal\r\n\
+              content-type: text/csv\r\ncontent-length: 1048576\r\n\r\n",
+        )
+        .await
+        .unwrap();
+    stream.write_all(&[b'a'; 64 * 1024]).await.unwrap();
+    let started = Instant::now();
+    let (got, closed) = read_for(&mut stream, DRAIN_TIME + support::HANG).await;
+    assert!(got.starts_with("HTTP/1.1 401"), "{got}");
+    let closed = closed.expect("the stalled drain never gave up");
+    eprintln!(
+        "closed {closed:?} after the body stalled ({:?} in all)",
+        started.elapsed()
+    );
+    app.stop().await;
+}
