@@ -193,3 +193,83 @@ async fn limits_are_validated_and_read_back_with_who_set_them() {
     assert_eq!(r.status(), 403);
     app.stop().await;
 }
+
+/// The binary form (`Accept: application/octet-stream`, what firmware fetches) of a rejected
+/// version is never served: not after the upload that was rejected, nor after a rejected refit,
+/// nor after a refused activation; a device whose only version is rejected gets 404.
+#[tokio::test]
+async fn the_binary_form_of_a_rejected_version_is_never_served() {
+    let app = spawn_app().await;
+    let device = client_with(&app.token(Role::Device, "line-bin", None).await);
+    let key = support::signing_key(&app.url("")).await;
+    let binary = |serial: &str| {
+        device
+            .get(app.api(&format!("/devices/{serial}/coefficients")))
+            .header("accept", "application/octet-stream")
+            .send()
+    };
+    // Version 1 passes (no limits yet): its binary form, signed.
+    let first = upload(&app, "BIN-1", 1, "?model=MG-BIN").await;
+    assert_eq!(first["status"], "active");
+    let r = binary("BIN-1").await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["content-type"], "application/octet-stream");
+    let etag = r.headers()["etag"].to_str().unwrap().to_string();
+    let v1 = r.bytes().await.unwrap();
+    let decoded = gyrocal::signing::verify_binary(&key, &v1).expect("the binary form verifies");
+    assert_eq!((decoded.serial.as_str(), decoded.version), ("BIN-1", 1));
+
+    // A limit no fit meets: version 2 is rejected.
+    let r = put_limits(&app, "MG-BIN", json!({"max_rms_stage2_dps": 1e-9})).await;
+    assert_eq!(r.status(), 200);
+    let second = upload(&app, "BIN-1", 2, "").await;
+    assert_eq!(
+        (second["version"].as_i64(), second["status"].as_str()),
+        (Some(2), Some("rejected"))
+    );
+    // A rejected refit of its session (version 3), and a refused activation of version 2.
+    let r = app
+        .client
+        .post(app.refit_url(&second))
+        .json(&json!({}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let third: Value = r.json().await.unwrap();
+    assert_eq!(
+        (third["version"].as_i64(), third["status"].as_str()),
+        (Some(3), Some("rejected"))
+    );
+    let r = app
+        .client
+        .post(app.api("/devices/BIN-1/coefficients/versions/2/activate"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 409);
+
+    // Still version 1, byte for byte, and the ETag of version 1 still matches.
+    let r = binary("BIN-1").await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["etag"].to_str().unwrap(), etag);
+    let now = r.bytes().await.unwrap();
+    assert_eq!(now, v1, "the binary form is version 1's");
+    let r = device
+        .get(app.api("/devices/BIN-1/coefficients"))
+        .header("accept", "application/octet-stream")
+        .header("if-none-match", &etag)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 304);
+
+    // A device whose first and only version is rejected: nothing to fetch, in either form.
+    let only = upload(&app, "BIN-2", 3, "?model=MG-BIN").await;
+    assert_eq!(only["status"], "rejected");
+    let r = binary("BIN-2").await.unwrap();
+    let headers = r.headers().clone();
+    let body: Value = r.json().await.unwrap();
+    assert_problem(404, &headers, &body);
+    app.stop().await;
+}
