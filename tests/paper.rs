@@ -2,7 +2,7 @@
 
 use gyrocal::calib::axis::Axis;
 use gyrocal::calib::settings::Joins;
-use gyrocal::calib::simulator::paper::{TABLE1_BIAS_DPS, TABLE1_M, TABLE2};
+use gyrocal::calib::simulator::paper::{TABLE1_BIAS_DPS, TABLE1_M, TABLE2, table2_curve};
 use gyrocal::calib::simulator::{DeviceModel, SessionPlan, simulate};
 use gyrocal::calib::stage2::{self, Breaks, Point};
 use gyrocal::calib::steps::StepAccumulator;
@@ -60,6 +60,8 @@ fn table_two_ranges_fitted_independently_give_back_the_papers_lines() {
     // Eight ranges and the gap [-50, 60] the paper leaves: nine segments.
     assert_eq!(fit.segments.len(), 9);
 
+    let curve = table2_curve();
+    let (mut worst_noise, mut worst_table, mut largest_budget) = (0.0f64, 0.0f64, 0.0f64);
     for row in TABLE2 {
         let mid = 0.5 * (row.lo_dps + row.hi_dps);
         let segment = fit
@@ -67,21 +69,52 @@ fn table_two_ranges_fitted_independently_give_back_the_papers_lines() {
             .iter()
             .find(|s| s.contains(mid))
             .expect("every value has a segment");
-        // The simulated curve passes through the mean of neighbouring Table 2 lines at shared
-        // ends, which differ by up to 0.0068 deg/s: half of that, 0.0034. It is a function of the
-        // true rate while Table 2 is one of the output, which differ by |e| <= 0.47 deg/s, at
-        // slopes up to 0.0035: 0.0017. The ends of a line fitted to 4-10 steps with 0.00045 deg/s
-        // of noise each are known to about 0.0004, 5 sigma 0.002. In all 0.0071.
+        // What the session holds on this range: the simulator's curve (`table2_curve`), linear
+        // between the range's ends, `c(w) = k*w + b` in the true rate `w`. Stage 2 sees it
+        // against the output `x = w + c(w)`, so the line it should find is `c` at
+        // `w = (x - b) / (1 + k)`: exactly a line in `x` too.
+        let (c_lo, c_hi) = (curve.value(row.lo_dps), curve.value(row.hi_dps));
+        let k = (c_hi - c_lo) / (row.hi_dps - row.lo_dps);
+        let b = c_lo - k * row.lo_dps;
+        let simulated = |x: f64| k * (x - b) / (1.0 + k) + b;
         for x in [row.lo_dps, row.hi_dps] {
-            let difference = segment.error_at(x) - row.error(x);
+            let fitted = segment.error_at(x);
+            // Only noise is left between the fitted and the simulated line: a step mean has
+            // 0.01/sqrt(500) = 0.00045 deg/s; the end of a line fitted to m steps has
+            // sd sqrt((4m - 2)/(m(m + 1))) of that, at most 1 (m = 2; 0.84 for m = 4): 5 sigma
+            // is 0.0022.
+            let noise = 0.0022;
+            let off = fitted - simulated(x);
+            worst_noise = worst_noise.max(off.abs());
             assert!(
-                difference.abs() < 0.0071,
-                "range [{}, {}] at {x}: fitted {:.5}, Table 2 {:.5}",
+                off.abs() < noise,
+                "range [{}, {}] at {x}: fitted {fitted:.5}, simulated {:.5}",
                 row.lo_dps,
                 row.hi_dps,
-                segment.error_at(x),
+                simulated(x)
+            );
+            // Against Table 2 itself, the budget of this end: the noise, plus how far the
+            // simulator's curve is from this line here (half the disagreement of the two Table 2
+            // lines at a shared end, 0 at an unshared one; at most 0.0034 deg/s), plus the shift
+            // from indexing by the true rate instead of the output (|k| * |e| <= 0.0017).
+            let budget = noise
+                + (curve.value(x) - row.error(x)).abs()
+                + (simulated(x) - curve.value(x)).abs();
+            let difference = fitted - row.error(x);
+            worst_table = worst_table.max(difference.abs() / budget);
+            largest_budget = largest_budget.max(budget);
+            assert!(
+                difference.abs() < budget,
+                "range [{}, {}] at {x}: fitted {fitted:.5}, Table 2 {:.5}, budget {budget:.5}",
+                row.lo_dps,
+                row.hi_dps,
                 row.error(x)
             );
         }
     }
+    eprintln!(
+        "largest distance from the simulated line {worst_noise:.5} deg/s; from Table 2, \
+         {:.0}% of that end's budget (the largest budget {largest_budget:.5})",
+        100.0 * worst_table
+    );
 }
