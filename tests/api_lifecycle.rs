@@ -3,6 +3,7 @@
 mod support;
 
 use gyrocal::auth::Role;
+use gyrocal::calib::simulator::SessionPlan;
 use support::{session_csv, spawn_app, spawn_app_in};
 
 #[tokio::test]
@@ -26,11 +27,26 @@ async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_an
     assert_eq!(created["version"], 1);
     assert_eq!(created["status"], "active");
     assert!(created["session_id"].is_i64());
-    // The paper's device has a dynamic error curve: stage 2 must reduce the RMS error.
-    assert!(
-        created["rms"]["x"]["reduction_pct"].as_f64().unwrap() > 10.0,
-        "{created}"
-    );
+    // The paper's device has a dynamic error curve that stage 2 removes, down to the noise.
+    // Stage 1 leaves the Table 2 curve, 0.0335 deg/s RMS without noise, plus the noise of the
+    // step means, sigma/sqrt(n) = 0.1/sqrt(100) = 0.010 deg/s. Stage 2 in-sample leaves that
+    // noise less what its ~20 parameters over 61 steps absorb: 0.010 * sqrt(41/61) = 0.0082
+    // (0.0084-0.0090 measured). The RMS of 61 step errors varies by 1/sqrt(2*61) = 9%, stage 1
+    // by about 4% (its cross term with the noise): the reduction 1 - 0.0082/0.035 = 77% has an
+    // sd of about 0.23 * 10% = 2.4 points (72.8-80.8% measured over seeds 1-6). 60% is 7 sd
+    // below; stage 2 above 0.0145 (the floor plus 5 sd of its RMS) is more than noise.
+    let floor = SessionPlan::default().noise_dps / 100f64.sqrt();
+    for axis in ["x", "y", "z"] {
+        let rms = &created["rms"][axis];
+        assert!(
+            rms["reduction_pct"].as_f64().unwrap() > 60.0,
+            "{axis}: {rms}"
+        );
+        assert!(
+            rms["rms_stage2_dps"].as_f64().unwrap() < floor * 1.45,
+            "{axis}: {rms}, noise floor {floor}"
+        );
+    }
 
     // A device fetches it.
     let r = app.get("/devices/GYRO-0001/coefficients").await;
