@@ -57,9 +57,19 @@ fn simulate_fit_evaluate_and_apply_work_together_through_files() {
     ]);
     assert!(evaluation.status.success());
     let metrics: serde_json::Value = serde_json::from_slice(&evaluation.stdout).unwrap();
+    // Held out, stage 2 leaves the noise of the held-out step means (the floor, sigma/sqrt(n) =
+    // 0.1/sqrt(500) = 0.0045 deg/s) plus the fit's own error at each rate, about sqrt(20/61) of
+    // the floor for ~20 curve parameters over 61 steps: an expected 1.15 x the floor, which the
+    // RMS of 61 steps knows to 1/sqrt(2*61) = 9%; 1.5 is 3.4 sd above (1.02-1.28 measured over
+    // seeds 1, 3, 5). Stage 1 leaves the Table 2 curve, 0.0335 deg/s RMS (33.3-34.3 mdps
+    // measured), more than 31 mdps at 5 sd of its noise: so the reduction is at least
+    // 1 - 1.5 * 0.0045 / 0.031 = 78% (83.5-86.9% measured).
     for axis in ["x", "y", "z"] {
         let m = &metrics["axes"][axis];
-        assert!(m["rms_stage2_dps"].as_f64().unwrap() < m["rms_stage1_dps"].as_f64().unwrap());
+        let stage2 = m["rms_stage2_dps"].as_f64().unwrap();
+        let floor = m["noise_floor_dps"].as_f64().unwrap();
+        assert!(stage2 <= 1.5 * floor, "{axis}: {m}");
+        assert!(m["reduction_pct"].as_f64().unwrap() >= 78.0, "{axis}: {m}");
     }
 
     write(
