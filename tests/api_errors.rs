@@ -328,10 +328,9 @@ async fn health_and_readiness_answer_ok_as_json() {
 
 /// The database file taken away under a running server (moved, a directory in its place): a
 /// new connection cannot open it, and requests that need one fail with 500, so readiness must
-/// say 503. Today `/readyz` runs `SELECT 1` on an idle pooled connection, which never touches
-/// the file, and answers 200 (`store::sqlite` `ping`).
+/// say 503. `SELECT 1` on an idle pooled connection never touches the file, so `ping` also
+/// compares the file at the path with the one it opened (`store::sqlite`).
 #[tokio::test]
-#[ignore = "bug: /readyz stays 200 when the database file is gone; ping is SELECT 1 on a pooled connection (src/store/sqlite.rs)"]
 async fn readiness_fails_when_the_database_file_is_gone() {
     let app = spawn_app().await;
     app.upload_created("D1", session_csv(1)).await;

@@ -51,11 +51,21 @@ pub async fn healthz() -> Json<Health> {
         (status = 503, description = "The database is not reachable, or cannot take a write (locked by another process, read-only); `detail` says which", body = Problem, content_type = "application/problem+json")
     ))]
 pub async fn readyz(State(app): State<AppState>) -> Result<Json<Health>, ApiError> {
-    if let Err(e) = app.repo.ping().await {
-        tracing::error!(error = %e, "readiness check failed: reading");
-        return Err(ApiError::Unavailable(
-            "the database is not reachable".into(),
-        ));
+    match app.repo.ping().await {
+        Ok(()) => {}
+        // The path is the operator's own configuration, not an internal detail.
+        Err(e @ (StoreError::FileGone { .. } | StoreError::FileReplaced(_))) => {
+            tracing::error!(error = %e, "readiness check failed: the database file");
+            return Err(ApiError::Unavailable(format!(
+                "{e}; the server still holds the old file open, but a restart would not find                  the data"
+            )));
+        }
+        Err(e) => {
+            tracing::error!(error = %e, "readiness check failed: reading");
+            return Err(ApiError::Unavailable(
+                "the database is not reachable".into(),
+            ));
+        }
     }
     match app.repo.writable().await {
         Ok(()) => Ok(Json(Health {

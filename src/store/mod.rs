@@ -38,6 +38,17 @@ pub enum StoreError {
     Migrate(#[from] sqlx::migrate::MigrateError),
     #[error("stored data is corrupt: {0}")]
     Corrupt(String),
+    /// The database file the server opened is no longer at its path (moved, deleted, or not a
+    /// file any more): a new connection or a restart would not find the data.
+    #[error("the database file {} is gone: {source}", .path.display())]
+    FileGone {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Another file now stands at the database's path.
+    #[error("the database file {} was replaced by another file", .0.display())]
+    FileReplaced(std::path::PathBuf),
 }
 
 pub type StoreResult<T> = Result<T, StoreError>;

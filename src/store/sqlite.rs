@@ -45,6 +45,51 @@ const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";
 pub struct SqliteRepository {
     reader: SqlitePool,
     writer: SqlitePool,
+    /// The database file as opened, for an on-disk database: see [`DatabaseFile`].
+    file: Option<DatabaseFile>,
+}
+
+/// The path and identity of the file the pools opened. Open connections keep using the file
+/// they opened even after it is moved or deleted, so `SELECT 1` on one says nothing about
+/// whether a new connection (or a restarted server) would find the data. Readiness compares the
+/// file at the path with the one opened.
+#[derive(Debug)]
+struct DatabaseFile {
+    path: std::path::PathBuf,
+    identity: FileIdentity,
+}
+
+/// Device and inode on unix; elsewhere only existence is compared.
+#[derive(Debug, PartialEq, Eq)]
+struct FileIdentity(u64, u64);
+
+impl FileIdentity {
+    fn of(path: &Path) -> std::io::Result<Self> {
+        let metadata = std::fs::metadata(path)?;
+        if !metadata.is_file() {
+            return Err(std::io::Error::other("not a regular file"));
+        }
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::MetadataExt;
+            Ok(FileIdentity(metadata.dev(), metadata.ino()))
+        }
+        #[cfg(not(unix))]
+        Ok(FileIdentity(0, 0))
+    }
+}
+
+impl DatabaseFile {
+    fn check(&self) -> StoreResult<()> {
+        match FileIdentity::of(&self.path) {
+            Ok(identity) if identity == self.identity => Ok(()),
+            Ok(_) => Err(StoreError::FileReplaced(self.path.clone())),
+            Err(source) => Err(StoreError::FileGone {
+                path: self.path.clone(),
+                source,
+            }),
+        }
+    }
 }
 
 const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, c.created_by, \
@@ -256,7 +301,8 @@ impl SqliteRepository {
             .synchronous(SqliteSynchronous::Normal)
             .foreign_keys(true)
             .busy_timeout(WRITE_BUSY_TIMEOUT);
-        if !(url.contains(":memory:") || url.contains("mode=memory")) {
+        let in_memory = url.contains(":memory:") || url.contains("mode=memory");
+        if !in_memory {
             prepare_file(options.get_filename())?;
         }
         let writer = SqlitePoolOptions::new()
@@ -264,13 +310,30 @@ impl SqliteRepository {
             .acquire_timeout(WRITER_ACQUIRE_TIMEOUT)
             .connect_with(options.clone())
             .await?;
+        let path = options.get_filename();
+        let file = if in_memory || path.as_os_str().is_empty() {
+            None
+        } else {
+            let identity = FileIdentity::of(path).map_err(|source| StoreError::FileGone {
+                path: path.to_path_buf(),
+                source,
+            })?;
+            Some(DatabaseFile {
+                path: path.to_path_buf(),
+                identity,
+            })
+        };
         sqlx::migrate!("./migrations").run(&writer).await?;
         let readers = std::thread::available_parallelism().map_or(4, |n| n.get().max(2) * 2);
         let reader = SqlitePoolOptions::new()
             .max_connections(readers as u32)
             .connect_with(options.read_only(true).busy_timeout(READ_BUSY_TIMEOUT))
             .await?;
-        Ok(Self { reader, writer })
+        Ok(Self {
+            reader,
+            writer,
+            file,
+        })
     }
 
     /// Closes both pools (checkpointing the WAL).
@@ -485,6 +548,9 @@ fn unique_violation(e: &sqlx::Error) -> bool {
 #[async_trait]
 impl Repository for SqliteRepository {
     async fn ping(&self) -> StoreResult<()> {
+        if let Some(file) = &self.file {
+            file.check()?;
+        }
         sqlx::query("SELECT 1").execute(&self.reader).await?;
         Ok(())
     }
