@@ -225,7 +225,10 @@ async fn a_wrong_method_is_a_405_problem_and_a_bad_path_parameter_a_400_problem(
     let (status, headers, body) = problem(app.get("/sessions/not-a-number").await).await;
     assert_eq!(status, 400);
     assert_problem(400, &headers, &body);
-    assert_detail(&body, &["not-a-number"]);
+    // In the API's words: the parameter and what it must be, no Rust type name.
+    assert_detail(&body, &["`id`", "`not-a-number`", "an integer"]);
+    let detail = body["detail"].as_str().unwrap();
+    assert!(!detail.contains("i64"), "{detail}");
     app.stop().await;
 }
 

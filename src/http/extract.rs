@@ -217,9 +217,61 @@ where
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
-        let axum::extract::Path(value) =
-            axum::extract::Path::<T>::from_request_parts(parts, state).await?;
-        Ok(AppPath(value))
+        use axum::extract::path::ErrorKind;
+        use axum::extract::rejection::PathRejection;
+        match axum::extract::Path::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Path(value)) => Ok(AppPath(value)),
+            // axum's own text names the Rust type (`to a \`i64\``): say it in the API's words.
+            Err(PathRejection::FailedToDeserializePathParams(e)) => {
+                let (key, value, expected_type) = match e.kind() {
+                    ErrorKind::ParseErrorAtKey {
+                        key,
+                        value,
+                        expected_type,
+                    } => (Some(key.clone()), value, expected_type),
+                    ErrorKind::ParseError {
+                        value,
+                        expected_type,
+                    }
+                    | ErrorKind::ParseErrorAtIndex {
+                        value,
+                        expected_type,
+                        ..
+                    } => (param_named_by(parts, value).await, value, expected_type),
+                    _ => {
+                        return Err(ApiError::BadRequest(format!(
+                            "invalid path parameters: {}",
+                            domain_words(&e.body_text())
+                        )));
+                    }
+                };
+                let key = key.map(|k| format!(" `{k}`")).unwrap_or_default();
+                Err(ApiError::BadRequest(format!(
+                    "path parameter{key}: `{value}` is not {}",
+                    path_type_words(expected_type)
+                )))
+            }
+            Err(other) => Err(other.into()),
+        }
+    }
+}
+
+/// The name of the path parameter holding `value` (a single parameter's rejection names none).
+async fn param_named_by(parts: &mut Parts, value: &str) -> Option<String> {
+    let params = axum::extract::RawPathParams::from_request_parts(parts, &())
+        .await
+        .ok()?;
+    params
+        .iter()
+        .find(|(_, v)| *v == value)
+        .map(|(k, _)| k.to_string())
+}
+
+/// A path parameter's Rust type as the API describes it.
+fn path_type_words(rust_type: &str) -> &'static str {
+    match rust_type {
+        "i64" | "i32" | "u64" | "u32" | "usize" => "an integer (e.g. 7)",
+        _ => "of the expected form",
     }
 }
 
