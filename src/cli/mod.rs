@@ -7,6 +7,7 @@ mod evaluate;
 mod fit;
 mod input;
 mod openapi;
+mod probe;
 mod report;
 mod serve;
 mod simulate;
@@ -45,6 +46,8 @@ pub enum Command {
     Backup(backup::BackupArgs),
     /// Create, list and revoke API tokens.
     Token(token::TokenArgs),
+    /// Health check: GET /readyz on the address `serve` listens on; exit 0 if it answers 200.
+    Probe(probe::ProbeArgs),
 }
 
 /// Runs one command, writing its output to stdout.
@@ -61,5 +64,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Openapi(args) => openapi::run(&args, stdout()),
         Command::Backup(args) => backup::run(&args, stdout()),
         Command::Token(args) => token::run(&args, stdout()),
+        Command::Probe(args) => probe::run(&args, stdout()),
     }
 }
