@@ -1,24 +1,35 @@
-# syntax=docker/dockerfile:1.7
 # gyrocal: multi-stage build; the runtime image runs as an unprivileged user.
-# Not built on the development machine (no Docker engine there): written by reading.
+#
+# Needs BuildKit (for the cache mounts below); no `# syntax=` line, so nothing is pulled from a
+# registry: the engine's built-in front end handles `RUN --mount=type=cache`.
+#   DOCKER_BUILDKIT=1 docker build -t gyrocal .
+#   COMPOSE_DOCKER_CLI_BUILD=1 DOCKER_BUILDKIT=1 docker-compose build   # Debian's compose 1.29
+# Built and run by scripts/docker-smoke.sh (see docs/operations.md, "Container").
 
 FROM rust:1.95-bookworm AS build
 WORKDIR /build
-# The whole source (see .dockerignore); migrations are embedded at compile time.
-COPY . .
+# Only what the build reads (the context is limited to the same by .dockerignore): migrations
+# are embedded at compile time; benches/ because Cargo.toml names its files.
+COPY Cargo.toml Cargo.lock ./
+COPY src ./src
+COPY migrations ./migrations
+COPY benches ./benches
+# Crate downloads and compiled dependencies persist between builds in BuildKit's cache.
 RUN --mount=type=cache,target=/usr/local/cargo/registry \
     --mount=type=cache,target=/build/target \
     cargo build --release --locked --bin gyrocal \
     && install -m 0755 target/release/gyrocal /usr/local/bin/gyrocal
 
 FROM debian:bookworm-slim AS runtime
-# curl for the healthcheck only; SQLite is compiled into the binary.
-RUN apt-get update \
-    && apt-get install -y --no-install-recommends curl ca-certificates \
-    && rm -rf /var/lib/apt/lists/* \
-    && groupadd --system --gid 10001 gyrocal \
-    && useradd --system --uid 10001 --gid gyrocal --home-dir /data --shell /usr/sbin/nologin gyrocal \
-    && mkdir -p /data && chown gyrocal:gyrocal /data && chmod 0700 /data
+# No packages: SQLite is compiled into the binary, and the health check is `gyrocal probe`,
+# so apt never runs here and leaves no cache or lists behind. A fixed, non-system uid/gid
+# (10001, above the system range, so useradd has nothing to warn about) that volume and
+# bind-mount owners can rely on; --no-log-init keeps lastlog/faillog from growing a sparse
+# entry for that uid.
+RUN groupadd --gid 10001 gyrocal \
+    && useradd --uid 10001 --gid gyrocal --no-log-init --no-create-home \
+       --home-dir /data --shell /usr/sbin/nologin gyrocal \
+    && install -d -o gyrocal -g gyrocal -m 0700 /data
 COPY --from=build /usr/local/bin/gyrocal /usr/local/bin/gyrocal
 
 # Configuration by environment (see `gyrocal serve --help`).
@@ -32,8 +43,10 @@ USER gyrocal:gyrocal
 WORKDIR /data
 VOLUME ["/data"]
 EXPOSE 8080
+# `gyrocal probe` reads GYROCAL_LISTEN as `serve` does and GETs /readyz on it (0.0.0.0 is probed
+# on loopback), so the check follows the port the container is given. Exit 0 healthy, 1 not.
 HEALTHCHECK --interval=15s --timeout=3s --start-period=10s --retries=3 \
-    CMD curl -fsS http://127.0.0.1:8080/readyz || exit 1
+    CMD ["/usr/local/bin/gyrocal", "probe", "--timeout-ms", "2500"]
 # SIGTERM (docker stop) shuts down gracefully: in-flight requests finish.
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["/usr/local/bin/gyrocal"]
