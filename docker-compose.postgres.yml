@@ -1,0 +1,110 @@
+# NOT YET RUN BY scripts/docker-smoke.sh: prepared for the PostgreSQL backend (issue 9), which is
+# not on this branch yet. Once it lands, the smoke test is to bring this file up too (with a
+# host-networking override like docker-compose.smoke.yml) and upload through one replica and
+# fetch through the other.
+#
+# PostgreSQL 15, two gyrocal replicas on it and nginx in front on port 8080:
+#   export GYROCAL_PG_PASSWORD=...      # required; PostgreSQL's password for user gyrocal
+#   COMPOSE_DOCKER_CLI_BUILD=1 DOCKER_BUILDKIT=1 docker-compose -f docker-compose.postgres.yml up -d --build
+#   docker-compose -f docker-compose.postgres.yml exec -T gyrocal-1 gyrocal token create --role admin --name ops-alice | tail -n 1
+# Both replicas sign with the same key: it lives on the shared volume gyrocal-key, created by
+# gyrocal-1 on its first start (gyrocal-2 starts once gyrocal-1 is healthy). Back it up once
+# (docs/operations.md, "Container"); back up the database with pg_dump.
+x-gyrocal: &gyrocal
+  build: .
+  image: gyrocal:latest
+  restart: unless-stopped
+  environment:
+    GYROCAL_LISTEN: "0.0.0.0:8080"
+    GYROCAL_DATABASE: "postgres://gyrocal:${GYROCAL_PG_PASSWORD:?set GYROCAL_PG_PASSWORD}@postgres:5432/gyrocal"
+    GYROCAL_SIGNING_KEY: "/data/gyrocal-signing.key"
+    GYROCAL_LOG_FORMAT: "json"
+    GYROCAL_BODY_LIMIT: "67108864"
+    RUST_LOG: "gyrocal=info"
+  volumes:
+    # /data holds only the signing key here; the image makes it gyrocal's (uid 10001, 0700).
+    - gyrocal-key:/data
+  healthcheck:
+    # The same check as docker-compose.yml: /readyz on GYROCAL_LISTEN, which fails while
+    # PostgreSQL is unreachable.
+    test: ["CMD", "/usr/local/bin/gyrocal", "probe", "--timeout-ms", "2500"]
+    interval: 15s
+    timeout: 3s
+    start_period: 10s
+    retries: 3
+  stop_signal: SIGTERM
+  stop_grace_period: 60s
+
+services:
+  postgres:
+    image: postgres:15
+    restart: unless-stopped
+    environment:
+      POSTGRES_USER: gyrocal
+      POSTGRES_PASSWORD: "${GYROCAL_PG_PASSWORD:?set GYROCAL_PG_PASSWORD}"
+      POSTGRES_DB: gyrocal
+    volumes:
+      - postgres-data:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD", "pg_isready", "-U", "gyrocal", "-d", "gyrocal"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+
+  gyrocal-1:
+    <<: *gyrocal
+    depends_on:
+      postgres:
+        condition: service_healthy
+
+  gyrocal-2:
+    <<: *gyrocal
+    depends_on:
+      gyrocal-1:
+        condition: service_healthy
+
+  nginx:
+    image: nginx:stable
+    restart: unless-stopped
+    ports:
+      - "8080:80"
+    depends_on:
+      gyrocal-1:
+        condition: service_healthy
+      gyrocal-2:
+        condition: service_healthy
+    # The site's configuration, written at start so that this file is the whole deployment.
+    # `$$` is a literal `$` for nginx.
+    command:
+      - sh
+      - -c
+      - |
+        cat >/etc/nginx/conf.d/gyrocal.conf <<'NGINX'
+        upstream gyrocal {
+            server gyrocal-1:8080 max_fails=1 fail_timeout=5s;
+            server gyrocal-2:8080 max_fails=1 fail_timeout=5s;
+            keepalive 32;
+        }
+        server {
+            listen 80;
+            # gyrocal enforces its own limit (GYROCAL_BODY_LIMIT); nginx must not be smaller.
+            client_max_body_size 64m;
+            proxy_request_buffering off;
+            location / {
+                proxy_pass http://gyrocal;
+                proxy_http_version 1.1;
+                proxy_set_header Connection "";
+                proxy_set_header Host $$host;
+                proxy_set_header X-Forwarded-For $$proxy_add_x_forwarded_for;
+                proxy_read_timeout 120s;
+                # Failed connections go to the other replica; a request already sent is
+                # not repeated for POST (nginx retries non-idempotent methods only if told to).
+                proxy_next_upstream error timeout http_502 http_503;
+            }
+        }
+        NGINX
+        exec nginx -g 'daemon off;'
+
+volumes:
+  postgres-data:
+  gyrocal-key:
