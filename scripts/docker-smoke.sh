@@ -49,9 +49,9 @@ $D info >/dev/null
 PATH=$(dirname "$D"):$PATH
 engine_s=$((SECONDS - phase_start))
 command -v curl >/dev/null || fail "curl is needed"
-# docker-compose 1.29 is Debian's Python package: its interpreter has PyYAML.
-compose_python=$(head -n 1 "$(command -v docker-compose)" | sed -n 's/^#!\s*//p')
-[ -n "$compose_python" ] || compose_python=/usr/bin/python3
+# Debian's docker-compose 1.29 runs on the system's python3, which therefore has PyYAML.
+compose_python=/usr/bin/python3
+"$compose_python" -c 'import yaml' || fail "$compose_python has no PyYAML (python3-yaml)"
 
 tag=${GYROCAL_SMOKE_TAG:-gyrocal:smoke}
 run_id=gyrocal-smoke-$$
@@ -102,7 +102,7 @@ not_second() { [ "$(date -u +%s)" != "$1" ]; }
 healthy_on() {
   [ "$(health_of "$1")" = healthy ] &&
     $D inspect --format '{{range .State.Health.Log}}{{.Output}}{{end}}' "$1" |
-    tail -n 1 | grep -qF "http://127.0.0.1:$2/readyz: 200"
+    sed '/^$/d' | tail -n 1 | grep -qxF "http://127.0.0.1:$2/readyz: 200"
 }
 health_of() { $D inspect --format '{{if .State.Health}}{{.State.Health.Status}}{{end}}' "$1"; }
 ready() { curl -fsS --max-time 2 "http://127.0.0.1:$1/readyz"; }
@@ -128,6 +128,8 @@ build_s=$((SECONDS - phase_start))
 if $D run --rm --network host --entrypoint sh "$tag" -c 'command -v curl'; then
   fail "curl is in the runtime image; the health check is gyrocal probe"
 fi
+apt_leftovers=$($D run --rm --network host --entrypoint find "$tag" /var/lib/apt/lists /var/cache/apt -type f)
+[ -z "$apt_leftovers" ] || fail "package lists or cache left in the image: $apt_leftovers"
 
 # --- run, check, upload, fetch ------------------------------------------------------------
 phase "run on a free port"
