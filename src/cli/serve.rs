@@ -1,7 +1,8 @@
 use super::CliError;
-use crate::server::{ServerConfig, serve};
+use crate::server::{ConnectionLimits, ServerConfig, serve};
 use clap::Args;
 use std::net::SocketAddr;
+use std::time::Duration;
 
 #[derive(Debug, Args)]
 pub struct ServeArgs {
@@ -25,9 +26,58 @@ pub struct ServeArgs {
     /// next to the database].
     #[arg(long, env = "GYROCAL_SIGNING_KEY")]
     pub signing_key: Option<std::path::PathBuf>,
+    // Connections (docs/operations.md, "Connections and timeouts").
+    /// Seconds a request head may take to arrive: from a new connection's accept, or from the
+    /// first byte of a kept-alive connection's next request.
+    #[arg(long, env = "GYROCAL_HEADER_TIMEOUT", value_name = "SECONDS", default_value = "10", value_parser = seconds)]
+    pub header_timeout: Duration,
+    /// Seconds a kept-alive connection may wait for its next request.
+    #[arg(long, env = "GYROCAL_IDLE_TIMEOUT", value_name = "SECONDS", default_value = "75", value_parser = seconds)]
+    pub idle_timeout: Duration,
+    /// Open connections at most, across the serving threads (lowered to stay under the
+    /// open-file limit); past it a new connection takes the place of the longest idle one, or is
+    /// closed at once if none is idle.
+    #[arg(long, env = "GYROCAL_MAX_CONNECTIONS", default_value = "10000", value_parser = positive)]
+    pub max_connections: usize,
+    /// Header fields in a request head at most (more: 431).
+    #[arg(long, env = "GYROCAL_MAX_HEADERS", default_value = "100", value_parser = positive)]
+    pub max_headers: usize,
+    /// Bytes of a request head (request line and header fields) at most (more: 431).
+    #[arg(long, env = "GYROCAL_MAX_HEADER_BYTES", default_value = "32768", value_parser = positive)]
+    pub max_header_bytes: usize,
     /// Log format: human-readable text or one JSON object per line.
     #[arg(long, env = "GYROCAL_LOG_FORMAT", value_enum, default_value_t = crate::http::observability::LogFormat::Text)]
     pub log_format: crate::http::observability::LogFormat,
+}
+
+impl ServeArgs {
+    pub fn connection_limits(&self) -> ConnectionLimits {
+        ConnectionLimits {
+            header_timeout: self.header_timeout,
+            idle_timeout: self.idle_timeout,
+            max_connections: self.max_connections,
+            max_headers: self.max_headers,
+            max_header_bytes: self.max_header_bytes,
+        }
+    }
+}
+
+/// A positive number of seconds, fractions allowed (`0.5`).
+fn seconds(s: &str) -> Result<Duration, String> {
+    let secs: f64 = s
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number of seconds"))?;
+    match Duration::try_from_secs_f64(secs) {
+        Ok(d) if !d.is_zero() => Ok(d),
+        _ => Err(format!("{s:?}: the number of seconds must be above 0")),
+    }
+}
+
+fn positive(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n > 0 => Ok(n),
+        _ => Err(format!("{s:?} is not a whole number above 0")),
+    }
 }
 
 pub fn run(args: &ServeArgs) -> Result<(), CliError> {
@@ -41,6 +91,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     if let Some(n) = args.http_threads {
         config.http_threads = n.max(1);
     }
+    config.connections = args.connection_limits();
     // This thread serves the first listener; `Server::run` starts one thread for each other.
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -49,4 +100,31 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     runtime
         .block_on(serve(config))
         .map_err(|e| CliError::Usage(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        serve: ServeArgs,
+    }
+
+    #[test]
+    fn the_connection_flags_default_to_the_documented_limits() {
+        let cli = Cli::try_parse_from(["gyrocal"]).unwrap();
+        assert_eq!(cli.serve.connection_limits(), ConnectionLimits::default());
+    }
+
+    #[test]
+    fn timeouts_take_fractions_of_a_second_and_refuse_zero() {
+        assert_eq!(seconds("0.5"), Ok(Duration::from_millis(500)));
+        assert!(seconds("0").is_err());
+        assert!(seconds("-1").is_err());
+        assert!(seconds("ten").is_err());
+        assert!(positive("0").is_err());
+    }
 }

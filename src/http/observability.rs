@@ -43,6 +43,11 @@ use tracing::{Instrument, Span};
 /// The route label of requests that matched no route (404, 405 fallbacks).
 const UNMATCHED: &str = "unmatched";
 
+/// Request targets (path and query) longer than this are answered `414` before routing: no route
+/// of this API comes near it, and it is nginx's default for a request line (8 KiB buffers).
+/// Heads over the connection's head limit never get here (`server::head_errors`).
+pub const MAX_URI_BYTES: usize = 8 * 1024;
+
 /// The route of session uploads, whose requests also count as uploads.
 const UPLOAD_ROUTE: &str = "/api/v1/devices/{serial}/sessions";
 
@@ -268,18 +273,23 @@ where
         let req = super::drain::drain_unread_body(req);
         let method = req.method().clone();
         let uri = req.uri().clone();
+        let target = target_length(&uri);
         let span = tracing::info_span!(
             "request",
             request_id = %id.to_str().unwrap_or(""),
             method = %method,
             route = tracing::field::Empty,
-            path = %uri.path(),
+            path = %logged_path(uri.path(), target),
         );
         let ready = self.inner.clone();
         let mut inner = std::mem::replace(&mut self.inner, ready);
         Box::pin(async move {
-            let Ok(response) = inner.call(req).instrument(span.clone()).await;
-            let mut response = super::error::with_instance(response, uri.path());
+            let mut response = if target > MAX_URI_BYTES {
+                uri_too_long(target)
+            } else {
+                let Ok(response) = inner.call(req).instrument(span.clone()).await;
+                super::error::with_instance(response, uri.path())
+            };
             let elapsed = started.elapsed();
             let route = match response.extensions().get::<RouteTemplate>() {
                 Some(route) => route.0.as_str(),
@@ -300,6 +310,37 @@ where
             Ok(response)
         })
     }
+}
+
+/// The length of the request target as sent: path and query (and authority, in absolute form).
+fn target_length(uri: &axum::http::Uri) -> usize {
+    uri.path_and_query().map_or(0, |p| p.as_str().len())
+        + uri.authority().map_or(0, |a| a.as_str().len())
+}
+
+/// The path for the request span: a target over the limit is logged by its start only.
+fn logged_path(path: &str, target: usize) -> &str {
+    if target <= MAX_URI_BYTES {
+        return path;
+    }
+    let mut end = path.len().min(128);
+    while !path.is_char_boundary(end) {
+        end -= 1;
+    }
+    &path[..end]
+}
+
+/// `414`, as a problem document without `instance` (the path is what is too long to repeat).
+fn uri_too_long(length: usize) -> Response {
+    super::error::problem_response(&super::Problem {
+        kind: "urn:gyrocal:problem:uri-too-long".to_string(),
+        title: "URI too long".to_string(),
+        status: StatusCode::URI_TOO_LONG.as_u16(),
+        detail: format!(
+            "the request target (path and query) is {length} bytes; the limit is {MAX_URI_BYTES}"
+        ),
+        instance: None,
+    })
 }
 
 /// How `serve` writes its logs.

@@ -1,15 +1,61 @@
 //! The calibration service: configuration, startup (database, migrations), serving, graceful
 //! shutdown.
 
+mod accept;
+mod connection;
+pub mod fd_limit;
+mod head_errors;
 mod listeners;
 
-use crate::http::{AppState, Application, DEFAULT_BODY_LIMIT, app};
+use crate::http::{AppState, DEFAULT_BODY_LIMIT, app};
 use crate::store::{SqliteRepository, StoreError};
 use std::future::Future;
 use std::io;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Duration;
+
+/// Timeouts and limits of every connection (docs/operations.md, "Connections and timeouts").
+/// The defaults are what a reverse proxy in front of an API would set.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ConnectionLimits {
+    /// A request head must be complete this long after a new connection is accepted, or after
+    /// the first byte of a kept-alive connection's next request.
+    pub header_timeout: Duration,
+    /// A kept-alive connection with no request is closed after this long.
+    pub idle_timeout: Duration,
+    /// Open connections across all serving threads; lowered at start-up to stay under the
+    /// open-file limit ([`fd_limit`]).
+    pub max_connections: usize,
+    /// Header fields in a request head.
+    pub max_headers: usize,
+    /// Bytes of a request head: request line and header fields.
+    pub max_header_bytes: usize,
+}
+
+impl ConnectionLimits {
+    pub const DEFAULT_HEADER_TIMEOUT: Duration = Duration::from_secs(10);
+    /// Longer than the 60 s after which nginx's upstream keep-alive and the common load
+    /// balancers drop an idle connection: the proxy closes first, and never sends a request on a
+    /// connection the server is closing.
+    pub const DEFAULT_IDLE_TIMEOUT: Duration = Duration::from_secs(75);
+    pub const DEFAULT_MAX_CONNECTIONS: usize = 10_000;
+    pub const DEFAULT_MAX_HEADERS: usize = 100;
+    pub const DEFAULT_MAX_HEADER_BYTES: usize = 32 * 1024;
+}
+
+impl Default for ConnectionLimits {
+    fn default() -> Self {
+        ConnectionLimits {
+            header_timeout: Self::DEFAULT_HEADER_TIMEOUT,
+            idle_timeout: Self::DEFAULT_IDLE_TIMEOUT,
+            max_connections: Self::DEFAULT_MAX_CONNECTIONS,
+            max_headers: Self::DEFAULT_MAX_HEADERS,
+            max_header_bytes: Self::DEFAULT_MAX_HEADER_BYTES,
+        }
+    }
+}
 
 #[derive(Clone, Debug)]
 pub struct ServerConfig {
@@ -24,6 +70,7 @@ pub struct ServerConfig {
     pub http_threads: usize,
     /// The Ed25519 signing key file; default: `gyrocal-signing.key` next to the database.
     pub signing_key: Option<PathBuf>,
+    pub connections: ConnectionLimits,
 }
 
 impl ServerConfig {
@@ -35,6 +82,7 @@ impl ServerConfig {
             fit_workers: cores(),
             http_threads: cores(),
             signing_key: None,
+            connections: ConnectionLimits::default(),
         }
     }
 
@@ -85,6 +133,8 @@ pub struct Server {
     listeners: listeners::ListenerGroup,
     repo: Arc<SqliteRepository>,
     state: AppState,
+    /// With `max_connections` as in force (under the open-file limit).
+    connections: ConnectionLimits,
 }
 
 impl Server {
@@ -110,11 +160,29 @@ impl Server {
             config.fit_workers,
             signing_key,
         );
+        let mut connections = config.connections.clone();
+        connections.max_connections =
+            fd_limit::connection_limit(connections.max_connections, fd_limit::raise_nofile());
+        if connections.max_connections < config.connections.max_connections {
+            tracing::warn!(
+                configured = config.connections.max_connections,
+                in_force = connections.max_connections,
+                "the connection limit is lowered to stay under the open-file limit \
+                 (RLIMIT_NOFILE) with room for the database; raise `ulimit -n` \
+                 (LimitNOFILE= in a systemd unit) for more"
+            );
+        }
         Ok(Server {
             listeners,
             repo,
             state,
+            connections,
         })
+    }
+
+    /// The connection limits in force.
+    pub fn connection_limits(&self) -> &ConnectionLimits {
+        &self.connections
     }
 
     pub fn local_addr(&self) -> Result<SocketAddr, ServerError> {
@@ -130,10 +198,14 @@ impl Server {
     ) -> Result<(), ServerError> {
         crate::http::observability::spawn_metrics_upkeep();
         let app = app(self.state);
+        let limits = self.connections;
+        let open = accept::OpenConnections::new(limits.max_connections);
         let (stop, stopped) = tokio::sync::watch::channel(false);
         let mut threads = Vec::new();
         for (n, socket) in self.listeners.others.into_iter().enumerate() {
             let app = app.clone();
+            let limits = limits.clone();
+            let open = open.clone();
             let mut stopped = stopped.clone();
             let thread = std::thread::Builder::new()
                 .name(format!("gyrocal-http-{}", n + 1))
@@ -142,7 +214,7 @@ impl Server {
                         let stop = async move {
                             let _ = stopped.wait_for(|stop| *stop).await;
                         };
-                        serve_on(socket, app, stop).await
+                        accept::serve_on(socket, app, limits, open, stop).await
                     })
                 });
             match thread {
@@ -157,7 +229,7 @@ impl Server {
             shutdown.await;
             let _ = stop.send(true);
         };
-        let result = serve_on(self.listeners.first, app, stop_all).await;
+        let result = accept::serve_on(self.listeners.first, app, limits, open, stop_all).await;
         // Joining blocks: off the runtime, which the other threads' requests may still need.
         let others = tokio::task::spawn_blocking(move || {
             threads
@@ -173,19 +245,6 @@ impl Server {
         self.repo.close().await;
         result.and(others.map(drop)).map_err(ServerError::Serve)
     }
-}
-
-/// Serves `app` on one listening socket, on the current runtime, until `stop` completes.
-async fn serve_on(
-    socket: std::net::TcpListener,
-    app: Application,
-    stop: impl Future<Output = ()> + Send + 'static,
-) -> io::Result<()> {
-    let listener = tokio::net::TcpListener::from_std(socket)?;
-    let app = axum::ServiceExt::<axum::extract::Request>::into_make_service(app);
-    axum::serve(listener, app)
-        .with_graceful_shutdown(stop)
-        .await
 }
 
 /// Completes on ctrl-c or SIGTERM.
