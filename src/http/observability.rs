@@ -330,9 +330,10 @@ fn logged_path(path: &str, target: usize) -> &str {
     &path[..end]
 }
 
-/// `414`, as a problem document without `instance` (the path is what is too long to repeat).
+/// `414`, as a problem document without `instance` (the path is what is too long to repeat),
+/// and the connection closed after it, as nginx does: the client is not speaking this API.
 fn uri_too_long(length: usize) -> Response {
-    super::error::problem_response(&super::Problem {
+    let mut response = super::error::problem_response(&super::Problem {
         kind: "urn:gyrocal:problem:uri-too-long".to_string(),
         title: "URI too long".to_string(),
         status: StatusCode::URI_TOO_LONG.as_u16(),
@@ -340,7 +341,11 @@ fn uri_too_long(length: usize) -> Response {
             "the request target (path and query) is {length} bytes; the limit is {MAX_URI_BYTES}"
         ),
         instance: None,
-    })
+    });
+    response
+        .headers_mut()
+        .insert(header::CONNECTION, HeaderValue::from_static("close"));
+    response
 }
 
 /// How `serve` writes its logs.

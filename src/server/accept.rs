@@ -1,23 +1,23 @@
 //! The accept loop of one serving thread, and the connection limit shared by all of them.
 //!
 //! The limit counts open connections across the serving threads. At the limit a new connection
-//! takes the place of the connection of its thread that has been idle (kept alive, or waiting for
-//! a head) the longest, which is closed, as nginx reuses its idle keep-alive connections; a
-//! connection with a request in flight is never closed for another. Only when every connection
-//! of the thread is busy is the new one refused: accepted and closed at once, which costs the
+//! takes the place of the connection, on whichever thread, that has been idle (kept alive, or
+//! waiting for a head) the longest, which is closed, as nginx reuses its idle keep-alive
+//! connections; a connection with a request in flight is never closed for another. Only when
+//! every connection is busy is the new one refused: accepted and closed at once, which costs the
 //! server a file descriptor for a moment and the client an immediate end of stream, instead of a
 //! queue of connections that the kernel holds unanswered. So a flood of idle sockets cannot keep
 //! a health probe, or a device, out.
 
 use super::ConnectionLimits;
-use super::connection::{ConnService, ConnState, Driver, EVICT, End, Phase, SHUT_DOWN, Watched};
+use super::connection::{ConnService, ConnState, Driver, EVICT, End, SHUT_DOWN, Watched};
 use crate::http::Application;
 use hyper::server::conn::http1;
 use hyper_util::rt::TokioIo;
 use std::collections::HashMap;
 use std::future::Future;
 use std::io;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 use tokio::sync::Notify;
@@ -25,78 +25,49 @@ use tokio::sync::Notify;
 /// hyper's read buffer holds at least this much (a body is read through it in pieces this size).
 const MIN_READ_BUFFER: usize = 64 * 1024;
 
-/// Open connections across all serving threads, against the limit.
-pub(super) struct OpenConnections {
-    open: AtomicUsize,
+/// The open connections of all serving threads, against the limit.
+pub(super) struct Connections {
+    open: Mutex<HashMap<u64, Arc<ConnState>>>,
     max: usize,
-}
-
-impl OpenConnections {
-    pub(super) fn new(max: usize) -> Arc<Self> {
-        Arc::new(OpenConnections {
-            open: AtomicUsize::new(0),
-            max: max.max(1),
-        })
-    }
-
-    /// Counts one more open connection; returns how many are open.
-    fn open_one(&self) -> usize {
-        metrics::gauge!("gyrocal_http_connections_open").increment(1.0);
-        self.open.fetch_add(1, Ordering::AcqRel) + 1
-    }
-
-    fn close_one(&self) {
-        self.open.fetch_sub(1, Ordering::AcqRel);
-        metrics::gauge!("gyrocal_http_connections_open").decrement(1.0);
-    }
-}
-
-/// The connections of one serving thread.
-#[derive(Default)]
-struct Registry {
-    connections: Mutex<HashMap<u64, Arc<ConnState>>>,
-    next_id: AtomicUsize,
+    next_id: AtomicU64,
     emptied: Notify,
 }
 
-impl Registry {
-    fn insert(&self, state: Arc<ConnState>) -> u64 {
-        let id = self.next_id.fetch_add(1, Ordering::Relaxed) as u64;
-        self.lock().insert(id, state);
-        id
-    }
-
-    fn remove(&self, id: u64) {
-        let mut connections = self.lock();
-        connections.remove(&id);
-        if connections.is_empty() {
-            self.emptied.notify_waiters();
-        }
+impl Connections {
+    pub(super) fn new(max: usize) -> Arc<Self> {
+        Arc::new(Connections {
+            open: Mutex::default(),
+            max: max.max(1),
+            next_id: AtomicU64::new(0),
+            emptied: Notify::new(),
+        })
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<u64, Arc<ConnState>>> {
-        self.connections
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
+        self.open.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
-    /// Orders the connection idle the longest to close; false if every one is busy.
-    fn evict_longest_idle(&self) -> bool {
-        let connections = self.lock();
-        let oldest = connections
-            .values()
-            .filter_map(|c| match c.phase() {
-                (Phase::Busy, _) => None,
-                (_, since) => Some((since, c)),
-            })
-            .min_by_key(|(since, _)| *since);
-        match oldest {
-            Some((_, c)) => {
-                c.order(EVICT);
-                true
-            }
-            None => false,
+    /// Counts a new connection in, unless it is past the limit and every connection is busy.
+    /// Past the limit, the connection idle the longest, whichever thread serves it, is ordered
+    /// to close (it is counted until its task has closed it); the flag says so.
+    fn admit(self: &Arc<Self>, state: &Arc<ConnState>) -> Option<(Slot, bool)> {
+        let mut open = self.lock();
+        let full = open.len() >= self.max;
+        if full {
+            let (_, oldest) = open
+                .values()
+                .filter_map(|c| Some((c.evictable()?, c)))
+                .min_by_key(|(since, _)| *since)?;
+            oldest.order(EVICT);
         }
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
+        open.insert(id, state.clone());
+        metrics::gauge!("gyrocal_http_connections_open").set(open.len() as f64);
+        let slot = Slot {
+            id,
+            connections: self.clone(),
+        };
+        Some((slot, full))
     }
 
     fn order_all(&self, order: u8) {
@@ -118,17 +89,20 @@ impl Registry {
     }
 }
 
-/// A connection's place in the count and in its thread's registry, given back when dropped.
+/// A connection's place in the count, given back when dropped.
 struct Slot {
     id: u64,
-    registry: Arc<Registry>,
-    open: Arc<OpenConnections>,
+    connections: Arc<Connections>,
 }
 
 impl Drop for Slot {
     fn drop(&mut self) {
-        self.registry.remove(self.id);
-        self.open.close_one();
+        let mut open = self.connections.lock();
+        open.remove(&self.id);
+        metrics::gauge!("gyrocal_http_connections_open").set(open.len() as f64);
+        if open.is_empty() {
+            self.connections.emptied.notify_waiters();
+        }
     }
 }
 
@@ -159,16 +133,15 @@ fn concerns_one_connection(e: &io::Error) -> bool {
 
 /// Serves `app` on one listening socket, on the current runtime, until `stop` completes; then
 /// stops accepting (the socket is closed), closes idle connections, lets the requests in flight
-/// finish, and returns when this thread's connections are all closed.
+/// finish, and returns when all connections are closed.
 pub(super) async fn serve_on(
     socket: std::net::TcpListener,
     app: Application,
     limits: ConnectionLimits,
-    open: Arc<OpenConnections>,
+    connections: Arc<Connections>,
     stop: impl Future<Output = ()>,
 ) -> io::Result<()> {
     let listener = tokio::net::TcpListener::from_std(socket)?;
-    let registry = Arc::new(Registry::default());
     let builder = http1_builder(&limits);
     let accepted = metrics::counter!("gyrocal_http_connections_accepted_total");
     let refused = metrics::counter!("gyrocal_http_connections_refused_total");
@@ -189,20 +162,19 @@ pub(super) async fn serve_on(
                 }
             },
         };
+        let state = ConnState::new();
         // Past the limit the new connection takes an idle one's place, or is closed at once.
-        if open.open_one() > open.max && !registry.evict_longest_idle() {
-            open.close_one();
+        let Some((slot, evicted)) = connections.admit(&state) else {
             refused.increment(1);
             drop(stream);
             continue;
-        }
-        accepted.increment(1);
-        let state = ConnState::new();
-        let slot = Slot {
-            id: registry.insert(state.clone()),
-            registry: registry.clone(),
-            open: open.clone(),
         };
+        accepted.increment(1);
+        if evicted {
+            // Let the evicted connection's task close it before the next accept, if it is on
+            // this thread, so that the count stays near the limit, clear of the open-file limit.
+            tokio::task::yield_now().await;
+        }
         let io = TokioIo::new(Watched::new(stream, state.clone(), limits.clone()));
         let conn = builder.serve_connection(io, ConnService::new(app.clone(), state.clone()));
         let driver = Driver::new(conn, state, limits.clone());
@@ -216,7 +188,8 @@ pub(super) async fn serve_on(
         });
     }
     drop(listener);
-    registry.order_all(SHUT_DOWN);
-    registry.wait_empty().await;
+    // Every thread orders all connections, so none accepted late on another thread is missed.
+    connections.order_all(SHUT_DOWN);
+    connections.wait_empty().await;
     Ok(())
 }

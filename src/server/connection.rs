@@ -120,6 +120,15 @@ impl ConnState {
         }
     }
 
+    /// Idle or waiting for a head, and not already ordered to make room.
+    pub(super) fn evictable(&self) -> Option<Instant> {
+        match self.phase() {
+            (Phase::Busy, _) => None,
+            _ if self.orders.load(Ordering::Acquire) & EVICT != 0 => None,
+            (_, since) => Some(since),
+        }
+    }
+
     pub(super) fn order(&self, order: u8) {
         self.orders.fetch_or(order, Ordering::AcqRel);
         self.wake.notify_one();
@@ -397,7 +406,9 @@ impl Future for Driver {
     fn poll(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<End> {
         let this = &mut *self;
         loop {
-            let orders = this.state.orders.swap(0, Ordering::AcqRel);
+            // Orders stay set: an evicted connection is never picked again while it closes, and
+            // one picked just as a request came in closes once that request is done.
+            let orders = this.state.orders.load(Ordering::Acquire);
             if orders & SHUT_DOWN != 0 && !this.shutting_down {
                 this.shutting_down = true;
                 if this.state.is_quiet() {
@@ -409,6 +420,7 @@ impl Future for Driver {
             if orders & EVICT != 0 && this.state.phase().0 != Phase::Busy {
                 return Poll::Ready(End::Evicted);
             }
+
             if let Poll::Ready(result) = this.conn.as_mut().poll(cx) {
                 if let Err(e) = result {
                     tracing::debug!(error = %e, "connection ended with an error");

@@ -199,7 +199,7 @@ impl Server {
         crate::http::observability::spawn_metrics_upkeep();
         let app = app(self.state);
         let limits = self.connections;
-        let open = accept::OpenConnections::new(limits.max_connections);
+        let open = accept::Connections::new(limits.max_connections);
         let (stop, stopped) = tokio::sync::watch::channel(false);
         let mut threads = Vec::new();
         for (n, socket) in self.listeners.others.into_iter().enumerate() {
