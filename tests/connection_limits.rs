@@ -538,6 +538,29 @@ async fn heads_over_the_limits_are_answered_with_problem_documents() {
         .problem(400);
     assert_eq!(problem["type"], "urn:gyrocal:problem:bad-request");
 
+    // On a kept-alive connection, after a response, and pipelined behind a request: still
+    // problem documents (the server tells hyper's own answer from the responses it writes).
+    let mut kept = server.connect().await;
+    kept.write_all(b"GET /healthz HTTP/1.1\r\nhost: gyrocal\r\n\r\n")
+        .await
+        .unwrap();
+    assert_eq!(read_response(&mut kept).await.status, 200);
+    kept.write_all(big.as_bytes()).await.unwrap();
+    let (said, _) = until_closed(&mut kept).await;
+    Answer::parse(&said).problem(431);
+    let pipelined = server
+        .exchange(
+            b"GET /healthz HTTP/1.1\r\nhost: gyrocal\r\n\r\n\
+              GET /healthz HTTP/1.1\r\nbad name: x\r\n\r\n",
+        )
+        .await;
+    assert_eq!(pipelined.status, 200, "{pipelined:?}");
+    let second = pipelined
+        .body
+        .find("HTTP/1.1 400")
+        .map(|at| &pipelined.body[at..]);
+    Answer::parse(second.expect("a second answer").as_bytes()).problem(400);
+
     // Under the limits, served as before.
     assert_eq!(server.healthz().await.status, 200);
 }
