@@ -561,6 +561,22 @@ async fn heads_over_the_limits_are_answered_with_problem_documents() {
         .map(|at| &pipelined.body[at..]);
     Answer::parse(second.expect("a second answer").as_bytes()).problem(400);
 
+    // After a refused upload whose body the server reads to its end in the background: the
+    // body's bytes are not taken for the next head, whose refusal is a problem document too.
+    let mut refused = server.connect().await;
+    let mut upload = b"POST /api/v1/devices/HEAD-1/sessions HTTP/1.1\r\nhost: gyrocal\r\n\
+        content-type: text/csv\r\ncontent-length: 300000\r\n\r\n"
+        .to_vec();
+    upload.extend_from_slice(&[b'a'; 300_000]);
+    refused.write_all(&upload).await.unwrap();
+    assert_eq!(read_response(&mut refused).await.status, 401);
+    refused
+        .write_all(b"GET /healthz HTTP/1.1\r\nbad name: x\r\n\r\n")
+        .await
+        .unwrap();
+    let (said, _) = until_closed(&mut refused).await;
+    Answer::parse(&said).problem(400);
+
     // Under the limits, served as before.
     assert_eq!(server.healthz().await.status, 200);
 }

@@ -58,6 +58,10 @@ pub(super) struct ConnState {
     head_bytes: AtomicU64,
     /// Requests dispatched on this connection so far.
     requests: AtomicU64,
+    /// Responses whose body hyper is done with.
+    responses: AtomicU64,
+    /// Parts of the request in progress still alive: its body, its response's body.
+    parts: AtomicU8,
     orders: AtomicU8,
     wake: Arc<Notify>,
 }
@@ -69,6 +73,8 @@ impl ConnState {
             phase: AtomicU64::new(Phase::Head as u64),
             head_bytes: AtomicU64::new(0),
             requests: AtomicU64::new(0),
+            responses: AtomicU64::new(0),
+            parts: AtomicU8::new(0),
             orders: AtomicU8::new(0),
             wake: Arc::new(Notify::new()),
         })
@@ -120,6 +126,19 @@ impl ConnState {
         }
     }
 
+    /// A request was dispatched: busy until its body and its response's body are both done.
+    fn dispatched(&self) {
+        self.requests.fetch_add(1, Ordering::Relaxed);
+        self.parts.store(2, Ordering::Relaxed);
+        self.enter(Phase::Busy);
+    }
+
+    fn part_done(&self) {
+        if self.parts.fetch_sub(1, Ordering::Relaxed) == 1 {
+            self.enter(Phase::Idle);
+        }
+    }
+
     /// Idle or waiting for a head, and not already ordered to make room.
     pub(super) fn evictable(&self) -> Option<Instant> {
         match self.phase() {
@@ -142,9 +161,9 @@ pub(super) struct Watched {
     stream: TcpStream,
     state: Arc<ConnState>,
     limits: ConnectionLimits,
-    /// `state.requests` when the last response was flushed: while they are equal, no response of
-    /// ours is being written.
-    flushed_requests: u64,
+    /// `state.responses` at the last flush: while it equals `state.requests`, every response
+    /// has been written out, and whatever hyper writes is its own answer.
+    flushed_responses: u64,
     replacement: Option<Replacement>,
 }
 
@@ -154,7 +173,7 @@ impl Watched {
             stream,
             state,
             limits,
-            flushed_requests: 0,
+            flushed_responses: 0,
             replacement: None,
         }
     }
@@ -162,8 +181,7 @@ impl Watched {
     /// Starts replacing hyper's own answer if `first` is one.
     fn watch_write(&mut self, first: &[u8]) {
         if self.replacement.is_none()
-            && self.state.requests.load(Ordering::Relaxed) == self.flushed_requests
-            && self.state.phase().0 != Phase::Busy
+            && self.state.requests.load(Ordering::Relaxed) == self.flushed_responses
         {
             self.replacement = Replacement::of(first, self.state.head_bytes(), &self.limits);
         }
@@ -229,11 +247,11 @@ impl AsyncWrite for Watched {
 
     fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
         ready!(self.poll_replacement(cx))?;
+        // Read before: hyper flushes the socket after writing its buffer, so a response whose
+        // body it was done with by now is out when this flush is.
+        let responses = self.state.responses.load(Ordering::Relaxed);
         ready!(Pin::new(&mut self.stream).poll_flush(cx))?;
-        // hyper flushes the socket after its buffer: a response whose body has ended is out.
-        if self.state.phase().0 != Phase::Busy {
-            self.flushed_requests = self.state.requests.load(Ordering::Relaxed);
-        }
+        self.flushed_responses = responses;
         Poll::Ready(Ok(()))
     }
 
@@ -244,7 +262,9 @@ impl AsyncWrite for Watched {
 }
 
 /// The application as hyper calls it, marking the connection busy from the request's dispatch
-/// until its response body has been written.
+/// until its response body has been written and its request body is done with. (A body that a
+/// handler refused is read to its end in the background, `http::drain`, under caps of its own:
+/// its bytes are not the next head's.)
 pub(super) struct ConnService {
     app: Application,
     state: Arc<ConnState>,
@@ -262,8 +282,7 @@ impl hyper::service::Service<hyper::Request<Incoming>> for ConnService {
     type Future = Dispatched;
 
     fn call(&self, req: hyper::Request<Incoming>) -> Dispatched {
-        self.state.requests.fetch_add(1, Ordering::Relaxed);
-        self.state.enter(Phase::Busy);
+        self.state.dispatched();
         let mut app = self.app.clone();
         // axum's router is always ready (its `poll_ready` returns `Ready` at once); asking keeps
         // the tower contract.
@@ -273,7 +292,15 @@ impl hyper::service::Service<hyper::Request<Incoming>> for ConnService {
         );
         debug_assert!(ready.is_ready());
         Dispatched {
-            response: tower::Service::call(&mut app, req.map(Body::new)),
+            response: tower::Service::call(
+                &mut app,
+                req.map(|body| {
+                    Body::new(RequestBody {
+                        body,
+                        state: Some(self.state.clone()),
+                    })
+                }),
+            ),
             state: Some(self.state.clone()),
         }
     }
@@ -296,8 +323,8 @@ impl Future for Dispatched {
     }
 }
 
-/// A response body; when hyper is done with it (written, or the connection failed), the
-/// connection is idle again.
+/// A response body; when hyper is done with it (written, or the connection failed), and with
+/// the request's body, the connection is idle again.
 pub(super) struct Tracked {
     body: Body,
     state: Option<Arc<ConnState>>,
@@ -326,7 +353,42 @@ impl http_body::Body for Tracked {
 impl Drop for Tracked {
     fn drop(&mut self) {
         if let Some(state) = self.state.take() {
-            state.enter(Phase::Idle);
+            state.responses.fetch_add(1, Ordering::Relaxed);
+            state.part_done();
+        }
+    }
+}
+
+/// A request body, which tells the connection when it is dropped.
+struct RequestBody {
+    body: Incoming,
+    state: Option<Arc<ConnState>>,
+}
+
+impl http_body::Body for RequestBody {
+    type Data = Bytes;
+    type Error = hyper::Error;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<Frame<Bytes>, hyper::Error>>> {
+        Pin::new(&mut self.body).poll_frame(cx)
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.body.is_end_stream()
+    }
+
+    fn size_hint(&self) -> SizeHint {
+        self.body.size_hint()
+    }
+}
+
+impl Drop for RequestBody {
+    fn drop(&mut self) {
+        if let Some(state) = self.state.take() {
+            state.part_done();
         }
     }
 }
