@@ -50,6 +50,7 @@ mod number;
 mod table;
 mod write;
 
+pub use decompress::{Bounded, BoundedError};
 pub use error::IngestError;
 pub use json::FORMAT as JSON_FORMAT;
 pub use table::MAX_STEPS;
