@@ -59,6 +59,12 @@ pub enum ApiError {
     Unfittable(String),
     #[error("{0}")]
     Unavailable(String),
+    /// A bound on work in flight is reached: 503 with `Retry-After`.
+    #[error("{detail}")]
+    Busy { detail: String, retry_after_s: u64 },
+    /// The request body came too slowly: 408, and the connection is closed.
+    #[error("{0}")]
+    RequestTimeout(String),
     /// An extractor's rejection: its status and its text.
     #[error("{detail}")]
     Rejection { status: StatusCode, detail: String },
@@ -133,6 +139,12 @@ impl ApiError {
                 "unavailable",
                 "Service unavailable",
             ),
+            Busy { .. } => (StatusCode::SERVICE_UNAVAILABLE, "busy", "Server busy"),
+            RequestTimeout(_) => (
+                StatusCode::REQUEST_TIMEOUT,
+                "request-timeout",
+                "Request body too slow",
+            ),
             Rejection { status, .. } => match status.as_u16() {
                 413 => (*status, "payload-too-large", "Payload too large"),
                 415 => (*status, "unsupported-media-type", "Unsupported media type"),
@@ -195,11 +207,24 @@ impl IntoResponse for ApiError {
         }
         let problem = self.problem();
         let mut response = problem_response(&problem);
-        if matches!(self, ApiError::Unauthorized(_)) {
-            response.headers_mut().insert(
-                header::WWW_AUTHENTICATE,
-                HeaderValue::from_static("Bearer realm=\"gyrocal\""),
-            );
+        match &self {
+            ApiError::Unauthorized(_) => {
+                response.headers_mut().insert(
+                    header::WWW_AUTHENTICATE,
+                    HeaderValue::from_static("Bearer realm=\"gyrocal\""),
+                );
+            }
+            ApiError::Busy { retry_after_s, .. } => {
+                response
+                    .headers_mut()
+                    .insert(header::RETRY_AFTER, HeaderValue::from(*retry_after_s));
+            }
+            ApiError::RequestTimeout(_) => {
+                response
+                    .headers_mut()
+                    .insert(header::CONNECTION, HeaderValue::from_static("close"));
+            }
+            _ => {}
         }
         // The edge adds `instance` (the request path) and re-renders: see `with_instance`.
         response.extensions_mut().insert(problem);

@@ -2,8 +2,12 @@
 
 use super::AppState;
 use super::error::ApiError;
+use super::inflight::{GROWTH_STEP, Reservation, UploadLimits};
 use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::request::Parts;
+use bytes::BytesMut;
+use http_body_util::BodyExt;
+use std::time::{Duration, Instant};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -61,32 +65,129 @@ where
     }
 }
 
-/// The request body as bytes, within the configured limit; too large is 413, answered before
-/// any of the body is read when `Content-Length` already says so (and so without inviting a
-/// client that sent `Expect: 100-continue` to send it).
-pub struct AppBody(pub bytes::Bytes);
+/// The request body as bytes, within the configured limit, with the bytes it holds reserved
+/// from the server's budget of bodies in flight ([`super::inflight`]).
+///
+/// - Too large is 413, answered before any of the body is read when `Content-Length` already
+///   says so (and so without inviting a client that sent `Expect: 100-continue` to send it).
+/// - No room in the budget within `--inflight-wait` is 503 with `Retry-After`, before any of
+///   the body is read.
+/// - A pause between two pieces of the body longer than `--body-idle-timeout`, or a body slower
+///   on average than `--body-min-rate` bytes/s once `--body-rate-grace` has passed, is 408 and
+///   the connection is closed.
+///
+/// The body is gathered into one buffer of its declared size, so that it is held once, not as
+/// its frames and then a copy of them.
+pub struct AppBody(pub bytes::Bytes, pub Reservation);
 
 impl FromRequest<AppState> for AppBody {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
-        if let Some(length) = declared_length(req.headers())
-            && length > state.body_limit as u64
+        let limit = state.body_limit as u64;
+        let declared = declared_length(req.headers());
+        if let Some(length) = declared
+            && length > limit
         {
             return Err(ApiError::PayloadTooLarge(format!(
-                "the request body is {length} bytes; the server's body limit is {} bytes",
-                state.body_limit
+                "the request body is {length} bytes; the server's body limit is {limit} bytes"
             )));
         }
-        match bytes::Bytes::from_request(req, state).await {
-            Ok(b) => Ok(AppBody(b)),
-            Err(r) if r.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE => {
-                Err(ApiError::PayloadTooLarge(format!(
-                    "the request body is larger than the server's body limit of {} bytes",
-                    state.body_limit
-                )))
+        let mut reservation = Reservation::default();
+        state
+            .inflight
+            .reserve(&mut reservation, declared.unwrap_or(GROWTH_STEP))
+            .await?;
+        let too_large = || {
+            ApiError::PayloadTooLarge(format!(
+                "the request body is larger than the server's body limit of {limit} bytes"
+            ))
+        };
+        // At most the limit: the declared length is checked above.
+        let mut buf = BytesMut::with_capacity(declared.unwrap_or(0) as usize);
+        let mut body = req.into_body();
+        let pace = BodyPace::new(&state.uploads);
+        loop {
+            let wait = pace.wait(buf.len() as u64);
+            let frame = match tokio::time::timeout(wait, body.frame()).await {
+                Ok(Some(Ok(frame))) => frame,
+                Ok(None) => break,
+                Ok(Some(Err(e))) => {
+                    return Err(ApiError::BadRequest(format!(
+                        "the request body could not be read: {e}"
+                    )));
+                }
+                Err(_elapsed) => return Err(pace.timed_out(buf.len() as u64)),
+            };
+            let Ok(data) = frame.into_data() else {
+                continue;
+            };
+            let length = buf.len() as u64 + data.len() as u64;
+            if length > limit {
+                return Err(too_large());
             }
-            Err(r) => Err(r.into()),
+            if length > reservation.bytes() {
+                let more = (length - reservation.bytes()).max(GROWTH_STEP);
+                state.inflight.reserve(&mut reservation, more).await?;
+            }
+            buf.extend_from_slice(&data);
+        }
+        Ok(AppBody(buf.freeze(), reservation))
+    }
+}
+
+/// How long the next piece of a body may take: the idle timeout, or less if the body is falling
+/// behind its minimum rate.
+struct BodyPace {
+    started: Instant,
+    idle: Duration,
+    min_rate: u64,
+    grace: Duration,
+}
+
+impl BodyPace {
+    fn new(limits: &UploadLimits) -> Self {
+        BodyPace {
+            started: Instant::now(),
+            idle: limits.body_idle_timeout,
+            min_rate: limits.body_min_rate,
+            grace: limits.body_rate_grace,
+        }
+    }
+
+    /// When `received` bytes are late (`None`: no minimum rate).
+    fn rate_deadline(&self, received: u64) -> Option<Instant> {
+        (self.min_rate > 0).then(|| {
+            let earned = Duration::from_secs_f64(received as f64 / self.min_rate as f64);
+            self.started + self.grace.saturating_add(earned)
+        })
+    }
+
+    fn wait(&self, received: u64) -> Duration {
+        match self.rate_deadline(received) {
+            Some(deadline) => self
+                .idle
+                .min(deadline.saturating_duration_since(Instant::now())),
+            None => self.idle,
+        }
+    }
+
+    fn timed_out(&self, received: u64) -> ApiError {
+        let elapsed = self.started.elapsed();
+        match self.rate_deadline(received) {
+            Some(deadline) if Instant::now() >= deadline => ApiError::RequestTimeout(format!(
+                "the request body arrived too slowly: {received} bytes in {} ms, under the \
+                 server's minimum of {} bytes/s after the first {} ms (--body-min-rate, \
+                 --body-rate-grace)",
+                elapsed.as_millis(),
+                self.min_rate,
+                self.grace.as_millis()
+            )),
+            _ => ApiError::RequestTimeout(format!(
+                "the request body stalled: nothing arrived for {} ms after {received} bytes \
+                 (--body-idle-timeout)",
+                self.idle.as_millis()
+            )),
         }
     }
 }

@@ -10,7 +10,9 @@ pub mod docs;
 pub mod drain;
 pub mod error;
 pub mod extract;
+pub mod fit_pool;
 pub mod health;
+pub mod inflight;
 pub mod limits;
 pub mod negotiate;
 pub mod observability;
@@ -29,7 +31,6 @@ use axum::http::Method;
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use std::sync::Arc;
-use tokio::sync::Semaphore;
 use tower::Layer;
 use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
@@ -46,9 +47,15 @@ pub struct AppState(Arc<AppShared>);
 pub struct AppShared {
     pub repo: Arc<dyn Repository>,
     pub cache: Arc<cache::ActiveCache>,
-    /// Bounds the CPU-bound ingest + fit jobs running at once.
-    pub fits: Arc<Semaphore>,
+    /// Runs the CPU-bound ingest + fit jobs, a bounded number at once, each within the deadline.
+    pub fit_pool: Arc<fit_pool::FitPool>,
     pub body_limit: usize,
+    /// The budget of body bytes being received or fitted at once.
+    pub inflight: inflight::BodyBudget,
+    /// Body pace, inflated-size limit, fit deadline.
+    pub uploads: inflight::UploadLimits,
+    /// The largest inflated session of a gzip body, bytes.
+    pub inflated_limit: u64,
     /// Signs every coefficient set a device fetches.
     pub signing_key: Arc<crate::signing::Keypair>,
     /// Bearer-token lookups, cached briefly.
@@ -67,13 +74,17 @@ impl AppState {
         repo: Arc<dyn Repository>,
         body_limit: usize,
         fit_workers: usize,
+        uploads: inflight::UploadLimits,
         signing_key: Arc<crate::signing::Keypair>,
     ) -> Self {
         AppState(Arc::new(AppShared {
             repo,
             cache: Arc::default(),
-            fits: Arc::new(Semaphore::new(fit_workers.max(1))),
+            fit_pool: Arc::new(fit_pool::FitPool::new(fit_workers, uploads.fit_deadline)),
             body_limit,
+            inflight: inflight::BodyBudget::new(uploads.inflight_bytes, uploads.inflight_wait),
+            inflated_limit: uploads.inflated_limit(body_limit),
+            uploads,
             signing_key,
             tokens: Arc::new(auth::TokenCache::new(auth::TOKEN_CACHE_TTL)),
         }))

@@ -17,9 +17,11 @@ use super::types::{AxesRms, VersionStatus, with_member};
 use crate::calib::acceptance::{Limits, evaluate};
 use crate::calib::axis_map::AxisMap;
 use crate::calib::coefficients::CoefficientSet;
-use crate::calib::fit::fit;
+use crate::calib::budget::Budget;
+use crate::calib::error::FitError;
+use crate::calib::fit::fit_within;
 use crate::calib::settings::{FitSettings, Joins, Segmentation};
-use crate::ingest::{IngestOptions, SessionFormat, read_session};
+use crate::ingest::{Bounded, BoundedError, IngestError, IngestOptions, SessionFormat, read_session};
 use crate::store::{ActiveVersion, AxisRms, NewFit, NewUpload, UploadOutcome};
 use axum::Json;
 use axum::extract::State;
@@ -31,6 +33,7 @@ use flate2::write::GzEncoder;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::io::Write;
+use std::sync::Arc;
 use utoipa::{IntoParams, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -452,19 +455,31 @@ fn axis_rms(set: &CoefficientSet) -> [AxisRms; 3] {
     })
 }
 
+/// The bounds of one job: the pool's budget, and the inflated-size limit of a gzip body.
+struct JobBounds<'b> {
+    budget: &'b Budget,
+    inflated_limit: u64,
+}
+
 fn ingest_and_fit(
     body: &[u8],
     format: SessionFormat,
     options: &Options,
     limits: Option<&Limits>,
+    bounds: JobBounds<'_>,
 ) -> Result<Fitted, ApiError> {
-    let parsed = read_session(body, format, &options.ingest)
-        .map_err(|e| ApiError::InvalidSession(e.to_string()))?;
+    let reader = Bounded::new(body, bounds.inflated_limit, bounds.budget.clone())
+        .map_err(|e| session_error(e, body.len()))?;
+    let parsed =
+        read_session(reader, format, &options.ingest).map_err(|e| session_error(e, body.len()))?;
     let started = std::time::Instant::now();
-    let fitted = fit(&parsed.steps, &options.settings);
+    let fitted = fit_within(&parsed.steps, &options.settings, bounds.budget);
     super::observability::record_fit(started.elapsed(), fitted.is_ok());
     let set = fitted
-        .map_err(|e| ApiError::Unfittable(e.to_string()))?
+        .map_err(|e| match e {
+            FitError::OutOfBudget(out) => super::fit_pool::out_of_budget(out),
+            other => ApiError::Unfittable(other.to_string()),
+        })?
         .coefficients;
     let rms = axis_rms(&set);
     if rms
@@ -508,19 +523,20 @@ fn ingest_and_fit(
     })
 }
 
-async fn run_blocking<T: Send + 'static>(
-    app: &AppState,
-    job: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
-) -> Result<T, ApiError> {
-    let _permit = app
-        .fits
-        .clone()
-        .acquire_owned()
-        .await
-        .map_err(|e| ApiError::Internal(e.to_string()))?;
-    tokio::task::spawn_blocking(job)
-        .await
-        .map_err(|e| ApiError::Internal(format!("fit task failed: {e}")))?
+/// An ingest error as the client sees it: a bound that a [`Bounded`] reader hit, or an invalid
+/// session. `compressed` is the size of the body as sent.
+fn session_error(error: IngestError, compressed: usize) -> ApiError {
+    match BoundedError::of(&error) {
+        Some(BoundedError::InflatedTooLarge { limit }) => ApiError::PayloadTooLarge(format!(
+            "the gzip body of {compressed} bytes inflates to more than {limit} bytes, the \
+             server's limit on an inflated session (--inflated-limit; by default {} x the body \
+             limit)",
+            super::inflight::INFLATE_FACTOR
+        )),
+        Some(BoundedError::OutOfBudget(out)) => super::fit_pool::out_of_budget(*out),
+        Some(bounded) => ApiError::InvalidSession(bounded.to_string()),
+        None => ApiError::InvalidSession(error.to_string()),
+    }
 }
 
 fn session_format(headers: &HeaderMap) -> Result<(SessionFormat, &'static str), ApiError> {
@@ -612,8 +628,11 @@ pub async fn upload(
     AppPath(raw_serial): AppPath<String>,
     AppQuery(q): AppQuery<UploadQuery>,
     headers: HeaderMap,
-    AppBody(body): AppBody,
+    AppBody(body, reservation): AppBody,
 ) -> Result<Response, ApiError> {
+    // The body's bytes stay reserved until this request has been answered and its job has
+    // ended, whichever is later.
+    let reservation = Arc::new(reservation);
     let serial = serial(&raw_serial)?;
     let station = label("station", q.station)?;
     let operator = label("operator", q.operator)?;
@@ -658,13 +677,23 @@ pub async fn upload(
             .and_then(|d| d.model),
     };
     let limits = limits_of(&app, judged_model.as_deref()).await?;
-    let job_body = body.clone();
-    let (fitted, raw, client_gzip) = run_blocking(&app, move || {
-        let fitted = ingest_and_fit(&job_body, format, &options, limits.as_ref())?;
-        let (raw, client_gzip) = keep_raw(&job_body)?;
-        Ok((fitted, raw, client_gzip))
-    })
-    .await?;
+    // The body moves into the job, the one holder left once hashed: `keep_raw` can then take
+    // a client's gzip as it is, without a copy, and a plain body is freed before the insert.
+    let held = reservation.clone();
+    let inflated_limit = app.inflated_limit;
+    let (fitted, raw, client_gzip) = app
+        .fit_pool
+        .run(move |budget| {
+            let _held = held;
+            let bounds = JobBounds {
+                budget,
+                inflated_limit,
+            };
+            let fitted = ingest_and_fit(&body, format, &options, limits.as_ref(), bounds)?;
+            let (raw, client_gzip) = keep_raw(body, budget)?;
+            Ok((fitted, raw, client_gzip))
+        })
+        .await?;
     let upload = NewUpload {
         serial: serial.as_str().to_string(),
         model,
@@ -704,15 +733,22 @@ pub async fn upload(
     }
 }
 
-/// The raw bytes to store: the client's gzip untouched, else our gzip of the exact bytes.
-fn keep_raw(body: &[u8]) -> Result<(Vec<u8>, bool), ApiError> {
+/// The raw bytes to store: the client's gzip untouched (the body's own buffer when nothing else
+/// holds it), else our gzip of the exact bytes, compressed within the job's budget.
+fn keep_raw(body: Bytes, budget: &Budget) -> Result<(Vec<u8>, bool), ApiError> {
     if body.starts_with(&GZIP_MAGIC) {
-        return Ok((body.to_vec(), true));
+        return Ok((Vec::from(body), true));
     }
+    const PIECE: usize = 1 << 20;
     let mut encoder = GzEncoder::new(Vec::with_capacity(body.len() / 3), Compression::fast());
+    for piece in body.chunks(PIECE) {
+        budget.check().map_err(super::fit_pool::out_of_budget)?;
+        encoder
+            .write_all(piece)
+            .map_err(|e| ApiError::Internal(format!("compressing the raw session: {e}")))?;
+    }
     encoder
-        .write_all(body)
-        .and_then(|()| encoder.finish())
+        .finish()
         .map(|gz| (gz, false))
         .map_err(|e| ApiError::Internal(format!("compressing the raw session: {e}")))
 }
@@ -871,7 +907,7 @@ pub async fn get_raw(
         )
             .into_response());
     }
-    let bytes = run_blocking(&app, move || {
+    let bytes = app.fit_pool.run(move |_budget| {
         let mut out = Vec::with_capacity(raw.raw.len() * 3);
         std::io::Read::read_to_end(&mut flate2::read::GzDecoder::new(&raw.raw[..]), &mut out)
             .map_err(|e| ApiError::Internal(format!("stored raw session is corrupt: {e}")))?;
@@ -925,14 +961,31 @@ pub async fn refit(
     let limits = limits_of(&app, judged_model.as_deref()).await?;
     // Stored bytes are gzip; the readers decompress gzip themselves.
     // The stored session was readable when it was uploaded: if it is not now, the options (a
-    // larger `min_samples`) are why, and the session cannot be fitted with them (422).
-    let fitted = run_blocking(&app, move || {
-        ingest_and_fit(&raw.raw, format, &options, limits.as_ref()).map_err(|e| match e {
-            ApiError::InvalidSession(message) => ApiError::Unfittable(message),
-            other => other,
+    // larger `min_samples`) or a lower inflated-size limit are why, and the session cannot be
+    // fitted with them (422).
+    let mut reservation = super::inflight::Reservation::default();
+    app.inflight
+        .reserve(&mut reservation, raw.raw.len() as u64)
+        .await?;
+    let inflated_limit = app.inflated_limit;
+    let fitted = app
+        .fit_pool
+        .run(move |budget| {
+            let _reservation = reservation;
+            let bounds = JobBounds {
+                budget,
+                inflated_limit,
+            };
+            ingest_and_fit(&raw.raw, format, &options, limits.as_ref(), bounds).map_err(|e| {
+                match e {
+                    ApiError::InvalidSession(message) | ApiError::PayloadTooLarge(message) => {
+                        ApiError::Unfittable(message)
+                    }
+                    other => other,
+                }
+            })
         })
-    })
-    .await?;
+        .await?;
     let outcome = app
         .repo
         .insert_refit(id, &actor, fitted.fit)

@@ -3,6 +3,7 @@
 
 mod listeners;
 
+use crate::http::inflight::UploadLimits;
 use crate::http::{AppState, Application, DEFAULT_BODY_LIMIT, app};
 use crate::store::{SqliteRepository, StoreError};
 use std::future::Future;
@@ -24,6 +25,8 @@ pub struct ServerConfig {
     pub http_threads: usize,
     /// The Ed25519 signing key file; default: `gyrocal-signing.key` next to the database.
     pub signing_key: Option<PathBuf>,
+    /// Bounds on uploads in flight and the fit deadline.
+    pub uploads: UploadLimits,
 }
 
 impl ServerConfig {
@@ -35,6 +38,7 @@ impl ServerConfig {
             fit_workers: cores(),
             http_threads: cores(),
             signing_key: None,
+            uploads: UploadLimits::default(),
         }
     }
 
@@ -108,6 +112,7 @@ impl Server {
             repo.clone(),
             config.body_limit,
             config.fit_workers,
+            config.uploads.clone(),
             signing_key,
         );
         Ok(Server {
@@ -129,6 +134,7 @@ impl Server {
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<(), ServerError> {
         crate::http::observability::spawn_metrics_upkeep();
+        let fit_pool = self.state.fit_pool.clone();
         let app = app(self.state);
         let (stop, stopped) = tokio::sync::watch::channel(false);
         let mut threads = Vec::new();
@@ -170,6 +176,15 @@ impl Server {
         })
         .await
         .unwrap_or_else(|e| Err(io::Error::other(e)));
+        // Jobs of requests that are gone (cancelled, stopping) or of the last answered ones:
+        // waited for up to the fit deadline, after which their threads end with the process.
+        let deadline = fit_pool.deadline();
+        if !fit_pool.drain(deadline).await {
+            tracing::warn!(
+                deadline_ms = deadline.as_millis() as u64,
+                "fits still running at the fit deadline; exiting without them"
+            );
+        }
         self.repo.close().await;
         result.and(others.map(drop)).map_err(ServerError::Serve)
     }
