@@ -1,7 +1,7 @@
 use super::CliError;
+use crate::http::inflight::UploadLimits;
 use crate::server::{ServerConfig, serve};
 use clap::Args;
-use crate::http::inflight::UploadLimits;
 use std::net::SocketAddr;
 use std::time::Duration;
 

@@ -57,27 +57,28 @@ impl FitPool {
         job: impl FnOnce(&Budget) -> Result<T, ApiError> + Send + 'static,
     ) -> Result<T, ApiError> {
         let retry_after_s = self.deadline.as_secs().max(1);
-        let permit =
-            match tokio::time::timeout(self.deadline, self.permits.clone().acquire_owned()).await {
-                Ok(Ok(permit)) => permit,
-                Ok(Err(_closed)) => {
-                    return Err(ApiError::Busy {
-                        detail: "the server is shutting down; retry on another instance or later"
-                            .into(),
-                        retry_after_s,
-                    });
-                }
-                Err(_elapsed) => {
-                    return Err(ApiError::Busy {
-                        detail: format!(
-                            "all {} fit workers stayed busy for the fit deadline of {} ms; retry later",
-                            self.workers,
-                            self.deadline.as_millis()
-                        ),
-                        retry_after_s,
-                    });
-                }
-            };
+        let permit = match tokio::time::timeout(self.deadline, self.permits.clone().acquire_owned())
+            .await
+        {
+            Ok(Ok(permit)) => permit,
+            Ok(Err(_closed)) => {
+                return Err(ApiError::Busy {
+                    detail: "the server is shutting down; retry on another instance or later"
+                        .into(),
+                    retry_after_s,
+                });
+            }
+            Err(_elapsed) => {
+                return Err(ApiError::Busy {
+                    detail: format!(
+                        "all {} fit workers stayed busy for the fit deadline of {} ms; retry later",
+                        self.workers,
+                        self.deadline.as_millis()
+                    ),
+                    retry_after_s,
+                });
+            }
+        };
         let cancel = Arc::new(AtomicBool::new(false));
         // Set when this future ends, finished or dropped: a finished job no longer looks.
         let _cancel_on_drop = CancelOnDrop(cancel.clone());
@@ -165,7 +166,10 @@ mod tests {
     async fn a_job_past_its_deadline_is_a_422() {
         let pool = FitPool::new(1, Duration::from_millis(50));
         let err = pool.run(spin).await.unwrap_err();
-        assert!(matches!(err, ApiError::Unfittable(ref m) if m.contains("50 ms")), "{err:?}");
+        assert!(
+            matches!(err, ApiError::Unfittable(ref m) if m.contains("50 ms")),
+            "{err:?}"
+        );
         assert!(pool.drain(Duration::from_secs(30)).await);
     }
 
@@ -217,7 +221,16 @@ mod tests {
             .unwrap()
             .unwrap();
         let err = pool.run(|_| Ok(())).await.unwrap_err();
-        assert!(matches!(err, ApiError::Busy { retry_after_s: 1, .. }), "{err:?}");
+        assert!(
+            matches!(
+                err,
+                ApiError::Busy {
+                    retry_after_s: 1,
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
         release_tx.send(()).unwrap();
         busy.await.unwrap().unwrap();
     }

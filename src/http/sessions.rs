@@ -3,8 +3,10 @@
 //!
 //! Error statuses: a body that is not a readable session (CSV/JSON errors, with line and
 //! column; bad gzip; empty) is 400; a session that parses but cannot be fitted is 422 with the
-//! engine's message; a body over the limit 413; a missing or unsupported content type or content
-//! encoding 415.
+//! engine's message, and so is one whose reading and fit run past the fit deadline; a body over
+//! the limit, or a gzip body that inflates past the inflated-size limit, 413; a body that arrives
+//! too slowly 408; a missing or unsupported content type or content encoding 415; no room in the
+//! budget of bodies in flight or no free fit worker 503 with `Retry-After`.
 
 use super::AppState;
 use super::auth::Caller;
@@ -16,12 +18,14 @@ use super::limits::limits_of;
 use super::types::{AxesRms, VersionStatus, with_member};
 use crate::calib::acceptance::{Limits, evaluate};
 use crate::calib::axis_map::AxisMap;
-use crate::calib::coefficients::CoefficientSet;
 use crate::calib::budget::Budget;
+use crate::calib::coefficients::CoefficientSet;
 use crate::calib::error::FitError;
 use crate::calib::fit::fit_within;
 use crate::calib::settings::{FitSettings, Joins, Segmentation};
-use crate::ingest::{Bounded, BoundedError, IngestError, IngestOptions, SessionFormat, read_session};
+use crate::ingest::{
+    Bounded, BoundedError, IngestError, IngestOptions, SessionFormat, read_session,
+};
 use crate::store::{ActiveVersion, AxisRms, NewFit, NewUpload, UploadOutcome};
 use axum::Json;
 use axum::extract::State;
@@ -617,10 +621,13 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
         (status = 200, description = "These bytes or this idempotency key were seen before: the existing result", body = UploadResult,
             headers(("Location" = String, description = "The existing version"))),
         (status = 400, description = "Invalid serial, parameter or session (CSV/JSON errors name line and column)", body = Problem, content_type = "application/problem+json"),
+        (status = 408, description = "The body arrived too slowly: a pause longer than the body idle timeout, or an average rate under the minimum (docs/operations.md); the connection is closed", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "A conflicting upload", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body larger than the limit", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body larger than the limit, or a gzip body that inflates past the inflated-size limit (the detail names both sizes)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Missing or unsupported content type or encoding", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "The session parses but cannot be fitted", body = Problem, content_type = "application/problem+json")
+        (status = 422, description = "The session parses but cannot be fitted, or reading and fitting it ran past the server's fit deadline (a retry takes as long again)", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Busy: no room in the budget of bodies in flight, or no free fit worker, within the server's waits", body = Problem, content_type = "application/problem+json",
+            headers(("Retry-After" = u64, description = "Seconds after which a retry may find room")))
     ))]
 pub async fn upload(
     State(app): State<AppState>,
@@ -884,7 +891,9 @@ pub async fn get_session(
             (Object = "application/json")
         )),
         (status = 400, description = "Invalid id", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json")
+        (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Busy: no free worker to decompress the stored bytes within the fit deadline", body = Problem, content_type = "application/problem+json",
+            headers(("Retry-After" = u64, description = "Seconds after which a retry may find a worker")))
     ))]
 pub async fn get_raw(
     State(app): State<AppState>,
@@ -907,13 +916,15 @@ pub async fn get_raw(
         )
             .into_response());
     }
-    let bytes = app.fit_pool.run(move |_budget| {
-        let mut out = Vec::with_capacity(raw.raw.len() * 3);
-        std::io::Read::read_to_end(&mut flate2::read::GzDecoder::new(&raw.raw[..]), &mut out)
-            .map_err(|e| ApiError::Internal(format!("stored raw session is corrupt: {e}")))?;
-        Ok(out)
-    })
-    .await?;
+    let bytes = app
+        .fit_pool
+        .run(move |_budget| {
+            let mut out = Vec::with_capacity(raw.raw.len() * 3);
+            std::io::Read::read_to_end(&mut flate2::read::GzDecoder::new(&raw.raw[..]), &mut out)
+                .map_err(|e| ApiError::Internal(format!("stored raw session is corrupt: {e}")))?;
+            Ok(out)
+        })
+        .await?;
     Ok(([(header::CONTENT_TYPE, content_type)], Bytes::from(bytes)).into_response())
 }
 
@@ -929,7 +940,9 @@ pub async fn get_raw(
         (status = 400, description = "Invalid id, options or JSON", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid options, or the session cannot be fitted with them", body = Problem, content_type = "application/problem+json")
+        (status = 422, description = "Invalid options, or the session cannot be fitted with them, or not within the server's fit deadline", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "Busy: no room in the budget of bodies in flight, or no free fit worker, within the server's waits", body = Problem, content_type = "application/problem+json",
+            headers(("Retry-After" = u64, description = "Seconds after which a retry may find room")))
     ))]
 pub async fn refit(
     State(app): State<AppState>,
@@ -976,13 +989,12 @@ pub async fn refit(
                 budget,
                 inflated_limit,
             };
-            ingest_and_fit(&raw.raw, format, &options, limits.as_ref(), bounds).map_err(|e| {
-                match e {
-                    ApiError::InvalidSession(message) | ApiError::PayloadTooLarge(message) => {
-                        ApiError::Unfittable(message)
-                    }
-                    other => other,
+            ingest_and_fit(&raw.raw, format, &options, limits.as_ref(), bounds).map_err(|e| match e
+            {
+                ApiError::InvalidSession(message) | ApiError::PayloadTooLarge(message) => {
+                    ApiError::Unfittable(message)
                 }
+                other => other,
             })
         })
         .await?;

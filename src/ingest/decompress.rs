@@ -177,7 +177,9 @@ impl<R: Read> Read for Bounded<R> {
         }
         self.inflated += n as u64;
         if self.inflated > self.limit {
-            return Err(Self::fail(BoundedError::InflatedTooLarge { limit: self.limit }));
+            return Err(Self::fail(BoundedError::InflatedTooLarge {
+                limit: self.limit,
+            }));
         }
         if self.head.len() < GZIP_MAGIC.len() {
             let more = (GZIP_MAGIC.len() - self.head.len()).min(n);
@@ -269,7 +271,12 @@ mod tests {
     fn bounded_stops_a_bomb_after_reading_little_of_it() {
         // 64 members of 1 MiB of zeros each: 64 MiB inflated from about 64 KiB.
         let member = gzip(&vec![0u8; 1 << 20]);
-        let bomb: Vec<u8> = member.iter().copied().cycle().take(member.len() * 64).collect();
+        let bomb: Vec<u8> = member
+            .iter()
+            .copied()
+            .cycle()
+            .take(member.len() * 64)
+            .collect();
         let mut reader = Bounded::new(&bomb[..], 1 << 20, Budget::unlimited()).unwrap();
         let mut buf = vec![0u8; 64 * 1024];
         let mut total = 0u64;
@@ -280,7 +287,10 @@ mod tests {
                 Err(e) => break e,
             }
         };
-        assert!(matches!(bounded_error(err), BoundedError::InflatedTooLarge { .. }));
+        assert!(matches!(
+            bounded_error(err),
+            BoundedError::InflatedTooLarge { .. }
+        ));
         // Stopped within one read of the limit.
         assert!(total <= 1 << 20, "{total}");
     }
