@@ -106,7 +106,7 @@ impl FromRequest<AppState> for AppBody {
         // At most the limit: the declared length is checked above.
         let mut buf = BytesMut::with_capacity(declared.unwrap_or(0) as usize);
         let mut body = req.into_body();
-        let pace = BodyPace::new(&state.uploads);
+        let mut pace = BodyPace::new(&state.uploads);
         loop {
             let wait = pace.wait(buf.len() as u64);
             let frame = match tokio::time::timeout(wait, body.frame()).await {
@@ -122,6 +122,7 @@ impl FromRequest<AppState> for AppBody {
             let Ok(data) = frame.into_data() else {
                 continue;
             };
+            pace.arrived();
             let length = buf.len() as u64 + data.len() as u64;
             if length > limit {
                 return Err(too_large());
@@ -137,9 +138,10 @@ impl FromRequest<AppState> for AppBody {
 }
 
 /// How long the next piece of a body may take: the idle timeout, or less if the body is falling
-/// behind its minimum rate.
+/// behind its minimum rate. The rate is counted from the first piece: the wait before it (a
+/// client that sent `Expect: 100-continue` and takes its time) is bounded by the idle timeout.
 struct BodyPace {
-    started: Instant,
+    started: Option<Instant>,
     idle: Duration,
     min_rate: u64,
     grace: Duration,
@@ -148,19 +150,22 @@ struct BodyPace {
 impl BodyPace {
     fn new(limits: &UploadLimits) -> Self {
         BodyPace {
-            started: Instant::now(),
+            started: None,
             idle: limits.body_idle_timeout,
             min_rate: limits.body_min_rate,
             grace: limits.body_rate_grace,
         }
     }
 
-    /// When `received` bytes are late (`None`: no minimum rate).
+    fn arrived(&mut self) {
+        self.started.get_or_insert_with(Instant::now);
+    }
+
+    /// When `received` bytes are late (`None`: no minimum rate, or no byte yet).
     fn rate_deadline(&self, received: u64) -> Option<Instant> {
-        (self.min_rate > 0).then(|| {
-            let earned = Duration::from_secs_f64(received as f64 / self.min_rate as f64);
-            self.started + self.grace.saturating_add(earned)
-        })
+        let started = self.started.filter(|_| self.min_rate > 0)?;
+        let earned = Duration::from_secs_f64(received as f64 / self.min_rate as f64);
+        Some(started + self.grace.saturating_add(earned))
     }
 
     fn wait(&self, received: u64) -> Duration {
@@ -173,12 +178,12 @@ impl BodyPace {
     }
 
     fn timed_out(&self, received: u64) -> ApiError {
-        let elapsed = self.started.elapsed();
+        let elapsed = self.started.map_or(Duration::ZERO, |s| s.elapsed());
         match self.rate_deadline(received) {
             Some(deadline) if Instant::now() >= deadline => ApiError::RequestTimeout(format!(
-                "the request body arrived too slowly: {received} bytes in {} ms, under the \
-                 server's minimum of {} bytes/s after the first {} ms (--body-min-rate, \
-                 --body-rate-grace)",
+                "the request body arrived too slowly: {received} bytes in {} ms since its first \
+                 byte, under the server's minimum of {} bytes/s after the first {} ms \
+                 (--body-min-rate, --body-rate-grace)",
                 elapsed.as_millis(),
                 self.min_rate,
                 self.grace.as_millis()
