@@ -429,7 +429,7 @@ fn gzip_bomb(members: usize) -> Vec<u8> {
 
 #[tokio::test]
 async fn a_gzip_bomb_is_a_413_naming_both_sizes_without_inflating_past_the_limit() {
-    // Body limit 4 MiB: the inflated limit is 8 x that, 32 MiB.
+    // Body limit 4 MiB: the inflated limit is 2 x that, 8 MiB.
     let server = Served::start(&["--body-limit", "4194304"]);
     let pid = server.pid();
     let client = server.client();
@@ -451,13 +451,13 @@ async fn a_gzip_bomb_is_a_413_naming_both_sizes_without_inflating_past_the_limit
         let detail = problem["detail"].as_str().unwrap();
         assert!(
             detail.contains(&format!("gzip body of {} bytes", bomb.len()))
-                && detail.contains("more than 33554432 bytes"),
+                && detail.contains("more than 8388608 bytes"),
             "{detail}"
         );
         cpu.push(cpu_ticks(pid) - start);
     }
     // 256 MiB and 1 GiB of rows: had the server inflated them, the second would have cost four
-    // times the CPU of the first. Cut at the limit, both cost the same 32 MiB; twice the first
+    // times the CPU of the first. Cut at the limit, both cost the same 8 MiB; twice the first
     // plus 50 ticks (0.5 s) leaves room for the noise of a loaded machine.
     assert!(cpu[1] <= 2 * cpu[0] + 50, "CPU ticks per bomb: {cpu:?}");
 }

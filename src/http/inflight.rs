@@ -16,8 +16,10 @@ use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 pub const DEFAULT_INFLIGHT_BYTES: u64 = 256 * 1024 * 1024;
 /// How long an upload waits for room in the budget before a 503.
 pub const DEFAULT_INFLIGHT_WAIT: Duration = Duration::from_secs(10);
-/// The default inflated-size limit of a gzip session is this many times the body limit.
-pub const INFLATE_FACTOR: u64 = 8;
+/// The default inflated-size limit of a gzip session is this many times the body limit: a gzip
+/// session may be twice as large as a plain one, and a gzip bomb costs at most the time to read
+/// that much (about a second at the default body limit, docs/operations.md).
+pub const INFLATE_FACTOR: u64 = 2;
 /// The longest pause between two pieces of a request body.
 pub const DEFAULT_BODY_IDLE_TIMEOUT: Duration = Duration::from_secs(30);
 /// After [`DEFAULT_BODY_RATE_GRACE`], a body must have arrived at this average rate, bytes/s.
