@@ -65,10 +65,16 @@ pub enum ApiError {
     /// The database could not take a write in time (locked by another process): 503 with
     /// `Retry-After`.
     #[error("{0}")]
-    Busy(String),
+    DatabaseBusy(String),
     /// An `Idempotency-Key` this caller used before for other bytes: 422, nothing written.
     #[error("{0}")]
     IdempotencyKeyReused(String),
+    /// A bound on work in flight is reached: 503 with `Retry-After`.
+    #[error("{detail}")]
+    Busy { detail: String, retry_after_s: u64 },
+    /// The request body came too slowly: 408, and the connection is closed.
+    #[error("{0}")]
+    RequestTimeout(String),
     /// An extractor's rejection: its status and its text.
     #[error("{detail}")]
     Rejection { status: StatusCode, detail: String },
@@ -85,7 +91,7 @@ impl From<StoreError> for ApiError {
             StoreError::Busy(e) => {
                 super::observability::record_db_error();
                 tracing::warn!(error = %e, "the database is busy");
-                ApiError::Busy(format!(
+                ApiError::DatabaseBusy(format!(
                     "the database is locked by another connection and could not take the write \
                      within {} s; try again in {RETRY_AFTER_SECS} s",
                     crate::store::sqlite::WRITE_BUSY_TIMEOUT.as_secs()
@@ -153,7 +159,7 @@ impl ApiError {
                 "unavailable",
                 "Service unavailable",
             ),
-            Busy(_) => (
+            DatabaseBusy(_) => (
                 StatusCode::SERVICE_UNAVAILABLE,
                 "database-busy",
                 "The database is busy",
@@ -162,6 +168,12 @@ impl ApiError {
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "idempotency-key-reused",
                 "Idempotency key reused with another body",
+            ),
+            Busy { .. } => (StatusCode::SERVICE_UNAVAILABLE, "busy", "Server busy"),
+            RequestTimeout(_) => (
+                StatusCode::REQUEST_TIMEOUT,
+                "request-timeout",
+                "Request body too slow",
             ),
             Rejection { status, .. } => match status.as_u16() {
                 413 => (*status, "payload-too-large", "Payload too large"),
@@ -225,16 +237,29 @@ impl IntoResponse for ApiError {
         }
         let problem = self.problem();
         let mut response = problem_response(&problem);
-        if matches!(self, ApiError::Unauthorized(_)) {
-            response.headers_mut().insert(
-                header::WWW_AUTHENTICATE,
-                HeaderValue::from_static("Bearer realm=\"gyrocal\""),
-            );
-        }
-        if matches!(self, ApiError::Busy(_)) {
-            response
-                .headers_mut()
-                .insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECS));
+        match &self {
+            ApiError::Unauthorized(_) => {
+                response.headers_mut().insert(
+                    header::WWW_AUTHENTICATE,
+                    HeaderValue::from_static("Bearer realm=\"gyrocal\""),
+                );
+            }
+            ApiError::Busy { retry_after_s, .. } => {
+                response
+                    .headers_mut()
+                    .insert(header::RETRY_AFTER, HeaderValue::from(*retry_after_s));
+            }
+            ApiError::DatabaseBusy(_) => {
+                response
+                    .headers_mut()
+                    .insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECS));
+            }
+            ApiError::RequestTimeout(_) => {
+                response
+                    .headers_mut()
+                    .insert(header::CONNECTION, HeaderValue::from_static("close"));
+            }
+            _ => {}
         }
         // The edge adds `instance` (the request path) and re-renders: see `with_instance`.
         response.extensions_mut().insert(problem);

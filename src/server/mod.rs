@@ -7,6 +7,7 @@ pub mod fd_limit;
 mod head_errors;
 mod listeners;
 
+use crate::http::inflight::UploadLimits;
 use crate::http::{AppState, DEFAULT_BODY_LIMIT, app};
 use crate::store::{SqliteRepository, StoreError};
 use std::future::Future;
@@ -71,6 +72,8 @@ pub struct ServerConfig {
     /// The Ed25519 signing key file; default: `gyrocal-signing.key` next to the database.
     pub signing_key: Option<PathBuf>,
     pub connections: ConnectionLimits,
+    /// Bounds on uploads in flight and the fit deadline.
+    pub uploads: UploadLimits,
 }
 
 impl ServerConfig {
@@ -83,6 +86,7 @@ impl ServerConfig {
             http_threads: cores(),
             signing_key: None,
             connections: ConnectionLimits::default(),
+            uploads: UploadLimits::default(),
         }
     }
 
@@ -158,6 +162,7 @@ impl Server {
             repo.clone(),
             config.body_limit,
             config.fit_workers,
+            config.uploads.clone(),
             signing_key,
         );
         let mut connections = config.connections.clone();
@@ -197,6 +202,7 @@ impl Server {
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<(), ServerError> {
         crate::http::observability::spawn_metrics_upkeep();
+        let fit_pool = self.state.fit_pool.clone();
         let app = app(self.state);
         let limits = self.connections;
         let open = accept::Connections::new(limits.max_connections);
@@ -242,6 +248,15 @@ impl Server {
         })
         .await
         .unwrap_or_else(|e| Err(io::Error::other(e)));
+        // Jobs of requests that are gone (cancelled, stopping) or of the last answered ones:
+        // waited for up to the fit deadline, after which their threads end with the process.
+        let deadline = fit_pool.deadline();
+        if !fit_pool.drain(deadline).await {
+            tracing::warn!(
+                deadline_ms = deadline.as_millis() as u64,
+                "fits still running at the fit deadline; exiting without them"
+            );
+        }
         self.repo.close().await;
         result.and(others.map(drop)).map_err(ServerError::Serve)
     }
