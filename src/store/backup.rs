@@ -1,12 +1,18 @@
 //! Online backup of the SQLite database: `VACUUM INTO` a new file, a consistent snapshot taken
 //! in one read transaction while the server keeps writing (WAL mode lets both run).
 
-use super::{StoreError, StoreResult};
+use super::{Backend, StoreError, StoreResult};
 use sqlx::sqlite::SqliteConnectOptions;
 use sqlx::{ConnectOptions, Connection};
 use std::path::Path;
 use std::str::FromStr;
 use std::time::Duration;
+
+/// What to use instead of `gyrocal backup` on PostgreSQL (docs/operations.md, "PostgreSQL").
+pub const POSTGRES_BACKUP: &str = "gyrocal backup copies a SQLite database (VACUUM INTO); for \
+    PostgreSQL use its own tools: `pg_dump --format=custom --file gyrocal.dump URL` (a \
+    consistent online snapshot), restored with `pg_restore --dbname URL gyrocal.dump` into an \
+    empty database";
 
 /// What a backup wrote.
 #[derive(Clone, Debug, PartialEq)]
@@ -18,6 +24,9 @@ pub struct BackupReport {
 /// Copies the database at `url` into the new file `out` (which must not exist) and checks the
 /// copy (`PRAGMA integrity_check`).
 pub async fn backup(url: &str, out: &Path) -> StoreResult<BackupReport> {
+    if Backend::of(url)? == Backend::Postgres {
+        return Err(StoreError::Unsupported(POSTGRES_BACKUP.into()));
+    }
     if out.exists() {
         return Err(StoreError::Conflict(format!(
             "{} exists; a backup is written to a new file",

@@ -1,13 +1,85 @@
-//! Storage behind a narrow repository interface. Handlers see only [`Repository`]; the SQL for
-//! SQLite lives in [`sqlite`] alone, so another backend (PostgreSQL) implements the same trait.
+//! Storage behind a narrow repository interface. Handlers see only [`Repository`]; the SQL of
+//! each backend lives in its module alone: SQLite (the embedded default) in [`sqlite`],
+//! PostgreSQL in [`postgres`]. [`connect`] picks one from the database URL's scheme.
 
 pub mod backup;
+pub mod postgres;
 pub mod sqlite;
+pub mod transfer;
 
 use async_trait::async_trait;
 use serde::Serialize;
+use std::sync::Arc;
 
+pub use postgres::PostgresRepository;
 pub use sqlite::SqliteRepository;
+
+/// The database behind a URL, named by its scheme.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// `sqlite:` (e.g. `sqlite://gyrocal.db`, `sqlite::memory:`).
+    Sqlite,
+    /// `postgres:` or `postgresql:` (e.g. `postgres://user@host:5432/gyrocal`).
+    Postgres,
+}
+
+impl Backend {
+    /// The backend of `url`, by its scheme; another scheme is an error naming the ones known.
+    pub fn of(url: &str) -> StoreResult<Backend> {
+        let scheme = url.split_once(':').map(|(s, _)| s.to_ascii_lowercase());
+        match scheme.as_deref() {
+            Some("sqlite") => Ok(Backend::Sqlite),
+            Some("postgres" | "postgresql") => Ok(Backend::Postgres),
+            _ => Err(StoreError::Url(format!(
+                "the database URL must start with sqlite:, postgres: or postgresql: (got {:?})",
+                url.chars().take(12).collect::<String>()
+            ))),
+        }
+    }
+}
+
+/// `url` with any password replaced by `***`, for logs and messages: a PostgreSQL URL may carry
+/// one in its user part (`postgres://user:secret@host/db`) or as a `password=` parameter.
+pub fn redacted_url(url: &str) -> String {
+    let (head, query) = match url.split_once('?') {
+        Some((head, query)) => (head, Some(query)),
+        None => (url, None),
+    };
+    let mut out = match head.split_once("://") {
+        Some((scheme, rest)) => {
+            let (authority, path) = rest.split_at(rest.find('/').unwrap_or(rest.len()));
+            let authority = match authority.rsplit_once('@') {
+                Some((user_info, host)) => match user_info.split_once(':') {
+                    Some((user, _)) => format!("{user}:***@{host}"),
+                    None => authority.to_string(),
+                },
+                None => authority.to_string(),
+            };
+            format!("{scheme}://{authority}{path}")
+        }
+        None => head.to_string(),
+    };
+    if let Some(query) = query {
+        let parameters: Vec<String> = query
+            .split('&')
+            .map(|p| match p.split_once('=') {
+                Some((key, _)) if key.eq_ignore_ascii_case("password") => format!("{key}=***"),
+                _ => p.to_string(),
+            })
+            .collect();
+        out = format!("{out}?{}", parameters.join("&"));
+    }
+    out
+}
+
+/// Opens the database at `url` with the backend its scheme names, creating (SQLite) and
+/// migrating it as needed.
+pub async fn connect(url: &str) -> StoreResult<Arc<dyn Repository>> {
+    Ok(match Backend::of(url)? {
+        Backend::Sqlite => Arc::new(SqliteRepository::connect(url).await?),
+        Backend::Postgres => Arc::new(PostgresRepository::connect(url).await?),
+    })
+}
 
 /// The storage layer's one error type.
 #[derive(Debug, thiserror::Error)]
@@ -21,6 +93,12 @@ pub enum StoreError {
     Migrate(#[from] sqlx::migrate::MigrateError),
     #[error("stored data is corrupt: {0}")]
     Corrupt(String),
+    /// A database URL that names no backend, or the wrong one for the command.
+    #[error("{0}")]
+    Url(String),
+    /// What this backend does not do (e.g. `gyrocal backup` of PostgreSQL), and what to use.
+    #[error("{0}")]
+    Unsupported(String),
 }
 
 pub type StoreResult<T> = Result<T, StoreError>;
@@ -256,6 +334,8 @@ pub trait Repository: Send + Sync + 'static {
     /// Revokes the token named `name`; `None` when there is none; revoking twice keeps the
     /// first time.
     async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>>;
+    /// Closes the connections (SQLite: checkpointing the WAL). Calls after it fail.
+    async fn close(&self);
 }
 
 /// Now as RFC 3339 UTC with milliseconds, e.g. `2026-12-12T15:17:16.123Z`.
@@ -282,4 +362,42 @@ pub fn now_rfc3339() -> String {
         rem % 60,
         now.subsec_millis()
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_backend_is_named_by_the_scheme() {
+        assert_eq!(Backend::of("sqlite://g.db").unwrap(), Backend::Sqlite);
+        assert_eq!(Backend::of("sqlite::memory:").unwrap(), Backend::Sqlite);
+        assert_eq!(Backend::of("postgres://u@h/db").unwrap(), Backend::Postgres);
+        assert_eq!(
+            Backend::of("PostgreSQL://u@h/db").unwrap(),
+            Backend::Postgres
+        );
+        for bad in ["mysql://u@h/db", "gyrocal.db", ""] {
+            let e = Backend::of(bad).unwrap_err().to_string();
+            assert!(
+                e.contains("sqlite:, postgres: or postgresql:"),
+                "{bad}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn passwords_are_redacted_from_urls() {
+        assert_eq!(
+            redacted_url("postgres://gyrocal:s3cret@db:5432/gyrocal?sslmode=require"),
+            "postgres://gyrocal:***@db:5432/gyrocal?sslmode=require"
+        );
+        assert_eq!(
+            redacted_url("postgresql://gyrocal@db/gyrocal?password=s3cret&sslmode=require"),
+            "postgresql://gyrocal@db/gyrocal?password=***&sslmode=require"
+        );
+        assert_eq!(redacted_url("postgres://a:b:c@h"), "postgres://a:***@h");
+        assert_eq!(redacted_url("sqlite://data/g.db"), "sqlite://data/g.db");
+        assert_eq!(redacted_url("sqlite::memory:"), "sqlite::memory:");
+    }
 }

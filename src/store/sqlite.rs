@@ -29,7 +29,7 @@ const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, 
     c.rejected_reasons, (a.version IS NOT NULL) AS active";
 
 #[derive(FromRow)]
-struct VersionRow {
+pub(super) struct VersionRow {
     serial: String,
     version: i64,
     session_id: i64,
@@ -53,7 +53,7 @@ struct VersionRow {
     active: bool,
 }
 
-fn rms_of(r: &VersionRow) -> [AxisRms; 3] {
+pub(super) fn rms_of(r: &VersionRow) -> [AxisRms; 3] {
     [
         AxisRms {
             rms_raw_dps: r.rms_raw_x,
@@ -98,7 +98,7 @@ impl From<VersionRow> for Version {
 }
 
 #[derive(FromRow)]
-struct DeviceRow {
+pub(super) struct DeviceRow {
     serial: String,
     model: Option<String>,
     revision: Option<String>,
@@ -129,7 +129,7 @@ const DEVICE_SELECT: &str = "SELECT d.serial, d.model, d.revision, d.first_seen,
     FROM devices d LEFT JOIN active_versions a ON a.serial = d.serial";
 
 #[derive(FromRow)]
-struct SessionRow {
+pub(super) struct SessionRow {
     id: i64,
     serial: String,
     station: Option<String>,
@@ -167,7 +167,7 @@ const SESSION_SELECT: &str = "SELECT id, serial, station, operator, uploaded_at,
     sha256, size_bytes, row_count, steps_json, settings_json, uploaded_by FROM sessions";
 
 #[derive(FromRow)]
-struct TokenRow {
+pub(super) struct TokenRow {
     id: i64,
     name: String,
     role: String,
@@ -193,11 +193,22 @@ impl TryFrom<TokenRow> for TokenRecord {
 const TOKEN_COLUMNS: &str = "id, name, role, serial_prefix, created_at, revoked_at";
 
 #[derive(FromRow)]
-struct RawRow {
+pub(super) struct RawRow {
     serial: String,
     content_type: String,
     raw: Vec<u8>,
     client_gzip: bool,
+}
+
+impl From<RawRow> for RawSession {
+    fn from(r: RawRow) -> Self {
+        RawSession {
+            serial: r.serial,
+            content_type: r.content_type,
+            raw: r.raw,
+            client_gzip: r.client_gzip,
+        }
+    }
 }
 
 #[derive(FromRow)]
@@ -210,7 +221,7 @@ struct HistoryDbRow {
 }
 
 #[derive(FromRow)]
-struct AuditRow {
+pub(super) struct AuditRow {
     id: i64,
     at: String,
     actor: String,
@@ -218,6 +229,20 @@ struct AuditRow {
     serial: String,
     session_id: Option<i64>,
     version: Option<i64>,
+}
+
+impl From<AuditRow> for AuditEvent {
+    fn from(r: AuditRow) -> Self {
+        AuditEvent {
+            id: r.id,
+            at: r.at,
+            actor: r.actor,
+            action: r.action,
+            serial: r.serial,
+            session_id: r.session_id,
+            version: r.version,
+        }
+    }
 }
 
 impl SqliteRepository {
@@ -234,7 +259,7 @@ impl SqliteRepository {
             .max_connections(1)
             .connect_with(options.clone())
             .await?;
-        sqlx::migrate!("./migrations").run(&writer).await?;
+        sqlx::migrate!("./migrations/sqlite").run(&writer).await?;
         let readers = std::thread::available_parallelism().map_or(4, |n| n.get().max(2) * 2);
         let reader = SqlitePoolOptions::new()
             .max_connections(readers as u32)
@@ -560,12 +585,7 @@ impl Repository for SqliteRepository {
         .bind(id)
         .fetch_optional(&self.reader)
         .await?;
-        Ok(row.map(|r| RawSession {
-            serial: r.serial,
-            content_type: r.content_type,
-            raw: r.raw,
-            client_gzip: r.client_gzip,
-        }))
+        Ok(row.map(RawSession::from))
     }
 
     async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>> {
@@ -694,18 +714,7 @@ impl Repository for SqliteRepository {
         .bind(serial)
         .fetch_all(&self.reader)
         .await?;
-        Ok(rows
-            .into_iter()
-            .map(|r| AuditEvent {
-                id: r.id,
-                at: r.at,
-                actor: r.actor,
-                action: r.action,
-                serial: r.serial,
-                session_id: r.session_id,
-                version: r.version,
-            })
-            .collect())
+        Ok(rows.into_iter().map(AuditEvent::from).collect())
     }
 
     async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
@@ -802,5 +811,9 @@ impl Repository for SqliteRepository {
         .execute(&self.writer)
         .await?;
         Ok(())
+    }
+
+    async fn close(&self) {
+        SqliteRepository::close(self).await;
     }
 }

@@ -1,0 +1,664 @@
+//! The PostgreSQL implementation of [`Repository`], for sites that outgrow one SQLite file.
+//!
+//! One pool of connections serves reads and writes. Version numbers are allocated without gaps
+//! or duplicates, with any number of server processes on one database: every transaction that
+//! adds a version or changes the active one first locks the device's row (`SELECT ... FOR
+//! UPDATE`; the upload's device upsert takes the same lock), so writes to one device are
+//! serialised by the database, and writes to different devices run in parallel. The
+//! `(serial, version)` primary key refuses a duplicate whatever happens.
+//!
+//! The methods are in the order of [`super::sqlite`], and the row types are that module's, so a
+//! change to one backend ports to the other line by line. The SQL is portable PostgreSQL (no
+//! extensions); the schema is in `migrations/postgres/`.
+
+use super::sqlite::{AuditRow, DeviceRow, RawRow, SessionRow, TokenRow, VersionRow};
+use super::{
+    ActiveVersion, AuditEvent, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit, NewToken,
+    NewUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult, TokenRecord,
+    UploadOutcome, Version, now_rfc3339,
+};
+use async_trait::async_trait;
+use sqlx::postgres::{PgConnectOptions, PgPool, PgPoolOptions};
+// Every dynamic SQL string here is assembled from constants of this file only; values are
+// always bound, never formatted in.
+use sqlx::{AssertSqlSafe, FromRow, PgExecutor, Postgres, Transaction};
+use std::str::FromStr;
+use std::time::Duration;
+
+/// How long a request waits for a free connection of the pool before it fails.
+pub const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
+/// Longest a statement may run (PostgreSQL's `statement_timeout`), so no query holds a
+/// connection and its locks for ever.
+pub const STATEMENT_TIMEOUT: &str = "30s";
+/// Longest a statement waits for a lock (`lock_timeout`), like SQLite's busy timeout.
+pub const LOCK_TIMEOUT: &str = "10s";
+
+pub struct PostgresRepository {
+    pool: PgPool,
+}
+
+const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, c.created_by, \
+    c.coefficients_json, c.algorithm_version, \
+    c.rms_raw_x, c.rms_raw_y, c.rms_raw_z, c.rms_stage1_x, c.rms_stage1_y, c.rms_stage1_z, \
+    c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z, c.reduction_x, c.reduction_y, c.reduction_z, \
+    c.rejected_reasons, (a.version IS NOT NULL) AS active";
+
+const DEVICE_SELECT: &str = "SELECT d.serial, d.model, d.revision, d.first_seen, \
+    a.version AS active_version, \
+    (SELECT COUNT(*) FROM coefficient_sets c WHERE c.serial = d.serial) AS versions, \
+    (SELECT COUNT(*) FROM sessions s WHERE s.serial = d.serial) AS sessions \
+    FROM devices d LEFT JOIN active_versions a ON a.serial = d.serial";
+
+const SESSION_SELECT: &str = "SELECT id, serial, station, operator, uploaded_at, content_type, \
+    sha256, size_bytes, row_count, steps_json, settings_json, uploaded_by FROM sessions";
+
+const TOKEN_COLUMNS: &str = "id, name, role, serial_prefix, created_at, revoked_at";
+
+#[derive(FromRow)]
+struct HistoryDbRow {
+    model: Option<String>,
+    station: Option<String>,
+    operator: Option<String>,
+    #[sqlx(flatten)]
+    v: VersionRow,
+}
+
+impl PostgresRepository {
+    /// Connects to the database at `url` (`postgres://user:password@host:port/database`, any
+    /// parameter libpq's URLs take) and applies the embedded migrations. Several processes may
+    /// start at once: sqlx's migrator holds an advisory lock while it migrates.
+    pub async fn connect(url: &str) -> StoreResult<Self> {
+        let options = PgConnectOptions::from_str(url)?
+            .application_name("gyrocal")
+            .options([
+                ("statement_timeout", STATEMENT_TIMEOUT),
+                ("lock_timeout", LOCK_TIMEOUT),
+            ]);
+        let pool = PgPoolOptions::new()
+            .max_connections(Self::pool_size())
+            .acquire_timeout(ACQUIRE_TIMEOUT)
+            .connect_with(options)
+            .await?;
+        sqlx::migrate!("./migrations/postgres").run(&pool).await?;
+        Ok(Self { pool })
+    }
+
+    /// Connections per process: twice the cores (as many as SQLite's readers), at least 4.
+    /// Several replicas add up: keep the sum under the server's `max_connections` (100 by
+    /// default).
+    pub fn pool_size() -> u32 {
+        std::thread::available_parallelism().map_or(4, |n| (n.get() * 2).max(4)) as u32
+    }
+
+    /// The pool, for the transfer from SQLite ([`super::transfer`]).
+    pub(super) fn pool(&self) -> &PgPool {
+        &self.pool
+    }
+
+    /// Closes the pool.
+    pub async fn close(&self) {
+        self.pool.close().await;
+    }
+
+    /// Inserts the next version of `serial` for `session_id`, makes it active, audits both.
+    async fn insert_version_in(
+        tx: &mut Transaction<'_, Postgres>,
+        serial: &str,
+        session_id: i64,
+        actor: &str,
+        fit: NewFit,
+    ) -> StoreResult<UploadOutcome> {
+        lock_device_in(tx, serial).await?;
+        let now = now_rfc3339();
+        let (next,): (i64,) = sqlx::query_as(
+            "SELECT COALESCE(MAX(version), 0) + 1 FROM coefficient_sets WHERE serial = $1",
+        )
+        .bind(serial)
+        .fetch_one(&mut **tx)
+        .await?;
+        let [x, y, z] = fit.rms;
+        sqlx::query(
+            "INSERT INTO coefficient_sets (serial, version, session_id, created_at, created_by, \
+             coefficients_json, algorithm_version, rms_raw_x, rms_raw_y, rms_raw_z, \
+             rms_stage1_x, rms_stage1_y, rms_stage1_z, rms_stage2_x, rms_stage2_y, rms_stage2_z, \
+             reduction_x, reduction_y, reduction_z, rejected_reasons) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, \
+             $18, $19, $20)",
+        )
+        .bind(serial)
+        .bind(next)
+        .bind(session_id)
+        .bind(&now)
+        .bind(actor)
+        .bind(&fit.coefficients_json)
+        .bind(&fit.algorithm_version)
+        .bind(x.rms_raw_dps)
+        .bind(y.rms_raw_dps)
+        .bind(z.rms_raw_dps)
+        .bind(x.rms_stage1_dps)
+        .bind(y.rms_stage1_dps)
+        .bind(z.rms_stage1_dps)
+        .bind(x.rms_stage2_dps)
+        .bind(y.rms_stage2_dps)
+        .bind(z.rms_stage2_dps)
+        .bind(x.reduction_pct)
+        .bind(y.reduction_pct)
+        .bind(z.reduction_pct)
+        .bind(
+            fit.rejected_reasons
+                .as_ref()
+                .map(|r| serde_json::to_string(r).unwrap_or_else(|_| "[]".into())),
+        )
+        .execute(&mut **tx)
+        .await?;
+        audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
+        // A rejected version is stored but the device keeps what it had.
+        let generation = if fit.rejected_reasons.is_none() {
+            set_active_in(tx, serial, next, actor, &now).await?
+        } else {
+            0
+        };
+        // The version as just written: nothing to read back.
+        let version = Version {
+            serial: serial.to_string(),
+            version: next,
+            session_id,
+            created_at: now,
+            created_by: actor.to_string(),
+            active: fit.rejected_reasons.is_none(),
+            algorithm_version: fit.algorithm_version,
+            coefficients_json: fit.coefficients_json,
+            rms: fit.rms,
+            rejected_reasons: fit.rejected_reasons,
+        };
+        Ok(UploadOutcome {
+            session_id,
+            version,
+            generation,
+        })
+    }
+}
+
+/// Locks the device's row until the transaction ends: the writes of one device (new versions,
+/// activations) happen one after the other, in every process on the database, and the
+/// generations they allocate increase in the order they commit.
+async fn lock_device_in(tx: &mut Transaction<'_, Postgres>, serial: &str) -> StoreResult<()> {
+    sqlx::query("SELECT 1 FROM devices WHERE serial = $1 FOR UPDATE")
+        .bind(serial)
+        .execute(&mut **tx)
+        .await?;
+    Ok(())
+}
+
+/// One version of `serial`, read through `executor`: the pool, or the connection of a
+/// transaction.
+async fn version_of<'e>(
+    executor: impl PgExecutor<'e>,
+    serial: &str,
+    version: i64,
+) -> StoreResult<Option<Version>> {
+    let sql = format!(
+        "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
+         LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+         WHERE c.serial = $1 AND c.version = $2"
+    );
+    let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+        .bind(serial)
+        .bind(version)
+        .fetch_optional(executor)
+        .await?;
+    Ok(row.map(Version::from))
+}
+
+async fn audit_in(
+    tx: &mut Transaction<'_, Postgres>,
+    at: &str,
+    actor: &str,
+    action: &str,
+    serial: &str,
+    session_id: Option<i64>,
+    version: Option<i64>,
+) -> StoreResult<i64> {
+    let (id,): (i64,) = sqlx::query_as(
+        "INSERT INTO audit_events (at, actor, action, serial, session_id, version) \
+         VALUES ($1, $2, $3, $4, $5, $6) RETURNING id",
+    )
+    .bind(at)
+    .bind(actor)
+    .bind(action)
+    .bind(serial)
+    .bind(session_id)
+    .bind(version)
+    .fetch_one(&mut **tx)
+    .await?;
+    Ok(id)
+}
+
+/// Makes `version` active and returns the new generation (the id of its audit event). The
+/// caller holds the device's lock ([`lock_device_in`]).
+async fn set_active_in(
+    tx: &mut Transaction<'_, Postgres>,
+    serial: &str,
+    version: i64,
+    actor: &str,
+    now: &str,
+) -> StoreResult<i64> {
+    let generation = audit_in(tx, now, actor, "activate", serial, None, Some(version)).await?;
+    sqlx::query(
+        "INSERT INTO active_versions (serial, version, activated_at, activated_by, generation) \
+         VALUES ($1, $2, $3, $4, $5) \
+         ON CONFLICT (serial) DO UPDATE SET version = excluded.version, \
+         activated_at = excluded.activated_at, activated_by = excluded.activated_by, \
+         generation = excluded.generation",
+    )
+    .bind(serial)
+    .bind(version)
+    .bind(now)
+    .bind(actor)
+    .bind(generation)
+    .execute(&mut **tx)
+    .await?;
+    Ok(generation)
+}
+
+fn unique_violation(e: &sqlx::Error) -> bool {
+    matches!(e, sqlx::Error::Database(d) if d.is_unique_violation())
+}
+
+/// A history row from its version (as read) and the session and device columns beside it.
+fn history_row(r: HistoryDbRow) -> HistoryRow {
+    let v = Version::from(r.v);
+    HistoryRow {
+        rejected: v.rejected_reasons.is_some(),
+        serial: v.serial,
+        model: r.model,
+        station: r.station,
+        operator: r.operator,
+        version: v.version,
+        session_id: v.session_id,
+        created_at: v.created_at,
+        active: v.active,
+        rms: v.rms,
+    }
+}
+
+#[async_trait]
+impl Repository for PostgresRepository {
+    async fn ping(&self) -> StoreResult<()> {
+        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn list_devices(&self) -> StoreResult<Vec<Device>> {
+        let sql = format!("{DEVICE_SELECT} ORDER BY d.serial");
+        let rows = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows.into_iter().map(Device::from).collect())
+    }
+
+    async fn device(&self, serial: &str) -> StoreResult<Option<Device>> {
+        let sql = format!("{DEVICE_SELECT} WHERE d.serial = $1");
+        let row = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(Device::from))
+    }
+
+    async fn find_upload(
+        &self,
+        serial: &str,
+        sha256: &str,
+        idempotency_key: Option<&str>,
+    ) -> StoreResult<Option<UploadOutcome>> {
+        // The version first fitted from the session (a refit adds later ones).
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS} FROM sessions s \
+             JOIN coefficient_sets c ON c.session_id = s.id \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE s.serial = $1 AND (s.sha256 = $2 OR ($3::text IS NOT NULL AND \
+             s.idempotency_key = $3)) \
+             ORDER BY c.version LIMIT 1"
+        );
+        let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .bind(sha256)
+            .bind(idempotency_key)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(|r| {
+            let v = Version::from(r);
+            UploadOutcome {
+                session_id: v.session_id,
+                version: v,
+                generation: 0,
+            }
+        }))
+    }
+
+    async fn insert_upload(&self, u: NewUpload) -> StoreResult<UploadOutcome> {
+        let mut tx = self.pool.begin().await?;
+        let now = now_rfc3339();
+        // The upsert locks the device's row (new or not) until the commit.
+        sqlx::query(
+            "INSERT INTO devices (serial, model, revision, first_seen) VALUES ($1, $2, $3, $4) \
+             ON CONFLICT (serial) DO UPDATE SET \
+             model = COALESCE(excluded.model, devices.model), \
+             revision = COALESCE(excluded.revision, devices.revision)",
+        )
+        .bind(&u.serial)
+        .bind(&u.model)
+        .bind(&u.revision)
+        .bind(&now)
+        .execute(&mut *tx)
+        .await?;
+        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
+            "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
+             client_gzip, sha256, size_bytes, row_count, steps_json, settings_json, \
+             idempotency_key, uploaded_by) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14) \
+             RETURNING id",
+        )
+        .bind(&u.serial)
+        .bind(&u.station)
+        .bind(&u.operator)
+        .bind(&now)
+        .bind(&u.content_type)
+        .bind(&u.raw)
+        .bind(u.client_gzip)
+        .bind(&u.sha256)
+        .bind(u.size_bytes)
+        .bind(u.row_count)
+        .bind(&u.steps_json)
+        .bind(&u.settings_json)
+        .bind(&u.idempotency_key)
+        .bind(u.uploaded_by)
+        .fetch_one(&mut *tx)
+        .await;
+        let (session_id,) = match inserted {
+            Ok(id) => id,
+            Err(e) if unique_violation(&e) => {
+                return Err(StoreError::Conflict(
+                    "a session with these bytes or this idempotency key exists".into(),
+                ));
+            }
+            Err(e) => return Err(e.into()),
+        };
+        audit_in(
+            &mut tx,
+            &now,
+            &u.actor,
+            "upload",
+            &u.serial,
+            Some(session_id),
+            None,
+        )
+        .await?;
+        let outcome =
+            Self::insert_version_in(&mut tx, &u.serial, session_id, &u.actor, u.fit).await?;
+        tx.commit().await?;
+        Ok(outcome)
+    }
+
+    async fn insert_refit(
+        &self,
+        session_id: i64,
+        actor: &str,
+        fit: NewFit,
+    ) -> StoreResult<Option<UploadOutcome>> {
+        let mut tx = self.pool.begin().await?;
+        let serial: Option<(String,)> = sqlx::query_as("SELECT serial FROM sessions WHERE id = $1")
+            .bind(session_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let Some((serial,)) = serial else {
+            return Ok(None);
+        };
+        let outcome = Self::insert_version_in(&mut tx, &serial, session_id, actor, fit).await?;
+        tx.commit().await?;
+        Ok(Some(outcome))
+    }
+
+    async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>> {
+        let sql = format!("{SESSION_SELECT} WHERE serial = $1 ORDER BY id");
+        let rows = sqlx::query_as::<_, SessionRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows.into_iter().map(SessionMeta::from).collect())
+    }
+
+    async fn session(&self, id: i64) -> StoreResult<Option<SessionMeta>> {
+        let sql = format!("{SESSION_SELECT} WHERE id = $1");
+        let row = sqlx::query_as::<_, SessionRow>(AssertSqlSafe(sql))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(SessionMeta::from))
+    }
+
+    async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>> {
+        let row = sqlx::query_as::<_, RawRow>(
+            "SELECT serial, content_type, raw, client_gzip FROM sessions WHERE id = $1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(row.map(RawSession::from))
+    }
+
+    async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>> {
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS}, a.generation AS generation FROM active_versions a \
+             JOIN coefficient_sets c ON c.serial = a.serial AND c.version = a.version \
+             WHERE a.serial = $1"
+        );
+        #[derive(FromRow)]
+        struct Row {
+            #[sqlx(flatten)]
+            v: VersionRow,
+            generation: i64,
+        }
+        let row = sqlx::query_as::<_, Row>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(|r| ActiveVersion {
+            version: r.v.into(),
+            generation: r.generation,
+        }))
+    }
+
+    async fn versions(&self, serial: &str) -> StoreResult<Vec<Version>> {
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE c.serial = $1 ORDER BY c.version"
+        );
+        let rows = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows.into_iter().map(Version::from).collect())
+    }
+
+    async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>> {
+        version_of(&self.pool, serial, version).await
+    }
+
+    async fn activate(
+        &self,
+        serial: &str,
+        version: i64,
+        actor: &str,
+    ) -> StoreResult<Option<ActiveVersion>> {
+        let mut tx = self.pool.begin().await?;
+        lock_device_in(&mut tx, serial).await?;
+        let Some(mut existing) = version_of(&mut *tx, serial, version).await? else {
+            return Ok(None);
+        };
+        if let Some(reasons) = &existing.rejected_reasons {
+            return Err(StoreError::Conflict(format!(
+                "version {version} of {serial:?} was rejected by the acceptance limits ({}); a \
+                 rejected version cannot be activated",
+                reasons.join("; ")
+            )));
+        }
+        let now = now_rfc3339();
+        let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
+        tx.commit().await?;
+        // The row just read, now the active one: nothing else about it changed.
+        existing.active = true;
+        Ok(Some(ActiveVersion {
+            version: existing,
+            generation,
+        }))
+    }
+
+    async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {
+        let filter = "FROM coefficient_sets c \
+             JOIN devices d ON d.serial = c.serial \
+             JOIN sessions s ON s.id = c.session_id \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE ($1::text IS NULL OR c.serial = $1) AND ($2::text IS NULL OR d.model = $2) \
+             AND ($3::text IS NULL OR s.station = $3) \
+             AND ($4::text IS NULL OR c.created_at >= $4) \
+             AND ($5::text IS NULL OR c.created_at < $5)";
+        let sql = format!(
+            "SELECT d.model, s.station, s.operator, {VERSION_COLUMNS} {filter} \
+             ORDER BY c.created_at, c.serial, c.version LIMIT $6 OFFSET $7"
+        );
+        let rows = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
+            .bind(&f.serial)
+            .bind(&f.model)
+            .bind(&f.station)
+            .bind(&f.from)
+            .bind(&f.to)
+            .bind(f.limit)
+            .bind(f.offset)
+            .fetch_all(&self.pool)
+            .await?;
+        let (total,): (i64,) = sqlx::query_as(AssertSqlSafe(format!("SELECT COUNT(*) {filter}")))
+            .bind(&f.serial)
+            .bind(&f.model)
+            .bind(&f.station)
+            .bind(&f.from)
+            .bind(&f.to)
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((rows.into_iter().map(history_row).collect(), total))
+    }
+
+    async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {
+        let rows = sqlx::query_as::<_, AuditRow>(
+            "SELECT id, at, actor, action, serial, session_id, version FROM audit_events \
+             WHERE serial = $1 ORDER BY id",
+        )
+        .bind(serial)
+        .fetch_all(&self.pool)
+        .await?;
+        Ok(rows.into_iter().map(AuditEvent::from).collect())
+    }
+
+    async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
+        let now = now_rfc3339();
+        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
+            "INSERT INTO api_tokens (name, role, serial_prefix, token_sha256, created_at) \
+             VALUES ($1, $2, $3, $4, $5) RETURNING id",
+        )
+        .bind(&t.name)
+        .bind(t.role.as_str())
+        .bind(&t.serial_prefix)
+        .bind(&t.token_sha256)
+        .bind(&now)
+        .fetch_one(&self.pool)
+        .await;
+        let (id,) = match inserted {
+            Ok(id) => id,
+            Err(e) if unique_violation(&e) => {
+                return Err(StoreError::Conflict(format!(
+                    "a token named {:?} exists already",
+                    t.name
+                )));
+            }
+            Err(e) => return Err(e.into()),
+        };
+        Ok(TokenRecord {
+            id,
+            name: t.name,
+            role: t.role,
+            serial_prefix: t.serial_prefix,
+            created_at: now,
+            revoked_at: None,
+        })
+    }
+
+    async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>> {
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens WHERE token_sha256 = $1");
+        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .bind(token_sha256)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.map(TokenRecord::try_from).transpose()
+    }
+
+    async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>> {
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens ORDER BY id");
+        let rows = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .fetch_all(&self.pool)
+            .await?;
+        rows.into_iter().map(TokenRecord::try_from).collect()
+    }
+
+    async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>> {
+        let sql = format!(
+            "UPDATE api_tokens SET revoked_at = COALESCE(revoked_at, $1) WHERE name = $2 \
+             RETURNING {TOKEN_COLUMNS}"
+        );
+        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .bind(now_rfc3339())
+            .bind(name)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.map(TokenRecord::try_from).transpose()
+    }
+
+    async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>> {
+        let row: Option<(String, String, String, String)> = sqlx::query_as(
+            "SELECT model, limits_json, updated_at, updated_by FROM model_limits \
+             WHERE model = $1",
+        )
+        .bind(model)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(
+            row.map(|(model, limits_json, updated_at, updated_by)| ModelLimits {
+                model,
+                limits_json,
+                updated_at,
+                updated_by,
+            }),
+        )
+    }
+
+    async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {
+        sqlx::query(
+            "INSERT INTO model_limits (model, limits_json, updated_at, updated_by) \
+             VALUES ($1, $2, $3, $4) ON CONFLICT (model) DO UPDATE SET \
+             limits_json = excluded.limits_json, updated_at = excluded.updated_at, \
+             updated_by = excluded.updated_by",
+        )
+        .bind(&l.model)
+        .bind(&l.limits_json)
+        .bind(&l.updated_at)
+        .bind(&l.updated_by)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    async fn close(&self) {
+        PostgresRepository::close(self).await;
+    }
+}
