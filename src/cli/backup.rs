@@ -7,7 +7,7 @@ use std::path::PathBuf;
 pub struct BackupArgs {
     /// The new database file to write (must not exist).
     pub out: PathBuf,
-    /// SQLite database URL of the running (or stopped) service.
+    /// SQLite database URL of the running (or stopped) service (for PostgreSQL, use pg_dump).
     #[arg(long, env = "GYROCAL_DATABASE", default_value = "sqlite://gyrocal.db")]
     pub database: String,
 }
@@ -21,7 +21,12 @@ pub fn run(args: &BackupArgs, mut out: impl Write) -> Result<(), CliError> {
         .map_err(CliError::Output)?;
     let report = runtime
         .block_on(crate::store::backup::backup(&args.database, &args.out))
-        .map_err(|e| CliError::Usage(format!("backup of {}: {e}", args.database)))?;
+        .map_err(|e| {
+            CliError::Usage(format!(
+                "backup of {}: {e}",
+                crate::store::redacted_url(&args.database)
+            ))
+        })?;
     writeln!(
         out,
         "backed up {} to {}: {} bytes, {} coefficient sets, integrity ok",

@@ -8,7 +8,8 @@ pub struct ServeArgs {
     /// Address to listen on.
     #[arg(long, env = "GYROCAL_LISTEN", default_value = "127.0.0.1:8080")]
     pub listen: SocketAddr,
-    /// SQLite database URL; the file is created and migrated if missing.
+    /// Database URL: `sqlite://file.db` (created and migrated if missing) or
+    /// `postgres://user@host:port/database` (migrated).
     #[arg(long, env = "GYROCAL_DATABASE", default_value = "sqlite://gyrocal.db")]
     pub database: String,
     /// Largest request body, bytes.

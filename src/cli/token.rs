@@ -5,13 +5,14 @@
 
 use super::CliError;
 use crate::auth::{Role, check_name, generate_token, token_hash};
-use crate::store::{NewToken, Repository, SqliteRepository, StoreError, TokenRecord};
+use crate::store::{NewToken, Repository, StoreError, TokenRecord};
 use clap::{Args, Subcommand};
 use std::io::Write;
 
 #[derive(Debug, Args)]
 pub struct TokenArgs {
-    /// SQLite database URL (as for `serve`); created and migrated if missing.
+    /// Database URL (as for `serve`): `sqlite://file.db`, created and migrated if missing, or
+    /// `postgres://...`, migrated.
     #[arg(
         long,
         env = "GYROCAL_DATABASE",
@@ -92,17 +93,20 @@ pub fn run(args: &TokenArgs, mut out: impl Write) -> Result<(), CliError> {
         .build()
         .map_err(CliError::Output)?;
     runtime.block_on(async {
-        let repo = SqliteRepository::connect(&args.database)
-            .await
-            .map_err(|e| CliError::Usage(format!("database {}: {e}", args.database)))?;
-        let result = command(&repo, &args.command, &mut out).await;
+        let repo = crate::store::connect(&args.database).await.map_err(|e| {
+            CliError::Usage(format!(
+                "database {}: {e}",
+                crate::store::redacted_url(&args.database)
+            ))
+        })?;
+        let result = command(repo.as_ref(), &args.command, &mut out).await;
         repo.close().await;
         result
     })
 }
 
 async fn command(
-    repo: &SqliteRepository,
+    repo: &dyn Repository,
     command: &TokenCommand,
     out: &mut impl Write,
 ) -> Result<(), CliError> {

@@ -4,7 +4,7 @@
 mod listeners;
 
 use crate::http::{AppState, Application, DEFAULT_BODY_LIMIT, app};
-use crate::store::{SqliteRepository, StoreError};
+use crate::store::{Repository, StoreError};
 use std::future::Future;
 use std::io;
 use std::net::SocketAddr;
@@ -14,7 +14,7 @@ use std::sync::Arc;
 #[derive(Clone, Debug)]
 pub struct ServerConfig {
     pub listen: SocketAddr,
-    /// `sqlite://path/to/file.db`.
+    /// `sqlite://path/to/file.db` or `postgres://user@host:port/database`.
     pub database: String,
     pub body_limit: usize,
     /// Ingest + fit jobs at once; default: the number of cores.
@@ -51,12 +51,15 @@ fn cores() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get())
 }
 
-/// `gyrocal-signing.key` beside the file of a `sqlite:` URL.
+/// `gyrocal-signing.key` beside the file of a `sqlite:` URL; in the current directory for
+/// another database (PostgreSQL), whose replicas must all be given the same key.
 pub fn default_signing_key_path(database: &str) -> PathBuf {
-    let path = database
+    let Some(path) = database
         .strip_prefix("sqlite://")
         .or_else(|| database.strip_prefix("sqlite:"))
-        .unwrap_or(database);
+    else {
+        return PathBuf::from("gyrocal-signing.key");
+    };
     let path = path.split('?').next().unwrap_or("");
     let dir = match path {
         "" | ":memory:" => None,
@@ -83,7 +86,7 @@ pub enum ServerError {
 /// A server bound to its address, with its database open and migrated.
 pub struct Server {
     listeners: listeners::ListenerGroup,
-    repo: Arc<SqliteRepository>,
+    repo: Arc<dyn Repository>,
     state: AppState,
 }
 
@@ -92,12 +95,12 @@ impl Server {
         let signing_key = Arc::new(crate::signing::Keypair::load_or_create(
             &config.signing_key_path(),
         )?);
-        let repo = Arc::new(SqliteRepository::connect(&config.database).await.map_err(
-            |source| ServerError::Store {
-                url: config.database.clone(),
+        let repo = crate::store::connect(&config.database)
+            .await
+            .map_err(|source| ServerError::Store {
+                url: crate::store::redacted_url(&config.database),
                 source,
-            },
-        )?);
+            })?;
         let listeners = listeners::ListenerGroup::bind(config.listen, config.http_threads)
             .await
             .map_err(|source| ServerError::Bind {
@@ -228,7 +231,7 @@ async fn warn_without_tokens(repo: &dyn crate::store::Repository) {
 pub async fn serve(config: ServerConfig) -> Result<(), ServerError> {
     let server = Server::bind(&config).await?;
     warn_without_tokens(server.repo.as_ref()).await;
-    tracing::info!(addr = %server.local_addr()?, database = %config.database, "gyrocal serving");
+    tracing::info!(addr = %server.local_addr()?, database = %crate::store::redacted_url(&config.database), "gyrocal serving");
     server.run(shutdown_signal()).await
 }
 
@@ -248,6 +251,10 @@ mod tests {
         );
         assert_eq!(
             default_signing_key_path("sqlite::memory:"),
+            Path::new("gyrocal-signing.key")
+        );
+        assert_eq!(
+            default_signing_key_path("postgres://gyrocal@db.example/gyrocal"),
             Path::new("gyrocal-signing.key")
         );
     }
