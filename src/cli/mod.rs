@@ -6,6 +6,7 @@ mod error;
 mod evaluate;
 mod fit;
 mod input;
+mod migrate_db;
 mod openapi;
 mod report;
 mod serve;
@@ -37,7 +38,7 @@ pub enum Command {
     Apply(apply::ApplyArgs),
     /// Judge a coefficient set on another session (held-out evaluation).
     Evaluate(evaluate::EvaluateArgs),
-    /// Run the calibration service (HTTP API over a SQLite database).
+    /// Run the calibration service (HTTP API over a SQLite or PostgreSQL database).
     Serve(serve::ServeArgs),
     /// Print the service's OpenAPI document.
     Openapi(openapi::OpenapiArgs),
@@ -45,6 +46,8 @@ pub enum Command {
     Backup(backup::BackupArgs),
     /// Create, list and revoke API tokens.
     Token(token::TokenArgs),
+    /// Copy a site's SQLite database into an empty PostgreSQL database, keeping every row.
+    MigrateDb(migrate_db::MigrateDbArgs),
 }
 
 /// Runs one command, writing its output to stdout.
@@ -61,5 +64,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Openapi(args) => openapi::run(&args, stdout()),
         Command::Backup(args) => backup::run(&args, stdout()),
         Command::Token(args) => token::run(&args, stdout()),
+        Command::MigrateDb(args) => migrate_db::run(&args, stdout()),
     }
 }
