@@ -63,7 +63,7 @@ async fn world() -> World {
     let device_other = app.token(Role::Device, "line-b", Some("OTHER-")).await;
     let qa = app.token(Role::Qa, "qa-1", None).await;
     let revoked = app.token(Role::Admin, "old-admin", None).await;
-    gyrocal::store::Repository::revoke_token(&app.repo, "old-admin")
+    gyrocal::store::Repository::revoke_token(&*app.repo, "old-admin")
         .await
         .unwrap()
         .unwrap();
@@ -444,7 +444,7 @@ async fn a_fresh_server_answers_401_until_a_token_exists_and_a_revoked_token_sto
         qa.get(app.api("/devices")).send().await.unwrap().status(),
         200
     );
-    gyrocal::store::Repository::revoke_token(&app.repo, "qa-temp")
+    gyrocal::store::Repository::revoke_token(&*app.repo, "qa-temp")
         .await
         .unwrap();
     // The server caches lookups for TOKEN_CACHE_TTL (2 s); allow 1 s more for scheduling.

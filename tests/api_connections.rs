@@ -107,15 +107,14 @@ async fn an_unread_body_is_drained_and_the_next_request_on_the_connection_is_ans
 #[tokio::test]
 async fn shutdown_finishes_the_uploads_in_flight_on_every_serving_thread() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = format!("sqlite://{}", dir.path().join("gyrocal.db").display());
+    let database = support::test_database(dir.path()).await;
     let mut config = ServerConfig::new("127.0.0.1:0".parse().unwrap(), database.clone());
     config.http_threads = 4;
+    config.signing_key = Some(dir.path().join("gyrocal-signing.key"));
     let server = Server::bind(&config).await.unwrap();
     let addr = server.local_addr().unwrap();
-    let repo = gyrocal::store::SqliteRepository::connect(&database)
-        .await
-        .unwrap();
-    let (token, _) = gyrocal::cli::token::create_token(&repo, Role::Station, "conn-st", None)
+    let repo = gyrocal::store::connect(&database).await.unwrap();
+    let (token, _) = gyrocal::cli::token::create_token(&*repo, Role::Station, "conn-st", None)
         .await
         .unwrap();
     repo.close().await;

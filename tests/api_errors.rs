@@ -268,7 +268,7 @@ async fn uploads_refused_before_their_body_is_read_leave_the_connection_usable()
         .build()
         .unwrap();
     let (station, _) =
-        gyrocal::cli::token::create_token(&app.repo, gyrocal::auth::Role::Station, "st", None)
+        gyrocal::cli::token::create_token(&*app.repo, gyrocal::auth::Role::Station, "st", None)
             .await
             .unwrap();
     let body = session_csv(1);

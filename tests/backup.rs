@@ -24,6 +24,12 @@ async fn open(path: &std::path::Path) -> sqlx::SqliteConnection {
 
 #[tokio::test]
 async fn a_backup_taken_while_uploads_run_is_consistent_and_has_the_versions() {
+    if support::skip_on_postgres(
+        "gyrocal backup is SQLite's VACUUM INTO; tests/postgres_backend.rs checks that it names \
+         pg_dump for a PostgreSQL URL",
+    ) {
+        return;
+    }
     let app = spawn_app().await;
     for seed in 1..=2 {
         let serial = format!("BK-{seed}");

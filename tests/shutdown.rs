@@ -12,7 +12,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 #[tokio::test]
 async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = format!("sqlite://{}", dir.path().join("gyrocal.db").display());
+    let database = support::test_database(dir.path()).await;
     let created = Command::new(env!("CARGO_BIN_EXE_gyrocal"))
         .args([
             "token",
@@ -34,6 +34,8 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
         .to_string();
     let mut child = Command::new(env!("CARGO_BIN_EXE_gyrocal"))
         .args(["serve", "--listen", "127.0.0.1:0", "--database", &database])
+        .arg("--signing-key")
+        .arg(dir.path().join("gyrocal-signing.key"))
         .args(["--log-format", "json"])
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())

@@ -1,12 +1,15 @@
-//! Test harness: a real server on 127.0.0.1:0 over a real SQLite file in a temp dir.
+//! Test harness: a real server on 127.0.0.1:0 over a real SQLite file in a temp dir, or, when
+//! `GYROCAL_TEST_POSTGRES` names a PostgreSQL cluster (`scripts/with-postgres.sh` sets it), over
+//! a fresh database of its own on that cluster.
 #![allow(dead_code)]
 
 use gyrocal::auth::Role;
 use gyrocal::calib::simulator::{DeviceModel, SessionPlan, simulate};
 use gyrocal::ingest::{CsvColumns, write_csv};
 use gyrocal::server::{Server, ServerConfig};
-use gyrocal::store::SqliteRepository;
+use gyrocal::store::Repository;
 use std::net::SocketAddr;
+use std::sync::Arc;
 use tempfile::TempDir;
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
@@ -18,7 +21,7 @@ pub struct TestApp {
     /// A client without a token.
     pub anonymous: reqwest::Client,
     /// The database, opened a second time as the CLI does (for creating tokens).
-    pub repo: SqliteRepository,
+    pub repo: Arc<dyn Repository>,
     pub dir: TempDir,
     pub database: String,
     shutdown: oneshot::Sender<()>,
@@ -36,7 +39,7 @@ impl TestApp {
 
     /// Creates a token the way `gyrocal token create` does and returns it.
     pub async fn token(&self, role: Role, name: &str, serial_prefix: Option<&str>) -> String {
-        gyrocal::cli::token::create_token(&self.repo, role, name, serial_prefix)
+        gyrocal::cli::token::create_token(&*self.repo, role, name, serial_prefix)
             .await
             .expect("token created")
             .0
@@ -120,14 +123,14 @@ pub async fn spawn_app() -> TestApp {
 }
 
 pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
-    let database = format!("sqlite://{}", dir.path().join("gyrocal.db").display());
+    let database = test_database(dir.path()).await;
     let mut config = ServerConfig::new("127.0.0.1:0".parse().expect("addr"), database.clone());
     config.body_limit = body_limit;
+    // Where a SQLite database keeps it by default, whatever the backend.
+    config.signing_key = Some(dir.path().join("gyrocal-signing.key"));
     let server = Server::bind(&config).await.expect("server binds");
     let addr = server.local_addr().expect("addr");
-    let repo = SqliteRepository::connect(&database)
-        .await
-        .expect("database");
+    let repo = gyrocal::store::connect(&database).await.expect("database");
     // `test-admin`; on a database reused after a restart, `test-admin-2`, ...
     let mut admin = None;
     for n in 1..100 {
@@ -136,7 +139,7 @@ pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
             n => format!("test-admin-{n}"),
         };
         if let Ok((token, _)) =
-            gyrocal::cli::token::create_token(&repo, Role::Admin, &name, None).await
+            gyrocal::cli::token::create_token(&*repo, Role::Admin, &name, None).await
         {
             admin = Some(token);
             break;
@@ -162,6 +165,54 @@ pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
         shutdown,
         handle,
     }
+}
+
+/// The PostgreSQL cluster the suite runs against (`GYROCAL_TEST_POSTGRES`, an admin URL), if any.
+pub fn test_postgres() -> Option<String> {
+    std::env::var("GYROCAL_TEST_POSTGRES")
+        .ok()
+        .filter(|url| !url.is_empty())
+}
+
+/// True, after saying why, when the suite runs against PostgreSQL: for the tests that are about
+/// SQLite itself (its file, its backup, its locking).
+pub fn skip_on_postgres(reason: &str) -> bool {
+    let skip = test_postgres().is_some();
+    if skip {
+        eprintln!("skipped on PostgreSQL (GYROCAL_TEST_POSTGRES is set): {reason}");
+    }
+    skip
+}
+
+/// The database of an app in `dir`: its SQLite file, or on PostgreSQL a fresh database
+/// `test_<random>` of its own, created on the cluster; the name is kept in `dir`, so an app
+/// started again in the same directory finds its data, as with SQLite.
+pub async fn test_database(dir: &std::path::Path) -> String {
+    use sqlx::Connection;
+    let Some(admin) = test_postgres() else {
+        return format!("sqlite://{}", dir.join("gyrocal.db").display());
+    };
+    let (cluster, _) = admin
+        .rsplit_once('/')
+        .expect("GYROCAL_TEST_POSTGRES is postgres://user@host:port/database");
+    let kept = dir.join("postgres-database");
+    if let Ok(name) = std::fs::read_to_string(&kept) {
+        return format!("{cluster}/{name}");
+    }
+    let mut random = [0u8; 8];
+    getrandom::fill(&mut random).expect("random database name");
+    let name = format!("test_{}", u64::from_le_bytes(random));
+    let mut connection = sqlx::postgres::PgConnection::connect(&admin)
+        .await
+        .expect("the PostgreSQL cluster of GYROCAL_TEST_POSTGRES answers");
+    // The name is made here of digits only: nothing to quote.
+    sqlx::query(sqlx::AssertSqlSafe(format!("CREATE DATABASE {name}")))
+        .execute(&mut connection)
+        .await
+        .expect("CREATE DATABASE");
+    connection.close().await.expect("close");
+    std::fs::write(&kept, &name).expect("database name kept");
+    format!("{cluster}/{name}")
 }
 
 /// A client that sends `Authorization: Bearer <token>` with every request.
