@@ -30,10 +30,18 @@ impl Backend {
         match scheme.as_deref() {
             Some("sqlite") => Ok(Backend::Sqlite),
             Some("postgres" | "postgresql") => Ok(Backend::Postgres),
-            _ => Err(StoreError::Url(format!(
-                "the database URL must start with sqlite:, postgres: or postgresql: (got {:?})",
-                url.chars().take(12).collect::<String>()
-            ))),
+            // Only the scheme is shown: the rest may hold a password.
+            Some(other)
+                if other.len() <= 16 && other.chars().all(|c| c.is_ascii_alphanumeric()) =>
+            {
+                Err(StoreError::Url(format!(
+                    "the database URL must start with sqlite:, postgres: or postgresql: (not \
+                     {other}:)"
+                )))
+            }
+            _ => Err(StoreError::Url(
+                "the database URL must start with sqlite:, postgres: or postgresql:".into(),
+            )),
         }
     }
 }

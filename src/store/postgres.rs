@@ -18,14 +18,15 @@ use super::{
     UploadOutcome, Version, now_rfc3339,
 };
 use async_trait::async_trait;
-use sqlx::postgres::{PgConnectOptions, PgPool, PgPoolOptions};
+use sqlx::postgres::{PgConnectOptions, PgConnection, PgPool, PgPoolOptions};
 // Every dynamic SQL string here is assembled from constants of this file only; values are
 // always bound, never formatted in.
-use sqlx::{AssertSqlSafe, FromRow, PgExecutor, Postgres, Transaction};
+use sqlx::{AssertSqlSafe, Connection, FromRow, PgExecutor, Postgres, Transaction};
 use std::str::FromStr;
 use std::time::Duration;
 
-/// How long a request waits for a free connection of the pool before it fails.
+/// How long a request waits for a free connection of the pool before it fails, and start-up for
+/// its first connection.
 pub const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
 /// Longest a statement may run (PostgreSQL's `statement_timeout`), so no query holds a
 /// connection and its locks for ever.
@@ -74,12 +75,26 @@ impl PostgresRepository {
                 ("statement_timeout", STATEMENT_TIMEOUT),
                 ("lock_timeout", LOCK_TIMEOUT),
             ]);
+        // One connection first, for the migrations: a wrong host, password or database fails
+        // here at once with PostgreSQL's own reason, where the pool would retry until its
+        // acquire timeout and report only that it timed out.
+        let mut first = tokio::time::timeout(ACQUIRE_TIMEOUT, PgConnection::connect_with(&options))
+            .await
+            .map_err(|_| {
+                sqlx::Error::Io(std::io::Error::new(
+                    std::io::ErrorKind::TimedOut,
+                    format!("no connection within {} s", ACQUIRE_TIMEOUT.as_secs()),
+                ))
+            })??;
+        sqlx::migrate!("./migrations/postgres")
+            .run(&mut first)
+            .await?;
+        first.close().await?;
         let pool = PgPoolOptions::new()
             .max_connections(Self::pool_size())
             .acquire_timeout(ACQUIRE_TIMEOUT)
             .connect_with(options)
             .await?;
-        sqlx::migrate!("./migrations/postgres").run(&pool).await?;
         Ok(Self { pool })
     }
 
