@@ -8,6 +8,7 @@ mod fit;
 mod input;
 mod migrate_db;
 mod openapi;
+mod probe;
 mod report;
 mod serve;
 mod simulate;
@@ -48,6 +49,8 @@ pub enum Command {
     Token(token::TokenArgs),
     /// Copy a site's SQLite database into an empty PostgreSQL database, keeping every row.
     MigrateDb(migrate_db::MigrateDbArgs),
+    /// Health check: GET /readyz on the address `serve` listens on; exit 0 if it answers 200.
+    Probe(probe::ProbeArgs),
 }
 
 /// Runs one command, writing its output to stdout.
@@ -65,5 +68,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Backup(args) => backup::run(&args, stdout()),
         Command::Token(args) => token::run(&args, stdout()),
         Command::MigrateDb(args) => migrate_db::run(&args, stdout()),
+        Command::Probe(args) => probe::run(&args, stdout()),
     }
 }
