@@ -109,6 +109,10 @@ const TABLES: &[(&str, &str)] = &[
     ("audit_events", "id"),
 ];
 
+/// Columns only SQLite keeps, emptied by a migration that PostgreSQL's schema does without
+/// (migrations/sqlite/20261213000002_idempotency_scope.sql): asserted NULL, left out.
+const RETIRED: &[(&str, &str)] = &[("sessions", "idempotency_key")];
+
 /// Every row of every table of the SQLite database as text: column = value, blobs by their
 /// SHA-256, reals exactly, booleans as the 0/1 SQLite keeps.
 async fn sqlite_rows(url: &str) -> Vec<String> {
@@ -135,6 +139,10 @@ async fn sqlite_rows(url: &str) -> Vec<String> {
                     let v: Option<Vec<u8>> = row.try_get(i).unwrap();
                     format!("{:?}", v.map(|b| hex_sha256(&b)))
                 };
+                if RETIRED.contains(&(*table, c.name())) {
+                    assert_eq!(value, "None", "{table}.{} is retired", c.name());
+                    continue;
+                }
                 columns.push((c.name().to_string(), value));
             }
             columns.sort();
@@ -214,7 +222,8 @@ async fn a_site_moved_from_sqlite_to_postgres_is_the_same_site_row_for_row() {
 
     // The site, built over HTTP on SQLite: tokens of every kind (one revoked), limits, plain,
     // gzip and idempotent uploads on three devices, a refit, a rejected fit, an activation
-    // of an older version.
+    // of an older version, a model set by an admin (audited with its detail) after a version
+    // was judged without one.
     let repo = gyrocal::store::connect(&sqlite).await.unwrap();
     let (admin, _) = gyrocal::cli::token::create_token(repo.as_ref(), Role::Admin, "adm", None)
         .await
@@ -281,6 +290,13 @@ async fn a_site_moved_from_sqlite_to_postgres_is_the_same_site_row_for_row() {
     assert_eq!(r.status(), 200);
     let rejected = upload("MG-2", 5, "", false, None).await;
     assert_eq!(rejected["status"], "rejected", "{rejected}");
+    let r = admin_client
+        .put(api("/devices/OTHER-9/model"))
+        .json(&json!({"model": "OT-1"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
     // What a device is served, signed, before the move.
     let device_client = client_with(&device);
     let fetch = |addr: std::net::SocketAddr| {
@@ -332,8 +348,19 @@ async fn a_site_moved_from_sqlite_to_postgres_is_the_same_site_row_for_row() {
                 .any(|r| r.contains("client_gzip=Some(1)"))
             && before_rows
                 .iter()
-                .any(|r| r.contains("idempotency_key=Some(\"batch-1\")")),
-        "the site has what the test means it to have"
+                .any(|r| r.contains("scoped_idempotency_key=Some(\"batch-1\")"))
+            && before_rows
+                .iter()
+                .any(|r| r.contains("judged_model=Some(\"MG-300\")"))
+            && before_rows.iter().any(|r| {
+                r.starts_with("coefficient_sets:")
+                    && r.contains("serial=Some(\"OTHER-9\")")
+                    && r.contains("judged_model=None")
+            })
+            && before_rows
+                .iter()
+                .any(|r| r.contains("detail=Some(\"model set to \\\"OT-1\\\"\")")),
+        "the site has what the test means it to have: {before_rows:#?}"
     );
     // ... and everything the repository reads, the raw uploads' SHA-256 among it.
     let postgres_repo = gyrocal::store::connect(&postgres).await.unwrap();
@@ -408,5 +435,59 @@ async fn migrate_db_refuses_urls_of_the_wrong_backend_and_a_missing_source() {
     assert!(
         !dir.path().join("none.db").exists(),
         "the source is never created"
+    );
+}
+
+/// A value in a column SQLite keeps only because it cannot drop it (`sessions.idempotency_key`,
+/// emptied by the idempotency-scope migration) would be lost in the move: refused, naming the
+/// column, with nothing written to the target.
+#[tokio::test]
+async fn a_value_in_a_retired_sqlite_column_stops_the_move_before_anything_is_copied() {
+    if support::test_postgres().is_none() {
+        eprintln!("skipped: GYROCAL_TEST_POSTGRES is not set; run under scripts/with-postgres.sh");
+        return;
+    }
+    let dir = tempfile::TempDir::new().unwrap();
+    let sqlite = format!("sqlite://{}", dir.path().join("site.db").display());
+    let (addr, stop, handle) = {
+        let repo = gyrocal::store::connect(&sqlite).await.unwrap();
+        repo.close().await;
+        serve(&sqlite, dir.path()).await
+    };
+    let repo = gyrocal::store::connect(&sqlite).await.unwrap();
+    let (station, _) = gyrocal::cli::token::create_token(repo.as_ref(), Role::Station, "st", None)
+        .await
+        .unwrap();
+    repo.close().await;
+    let r = client_with(&station)
+        .post(format!("http://{addr}/api/v1/devices/RT-1/sessions"))
+        .header("content-type", "text/csv")
+        .body(session_csv(1))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let _ = stop.send(());
+    handle.await.unwrap();
+    // As an old gyrocal's row the migration missed, or a hand edit, would leave it.
+    let pool = sqlx::SqlitePool::connect(&sqlite).await.unwrap();
+    sqlx::query("UPDATE sessions SET idempotency_key = 'old-key'")
+        .execute(&pool)
+        .await
+        .unwrap();
+    pool.close().await;
+
+    std::fs::create_dir(dir.path().join("pg")).unwrap();
+    let postgres = support::test_database(&dir.path().join("pg")).await;
+    let moved = migrate_db(&sqlite, &postgres);
+    assert_eq!(moved.status.code(), Some(2), "{moved:?}");
+    let message = String::from_utf8_lossy(&moved.stderr);
+    assert!(
+        message.contains("retired column idempotency_key") && message.contains("sessions"),
+        "{message}"
+    );
+    assert!(
+        postgres_rows(&postgres).await.is_empty(),
+        "nothing was copied"
     );
 }

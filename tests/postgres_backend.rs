@@ -77,7 +77,7 @@ async fn concurrent_uploads_and_refits_through_two_pools_number_the_versions_1_t
         tasks.push(tokio::spawn(async move {
             if n % 3 == 0 {
                 let fit = upload("RACE-1", n, "{}").fit;
-                repo.insert_refit(session, "test", fit)
+                repo.insert_refit(session, "test", Some("M"), fit)
                     .await
                     .unwrap()
                     .unwrap()
@@ -135,6 +135,81 @@ async fn concurrent_uploads_and_refits_through_two_pools_number_the_versions_1_t
     for repo in repos {
         repo.close().await;
     }
+}
+
+/// An admin changes a device's model while uploads judged by the old one run in another
+/// process: each upload either committed before the change (its version judged by the old
+/// model, its events before the change's) or is refused as a model conflict with nothing
+/// written; no version judged by the old model is stored after the change. The check happens
+/// under the device's row lock, inside the upload's transaction.
+#[tokio::test]
+async fn a_model_change_racing_uploads_judged_by_the_old_model_lets_none_through_after_it() {
+    let Some((_dir, url)) = fresh_database().await else {
+        return;
+    };
+    let a = Arc::new(PostgresRepository::connect(&url).await.unwrap());
+    let b = Arc::new(PostgresRepository::connect(&url).await.unwrap());
+    a.insert_upload(upload("MC-1", 0, "{}")).await.unwrap();
+    let mut tasks = Vec::new();
+    let mut change = None;
+    for n in 1..=16u64 {
+        let repo = a.clone();
+        tasks.push(tokio::spawn(async move {
+            repo.insert_upload(upload("MC-1", n, "{}")).await
+        }));
+        if n == 8 {
+            let repo = b.clone();
+            change = Some(tokio::spawn(async move {
+                repo.set_model("MC-1", "N", "admin").await
+            }));
+        }
+    }
+    let changed = change.unwrap().await.unwrap().unwrap();
+    assert_eq!(changed.model.as_deref(), Some("N"));
+    let (mut stored, mut refused) = (0, 0);
+    for t in tasks {
+        match t.await.unwrap() {
+            Ok(_) => stored += 1,
+            Err(StoreError::ModelConflict {
+                serial,
+                device,
+                request,
+            }) => {
+                assert_eq!(
+                    (serial.as_str(), device.as_deref(), request.as_deref()),
+                    ("MC-1", Some("N"), Some("M"))
+                );
+                refused += 1;
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+    assert_eq!(
+        a.device("MC-1").await.unwrap().unwrap().model.as_deref(),
+        Some("N")
+    );
+    let audit = a.audit("MC-1").await.unwrap();
+    let change: Vec<_> = audit.iter().filter(|e| e.action == "model").collect();
+    assert_eq!(change.len(), 1);
+    assert_eq!(change[0].detail.as_deref(), Some("model \"M\" -> \"N\""));
+    let fits: Vec<i64> = audit
+        .iter()
+        .filter(|e| e.action == "fit")
+        .map(|e| e.id)
+        .collect();
+    // The first upload and every one stored; none of them after the change.
+    assert_eq!(fits.len(), stored + 1);
+    assert!(fits.iter().all(|id| *id < change[0].id), "{audit:?}");
+    assert_eq!(stored + refused, 16);
+    let all = gyrocal::store::HistoryFilter {
+        limit: 100,
+        ..Default::default()
+    };
+    let (history, total) = b.history(&all).await.unwrap();
+    assert_eq!(total as usize, stored + 1);
+    assert!(history.iter().all(|h| h.model.as_deref() == Some("M")));
+    a.close().await;
+    b.close().await;
 }
 
 #[tokio::test]

@@ -88,7 +88,15 @@ impl From<StoreError> for ApiError {
                 ApiError::Busy(format!(
                     "the database is locked by another connection and could not take the write \
                      within {} s; try again in {RETRY_AFTER_SECS} s",
-                    crate::store::sqlite::WRITE_BUSY_TIMEOUT.as_secs()
+                    crate::store::WRITE_BUSY_TIMEOUT.as_secs()
+                ))
+            }
+            StoreError::Unreachable(e) => {
+                super::observability::record_db_error();
+                tracing::warn!(error = %e, "the database server is not reachable");
+                ApiError::Busy(format!(
+                    "the database server is not reachable now; nothing was stored, try again in \
+                     {RETRY_AFTER_SECS} s"
                 ))
             }
             other => {

@@ -42,9 +42,11 @@ pub async fn healthz() -> Json<Health> {
 
 /// Readiness: the database answers and can take a write now.
 ///
-/// The write check takes SQLite's write lock and lets it go (`BEGIN IMMEDIATE; ROLLBACK`), so a
-/// database another process holds locked (or a read-only one) makes the server not ready: the
-/// uploads it would take would fail. It waits at most the write busy timeout (2 s).
+/// The write check takes the locks a write takes and lets them go (SQLite: `BEGIN IMMEDIATE;
+/// ROLLBACK`; PostgreSQL: `LOCK TABLE ... IN ROW EXCLUSIVE MODE` rolled back, on a server not in
+/// recovery), so a database another process holds locked (or a read-only one) makes the server
+/// not ready: the uploads it would take would fail. It waits at most the write busy timeout
+/// (2 s).
 #[utoipa::path(get, path = "/readyz", tag = "health",
     responses(
         (status = 200, description = "The database is reachable and takes writes", body = Health),
@@ -76,7 +78,7 @@ pub async fn readyz(State(app): State<AppState>) -> Result<Json<Health>, ApiErro
             Err(ApiError::Unavailable(format!(
                 "the database cannot take a write: another connection has held it locked for \
                  more than {} s, so uploads would fail",
-                crate::store::sqlite::WRITE_BUSY_TIMEOUT.as_secs()
+                crate::store::WRITE_BUSY_TIMEOUT.as_secs()
             )))
         }
         Err(e) => {

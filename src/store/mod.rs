@@ -14,6 +14,11 @@ use std::sync::Arc;
 pub use postgres::PostgresRepository;
 pub use sqlite::SqliteRepository;
 
+/// How long a write waits for a lock another connection holds (another process: the CLI, a
+/// backup, an operator's `sqlite3` or `psql`) before it fails as [`StoreError::Busy`], which
+/// the API answers 503 with `Retry-After`. SQLite's busy timeout and PostgreSQL's `lock_timeout`.
+pub const WRITE_BUSY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// The database behind a URL, named by its scheme.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Backend {
@@ -108,10 +113,20 @@ pub enum StoreError {
         device: Option<String>,
         request: Option<String>,
     },
-    /// The database is locked by another connection (SQLITE_BUSY or SQLITE_LOCKED after the
-    /// busy timeout), or no connection to write with came free in time: try again later.
+    /// The database is locked by another connection (SQLite: SQLITE_BUSY or SQLITE_LOCKED after
+    /// the busy timeout; PostgreSQL: `lock_timeout` reached, a serialization failure or a
+    /// deadlock), or no connection came free in time: try again later.
     #[error("the database is busy: {0}")]
     Busy(#[source] sqlx::Error),
+    /// The database server cannot be reached or is not taking connections now (PostgreSQL: the
+    /// connection broke, the server is shutting down or starting, or has no connection slot
+    /// left). Nothing was committed by the failed statement; try again later.
+    #[error("the database server is not reachable: {0}")]
+    Unreachable(#[source] sqlx::Error),
+    /// The database answers but takes no writes (PostgreSQL: a standby in recovery, or
+    /// read-only transactions by default).
+    #[error("the database takes no writes: {0}")]
+    ReadOnly(String),
     #[error("database error: {0}")]
     Database(#[source] sqlx::Error),
     #[error("migration error: {0}")]
@@ -141,24 +156,68 @@ pub type StoreResult<T> = Result<T, StoreError>;
 
 impl From<sqlx::Error> for StoreError {
     fn from(e: sqlx::Error) -> Self {
-        if is_busy(&e) {
-            StoreError::Busy(e)
-        } else {
-            StoreError::Database(e)
+        match retry_class(&e) {
+            Some(Retry::Busy) => StoreError::Busy(e),
+            Some(Retry::Unreachable) => StoreError::Unreachable(e),
+            None => StoreError::Database(e),
         }
     }
 }
 
-/// SQLITE_BUSY (5) or SQLITE_LOCKED (6), in any of their extended forms (the low byte of an
-/// extended result code is the primary code), or a pool that gave no connection in time.
-fn is_busy(e: &sqlx::Error) -> bool {
+/// Why a failed statement may succeed if tried again later.
+enum Retry {
+    /// A lock or a connection of the pool was not had in time, or the database aborted the
+    /// transaction to resolve a conflict.
+    Busy,
+    /// The connection to the database server is gone or was refused.
+    Unreachable,
+}
+
+fn retry_class(e: &sqlx::Error) -> Option<Retry> {
     match e {
-        sqlx::Error::PoolTimedOut => true,
-        sqlx::Error::Database(d) => d
-            .code()
-            .and_then(|c| c.parse::<i32>().ok())
-            .is_some_and(|code| matches!(code & 0xff, 5 | 6)),
-        _ => false,
+        sqlx::Error::PoolTimedOut => Some(Retry::Busy),
+        sqlx::Error::Database(d) => {
+            if let Some(pg) = d.try_downcast_ref::<sqlx::postgres::PgDatabaseError>() {
+                postgres_retry_class(pg.code())
+            } else {
+                sqlite_busy(d.code().as_deref()).then_some(Retry::Busy)
+            }
+        }
+        // SQLite reports its failures as database errors: I/O errors here are a network
+        // connection's (PostgreSQL's) breaking.
+        sqlx::Error::Io(io) => matches!(
+            io.kind(),
+            std::io::ErrorKind::ConnectionRefused
+                | std::io::ErrorKind::ConnectionReset
+                | std::io::ErrorKind::ConnectionAborted
+                | std::io::ErrorKind::NotConnected
+                | std::io::ErrorKind::BrokenPipe
+                | std::io::ErrorKind::UnexpectedEof
+                | std::io::ErrorKind::TimedOut
+        )
+        .then_some(Retry::Unreachable),
+        _ => None,
+    }
+}
+
+/// SQLITE_BUSY (5) or SQLITE_LOCKED (6), in any of their extended forms (the low byte of an
+/// extended result code is the primary code).
+fn sqlite_busy(code: Option<&str>) -> bool {
+    code.and_then(|c| c.parse::<i32>().ok())
+        .is_some_and(|code| matches!(code & 0xff, 5 | 6))
+}
+
+/// PostgreSQL's SQLSTATEs (Appendix A of its manual) after which the same statement may
+/// succeed later.
+fn postgres_retry_class(sqlstate: &str) -> Option<Retry> {
+    match sqlstate {
+        // lock_not_available (lock_timeout), serialization_failure, deadlock_detected.
+        "55P03" | "40001" | "40P01" => Some(Retry::Busy),
+        // too_many_connections, admin_shutdown, crash_shutdown, cannot_connect_now.
+        "53300" | "57P01" | "57P02" | "57P03" => Some(Retry::Unreachable),
+        // Class 08: connection exceptions.
+        s if s.starts_with("08") => Some(Retry::Unreachable),
+        _ => None,
     }
 }
 
@@ -378,8 +437,10 @@ pub struct NewToken {
 pub trait Repository: Send + Sync + 'static {
     /// The database answers.
     async fn ping(&self) -> StoreResult<()>;
-    /// The database can take a write now: it takes the write lock and lets it go
-    /// (`BEGIN IMMEDIATE; ROLLBACK`), waiting at most the write busy timeout.
+    /// The database can take a write now: it takes the locks a write takes and lets them go
+    /// (SQLite: `BEGIN IMMEDIATE; ROLLBACK`; PostgreSQL: not in recovery, and `LOCK TABLE ...
+    /// IN ROW EXCLUSIVE MODE` in a transaction rolled back), waiting at most
+    /// [`WRITE_BUSY_TIMEOUT`].
     async fn writable(&self) -> StoreResult<()>;
     async fn list_devices(&self) -> StoreResult<Vec<Device>>;
     async fn device(&self, serial: &str) -> StoreResult<Option<Device>>;

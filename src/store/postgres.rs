@@ -7,15 +7,21 @@
 //! serialised by the database, and writes to different devices run in parallel. The
 //! `(serial, version)` primary key refuses a duplicate whatever happens.
 //!
+//! A write waits at most [`WRITE_BUSY_TIMEOUT`] for a lock (`lock_timeout`: another process's
+//! `LOCK TABLE`, a long transaction on the device's row) and at most [`ACQUIRE_TIMEOUT`] for a
+//! connection; then it fails with [`StoreError::Busy`], which the API answers 503 with
+//! `Retry-After`, as on SQLite. A connection that breaks or a server that is shutting down or
+//! starting is [`StoreError::Unreachable`], answered the same way.
+//!
 //! The methods are in the order of [`super::sqlite`], and the row types are that module's, so a
 //! change to one backend ports to the other line by line. The SQL is portable PostgreSQL (no
 //! extensions); the schema is in `migrations/postgres/`.
 
 use super::sqlite::{AuditRow, DeviceRow, RawRow, SessionRow, TokenRow, VersionRow};
 use super::{
-    ActiveVersion, AuditEvent, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit, NewToken,
-    NewUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult, TokenRecord,
-    UploadOutcome, Version, now_rfc3339,
+    ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
+    NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult,
+    TokenRecord, UploadOutcome, Version, WRITE_BUSY_TIMEOUT, now_rfc3339,
 };
 use async_trait::async_trait;
 use sqlx::postgres::{PgConnectOptions, PgConnection, PgPool, PgPoolOptions};
@@ -31,8 +37,14 @@ pub const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
 /// Longest a statement may run (PostgreSQL's `statement_timeout`), so no query holds a
 /// connection and its locks for ever.
 pub const STATEMENT_TIMEOUT: &str = "30s";
-/// Longest a statement waits for a lock (`lock_timeout`), like SQLite's busy timeout.
-pub const LOCK_TIMEOUT: &str = "10s";
+/// Longest a migration at start-up waits for a lock: for another replica's migration (sqlx's
+/// advisory lock) or for the readers of a table it alters, which a running server's queries
+/// release within [`STATEMENT_TIMEOUT`]. Migrations run without a statement timeout: they take
+/// as long as the data they rewrite.
+pub const MIGRATION_LOCK_TIMEOUT: &str = "60s";
+
+/// The tables an upload writes, whose write locks [`Repository::writable`] takes.
+const WRITTEN_TABLES: &str = "devices, sessions, coefficient_sets, active_versions, audit_events";
 
 pub struct PostgresRepository {
     pool: PgPool,
@@ -57,7 +69,7 @@ const TOKEN_COLUMNS: &str = "id, name, role, serial_prefix, created_at, revoked_
 
 #[derive(FromRow)]
 struct HistoryDbRow {
-    model: Option<String>,
+    judged_model: Option<String>,
     station: Option<String>,
     operator: Option<String>,
     #[sqlx(flatten)]
@@ -69,23 +81,28 @@ impl PostgresRepository {
     /// parameter libpq's URLs take) and applies the embedded migrations. Several processes may
     /// start at once: sqlx's migrator holds an advisory lock while it migrates.
     pub async fn connect(url: &str) -> StoreResult<Self> {
-        let options = PgConnectOptions::from_str(url)?
-            .application_name("gyrocal")
-            .options([
-                ("statement_timeout", STATEMENT_TIMEOUT),
-                ("lock_timeout", LOCK_TIMEOUT),
-            ]);
+        let base = PgConnectOptions::from_str(url)?.application_name("gyrocal");
+        let lock_timeout = format!("{}ms", WRITE_BUSY_TIMEOUT.as_millis());
+        let options = base.clone().options([
+            ("statement_timeout", STATEMENT_TIMEOUT),
+            ("lock_timeout", lock_timeout.as_str()),
+        ]);
+        let migrating = base.options([
+            ("statement_timeout", "0"),
+            ("lock_timeout", MIGRATION_LOCK_TIMEOUT),
+        ]);
         // One connection first, for the migrations: a wrong host, password or database fails
         // here at once with PostgreSQL's own reason, where the pool would retry until its
         // acquire timeout and report only that it timed out.
-        let mut first = tokio::time::timeout(ACQUIRE_TIMEOUT, PgConnection::connect_with(&options))
-            .await
-            .map_err(|_| {
-                sqlx::Error::Io(std::io::Error::new(
-                    std::io::ErrorKind::TimedOut,
-                    format!("no connection within {} s", ACQUIRE_TIMEOUT.as_secs()),
-                ))
-            })??;
+        let mut first =
+            tokio::time::timeout(ACQUIRE_TIMEOUT, PgConnection::connect_with(&migrating))
+                .await
+                .map_err(|_| {
+                    sqlx::Error::Io(std::io::Error::new(
+                        std::io::ErrorKind::TimedOut,
+                        format!("no connection within {} s", ACQUIRE_TIMEOUT.as_secs()),
+                    ))
+                })??;
         sqlx::migrate!("./migrations/postgres")
             .run(&mut first)
             .await?;
@@ -115,15 +132,29 @@ impl PostgresRepository {
         self.pool.close().await;
     }
 
-    /// Inserts the next version of `serial` for `session_id`, makes it active, audits both.
+    /// Inserts the next version of `serial` for `session_id`, judged by `judged_model`, makes it
+    /// active, audits both. The device's model must be `judged_model`: read under the device's
+    /// row lock, so no model change commits between the check and the version.
     async fn insert_version_in(
         tx: &mut Transaction<'_, Postgres>,
         serial: &str,
         session_id: i64,
         actor: &str,
+        judged_model: Option<&str>,
         fit: NewFit,
     ) -> StoreResult<UploadOutcome> {
-        lock_device_in(tx, serial).await?;
+        let (device_model,): (Option<String>,) =
+            sqlx::query_as("SELECT model FROM devices WHERE serial = $1 FOR UPDATE")
+                .bind(serial)
+                .fetch_one(&mut **tx)
+                .await?;
+        if device_model.as_deref() != judged_model {
+            return Err(StoreError::ModelConflict {
+                serial: serial.to_string(),
+                device: device_model,
+                request: judged_model.map(str::to_string),
+            });
+        }
         let now = now_rfc3339();
         let (next,): (i64,) = sqlx::query_as(
             "SELECT COALESCE(MAX(version), 0) + 1 FROM coefficient_sets WHERE serial = $1",
@@ -136,9 +167,9 @@ impl PostgresRepository {
             "INSERT INTO coefficient_sets (serial, version, session_id, created_at, created_by, \
              coefficients_json, algorithm_version, rms_raw_x, rms_raw_y, rms_raw_z, \
              rms_stage1_x, rms_stage1_y, rms_stage1_z, rms_stage2_x, rms_stage2_y, rms_stage2_z, \
-             reduction_x, reduction_y, reduction_z, rejected_reasons) \
+             reduction_x, reduction_y, reduction_z, rejected_reasons, judged_model) \
              VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, \
-             $18, $19, $20)",
+             $18, $19, $20, $21)",
         )
         .bind(serial)
         .bind(next)
@@ -164,6 +195,7 @@ impl PostgresRepository {
                 .as_ref()
                 .map(|r| serde_json::to_string(r).unwrap_or_else(|_| "[]".into())),
         )
+        .bind(judged_model)
         .execute(&mut **tx)
         .await?;
         audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
@@ -234,9 +266,23 @@ async fn audit_in(
     session_id: Option<i64>,
     version: Option<i64>,
 ) -> StoreResult<i64> {
+    audit_detail_in(tx, at, actor, action, serial, session_id, version, None).await
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn audit_detail_in(
+    tx: &mut Transaction<'_, Postgres>,
+    at: &str,
+    actor: &str,
+    action: &str,
+    serial: &str,
+    session_id: Option<i64>,
+    version: Option<i64>,
+    detail: Option<&str>,
+) -> StoreResult<i64> {
     let (id,): (i64,) = sqlx::query_as(
-        "INSERT INTO audit_events (at, actor, action, serial, session_id, version) \
-         VALUES ($1, $2, $3, $4, $5, $6) RETURNING id",
+        "INSERT INTO audit_events (at, actor, action, serial, session_id, version, detail) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7) RETURNING id",
     )
     .bind(at)
     .bind(actor)
@@ -244,6 +290,7 @@ async fn audit_in(
     .bind(serial)
     .bind(session_id)
     .bind(version)
+    .bind(detail)
     .fetch_one(&mut **tx)
     .await?;
     Ok(id)
@@ -286,7 +333,7 @@ fn history_row(r: HistoryDbRow) -> HistoryRow {
     HistoryRow {
         rejected: v.rejected_reasons.is_some(),
         serial: v.serial,
-        model: r.model,
+        model: r.judged_model,
         station: r.station,
         operator: r.operator,
         version: v.version,
@@ -301,6 +348,33 @@ fn history_row(r: HistoryDbRow) -> HistoryRow {
 impl Repository for PostgresRepository {
     async fn ping(&self) -> StoreResult<()> {
         sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn writable(&self) -> StoreResult<()> {
+        let mut tx = self.pool.begin().await?;
+        let (in_recovery, read_only): (bool, String) =
+            sqlx::query_as("SELECT pg_is_in_recovery(), current_setting('transaction_read_only')")
+                .fetch_one(&mut *tx)
+                .await?;
+        if in_recovery {
+            return Err(StoreError::ReadOnly(
+                "the server is a standby in recovery; connect to the primary".into(),
+            ));
+        }
+        if read_only == "on" {
+            return Err(StoreError::ReadOnly(
+                "transactions are read-only (default_transaction_read_only is on)".into(),
+            ));
+        }
+        // The locks every INSERT and UPDATE takes: they wait (up to `lock_timeout`) only for a
+        // lock that shuts writers out, e.g. another process's `LOCK TABLE`. Rolled back at once.
+        sqlx::query(AssertSqlSafe(format!(
+            "LOCK TABLE {WRITTEN_TABLES} IN ROW EXCLUSIVE MODE"
+        )))
+        .execute(&mut *tx)
+        .await?;
+        tx.rollback().await?;
         Ok(())
     }
 
@@ -325,29 +399,47 @@ impl Repository for PostgresRepository {
         &self,
         serial: &str,
         sha256: &str,
-        idempotency_key: Option<&str>,
-    ) -> StoreResult<Option<UploadOutcome>> {
-        // The version first fitted from the session (a refit adds later ones).
+        key: Option<CallerKey<'_>>,
+    ) -> StoreResult<Option<PriorUpload>> {
+        // The session found by the caller's key first, else by the bytes; of it, the version
+        // first fitted from it (a refit adds later ones). COALESCE: a session from before access
+        // control has no `uploaded_by`, and NULL would sort first.
         let sql = format!(
-            "SELECT {VERSION_COLUMNS} FROM sessions s \
+            "SELECT {VERSION_COLUMNS}, s.sha256 AS session_sha256, \
+             COALESCE($3::bigint IS NOT NULL AND s.uploaded_by = $3 \
+                AND s.scoped_idempotency_key = $4::text, false) AS by_key \
+             FROM sessions s \
              JOIN coefficient_sets c ON c.session_id = s.id \
              LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE s.serial = $1 AND (s.sha256 = $2 OR ($3::text IS NOT NULL AND \
-             s.idempotency_key = $3)) \
-             ORDER BY c.version LIMIT 1"
+             WHERE s.serial = $1 AND (s.sha256 = $2 \
+                OR ($3::bigint IS NOT NULL AND s.uploaded_by = $3 \
+                    AND s.scoped_idempotency_key = $4::text)) \
+             ORDER BY by_key DESC, c.version LIMIT 1"
         );
-        let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+        #[derive(FromRow)]
+        struct Row {
+            #[sqlx(flatten)]
+            v: VersionRow,
+            session_sha256: String,
+            by_key: bool,
+        }
+        let row = sqlx::query_as::<_, Row>(AssertSqlSafe(sql))
             .bind(serial)
             .bind(sha256)
-            .bind(idempotency_key)
+            .bind(key.map(|k| k.token_id))
+            .bind(key.map(|k| k.key))
             .fetch_optional(&self.pool)
             .await?;
         Ok(row.map(|r| {
-            let v = Version::from(r);
-            UploadOutcome {
-                session_id: v.session_id,
-                version: v,
-                generation: 0,
+            let v = Version::from(r.v);
+            PriorUpload {
+                outcome: UploadOutcome {
+                    session_id: v.session_id,
+                    version: v,
+                    generation: 0,
+                },
+                sha256: r.session_sha256,
+                by_key: r.by_key,
             }
         }))
     }
@@ -355,11 +447,13 @@ impl Repository for PostgresRepository {
     async fn insert_upload(&self, u: NewUpload) -> StoreResult<UploadOutcome> {
         let mut tx = self.pool.begin().await?;
         let now = now_rfc3339();
-        // The upsert locks the device's row (new or not) until the commit.
+        // The upsert locks the device's row (new or not) until the commit. An upload gives a
+        // device its model only if it has none; [`Self::insert_version_in`] then refuses a fit
+        // judged by any other model than the device's.
         sqlx::query(
             "INSERT INTO devices (serial, model, revision, first_seen) VALUES ($1, $2, $3, $4) \
              ON CONFLICT (serial) DO UPDATE SET \
-             model = COALESCE(excluded.model, devices.model), \
+             model = COALESCE(devices.model, excluded.model), \
              revision = COALESCE(excluded.revision, devices.revision)",
         )
         .bind(&u.serial)
@@ -371,7 +465,7 @@ impl Repository for PostgresRepository {
         let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
             "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
              client_gzip, sha256, size_bytes, row_count, steps_json, settings_json, \
-             idempotency_key, uploaded_by) \
+             scoped_idempotency_key, uploaded_by) \
              VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14) \
              RETURNING id",
         )
@@ -410,8 +504,15 @@ impl Repository for PostgresRepository {
             None,
         )
         .await?;
-        let outcome =
-            Self::insert_version_in(&mut tx, &u.serial, session_id, &u.actor, u.fit).await?;
+        let outcome = Self::insert_version_in(
+            &mut tx,
+            &u.serial,
+            session_id,
+            &u.actor,
+            u.model.as_deref(),
+            u.fit,
+        )
+        .await?;
         tx.commit().await?;
         Ok(outcome)
     }
@@ -420,6 +521,7 @@ impl Repository for PostgresRepository {
         &self,
         session_id: i64,
         actor: &str,
+        judged_model: Option<&str>,
         fit: NewFit,
     ) -> StoreResult<Option<UploadOutcome>> {
         let mut tx = self.pool.begin().await?;
@@ -430,9 +532,60 @@ impl Repository for PostgresRepository {
         let Some((serial,)) = serial else {
             return Ok(None);
         };
-        let outcome = Self::insert_version_in(&mut tx, &serial, session_id, actor, fit).await?;
+        let outcome =
+            Self::insert_version_in(&mut tx, &serial, session_id, actor, judged_model, fit).await?;
         tx.commit().await?;
         Ok(Some(outcome))
+    }
+
+    async fn set_model(&self, serial: &str, model: &str, actor: &str) -> StoreResult<Device> {
+        let mut tx = self.pool.begin().await?;
+        let now = now_rfc3339();
+        // The device's row, created without a model if it is new, then locked: the model read
+        // is the one this change replaces, whatever uploads run beside it.
+        sqlx::query(
+            "INSERT INTO devices (serial, model, first_seen) VALUES ($1, NULL, $2) \
+             ON CONFLICT (serial) DO NOTHING",
+        )
+        .bind(serial)
+        .bind(&now)
+        .execute(&mut *tx)
+        .await?;
+        let (before,): (Option<String>,) =
+            sqlx::query_as("SELECT model FROM devices WHERE serial = $1 FOR UPDATE")
+                .bind(serial)
+                .fetch_one(&mut *tx)
+                .await?;
+        let detail = match &before {
+            Some(old) if old == model => None,
+            Some(old) => Some(format!("model {old:?} -> {model:?}")),
+            None => Some(format!("model set to {model:?}")),
+        };
+        if let Some(detail) = &detail {
+            sqlx::query("UPDATE devices SET model = $2 WHERE serial = $1")
+                .bind(serial)
+                .bind(model)
+                .execute(&mut *tx)
+                .await?;
+            audit_detail_in(
+                &mut tx,
+                &now,
+                actor,
+                "model",
+                serial,
+                None,
+                None,
+                Some(detail),
+            )
+            .await?;
+        }
+        let sql = format!("{DEVICE_SELECT} WHERE d.serial = $1");
+        let device = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_one(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(device.into())
     }
 
     async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>> {
@@ -532,16 +685,17 @@ impl Repository for PostgresRepository {
     }
 
     async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {
+        // Each version counts under the model it was judged by, not the device's model now.
         let filter = "FROM coefficient_sets c \
-             JOIN devices d ON d.serial = c.serial \
              JOIN sessions s ON s.id = c.session_id \
              LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE ($1::text IS NULL OR c.serial = $1) AND ($2::text IS NULL OR d.model = $2) \
+             WHERE ($1::text IS NULL OR c.serial = $1) \
+             AND ($2::text IS NULL OR c.judged_model = $2) \
              AND ($3::text IS NULL OR s.station = $3) \
              AND ($4::text IS NULL OR c.created_at >= $4) \
              AND ($5::text IS NULL OR c.created_at < $5)";
         let sql = format!(
-            "SELECT d.model, s.station, s.operator, {VERSION_COLUMNS} {filter} \
+            "SELECT c.judged_model, s.station, s.operator, {VERSION_COLUMNS} {filter} \
              ORDER BY c.created_at, c.serial, c.version LIMIT $6 OFFSET $7"
         );
         let rows = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
@@ -567,7 +721,7 @@ impl Repository for PostgresRepository {
 
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {
         let rows = sqlx::query_as::<_, AuditRow>(
-            "SELECT id, at, actor, action, serial, session_id, version FROM audit_events \
+            "SELECT id, at, actor, action, serial, session_id, version, detail FROM audit_events \
              WHERE serial = $1 ORDER BY id",
         )
         .bind(serial)

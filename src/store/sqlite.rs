@@ -28,9 +28,9 @@ use std::path::Path;
 use std::str::FromStr;
 use std::time::Duration;
 
-/// How long a write waits for a lock held by another connection (another process: the CLI, a
-/// backup, an operator's `sqlite3`) before it fails as [`StoreError::Busy`].
-pub const WRITE_BUSY_TIMEOUT: Duration = Duration::from_secs(2);
+/// How long a write waits for a lock held by another connection (the store's, for both
+/// backends).
+pub use super::WRITE_BUSY_TIMEOUT;
 
 /// How long a read waits for a lock (in WAL mode reads wait only in rare cases, e.g. while
 /// another process recovers the WAL).

@@ -7,7 +7,8 @@
 //! anywhere leaves the target as it was and no server can write to it meanwhile. Rows go
 //! through in batches by rowid, so memory stays bounded whatever the database's size. The
 //! column lists below are checked against both schemas before anything is copied: a column
-//! added by a later migration and not copied here stops the transfer instead of being lost.
+//! added by a later migration and not copied here stops the transfer instead of being lost. A
+//! column SQLite keeps only because it cannot drop it (`retired`) must be NULL in every row.
 
 use super::postgres::PostgresRepository;
 use super::{Backend, StoreError, StoreResult};
@@ -32,6 +33,10 @@ struct Table {
     columns: &'static [(&'static str, Kind)],
     /// The identity column whose sequence is advanced past the copied ids.
     identity: Option<&'static str>,
+    /// Columns only the SQLite schema still has, emptied by the migration that replaced them
+    /// (PostgreSQL dropped or renamed them): not copied, and a row with a value in one stops
+    /// the transfer.
+    retired: &'static [&'static str],
     /// Rows per batch: the sessions carry their raw uploads (up to the body limit each, stored
     /// compressed), the other rows are small.
     batch: i64,
@@ -50,6 +55,7 @@ const TABLES: &[Table] = &[
             ("first_seen", Text),
         ],
         identity: None,
+        retired: &[],
         batch: 1000,
     },
     Table {
@@ -64,6 +70,7 @@ const TABLES: &[Table] = &[
             ("revoked_at", Text),
         ],
         identity: Some("id"),
+        retired: &[],
         batch: 1000,
     },
     Table {
@@ -75,6 +82,7 @@ const TABLES: &[Table] = &[
             ("updated_by", Text),
         ],
         identity: None,
+        retired: &[],
         batch: 1000,
     },
     Table {
@@ -93,10 +101,12 @@ const TABLES: &[Table] = &[
             ("row_count", Int),
             ("steps_json", Text),
             ("settings_json", Text),
-            ("idempotency_key", Text),
             ("uploaded_by", Int),
+            ("scoped_idempotency_key", Text),
         ],
         identity: Some("id"),
+        // migrations/sqlite/20261213000002_idempotency_scope.sql moved the keys out of it.
+        retired: &["idempotency_key"],
         batch: 16,
     },
     Table {
@@ -122,8 +132,10 @@ const TABLES: &[Table] = &[
             ("reduction_y", Real),
             ("reduction_z", Real),
             ("rejected_reasons", Text),
+            ("judged_model", Text),
         ],
         identity: None,
+        retired: &[],
         batch: 1000,
     },
     Table {
@@ -136,6 +148,7 @@ const TABLES: &[Table] = &[
             ("generation", Int),
         ],
         identity: None,
+        retired: &[],
         batch: 1000,
     },
     Table {
@@ -148,8 +161,10 @@ const TABLES: &[Table] = &[
             ("serial", Text),
             ("session_id", Int),
             ("version", Int),
+            ("detail", Text),
         ],
         identity: Some("id"),
+        retired: &[],
         batch: 1000,
     },
 ];
@@ -288,7 +303,8 @@ async fn copy_all(
     Ok(report)
 }
 
-/// Both schemas have exactly the columns copied for `table`.
+/// Both schemas have exactly the columns copied for `table` (the source also its retired ones,
+/// empty in every row).
 async fn check_columns(
     source: &mut sqlx::SqliteConnection,
     target: &mut sqlx::PgConnection,
@@ -310,10 +326,30 @@ async fn check_columns(
     .await?
     .into_iter()
     .collect();
-    for (side, found) in [("source", &in_source), ("target", &in_target)] {
-        if *found != expected {
+    let mut expected_in_source = expected.clone();
+    expected_in_source.extend(table.retired.iter().map(|c| c.to_string()));
+    for (side, found, wanted) in [
+        ("source", &in_source, &expected_in_source),
+        ("target", &in_target, &expected),
+    ] {
+        if found != wanted {
             return Err(StoreError::Conflict(format!(
-                "table {} in the {side} has the columns {found:?}, migrate-db copies {expected:?}",
+                "table {} in the {side} has the columns {found:?}, migrate-db expects {wanted:?}",
+                table.name
+            )));
+        }
+    }
+    for column in table.retired {
+        let (filled,): (i64,) = sqlx::query_as(AssertSqlSafe(format!(
+            "SELECT COUNT(*) FROM {} WHERE {column} IS NOT NULL",
+            table.name
+        )))
+        .fetch_one(&mut *source)
+        .await?;
+        if filled > 0 {
+            return Err(StoreError::Corrupt(format!(
+                "table {}: {filled} rows have a value in the retired column {column}, which no \
+                 migration of this gyrocal leaves filled; nothing was copied",
                 table.name
             )));
         }
