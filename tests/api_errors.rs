@@ -335,6 +335,9 @@ async fn health_and_readiness_answer_ok_as_json() {
 /// compares the file at the path with the one it opened (`store::sqlite`).
 #[tokio::test]
 async fn readiness_fails_when_the_database_file_is_gone() {
+    if support::skip_on_postgres("the SQLite database file moved away under the server") {
+        return;
+    }
     let app = spawn_app().await;
     app.upload_created("D1", session_csv(1)).await;
     let moved = app.dir.path().join("moved");

@@ -139,6 +139,9 @@ async fn a_backup_taken_while_uploads_run_is_consistent_and_has_the_versions() {
 #[cfg(unix)]
 #[tokio::test]
 async fn a_restored_backup_serves_the_same_signed_sets_and_raw_bytes() {
+    if support::skip_on_postgres("restoring a SQLite backup file; PostgreSQL's is pg_restore") {
+        return;
+    }
     use std::os::unix::fs::PermissionsExt;
     let dir = tempfile::TempDir::new().unwrap();
     let database = support::database_in(dir.path());

@@ -1,8 +1,8 @@
 //! Issue 8's policy findings, end to end against the real server (in-process on port 0 over a
-//! real SQLite file) or the real binary: acceptance limits a station cannot choose, idempotency
-//! keys scoped to the caller, device-token prefixes, file modes, and the small ones (two
-//! `Authorization` headers, Rust type names in messages, non-UTF-8 and bidi controls in labels,
-//! a write-locked database).
+//! real SQLite file, or a PostgreSQL database of its own when `GYROCAL_TEST_POSTGRES` is set) or
+//! the real binary: acceptance limits a station cannot choose, idempotency keys scoped to the
+//! caller, device-token prefixes, file modes, and the small ones (two `Authorization` headers,
+//! Rust type names in messages, non-UTF-8 and bidi controls in labels, a write-locked database).
 
 mod support;
 
@@ -317,10 +317,10 @@ fn token_cli(database: &str, args: &[&str]) -> std::process::Output {
         .expect("gyrocal runs")
 }
 
-#[test]
-fn device_tokens_need_a_valid_serial_prefix_or_an_explicit_any_serial() {
+#[tokio::test]
+async fn device_tokens_need_a_valid_serial_prefix_or_an_explicit_any_serial() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = format!("sqlite://{}", dir.path().join("t.db").display());
+    let database = support::test_database(dir.path()).await;
     let create = |name: &str, extra: &[&str]| {
         let mut args = vec!["create", "--role", "device", "--name", name];
         args.extend_from_slice(extra);
@@ -384,12 +384,18 @@ async fn the_database_its_wal_the_signing_key_and_a_backup_are_created_0600() {
     let app = spawn_app().await;
     // A write, so that the WAL and its index exist.
     assert_eq!(app.upload_csv("M1", session_csv(1), "").await.status(), 201);
-    for file in [
-        "gyrocal.db",
-        "gyrocal.db-wal",
-        "gyrocal.db-shm",
-        "gyrocal-signing.key",
-    ] {
+    assert_eq!(
+        mode(&app.dir.path().join("gyrocal-signing.key")),
+        0o600,
+        "signing key"
+    );
+    if support::skip_on_postgres(
+        "the rest is about SQLite's files (database, WAL, backup); PostgreSQL keeps its own",
+    ) {
+        app.stop().await;
+        return;
+    }
+    for file in ["gyrocal.db", "gyrocal.db-wal", "gyrocal.db-shm"] {
         assert_eq!(mode(&app.dir.path().join(file)), 0o600, "{file}");
     }
     let out = app.dir.path().join("backup.db");
@@ -404,6 +410,9 @@ async fn the_database_its_wal_the_signing_key_and_a_backup_are_created_0600() {
 
 #[test]
 fn a_key_file_or_database_open_to_others_is_warned_about_at_start_up() {
+    if support::skip_on_postgres("the SQLite database file's mode; it runs on SQLite alone") {
+        return;
+    }
     let dir = tempfile::TempDir::new().unwrap();
     let db = dir.path().join("g.db");
     let key = dir.path().join("k.key");
@@ -692,6 +701,11 @@ async fn bidirectional_controls_are_refused_in_labels_and_token_names_and_the_sp
 #[tokio::test]
 async fn with_the_database_write_locked_uploads_get_503_with_retry_after_and_readyz_fails() {
     use sqlx::{ConnectOptions, Connection};
+    if support::skip_on_postgres(
+        "SQLite's write lock; the PostgreSQL test below holds LOCK TABLE instead",
+    ) {
+        return;
+    }
     let app = spawn_app().await;
     assert_eq!(app.get("/readyz").await.status(), 200);
     // Another process's write lock, as an operator's `sqlite3` holding a transaction would.
@@ -731,5 +745,78 @@ async fn with_the_database_write_locked_uploads_get_503_with_retry_after_and_rea
             .status(),
         201
     );
+    app.stop().await;
+}
+
+/// PostgreSQL's form of the test above: another connection (an operator's `psql`, a migration
+/// run by hand) holds `LOCK TABLE` on the tables an upload writes. Uploads wait at most
+/// `WRITE_BUSY_TIMEOUT` (`lock_timeout`) and get 503 with `Retry-After`, /readyz fails, and
+/// nothing is stored. `EXCLUSIVE` shuts out writers only, so reads go on; `ACCESS EXCLUSIVE`
+/// shuts out readers too, and a read of those tables is the same retryable 503, never a 500.
+#[tokio::test]
+async fn on_postgres_a_table_lock_held_by_another_connection_gets_503_with_retry_after() {
+    use sqlx::Connection;
+    if support::test_postgres().is_none() {
+        eprintln!("skipped: PostgreSQL's LOCK TABLE (GYROCAL_TEST_POSTGRES is not set)");
+        return;
+    }
+    let app = spawn_app().await;
+    assert_eq!(app.get("/readyz").await.status(), 200);
+    for (n, (mode, reads_go_on)) in [("EXCLUSIVE", true), ("ACCESS EXCLUSIVE", false)]
+        .into_iter()
+        .enumerate()
+    {
+        let serial = format!("PL{n}");
+        let mut locker = sqlx::postgres::PgConnection::connect(&app.database)
+            .await
+            .unwrap();
+        sqlx::query("BEGIN").execute(&mut locker).await.unwrap();
+        sqlx::query(sqlx::AssertSqlSafe(format!(
+            "LOCK TABLE devices, sessions, coefficient_sets IN {mode} MODE"
+        )))
+        .execute(&mut locker)
+        .await
+        .unwrap();
+
+        let r = app
+            .upload_csv(&serial, session_csv(1), "?station=st1")
+            .await;
+        let (headers, body) = problem(r, 503).await;
+        assert_eq!(body["type"], "urn:gyrocal:problem:database-busy", "{mode}");
+        assert_eq!(
+            headers.get("retry-after").and_then(|v| v.to_str().ok()),
+            Some("2"),
+            "{mode}"
+        );
+        for path in ["/readyz", "/api/v1/readyz"] {
+            let r = app.anonymous.get(app.url(path)).send().await.unwrap();
+            let (_, body) = problem(r, 503).await;
+            assert!(
+                detail(&body).contains("cannot take a write"),
+                "{mode}: {body}"
+            );
+        }
+        let r = app.get("/devices").await;
+        if reads_go_on {
+            assert_eq!(r.status(), 200, "{mode}: reads go on");
+        } else {
+            let (headers, body) = problem(r, 503).await;
+            assert_eq!(body["type"], "urn:gyrocal:problem:database-busy", "{mode}");
+            assert!(headers.contains_key("retry-after"), "{mode}");
+        }
+
+        sqlx::query("ROLLBACK").execute(&mut locker).await.unwrap();
+        locker.close().await.unwrap();
+        assert_eq!(app.get("/readyz").await.status(), 200, "{mode}");
+        // Nothing of the refused upload was stored; sent again, it is new.
+        assert_eq!(app.get(&format!("/devices/{serial}")).await.status(), 404);
+        assert_eq!(
+            app.upload_csv(&serial, session_csv(1), "?station=st1")
+                .await
+                .status(),
+            201,
+            "{mode}"
+        );
+    }
     app.stop().await;
 }
