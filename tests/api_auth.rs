@@ -63,7 +63,7 @@ async fn world() -> World {
     let device_other = app.token(Role::Device, "line-b", Some("OTHER-")).await;
     let qa = app.token(Role::Qa, "qa-1", None).await;
     let revoked = app.token(Role::Admin, "old-admin", None).await;
-    gyrocal::store::Repository::revoke_token(&app.repo, "old-admin")
+    gyrocal::store::Repository::revoke_token(&*app.repo, "old-admin")
         .await
         .unwrap()
         .unwrap();
@@ -444,8 +444,8 @@ async fn the_spec_declares_bearer_security_and_the_role_of_every_protected_opera
 #[tokio::test]
 async fn a_fresh_server_answers_401_until_a_token_exists() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::database_in(dir.path());
-    let server = Served::start(&database, &[]).await;
+    let database = support::test_database(dir.path()).await;
+    let server = Served::start_in(dir.path(), &database, &[]).await;
     server
         .wait_for_log(|v| {
             v["level"] == "WARN"
@@ -494,9 +494,9 @@ async fn a_fresh_server_answers_401_until_a_token_exists() {
 #[tokio::test]
 async fn a_token_revoked_through_the_cli_stops_working_within_the_cache_time() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::database_in(dir.path());
+    let database = support::test_database(dir.path()).await;
     let token = support::create_token_cli(&database, "qa", "qa-temp");
-    let server = Served::start(&database, &[]).await;
+    let server = Served::start_in(dir.path(), &database, &[]).await;
     let qa = client_with(&token);
     // Accepted, and so cached.
     let r = qa.get(server.api("/devices")).send().await.unwrap();

@@ -335,6 +335,9 @@ async fn health_and_readiness_answer_ok_as_json() {
 /// compares the file at the path with the one it opened (`store::sqlite`).
 #[tokio::test]
 async fn readiness_fails_when_the_database_file_is_gone() {
+    if support::skip_on_postgres("the SQLite database file moved away under the server") {
+        return;
+    }
     let app = spawn_app().await;
     app.upload_created("D1", session_csv(1)).await;
     let moved = app.dir.path().join("moved");
@@ -372,7 +375,7 @@ async fn uploads_refused_before_their_body_is_read_leave_the_connection_usable()
         .build()
         .unwrap();
     let (station, _) =
-        gyrocal::cli::token::create_token(&app.repo, gyrocal::auth::Role::Station, "st", None)
+        gyrocal::cli::token::create_token(&*app.repo, gyrocal::auth::Role::Station, "st", None)
             .await
             .unwrap();
     let body = session_csv(1);

@@ -10,9 +10,9 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 #[tokio::test]
 async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::database_in(dir.path());
+    let database = support::test_database(dir.path()).await;
     let token = support::create_token_cli(&database, "station", "shutdown-station");
-    let mut server = Served::start(&database, &[]).await;
+    let mut server = Served::start_in(dir.path(), &database, &[]).await;
     let addr = server.addr;
 
     // A request that matches no route: logged with route `unmatched`.

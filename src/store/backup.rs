@@ -1,12 +1,18 @@
 //! Online backup of the SQLite database: `VACUUM INTO` a new file, a consistent snapshot taken
 //! in one read transaction while the server keeps writing (WAL mode lets both run).
 
-use super::{StoreError, StoreResult};
+use super::{Backend, StoreError, StoreResult};
 use sqlx::sqlite::SqliteConnectOptions;
 use sqlx::{ConnectOptions, Connection};
 use std::path::Path;
 use std::str::FromStr;
 use std::time::Duration;
+
+/// What to use instead of `gyrocal backup` on PostgreSQL (docs/operations.md, "PostgreSQL").
+pub const POSTGRES_BACKUP: &str = "gyrocal backup copies a SQLite database (VACUUM INTO); for \
+    PostgreSQL use its own tools: `pg_dump --format=custom --file gyrocal.dump URL` (a \
+    consistent online snapshot), restored with `pg_restore --dbname URL gyrocal.dump` into an \
+    empty database";
 
 /// What a backup wrote.
 #[derive(Clone, Debug, PartialEq)]
@@ -19,6 +25,9 @@ pub struct BackupReport {
 /// copy (`PRAGMA integrity_check`). The file is created mode 0600 before SQLite fills it (it
 /// holds everything the database does); if the copy fails it is removed.
 pub async fn backup(url: &str, out: &Path) -> StoreResult<BackupReport> {
+    if Backend::of(url)? == Backend::Postgres {
+        return Err(StoreError::Unsupported(POSTGRES_BACKUP.into()));
+    }
     let target = out
         .to_str()
         .ok_or_else(|| StoreError::Conflict(format!("{} is not UTF-8", out.display())))?;

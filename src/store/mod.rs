@@ -1,13 +1,98 @@
-//! Storage behind a narrow repository interface. Handlers see only [`Repository`]; the SQL for
-//! SQLite lives in [`sqlite`] alone, so another backend (PostgreSQL) implements the same trait.
+//! Storage behind a narrow repository interface. Handlers see only [`Repository`]; the SQL of
+//! each backend lives in its module alone: SQLite (the embedded default) in [`sqlite`],
+//! PostgreSQL in [`postgres`]. [`connect`] picks one from the database URL's scheme.
 
 pub mod backup;
+pub mod postgres;
 pub mod sqlite;
+pub mod transfer;
 
 use async_trait::async_trait;
 use serde::Serialize;
+use std::sync::Arc;
 
+pub use postgres::PostgresRepository;
 pub use sqlite::SqliteRepository;
+
+/// How long a write waits for a lock another connection holds (another process: the CLI, a
+/// backup, an operator's `sqlite3` or `psql`) before it fails as [`StoreError::Busy`], which
+/// the API answers 503 with `Retry-After`. SQLite's busy timeout and PostgreSQL's `lock_timeout`.
+pub const WRITE_BUSY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// The database behind a URL, named by its scheme.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// `sqlite:` (e.g. `sqlite://gyrocal.db`, `sqlite::memory:`).
+    Sqlite,
+    /// `postgres:` or `postgresql:` (e.g. `postgres://user@host:5432/gyrocal`).
+    Postgres,
+}
+
+impl Backend {
+    /// The backend of `url`, by its scheme; another scheme is an error naming the ones known.
+    pub fn of(url: &str) -> StoreResult<Backend> {
+        let scheme = url.split_once(':').map(|(s, _)| s.to_ascii_lowercase());
+        match scheme.as_deref() {
+            Some("sqlite") => Ok(Backend::Sqlite),
+            Some("postgres" | "postgresql") => Ok(Backend::Postgres),
+            // Only the scheme is shown: the rest may hold a password.
+            Some(other)
+                if other.len() <= 16 && other.chars().all(|c| c.is_ascii_alphanumeric()) =>
+            {
+                Err(StoreError::Url(format!(
+                    "the database URL must start with sqlite:, postgres: or postgresql: (not \
+                     {other}:)"
+                )))
+            }
+            _ => Err(StoreError::Url(
+                "the database URL must start with sqlite:, postgres: or postgresql:".into(),
+            )),
+        }
+    }
+}
+
+/// `url` with any password replaced by `***`, for logs and messages: a PostgreSQL URL may carry
+/// one in its user part (`postgres://user:secret@host/db`) or as a `password=` parameter.
+pub fn redacted_url(url: &str) -> String {
+    let (head, query) = match url.split_once('?') {
+        Some((head, query)) => (head, Some(query)),
+        None => (url, None),
+    };
+    let mut out = match head.split_once("://") {
+        Some((scheme, rest)) => {
+            let (authority, path) = rest.split_at(rest.find('/').unwrap_or(rest.len()));
+            let authority = match authority.rsplit_once('@') {
+                Some((user_info, host)) => match user_info.split_once(':') {
+                    Some((user, _)) => format!("{user}:***@{host}"),
+                    None => authority.to_string(),
+                },
+                None => authority.to_string(),
+            };
+            format!("{scheme}://{authority}{path}")
+        }
+        None => head.to_string(),
+    };
+    if let Some(query) = query {
+        let parameters: Vec<String> = query
+            .split('&')
+            .map(|p| match p.split_once('=') {
+                Some((key, _)) if key.eq_ignore_ascii_case("password") => format!("{key}=***"),
+                _ => p.to_string(),
+            })
+            .collect();
+        out = format!("{out}?{}", parameters.join("&"));
+    }
+    out
+}
+
+/// Opens the database at `url` with the backend its scheme names, creating (SQLite) and
+/// migrating it as needed.
+pub async fn connect(url: &str) -> StoreResult<Arc<dyn Repository>> {
+    Ok(match Backend::of(url)? {
+        Backend::Sqlite => Arc::new(SqliteRepository::connect(url).await?),
+        Backend::Postgres => Arc::new(PostgresRepository::connect(url).await?),
+    })
+}
 
 /// The storage layer's one error type.
 #[derive(Debug, thiserror::Error)]
@@ -28,16 +113,32 @@ pub enum StoreError {
         device: Option<String>,
         request: Option<String>,
     },
-    /// The database is locked by another connection (SQLITE_BUSY or SQLITE_LOCKED after the
-    /// busy timeout), or no connection to write with came free in time: try again later.
+    /// The database is locked by another connection (SQLite: SQLITE_BUSY or SQLITE_LOCKED after
+    /// the busy timeout; PostgreSQL: `lock_timeout` reached, a serialization failure or a
+    /// deadlock), or no connection came free in time: try again later.
     #[error("the database is busy: {0}")]
     Busy(#[source] sqlx::Error),
+    /// The database server cannot be reached or is not taking connections now (PostgreSQL: the
+    /// connection broke, the server is shutting down or starting, or has no connection slot
+    /// left). Nothing was committed by the failed statement; try again later.
+    #[error("the database server is not reachable: {0}")]
+    Unreachable(#[source] sqlx::Error),
+    /// The database answers but takes no writes (PostgreSQL: a standby in recovery, or
+    /// read-only transactions by default).
+    #[error("the database takes no writes: {0}")]
+    ReadOnly(String),
     #[error("database error: {0}")]
     Database(#[source] sqlx::Error),
     #[error("migration error: {0}")]
     Migrate(#[from] sqlx::migrate::MigrateError),
     #[error("stored data is corrupt: {0}")]
     Corrupt(String),
+    /// A database URL that names no backend, or the wrong one for the command.
+    #[error("{0}")]
+    Url(String),
+    /// What this backend does not do (e.g. `gyrocal backup` of PostgreSQL), and what to use.
+    #[error("{0}")]
+    Unsupported(String),
     /// The database file the server opened is no longer at its path (moved, deleted, or not a
     /// file any more): a new connection or a restart would not find the data.
     #[error("the database file {} is gone: {source}", .path.display())]
@@ -55,24 +156,68 @@ pub type StoreResult<T> = Result<T, StoreError>;
 
 impl From<sqlx::Error> for StoreError {
     fn from(e: sqlx::Error) -> Self {
-        if is_busy(&e) {
-            StoreError::Busy(e)
-        } else {
-            StoreError::Database(e)
+        match retry_class(&e) {
+            Some(Retry::Busy) => StoreError::Busy(e),
+            Some(Retry::Unreachable) => StoreError::Unreachable(e),
+            None => StoreError::Database(e),
         }
     }
 }
 
-/// SQLITE_BUSY (5) or SQLITE_LOCKED (6), in any of their extended forms (the low byte of an
-/// extended result code is the primary code), or a pool that gave no connection in time.
-fn is_busy(e: &sqlx::Error) -> bool {
+/// Why a failed statement may succeed if tried again later.
+enum Retry {
+    /// A lock or a connection of the pool was not had in time, or the database aborted the
+    /// transaction to resolve a conflict.
+    Busy,
+    /// The connection to the database server is gone or was refused.
+    Unreachable,
+}
+
+fn retry_class(e: &sqlx::Error) -> Option<Retry> {
     match e {
-        sqlx::Error::PoolTimedOut => true,
-        sqlx::Error::Database(d) => d
-            .code()
-            .and_then(|c| c.parse::<i32>().ok())
-            .is_some_and(|code| matches!(code & 0xff, 5 | 6)),
-        _ => false,
+        sqlx::Error::PoolTimedOut => Some(Retry::Busy),
+        sqlx::Error::Database(d) => {
+            if let Some(pg) = d.try_downcast_ref::<sqlx::postgres::PgDatabaseError>() {
+                postgres_retry_class(pg.code())
+            } else {
+                sqlite_busy(d.code().as_deref()).then_some(Retry::Busy)
+            }
+        }
+        // SQLite reports its failures as database errors: I/O errors here are a network
+        // connection's (PostgreSQL's) breaking.
+        sqlx::Error::Io(io) => matches!(
+            io.kind(),
+            std::io::ErrorKind::ConnectionRefused
+                | std::io::ErrorKind::ConnectionReset
+                | std::io::ErrorKind::ConnectionAborted
+                | std::io::ErrorKind::NotConnected
+                | std::io::ErrorKind::BrokenPipe
+                | std::io::ErrorKind::UnexpectedEof
+                | std::io::ErrorKind::TimedOut
+        )
+        .then_some(Retry::Unreachable),
+        _ => None,
+    }
+}
+
+/// SQLITE_BUSY (5) or SQLITE_LOCKED (6), in any of their extended forms (the low byte of an
+/// extended result code is the primary code).
+fn sqlite_busy(code: Option<&str>) -> bool {
+    code.and_then(|c| c.parse::<i32>().ok())
+        .is_some_and(|code| matches!(code & 0xff, 5 | 6))
+}
+
+/// PostgreSQL's SQLSTATEs (Appendix A of its manual) after which the same statement may
+/// succeed later.
+fn postgres_retry_class(sqlstate: &str) -> Option<Retry> {
+    match sqlstate {
+        // lock_not_available (lock_timeout), serialization_failure, deadlock_detected.
+        "55P03" | "40001" | "40P01" => Some(Retry::Busy),
+        // too_many_connections, admin_shutdown, crash_shutdown, cannot_connect_now.
+        "53300" | "57P01" | "57P02" | "57P03" => Some(Retry::Unreachable),
+        // Class 08: connection exceptions.
+        s if s.starts_with("08") => Some(Retry::Unreachable),
+        _ => None,
     }
 }
 
@@ -292,8 +437,10 @@ pub struct NewToken {
 pub trait Repository: Send + Sync + 'static {
     /// The database answers.
     async fn ping(&self) -> StoreResult<()>;
-    /// The database can take a write now: it takes the write lock and lets it go
-    /// (`BEGIN IMMEDIATE; ROLLBACK`), waiting at most the write busy timeout.
+    /// The database can take a write now: it takes the locks a write takes and lets them go
+    /// (SQLite: `BEGIN IMMEDIATE; ROLLBACK`; PostgreSQL: not in recovery, and `LOCK TABLE ...
+    /// IN ROW EXCLUSIVE MODE` in a transaction rolled back), waiting at most
+    /// [`WRITE_BUSY_TIMEOUT`].
     async fn writable(&self) -> StoreResult<()>;
     async fn list_devices(&self) -> StoreResult<Vec<Device>>;
     async fn device(&self, serial: &str) -> StoreResult<Option<Device>>;
@@ -351,6 +498,8 @@ pub trait Repository: Send + Sync + 'static {
     /// Revokes the token named `name`; `None` when there is none; revoking twice keeps the
     /// first time.
     async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>>;
+    /// Closes the connections (SQLite: checkpointing the WAL). Calls after it fail.
+    async fn close(&self);
 }
 
 /// Now as RFC 3339 UTC with milliseconds, e.g. `2026-12-12T15:17:16.123Z`.
@@ -377,4 +526,42 @@ pub fn now_rfc3339() -> String {
         rem % 60,
         now.subsec_millis()
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_backend_is_named_by_the_scheme() {
+        assert_eq!(Backend::of("sqlite://g.db").unwrap(), Backend::Sqlite);
+        assert_eq!(Backend::of("sqlite::memory:").unwrap(), Backend::Sqlite);
+        assert_eq!(Backend::of("postgres://u@h/db").unwrap(), Backend::Postgres);
+        assert_eq!(
+            Backend::of("PostgreSQL://u@h/db").unwrap(),
+            Backend::Postgres
+        );
+        for bad in ["mysql://u@h/db", "gyrocal.db", ""] {
+            let e = Backend::of(bad).unwrap_err().to_string();
+            assert!(
+                e.contains("sqlite:, postgres: or postgresql:"),
+                "{bad}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn passwords_are_redacted_from_urls() {
+        assert_eq!(
+            redacted_url("postgres://gyrocal:s3cret@db:5432/gyrocal?sslmode=require"),
+            "postgres://gyrocal:***@db:5432/gyrocal?sslmode=require"
+        );
+        assert_eq!(
+            redacted_url("postgresql://gyrocal@db/gyrocal?password=s3cret&sslmode=require"),
+            "postgresql://gyrocal@db/gyrocal?password=***&sslmode=require"
+        );
+        assert_eq!(redacted_url("postgres://a:b:c@h"), "postgres://a:***@h");
+        assert_eq!(redacted_url("sqlite://data/g.db"), "sqlite://data/g.db");
+        assert_eq!(redacted_url("sqlite::memory:"), "sqlite::memory:");
+    }
 }

@@ -1,0 +1,833 @@
+//! The PostgreSQL implementation of [`Repository`], for sites that outgrow one SQLite file.
+//!
+//! One pool of connections serves reads and writes. Version numbers are allocated without gaps
+//! or duplicates, with any number of server processes on one database: every transaction that
+//! adds a version or changes the active one first locks the device's row (`SELECT ... FOR
+//! UPDATE`; the upload's device upsert takes the same lock), so writes to one device are
+//! serialised by the database, and writes to different devices run in parallel. The
+//! `(serial, version)` primary key refuses a duplicate whatever happens.
+//!
+//! A write waits at most [`WRITE_BUSY_TIMEOUT`] for a lock (`lock_timeout`: another process's
+//! `LOCK TABLE`, a long transaction on the device's row) and at most [`ACQUIRE_TIMEOUT`] for a
+//! connection; then it fails with [`StoreError::Busy`], which the API answers 503 with
+//! `Retry-After`, as on SQLite. A connection that breaks or a server that is shutting down or
+//! starting is [`StoreError::Unreachable`], answered the same way.
+//!
+//! The methods are in the order of [`super::sqlite`], and the row types are that module's, so a
+//! change to one backend ports to the other line by line. The SQL is portable PostgreSQL (no
+//! extensions); the schema is in `migrations/postgres/`.
+
+use super::sqlite::{AuditRow, DeviceRow, RawRow, SessionRow, TokenRow, VersionRow};
+use super::{
+    ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
+    NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult,
+    TokenRecord, UploadOutcome, Version, WRITE_BUSY_TIMEOUT, now_rfc3339,
+};
+use async_trait::async_trait;
+use sqlx::postgres::{PgConnectOptions, PgConnection, PgPool, PgPoolOptions};
+// Every dynamic SQL string here is assembled from constants of this file only; values are
+// always bound, never formatted in.
+use sqlx::{AssertSqlSafe, Connection, FromRow, PgExecutor, Postgres, Transaction};
+use std::str::FromStr;
+use std::time::Duration;
+
+/// How long a request waits for a free connection of the pool before it fails, and start-up for
+/// its first connection.
+pub const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
+/// Longest a statement may run (PostgreSQL's `statement_timeout`), so no query holds a
+/// connection and its locks for ever.
+pub const STATEMENT_TIMEOUT: &str = "30s";
+/// Longest a migration at start-up waits for a lock: for another replica's migration (sqlx's
+/// advisory lock) or for the readers of a table it alters, which a running server's queries
+/// release within [`STATEMENT_TIMEOUT`]. Migrations run without a statement timeout: they take
+/// as long as the data they rewrite.
+pub const MIGRATION_LOCK_TIMEOUT: &str = "60s";
+
+/// The tables an upload writes, whose write locks [`Repository::writable`] takes.
+const WRITTEN_TABLES: &str = "devices, sessions, coefficient_sets, active_versions, audit_events";
+
+pub struct PostgresRepository {
+    pool: PgPool,
+}
+
+const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, c.created_by, \
+    c.coefficients_json, c.algorithm_version, \
+    c.rms_raw_x, c.rms_raw_y, c.rms_raw_z, c.rms_stage1_x, c.rms_stage1_y, c.rms_stage1_z, \
+    c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z, c.reduction_x, c.reduction_y, c.reduction_z, \
+    c.rejected_reasons, (a.version IS NOT NULL) AS active";
+
+const DEVICE_SELECT: &str = "SELECT d.serial, d.model, d.revision, d.first_seen, \
+    a.version AS active_version, \
+    (SELECT COUNT(*) FROM coefficient_sets c WHERE c.serial = d.serial) AS versions, \
+    (SELECT COUNT(*) FROM sessions s WHERE s.serial = d.serial) AS sessions \
+    FROM devices d LEFT JOIN active_versions a ON a.serial = d.serial";
+
+const SESSION_SELECT: &str = "SELECT id, serial, station, operator, uploaded_at, content_type, \
+    sha256, size_bytes, row_count, steps_json, settings_json, uploaded_by FROM sessions";
+
+const TOKEN_COLUMNS: &str = "id, name, role, serial_prefix, created_at, revoked_at";
+
+#[derive(FromRow)]
+struct HistoryDbRow {
+    judged_model: Option<String>,
+    station: Option<String>,
+    operator: Option<String>,
+    #[sqlx(flatten)]
+    v: VersionRow,
+}
+
+impl PostgresRepository {
+    /// Connects to the database at `url` (`postgres://user:password@host:port/database`, any
+    /// parameter libpq's URLs take) and applies the embedded migrations. Several processes may
+    /// start at once: sqlx's migrator holds an advisory lock while it migrates.
+    pub async fn connect(url: &str) -> StoreResult<Self> {
+        let base = PgConnectOptions::from_str(url)?.application_name("gyrocal");
+        let lock_timeout = format!("{}ms", WRITE_BUSY_TIMEOUT.as_millis());
+        let options = base.clone().options([
+            ("statement_timeout", STATEMENT_TIMEOUT),
+            ("lock_timeout", lock_timeout.as_str()),
+        ]);
+        let migrating = base.options([
+            ("statement_timeout", "0"),
+            ("lock_timeout", MIGRATION_LOCK_TIMEOUT),
+        ]);
+        // One connection first, for the migrations: a wrong host, password or database fails
+        // here at once with PostgreSQL's own reason, where the pool would retry until its
+        // acquire timeout and report only that it timed out.
+        let mut first =
+            tokio::time::timeout(ACQUIRE_TIMEOUT, PgConnection::connect_with(&migrating))
+                .await
+                .map_err(|_| {
+                    sqlx::Error::Io(std::io::Error::new(
+                        std::io::ErrorKind::TimedOut,
+                        format!("no connection within {} s", ACQUIRE_TIMEOUT.as_secs()),
+                    ))
+                })??;
+        sqlx::migrate!("./migrations/postgres")
+            .run(&mut first)
+            .await?;
+        first.close().await?;
+        let pool = PgPoolOptions::new()
+            .max_connections(Self::pool_size())
+            .acquire_timeout(ACQUIRE_TIMEOUT)
+            .connect_with(options)
+            .await?;
+        Ok(Self { pool })
+    }
+
+    /// Connections per process: twice the cores (as many as SQLite's readers), at least 4.
+    /// Several replicas add up: keep the sum under the server's `max_connections` (100 by
+    /// default).
+    pub fn pool_size() -> u32 {
+        std::thread::available_parallelism().map_or(4, |n| (n.get() * 2).max(4)) as u32
+    }
+
+    /// The pool, for the transfer from SQLite ([`super::transfer`]).
+    pub(super) fn pool(&self) -> &PgPool {
+        &self.pool
+    }
+
+    /// Closes the pool.
+    pub async fn close(&self) {
+        self.pool.close().await;
+    }
+
+    /// Inserts the next version of `serial` for `session_id`, judged by `judged_model`, makes it
+    /// active, audits both. The device's model must be `judged_model`: read under the device's
+    /// row lock, so no model change commits between the check and the version.
+    async fn insert_version_in(
+        tx: &mut Transaction<'_, Postgres>,
+        serial: &str,
+        session_id: i64,
+        actor: &str,
+        judged_model: Option<&str>,
+        fit: NewFit,
+    ) -> StoreResult<UploadOutcome> {
+        let (device_model,): (Option<String>,) =
+            sqlx::query_as("SELECT model FROM devices WHERE serial = $1 FOR UPDATE")
+                .bind(serial)
+                .fetch_one(&mut **tx)
+                .await?;
+        if device_model.as_deref() != judged_model {
+            return Err(StoreError::ModelConflict {
+                serial: serial.to_string(),
+                device: device_model,
+                request: judged_model.map(str::to_string),
+            });
+        }
+        let now = now_rfc3339();
+        let (next,): (i64,) = sqlx::query_as(
+            "SELECT COALESCE(MAX(version), 0) + 1 FROM coefficient_sets WHERE serial = $1",
+        )
+        .bind(serial)
+        .fetch_one(&mut **tx)
+        .await?;
+        let [x, y, z] = fit.rms;
+        sqlx::query(
+            "INSERT INTO coefficient_sets (serial, version, session_id, created_at, created_by, \
+             coefficients_json, algorithm_version, rms_raw_x, rms_raw_y, rms_raw_z, \
+             rms_stage1_x, rms_stage1_y, rms_stage1_z, rms_stage2_x, rms_stage2_y, rms_stage2_z, \
+             reduction_x, reduction_y, reduction_z, rejected_reasons, judged_model) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, \
+             $18, $19, $20, $21)",
+        )
+        .bind(serial)
+        .bind(next)
+        .bind(session_id)
+        .bind(&now)
+        .bind(actor)
+        .bind(&fit.coefficients_json)
+        .bind(&fit.algorithm_version)
+        .bind(x.rms_raw_dps)
+        .bind(y.rms_raw_dps)
+        .bind(z.rms_raw_dps)
+        .bind(x.rms_stage1_dps)
+        .bind(y.rms_stage1_dps)
+        .bind(z.rms_stage1_dps)
+        .bind(x.rms_stage2_dps)
+        .bind(y.rms_stage2_dps)
+        .bind(z.rms_stage2_dps)
+        .bind(x.reduction_pct)
+        .bind(y.reduction_pct)
+        .bind(z.reduction_pct)
+        .bind(
+            fit.rejected_reasons
+                .as_ref()
+                .map(|r| serde_json::to_string(r).unwrap_or_else(|_| "[]".into())),
+        )
+        .bind(judged_model)
+        .execute(&mut **tx)
+        .await?;
+        audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
+        // A rejected version is stored but the device keeps what it had.
+        let generation = if fit.rejected_reasons.is_none() {
+            set_active_in(tx, serial, next, actor, &now).await?
+        } else {
+            0
+        };
+        // The version as just written: nothing to read back.
+        let version = Version {
+            serial: serial.to_string(),
+            version: next,
+            session_id,
+            created_at: now,
+            created_by: actor.to_string(),
+            active: fit.rejected_reasons.is_none(),
+            algorithm_version: fit.algorithm_version,
+            coefficients_json: fit.coefficients_json,
+            rms: fit.rms,
+            rejected_reasons: fit.rejected_reasons,
+        };
+        Ok(UploadOutcome {
+            session_id,
+            version,
+            generation,
+        })
+    }
+}
+
+/// Locks the device's row until the transaction ends: the writes of one device (new versions,
+/// activations) happen one after the other, in every process on the database, and the
+/// generations they allocate increase in the order they commit.
+async fn lock_device_in(tx: &mut Transaction<'_, Postgres>, serial: &str) -> StoreResult<()> {
+    sqlx::query("SELECT 1 FROM devices WHERE serial = $1 FOR UPDATE")
+        .bind(serial)
+        .execute(&mut **tx)
+        .await?;
+    Ok(())
+}
+
+/// One version of `serial`, read through `executor`: the pool, or the connection of a
+/// transaction.
+async fn version_of<'e>(
+    executor: impl PgExecutor<'e>,
+    serial: &str,
+    version: i64,
+) -> StoreResult<Option<Version>> {
+    let sql = format!(
+        "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
+         LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+         WHERE c.serial = $1 AND c.version = $2"
+    );
+    let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+        .bind(serial)
+        .bind(version)
+        .fetch_optional(executor)
+        .await?;
+    Ok(row.map(Version::from))
+}
+
+async fn audit_in(
+    tx: &mut Transaction<'_, Postgres>,
+    at: &str,
+    actor: &str,
+    action: &str,
+    serial: &str,
+    session_id: Option<i64>,
+    version: Option<i64>,
+) -> StoreResult<i64> {
+    audit_detail_in(tx, at, actor, action, serial, session_id, version, None).await
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn audit_detail_in(
+    tx: &mut Transaction<'_, Postgres>,
+    at: &str,
+    actor: &str,
+    action: &str,
+    serial: &str,
+    session_id: Option<i64>,
+    version: Option<i64>,
+    detail: Option<&str>,
+) -> StoreResult<i64> {
+    let (id,): (i64,) = sqlx::query_as(
+        "INSERT INTO audit_events (at, actor, action, serial, session_id, version, detail) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7) RETURNING id",
+    )
+    .bind(at)
+    .bind(actor)
+    .bind(action)
+    .bind(serial)
+    .bind(session_id)
+    .bind(version)
+    .bind(detail)
+    .fetch_one(&mut **tx)
+    .await?;
+    Ok(id)
+}
+
+/// Makes `version` active and returns the new generation (the id of its audit event). The
+/// caller holds the device's lock ([`lock_device_in`]).
+async fn set_active_in(
+    tx: &mut Transaction<'_, Postgres>,
+    serial: &str,
+    version: i64,
+    actor: &str,
+    now: &str,
+) -> StoreResult<i64> {
+    let generation = audit_in(tx, now, actor, "activate", serial, None, Some(version)).await?;
+    sqlx::query(
+        "INSERT INTO active_versions (serial, version, activated_at, activated_by, generation) \
+         VALUES ($1, $2, $3, $4, $5) \
+         ON CONFLICT (serial) DO UPDATE SET version = excluded.version, \
+         activated_at = excluded.activated_at, activated_by = excluded.activated_by, \
+         generation = excluded.generation",
+    )
+    .bind(serial)
+    .bind(version)
+    .bind(now)
+    .bind(actor)
+    .bind(generation)
+    .execute(&mut **tx)
+    .await?;
+    Ok(generation)
+}
+
+fn unique_violation(e: &sqlx::Error) -> bool {
+    matches!(e, sqlx::Error::Database(d) if d.is_unique_violation())
+}
+
+/// A history row from its version (as read) and the session and device columns beside it.
+fn history_row(r: HistoryDbRow) -> HistoryRow {
+    let v = Version::from(r.v);
+    HistoryRow {
+        rejected: v.rejected_reasons.is_some(),
+        serial: v.serial,
+        model: r.judged_model,
+        station: r.station,
+        operator: r.operator,
+        version: v.version,
+        session_id: v.session_id,
+        created_at: v.created_at,
+        active: v.active,
+        rms: v.rms,
+    }
+}
+
+#[async_trait]
+impl Repository for PostgresRepository {
+    async fn ping(&self) -> StoreResult<()> {
+        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn writable(&self) -> StoreResult<()> {
+        let mut tx = self.pool.begin().await?;
+        let (in_recovery, read_only): (bool, String) =
+            sqlx::query_as("SELECT pg_is_in_recovery(), current_setting('transaction_read_only')")
+                .fetch_one(&mut *tx)
+                .await?;
+        if in_recovery {
+            return Err(StoreError::ReadOnly(
+                "the server is a standby in recovery; connect to the primary".into(),
+            ));
+        }
+        if read_only == "on" {
+            return Err(StoreError::ReadOnly(
+                "transactions are read-only (default_transaction_read_only is on)".into(),
+            ));
+        }
+        // The locks every INSERT and UPDATE takes: they wait (up to `lock_timeout`) only for a
+        // lock that shuts writers out, e.g. another process's `LOCK TABLE`. Rolled back at once.
+        sqlx::query(AssertSqlSafe(format!(
+            "LOCK TABLE {WRITTEN_TABLES} IN ROW EXCLUSIVE MODE"
+        )))
+        .execute(&mut *tx)
+        .await?;
+        tx.rollback().await?;
+        Ok(())
+    }
+
+    async fn list_devices(&self) -> StoreResult<Vec<Device>> {
+        let sql = format!("{DEVICE_SELECT} ORDER BY d.serial");
+        let rows = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows.into_iter().map(Device::from).collect())
+    }
+
+    async fn device(&self, serial: &str) -> StoreResult<Option<Device>> {
+        let sql = format!("{DEVICE_SELECT} WHERE d.serial = $1");
+        let row = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(Device::from))
+    }
+
+    async fn find_upload(
+        &self,
+        serial: &str,
+        sha256: &str,
+        key: Option<CallerKey<'_>>,
+    ) -> StoreResult<Option<PriorUpload>> {
+        // The session found by the caller's key first, else by the bytes; of it, the version
+        // first fitted from it (a refit adds later ones). COALESCE: a session from before access
+        // control has no `uploaded_by`, and NULL would sort first.
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS}, s.sha256 AS session_sha256, \
+             COALESCE($3::bigint IS NOT NULL AND s.uploaded_by = $3 \
+                AND s.scoped_idempotency_key = $4::text, false) AS by_key \
+             FROM sessions s \
+             JOIN coefficient_sets c ON c.session_id = s.id \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE s.serial = $1 AND (s.sha256 = $2 \
+                OR ($3::bigint IS NOT NULL AND s.uploaded_by = $3 \
+                    AND s.scoped_idempotency_key = $4::text)) \
+             ORDER BY by_key DESC, c.version LIMIT 1"
+        );
+        #[derive(FromRow)]
+        struct Row {
+            #[sqlx(flatten)]
+            v: VersionRow,
+            session_sha256: String,
+            by_key: bool,
+        }
+        let row = sqlx::query_as::<_, Row>(AssertSqlSafe(sql))
+            .bind(serial)
+            .bind(sha256)
+            .bind(key.map(|k| k.token_id))
+            .bind(key.map(|k| k.key))
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(|r| {
+            let v = Version::from(r.v);
+            PriorUpload {
+                outcome: UploadOutcome {
+                    session_id: v.session_id,
+                    version: v,
+                    generation: 0,
+                },
+                sha256: r.session_sha256,
+                by_key: r.by_key,
+            }
+        }))
+    }
+
+    async fn insert_upload(&self, u: NewUpload) -> StoreResult<UploadOutcome> {
+        let mut tx = self.pool.begin().await?;
+        let now = now_rfc3339();
+        // The upsert locks the device's row (new or not) until the commit. An upload gives a
+        // device its model only if it has none; [`Self::insert_version_in`] then refuses a fit
+        // judged by any other model than the device's.
+        sqlx::query(
+            "INSERT INTO devices (serial, model, revision, first_seen) VALUES ($1, $2, $3, $4) \
+             ON CONFLICT (serial) DO UPDATE SET \
+             model = COALESCE(devices.model, excluded.model), \
+             revision = COALESCE(excluded.revision, devices.revision)",
+        )
+        .bind(&u.serial)
+        .bind(&u.model)
+        .bind(&u.revision)
+        .bind(&now)
+        .execute(&mut *tx)
+        .await?;
+        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
+            "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
+             client_gzip, sha256, size_bytes, row_count, steps_json, settings_json, \
+             scoped_idempotency_key, uploaded_by) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14) \
+             RETURNING id",
+        )
+        .bind(&u.serial)
+        .bind(&u.station)
+        .bind(&u.operator)
+        .bind(&now)
+        .bind(&u.content_type)
+        .bind(&u.raw)
+        .bind(u.client_gzip)
+        .bind(&u.sha256)
+        .bind(u.size_bytes)
+        .bind(u.row_count)
+        .bind(&u.steps_json)
+        .bind(&u.settings_json)
+        .bind(&u.idempotency_key)
+        .bind(u.uploaded_by)
+        .fetch_one(&mut *tx)
+        .await;
+        let (session_id,) = match inserted {
+            Ok(id) => id,
+            Err(e) if unique_violation(&e) => {
+                return Err(StoreError::Conflict(
+                    "a session with these bytes or this idempotency key exists".into(),
+                ));
+            }
+            Err(e) => return Err(e.into()),
+        };
+        audit_in(
+            &mut tx,
+            &now,
+            &u.actor,
+            "upload",
+            &u.serial,
+            Some(session_id),
+            None,
+        )
+        .await?;
+        let outcome = Self::insert_version_in(
+            &mut tx,
+            &u.serial,
+            session_id,
+            &u.actor,
+            u.model.as_deref(),
+            u.fit,
+        )
+        .await?;
+        tx.commit().await?;
+        Ok(outcome)
+    }
+
+    async fn insert_refit(
+        &self,
+        session_id: i64,
+        actor: &str,
+        judged_model: Option<&str>,
+        fit: NewFit,
+    ) -> StoreResult<Option<UploadOutcome>> {
+        let mut tx = self.pool.begin().await?;
+        let serial: Option<(String,)> = sqlx::query_as("SELECT serial FROM sessions WHERE id = $1")
+            .bind(session_id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        let Some((serial,)) = serial else {
+            return Ok(None);
+        };
+        let outcome =
+            Self::insert_version_in(&mut tx, &serial, session_id, actor, judged_model, fit).await?;
+        tx.commit().await?;
+        Ok(Some(outcome))
+    }
+
+    async fn set_model(&self, serial: &str, model: &str, actor: &str) -> StoreResult<Device> {
+        let mut tx = self.pool.begin().await?;
+        let now = now_rfc3339();
+        // The device's row, created without a model if it is new, then locked: the model read
+        // is the one this change replaces, whatever uploads run beside it.
+        sqlx::query(
+            "INSERT INTO devices (serial, model, first_seen) VALUES ($1, NULL, $2) \
+             ON CONFLICT (serial) DO NOTHING",
+        )
+        .bind(serial)
+        .bind(&now)
+        .execute(&mut *tx)
+        .await?;
+        let (before,): (Option<String>,) =
+            sqlx::query_as("SELECT model FROM devices WHERE serial = $1 FOR UPDATE")
+                .bind(serial)
+                .fetch_one(&mut *tx)
+                .await?;
+        let detail = match &before {
+            Some(old) if old == model => None,
+            Some(old) => Some(format!("model {old:?} -> {model:?}")),
+            None => Some(format!("model set to {model:?}")),
+        };
+        if let Some(detail) = &detail {
+            sqlx::query("UPDATE devices SET model = $2 WHERE serial = $1")
+                .bind(serial)
+                .bind(model)
+                .execute(&mut *tx)
+                .await?;
+            audit_detail_in(
+                &mut tx,
+                &now,
+                actor,
+                "model",
+                serial,
+                None,
+                None,
+                Some(detail),
+            )
+            .await?;
+        }
+        let sql = format!("{DEVICE_SELECT} WHERE d.serial = $1");
+        let device = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_one(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(device.into())
+    }
+
+    async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>> {
+        let sql = format!("{SESSION_SELECT} WHERE serial = $1 ORDER BY id");
+        let rows = sqlx::query_as::<_, SessionRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows.into_iter().map(SessionMeta::from).collect())
+    }
+
+    async fn session(&self, id: i64) -> StoreResult<Option<SessionMeta>> {
+        let sql = format!("{SESSION_SELECT} WHERE id = $1");
+        let row = sqlx::query_as::<_, SessionRow>(AssertSqlSafe(sql))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(SessionMeta::from))
+    }
+
+    async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>> {
+        let row = sqlx::query_as::<_, RawRow>(
+            "SELECT serial, content_type, raw, client_gzip FROM sessions WHERE id = $1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(row.map(RawSession::from))
+    }
+
+    async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>> {
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS}, a.generation AS generation FROM active_versions a \
+             JOIN coefficient_sets c ON c.serial = a.serial AND c.version = a.version \
+             WHERE a.serial = $1"
+        );
+        #[derive(FromRow)]
+        struct Row {
+            #[sqlx(flatten)]
+            v: VersionRow,
+            generation: i64,
+        }
+        let row = sqlx::query_as::<_, Row>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_optional(&self.pool)
+            .await?;
+        Ok(row.map(|r| ActiveVersion {
+            version: r.v.into(),
+            generation: r.generation,
+        }))
+    }
+
+    async fn versions(&self, serial: &str) -> StoreResult<Vec<Version>> {
+        let sql = format!(
+            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE c.serial = $1 ORDER BY c.version"
+        );
+        let rows = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows.into_iter().map(Version::from).collect())
+    }
+
+    async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>> {
+        version_of(&self.pool, serial, version).await
+    }
+
+    async fn activate(
+        &self,
+        serial: &str,
+        version: i64,
+        actor: &str,
+    ) -> StoreResult<Option<ActiveVersion>> {
+        let mut tx = self.pool.begin().await?;
+        lock_device_in(&mut tx, serial).await?;
+        let Some(mut existing) = version_of(&mut *tx, serial, version).await? else {
+            return Ok(None);
+        };
+        if let Some(reasons) = &existing.rejected_reasons {
+            return Err(StoreError::Conflict(format!(
+                "version {version} of {serial:?} was rejected by the acceptance limits ({}); a \
+                 rejected version cannot be activated",
+                reasons.join("; ")
+            )));
+        }
+        let now = now_rfc3339();
+        let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
+        tx.commit().await?;
+        // The row just read, now the active one: nothing else about it changed.
+        existing.active = true;
+        Ok(Some(ActiveVersion {
+            version: existing,
+            generation,
+        }))
+    }
+
+    async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {
+        // Each version counts under the model it was judged by, not the device's model now.
+        let filter = "FROM coefficient_sets c \
+             JOIN sessions s ON s.id = c.session_id \
+             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
+             WHERE ($1::text IS NULL OR c.serial = $1) \
+             AND ($2::text IS NULL OR c.judged_model = $2) \
+             AND ($3::text IS NULL OR s.station = $3) \
+             AND ($4::text IS NULL OR c.created_at >= $4) \
+             AND ($5::text IS NULL OR c.created_at < $5)";
+        let sql = format!(
+            "SELECT c.judged_model, s.station, s.operator, {VERSION_COLUMNS} {filter} \
+             ORDER BY c.created_at, c.serial, c.version LIMIT $6 OFFSET $7"
+        );
+        let rows = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
+            .bind(&f.serial)
+            .bind(&f.model)
+            .bind(&f.station)
+            .bind(&f.from)
+            .bind(&f.to)
+            .bind(f.limit)
+            .bind(f.offset)
+            .fetch_all(&self.pool)
+            .await?;
+        let (total,): (i64,) = sqlx::query_as(AssertSqlSafe(format!("SELECT COUNT(*) {filter}")))
+            .bind(&f.serial)
+            .bind(&f.model)
+            .bind(&f.station)
+            .bind(&f.from)
+            .bind(&f.to)
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((rows.into_iter().map(history_row).collect(), total))
+    }
+
+    async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {
+        let rows = sqlx::query_as::<_, AuditRow>(
+            "SELECT id, at, actor, action, serial, session_id, version, detail FROM audit_events \
+             WHERE serial = $1 ORDER BY id",
+        )
+        .bind(serial)
+        .fetch_all(&self.pool)
+        .await?;
+        Ok(rows.into_iter().map(AuditEvent::from).collect())
+    }
+
+    async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
+        let now = now_rfc3339();
+        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
+            "INSERT INTO api_tokens (name, role, serial_prefix, token_sha256, created_at) \
+             VALUES ($1, $2, $3, $4, $5) RETURNING id",
+        )
+        .bind(&t.name)
+        .bind(t.role.as_str())
+        .bind(&t.serial_prefix)
+        .bind(&t.token_sha256)
+        .bind(&now)
+        .fetch_one(&self.pool)
+        .await;
+        let (id,) = match inserted {
+            Ok(id) => id,
+            Err(e) if unique_violation(&e) => {
+                return Err(StoreError::Conflict(format!(
+                    "a token named {:?} exists already",
+                    t.name
+                )));
+            }
+            Err(e) => return Err(e.into()),
+        };
+        Ok(TokenRecord {
+            id,
+            name: t.name,
+            role: t.role,
+            serial_prefix: t.serial_prefix,
+            created_at: now,
+            revoked_at: None,
+        })
+    }
+
+    async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>> {
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens WHERE token_sha256 = $1");
+        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .bind(token_sha256)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.map(TokenRecord::try_from).transpose()
+    }
+
+    async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>> {
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens ORDER BY id");
+        let rows = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .fetch_all(&self.pool)
+            .await?;
+        rows.into_iter().map(TokenRecord::try_from).collect()
+    }
+
+    async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>> {
+        let sql = format!(
+            "UPDATE api_tokens SET revoked_at = COALESCE(revoked_at, $1) WHERE name = $2 \
+             RETURNING {TOKEN_COLUMNS}"
+        );
+        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
+            .bind(now_rfc3339())
+            .bind(name)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.map(TokenRecord::try_from).transpose()
+    }
+
+    async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>> {
+        let row: Option<(String, String, String, String)> = sqlx::query_as(
+            "SELECT model, limits_json, updated_at, updated_by FROM model_limits \
+             WHERE model = $1",
+        )
+        .bind(model)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(
+            row.map(|(model, limits_json, updated_at, updated_by)| ModelLimits {
+                model,
+                limits_json,
+                updated_at,
+                updated_by,
+            }),
+        )
+    }
+
+    async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {
+        sqlx::query(
+            "INSERT INTO model_limits (model, limits_json, updated_at, updated_by) \
+             VALUES ($1, $2, $3, $4) ON CONFLICT (model) DO UPDATE SET \
+             limits_json = excluded.limits_json, updated_at = excluded.updated_at, \
+             updated_by = excluded.updated_by",
+        )
+        .bind(&l.model)
+        .bind(&l.limits_json)
+        .bind(&l.updated_at)
+        .bind(&l.updated_by)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    async fn close(&self) {
+        PostgresRepository::close(self).await;
+    }
+}
