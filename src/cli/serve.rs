@@ -106,7 +106,8 @@ fn positive(s: &str) -> Result<usize, String> {
 }
 
 pub fn run(args: &ServeArgs) -> Result<(), CliError> {
-    crate::http::observability::init_logging(args.log_format);
+    // Held to the end of `run`: the log queue is flushed when it drops.
+    let _log_writer = crate::http::observability::init_logging(args.log_format);
     let mut config = ServerConfig::new(args.listen, args.database.clone());
     config.body_limit = args.body_limit;
     config.signing_key = args.signing_key.clone();

@@ -359,12 +359,27 @@ pub enum LogFormat {
 }
 
 /// Installs the process's log subscriber (`RUST_LOG` filters; default `gyrocal=info`).
-pub fn init_logging(format: LogFormat) {
+/// Lines the log writer holds for a slow reader before it drops new ones.
+pub const LOG_BUFFER_LINES: usize = 128_000;
+
+/// Installs the global subscriber, writing through a non-blocking writer: a serving thread hands
+/// its line to a queue of at most [`LOG_BUFFER_LINES`] and goes on, and a thread of its own
+/// writes them to stdout. A stalled log reader (a full pipe, a stopped collector) then costs
+/// dropped lines, never a stalled request. Keep the guard until exit: dropping it flushes the
+/// queue.
+#[must_use = "dropping the guard stops the log writer; keep it until exit"]
+pub fn init_logging(format: LogFormat) -> tracing_appender::non_blocking::WorkerGuard {
+    let (writer, guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
+        .lossy(true)
+        .buffered_lines_limit(LOG_BUFFER_LINES)
+        .thread_name("gyrocal-log")
+        .finish(std::io::stdout());
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| "gyrocal=info".into());
     // Colour only on a terminal: escape codes in a log file or a collector are noise.
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_writer(writer)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stdout()));
     let _ = match format {
         LogFormat::Text => builder.try_init(),
@@ -375,4 +390,5 @@ pub fn init_logging(format: LogFormat) {
             .with_span_list(false)
             .try_init(),
     };
+    guard
 }
