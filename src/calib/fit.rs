@@ -64,7 +64,7 @@ pub fn fit_within(
         })
     })?;
     let cv_rms = AxisMap::try_from_fn(|axis| {
-        stage2::cross_validate(&points[axis], &fits[axis].knots, settings.joins, budget)
+        stage2::cross_validate(&points[axis], breaks(axis), settings.joins, budget)
             .map(|errors| errors.map(|e| metrics::rms(e.into_iter())))
     })?;
     let segments = AxisMap::from_fn(|axis| fits[axis].segments.clone());

@@ -18,6 +18,7 @@ pub mod coefficients;
 pub mod correction;
 pub mod error;
 pub mod fit;
+pub mod heldout;
 pub mod metrics;
 pub mod sample;
 pub mod segment;

@@ -27,6 +27,10 @@ pub enum Joins {
     /// Each segment its own line fitted to the steps inside it, as the paper does. The corrected
     /// output may jump at breakpoints; the fit reports by how much.
     Independent,
+    /// A continuous curve that jumps only where a jump pays for its parameter by the
+    /// information criterion, e.g. at the ends of a range a correction table leaves out or at
+    /// the zero-rate step of a dead zone. With no such place it is the continuous curve.
+    Mixed,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

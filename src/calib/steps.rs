@@ -146,9 +146,8 @@ impl Step {
 }
 
 /// Reduces a stream of samples to its steps, each run of consecutive samples of one axis and rate
-/// a step, as ingest does for a simulated session. For tests in the calib tree, which do not
-/// depend on ingest.
-#[cfg(test)]
+/// a step, as ingest does for a simulated session. For the held-out evaluation and the tests in
+/// the calib tree, which do not depend on ingest.
 pub(crate) fn from_samples(samples: impl Iterator<Item = super::sample::Sample>) -> Vec<Step> {
     let mut out = Vec::new();
     let mut current: Option<(Axis, f64, StepAccumulator)> = None;

@@ -69,6 +69,7 @@ pub enum InputFormat {
 pub enum JoinsArg {
     Continuous,
     Independent,
+    Mixed,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, ValueEnum)]
@@ -131,6 +132,7 @@ pub fn run(args: &FitArgs, mut out: impl Write) -> Result<(), CliError> {
         joins: match args.joins {
             JoinsArg::Continuous => Joins::Continuous,
             JoinsArg::Independent => Joins::Independent,
+            JoinsArg::Mixed => Joins::Mixed,
         },
         min_steps_per_segment: args.min_steps_per_segment,
         max_segments: args.max_segments,

@@ -1,5 +1,5 @@
 use super::CliError;
-use crate::calib::simulator::{self, DeviceModel, SessionPlan};
+use crate::calib::simulator::{self, DeviceClass, DeviceModel, SessionPlan};
 use crate::ingest::{self, CsvColumns};
 use clap::{Args, ValueEnum};
 use std::io::Write;
@@ -8,23 +8,28 @@ use std::io::Write;
 pub struct SimulateArgs {
     /// `paper`: Table 1 coefficients with the Table 2 error curve; `paper-linear`: Table 1 alone;
     /// `random`: a plausible device drawn from `--device-seed`.
-    #[arg(long, value_enum, default_value_t = DeviceArg::Paper)]
+    #[arg(long, value_enum, default_value_t = DeviceArg::Paper, conflicts_with = "class")]
     pub device: DeviceArg,
+    /// A device class drawn from `--device-seed`, with its session plan (range, step, samples,
+    /// noise, LSB), which `--rates`, `--samples`, `--noise` and `--lsb` override: paper,
+    /// table2-literal, dead-zone, asymmetry, cubic, tanh, mixture, quantised.
+    #[arg(long, value_parser = parse_class)]
+    pub class: Option<DeviceClass>,
     /// Seed of the noise (and of the random device unless `--device-seed` is given).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     #[arg(long)]
     pub device_seed: Option<u64>,
-    /// Commanded rates `FROM:TO:STEP`, deg/s.
-    #[arg(long, default_value = "-300:300:10", allow_hyphen_values = true)]
-    pub rates: String,
-    /// Samples per step.
-    #[arg(long, default_value_t = 500)]
-    pub samples: usize,
-    /// White noise standard deviation per sample, deg/s.
-    #[arg(long, default_value_t = 0.1)]
-    pub noise: f64,
-    /// Quantisation step of the output, deg/s.
+    /// Commanded rates `FROM:TO:STEP`, deg/s [default: -300:300:10, or the class's].
+    #[arg(long, allow_hyphen_values = true)]
+    pub rates: Option<String>,
+    /// Samples per step [default: 500, or the class's].
+    #[arg(long)]
+    pub samples: Option<usize>,
+    /// White noise standard deviation per sample, deg/s [default: 0.1, or the class's].
+    #[arg(long)]
+    pub noise: Option<f64>,
+    /// Quantisation step of the output, deg/s [default: none, or the class's].
     #[arg(long)]
     pub lsb: Option<f64>,
     /// Add a `t_s` column.
@@ -50,6 +55,10 @@ fn parse_decimals(text: &str) -> Result<Decimals, String> {
         Ok(d) if d <= 15 => Ok(Decimals(Some(d))),
         _ => Err(format!("{text:?}: expected 0 to 15, or `shortest`")),
     }
+}
+
+fn parse_class(text: &str) -> Result<DeviceClass, String> {
+    text.parse()
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -88,30 +97,46 @@ pub fn parse_rates(text: &str) -> Result<Vec<f64>, CliError> {
 }
 
 pub fn run(args: &SimulateArgs, out: impl Write) -> Result<(), CliError> {
-    let rates_dps = parse_rates(&args.rates)?;
-    if args.samples == 0 {
+    let device_seed = args.device_seed.unwrap_or(args.seed);
+    let (device, base) = match args.class {
+        Some(class) => {
+            let scenario = class.scenario(device_seed);
+            (scenario.device, scenario.plan)
+        }
+        None => (
+            match args.device {
+                DeviceArg::Paper => DeviceModel::paper(),
+                DeviceArg::PaperLinear => DeviceModel::paper_linear(),
+                DeviceArg::Random => DeviceModel::random(device_seed),
+            },
+            SessionPlan::default(),
+        ),
+    };
+    let rates_dps = match &args.rates {
+        Some(text) => parse_rates(text)?,
+        None => base.rates_dps,
+    };
+    let samples_per_step = args.samples.unwrap_or(base.samples_per_step);
+    if samples_per_step == 0 {
         return Err(CliError::Usage("--samples must be at least 1".into()));
     }
-    if !(args.noise.is_finite() && args.noise >= 0.0) {
+    let noise_dps = args.noise.unwrap_or(base.noise_dps);
+    if !(noise_dps.is_finite() && noise_dps >= 0.0) {
         return Err(CliError::Usage(
             "--noise must be a non-negative number of deg/s".into(),
         ));
     }
-    if args.lsb.is_some_and(|lsb| !(lsb.is_finite() && lsb > 0.0)) {
+    let lsb_dps = args.lsb.or(base.lsb_dps);
+    if lsb_dps.is_some_and(|lsb| !(lsb.is_finite() && lsb > 0.0)) {
         return Err(CliError::Usage(
             "--lsb must be a positive number of deg/s".into(),
         ));
     }
-    let device = match args.device {
-        DeviceArg::Paper => DeviceModel::paper(),
-        DeviceArg::PaperLinear => DeviceModel::paper_linear(),
-        DeviceArg::Random => DeviceModel::random(args.device_seed.unwrap_or(args.seed)),
-    };
     let plan = SessionPlan {
         rates_dps,
-        samples_per_step: args.samples,
-        noise_dps: args.noise,
-        lsb_dps: args.lsb,
+        samples_per_step,
+        noise_dps,
+        lsb_dps,
         temperature: args.temperature,
         time: args.time,
         seed: args.seed,

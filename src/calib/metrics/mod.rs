@@ -75,8 +75,9 @@ pub struct Stage1Metrics {
 pub struct AxisFitMetrics {
     #[serde(flatten)]
     pub errors: AxisErrors,
-    /// Leave-one-step-out cross-validated stage-2 RMS, deg/s: each step corrected by a stage-2
-    /// curve refitted without it (on the chosen breakpoints). The figure for rates not seen.
+    /// Cross-validated stage-2 RMS, deg/s: each step (but the two outermost) corrected by a
+    /// stage-2 curve selected and fitted without it, in five folds over the steps (leave one out
+    /// with fixed breakpoints). It stands for a held-out session at the same rates.
     pub cv_rms_stage2_dps: Option<f64>,
     /// `M[a][a]`.
     pub scale_factor: f64,

@@ -61,6 +61,16 @@ impl DeviceModel {
     /// 1 deg/s there, the size of the paper's measured errors.
     pub fn random(seed: u64) -> Self {
         let mut rng = Xoshiro256StarStar::for_stream(seed, DEVICE_STREAM);
+        let linear = Self::random_linear(&mut rng);
+        let nonlinearity = [(); 3].map(|_| random_nonlinearity(&mut rng));
+        Self {
+            nonlinearity,
+            ..linear
+        }
+    }
+
+    /// A linear device drawn from `rng` as [`DeviceModel::random`] draws its bias and matrix.
+    pub(super) fn random_linear(rng: &mut Xoshiro256StarStar) -> Self {
         let bias_dps = [(); 3].map(|_| rng.uniform(-0.5, 0.5));
         let mut m = [[0.0; 3]; 3];
         for (i, row) in m.iter_mut().enumerate() {
@@ -72,11 +82,10 @@ impl DeviceModel {
                 };
             }
         }
-        let nonlinearity = [(); 3].map(|_| random_nonlinearity(&mut rng));
         Self {
             bias_dps,
             m,
-            nonlinearity,
+            nonlinearity: Default::default(),
             bias_tempco_dps_per_c: [0.0; 3],
         }
     }
@@ -296,7 +305,7 @@ mod tests {
                         NonlinearTerm::Saturation { .. } => 1,
                         NonlinearTerm::Asymmetry { .. } => 2,
                         NonlinearTerm::ZeroStep { .. } => 3,
-                        NonlinearTerm::Curve { .. } => unreachable!("random devices draw no curve"),
+                        other => unreachable!("random devices draw no {other:?}"),
                     };
                     kinds_seen[kind] = true;
                 }

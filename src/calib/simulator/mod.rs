@@ -38,6 +38,7 @@
 //! within a sample, and its temperature noise from another, both derived from the plan's seed.
 //! This module does no I/O: writers consume the [`Simulation`] iterator.
 
+mod classes;
 mod device;
 mod error;
 mod nonlinearity;
@@ -45,9 +46,10 @@ pub mod paper;
 pub mod rng;
 mod session;
 
+pub use classes::{DeviceClass, Scenario};
 pub use device::{BIAS_REFERENCE_TEMP_C, DeviceModel};
 pub use error::SimulatorError;
-pub use nonlinearity::{NonlinearTerm, Nonlinearity, PiecewiseLinear};
+pub use nonlinearity::{NonlinearTerm, Nonlinearity, PiecewiseLinear, RangeLine};
 pub use session::{
     SETTLE_S, START_TEMP_C, SessionPlan, Simulation, TEMP_SENSOR_NOISE_C, WARMUP_RISE_C,
     WARMUP_TAU_S, simulate, try_simulate, unit_temperature_c,

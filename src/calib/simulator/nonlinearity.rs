@@ -24,6 +24,44 @@ pub enum NonlinearTerm {
     Asymmetry { positive: f64, negative: f64 },
     /// A small discontinuity at zero: `n = ±size_dps / 2` by the sign of `w`, `0` at `w = 0`.
     ZeroStep { size_dps: f64 },
+    /// A dead zone: the output stays at the bias while `|w| <= threshold_dps` and follows the
+    /// rate less the threshold beyond it, `out = sign(w) max(|w| - threshold, 0)`. Against the
+    /// steps on either side, the zero-rate step's error jumps by the threshold.
+    DeadZone { threshold_dps: f64 },
+    /// `out = fs tanh(w / fs)`: the classic soft saturation, compressing from the first deg/s.
+    Tanh { full_scale_dps: f64 },
+    /// Straight error lines over closed rate ranges, read literally: `n = k w + b` on the first
+    /// range (in the order given) that holds `w`, and `0` where no range does, so the error
+    /// jumps at a range end that no neighbouring range shares. Rates beyond every range keep
+    /// the line of the outermost range on that side (the paper's Table 2 stops at ±300).
+    Lines { lines: Vec<RangeLine> },
+}
+
+/// One range of [`NonlinearTerm::Lines`]: on `lo_dps <= w <= hi_dps` the error is `k w + b`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RangeLine {
+    pub lo_dps: f64,
+    pub hi_dps: f64,
+    pub k: f64,
+    pub b: f64,
+}
+
+fn lines_error(lines: &[RangeLine], w: f64) -> f64 {
+    let line = lines
+        .iter()
+        .find(|l| l.lo_dps <= w && w <= l.hi_dps)
+        .or_else(|| {
+            let lowest = lines.iter().min_by(|a, b| a.lo_dps.total_cmp(&b.lo_dps))?;
+            let highest = lines.iter().max_by(|a, b| a.hi_dps.total_cmp(&b.hi_dps))?;
+            if w < lowest.lo_dps {
+                Some(lowest)
+            } else if w > highest.hi_dps {
+                Some(highest)
+            } else {
+                None
+            }
+        });
+    line.map_or(0.0, |l| l.k * w + l.b)
 }
 
 impl NonlinearTerm {
@@ -61,6 +99,17 @@ impl NonlinearTerm {
                     0.0
                 }
             }
+            NonlinearTerm::DeadZone { threshold_dps } => {
+                if w.abs() <= *threshold_dps {
+                    -w
+                } else {
+                    -threshold_dps * w.signum()
+                }
+            }
+            NonlinearTerm::Tanh { full_scale_dps } => {
+                full_scale_dps * (w / full_scale_dps).tanh() - w
+            }
+            NonlinearTerm::Lines { lines } => lines_error(lines, w),
         }
     }
 
@@ -113,6 +162,39 @@ impl NonlinearTerm {
                 "finite",
                 finite,
             ),
+            NonlinearTerm::DeadZone { threshold_dps } => check(
+                || format!("{name} dead zone threshold_dps"),
+                *threshold_dps,
+                "finite and >= 0",
+                |v| v.is_finite() && v >= 0.0,
+            ),
+            NonlinearTerm::Tanh { full_scale_dps } => check(
+                || format!("{name} tanh full_scale_dps"),
+                *full_scale_dps,
+                "finite and > 0",
+                positive,
+            ),
+            NonlinearTerm::Lines { lines } => lines.iter().enumerate().try_for_each(|(i, l)| {
+                for (field, value) in [
+                    ("lo_dps", l.lo_dps),
+                    ("hi_dps", l.hi_dps),
+                    ("k", l.k),
+                    ("b", l.b),
+                ] {
+                    check(
+                        || format!("{name} lines[{i}].{field}"),
+                        value,
+                        "finite",
+                        finite,
+                    )?;
+                }
+                check(
+                    || format!("{name} lines[{i}].hi_dps"),
+                    l.hi_dps,
+                    "above lo_dps",
+                    |hi| hi > l.lo_dps,
+                )
+            }),
         }
     }
 }
@@ -304,6 +386,56 @@ mod tests {
         };
         let n = term.error(10.0);
         assert!((n + 5e-12).abs() < 1e-20, "{n}");
+    }
+
+    #[test]
+    fn dead_zone_holds_the_bias_inside_and_shifts_by_the_threshold_outside() {
+        let term = NonlinearTerm::DeadZone {
+            threshold_dps: 0.05,
+        };
+        let out = |w: f64| w + term.error(w);
+        assert_eq!(out(0.0), 0.0);
+        assert_eq!(out(0.03), 0.0);
+        assert_eq!(out(-0.05), 0.0);
+        for w in RATES {
+            assert!((out(w) - (w - 0.05)).abs() < 1e-12);
+            assert!((out(-w) + (w - 0.05)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn tanh_saturation_loses_the_cubic_term_at_small_rates() {
+        let term = NonlinearTerm::Tanh {
+            full_scale_dps: 3000.0,
+        };
+        // tanh(r) = r - r^3/3 + ..., so n = -w (w/fs)^2 / 3 to first order.
+        let w = 30.0;
+        let expected = -w * (w / 3000.0f64).powi(2) / 3.0;
+        assert!((term.error(w) - expected).abs() < 1e-3 * expected.abs());
+        assert_eq!(term.error(-w), -term.error(w));
+    }
+
+    #[test]
+    fn lines_read_literally_jump_where_no_range_continues() {
+        let line = |lo_dps, hi_dps, k, b| RangeLine {
+            lo_dps,
+            hi_dps,
+            k,
+            b,
+        };
+        let term = NonlinearTerm::Lines {
+            lines: vec![line(10.0, 20.0, 0.01, 0.0), line(-20.0, -10.0, 0.0, -0.1)],
+        };
+        assert_eq!(term.error(10.0), 0.1);
+        assert_eq!(term.error(0.0), 0.0);
+        assert_eq!(term.error(-10.0), -0.1);
+        // Beyond the outermost ranges their lines continue.
+        assert_eq!(term.error(30.0), 0.3);
+        assert_eq!(term.error(-40.0), -0.1);
+        let bad = NonlinearTerm::Lines {
+            lines: vec![line(1.0, 1.0, 0.0, 0.0)],
+        };
+        assert!(Nonlinearity::new(vec![bad]).validate("z").is_err());
     }
 
     #[test]

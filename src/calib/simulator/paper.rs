@@ -14,7 +14,7 @@
 //! the curve is indexed by the true rate: the two differ by the error itself (< 0.7 deg/s), which
 //! moves the curve by less than 0.7 * 0.0035 ≈ 0.0025 deg/s at the steepest slope.
 
-use super::nonlinearity::PiecewiseLinear;
+use super::nonlinearity::{PiecewiseLinear, RangeLine};
 
 /// Table 1 zero biases `[ω_x0, ω_y0, ω_z0]`, deg/s. Eq. (8) prints `ω_xg + 0.072113333`,
 /// that is `raw - bias` with the bias negative.
@@ -88,6 +88,21 @@ pub fn table2_curve() -> PiecewiseLinear {
         })
         .collect();
     PiecewiseLinear::new(knots).expect("Table 2 endpoints are finite and distinct")
+}
+
+/// Table 2 read literally: each row's line on its closed range, in the paper's order (so at a
+/// shared end the row listed first holds), and no error over the uncovered [-50, 60]. The error
+/// then jumps by about 0.08 deg/s at -50 and at 60, and by up to 0.007 where rows meet.
+pub fn table2_lines() -> Vec<RangeLine> {
+    TABLE2
+        .iter()
+        .map(|s| RangeLine {
+            lo_dps: s.lo_dps,
+            hi_dps: s.hi_dps,
+            k: s.k,
+            b: s.b,
+        })
+        .collect()
 }
 
 #[cfg(test)]

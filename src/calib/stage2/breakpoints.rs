@@ -5,45 +5,62 @@
 //! as the paper's ranges share their ends. With a line fitted to each segment, the total
 //! chi-square is a sum of per-segment costs, and the best knots for every `m` follow from one
 //! table: `best[m][q] = min over p of best[m-1][p] + cost(p, q)`.
+//!
+//! Knots may sit at any point while there are at most [`EXACT_CANDIDATES`] of them, which covers
+//! every real session (a few hundred rates an axis), and the programme is then exact. Beyond
+//! that the knots are thinned to that many evenly spaced candidates (the first and last point
+//! always among them), and the cost of a segment is still the line through *all* its points:
+//! with thousands of rates, neighbouring rates are a small fraction of a segment apart and the
+//! best knot moves by less than the spacing of the candidates. Each layer costs
+//! `O(candidates^2)` line fits from prefix sums, computed as needed: memory is one row per
+//! layer, never a table of every pair.
 
 use super::line_costs::LineCosts;
 use crate::calib::budget::{Budget, OutOfBudget};
 
-pub struct Breakpoints {
-    n: usize,
+/// Most knot candidates; with more points than this, the candidates are thinned.
+pub const EXACT_CANDIDATES: usize = 512;
+
+pub struct Breakpoints<'a> {
+    line_costs: &'a LineCosts,
+    /// Point indices a knot may sit at, ascending; the first is 0 and the last `n - 1`.
+    candidates: Vec<usize>,
     /// Smallest index step between two knots: segments of `min_points` points.
     min_gap: usize,
-    costs: Vec<f64>,
-    /// Layer `m - 1` holds `best[m][q]` and the previous knot it came from.
+    /// Layer `m - 1` holds `best[m][q]` (over candidate positions) and the previous candidate
+    /// position it came from.
     layers: Vec<(Vec<f64>, Vec<usize>)>,
 }
 
-impl Breakpoints {
-    pub fn new(
-        line_costs: &LineCosts,
-        n: usize,
-        min_points: usize,
-        budget: &Budget,
-    ) -> Result<Self, OutOfBudget> {
+impl<'a> Breakpoints<'a> {
+    pub fn new(line_costs: &'a LineCosts, n: usize, min_points: usize) -> Self {
         let min_gap = min_points.max(2) - 1;
-        let mut costs = vec![f64::INFINITY; n * n];
-        for p in 0..n {
-            budget.check()?;
-            for q in (p + min_gap)..n {
-                costs[p * n + q] = line_costs.cost(p, q);
-            }
-        }
-        Ok(Breakpoints {
-            n,
+        let candidates = if n <= EXACT_CANDIDATES {
+            (0..n).collect()
+        } else {
+            let last = (n - 1) as f64;
+            let spacing = last / (EXACT_CANDIDATES - 1) as f64;
+            let mut c: Vec<usize> = (0..EXACT_CANDIDATES)
+                .map(|i| (i as f64 * spacing).round() as usize)
+                .collect();
+            c.dedup();
+            c
+        };
+        Breakpoints {
+            line_costs,
+            candidates,
             min_gap,
-            costs,
             layers: Vec::new(),
-        })
+        }
+    }
+
+    fn last(&self) -> usize {
+        *self.candidates.last().expect("at least one point")
     }
 
     /// Most segments the points can hold.
     pub fn max_segments(&self) -> usize {
-        self.n.saturating_sub(1) / self.min_gap
+        self.last() / self.min_gap
     }
 
     /// The best knot indices with `m` segments (`m + 1` knots), extending the table as needed;
@@ -55,39 +72,56 @@ impl Breakpoints {
         while self.layers.len() < m {
             self.extend(budget)?;
         }
-        let last = self.n - 1;
-        if !self.layers[m - 1].0[last].is_finite() {
+        let end = self.candidates.len() - 1;
+        if !self.layers[m - 1].0[end].is_finite() {
             return Ok(None);
         }
-        let mut knots = vec![last];
-        let mut q = last;
+        let mut knots = vec![self.candidates[end]];
+        let mut q = end;
         for layer in (0..m).rev() {
             q = self.layers[layer].1[q];
-            knots.push(q);
+            knots.push(self.candidates[q]);
         }
         knots.reverse();
         Ok(Some(knots))
     }
 
     fn extend(&mut self, budget: &Budget) -> Result<(), OutOfBudget> {
-        let n = self.n;
-        let mut best = vec![f64::INFINITY; n];
-        let mut from = vec![0usize; n];
+        let c = &self.candidates;
+        let k = c.len();
+        let mut best = vec![f64::INFINITY; k];
+        let mut from = vec![0usize; k];
         match self.layers.last() {
             None => {
-                best[self.min_gap..n].copy_from_slice(&self.costs[self.min_gap..n]);
+                for q in 1..k {
+                    if c[q] >= self.min_gap {
+                        best[q] = self.line_costs.cost(0, c[q]);
+                    }
+                }
             }
             Some((previous, _)) => {
-                for q in 0..n {
+                for q in 1..k {
                     budget.check()?;
-                    let last_start = q.saturating_sub(self.min_gap - 1);
-                    for (p, reach) in previous[..last_start].iter().enumerate() {
-                        let candidate = reach + self.costs[p * n + q];
-                        if candidate < best[q] {
-                            best[q] = candidate;
-                            from[q] = p;
+                    let mut best_q = f64::INFINITY;
+                    let mut from_q = 0;
+                    for p in 0..q {
+                        if c[p] + self.min_gap > c[q] {
+                            break;
+                        }
+                        let reach = previous[p];
+                        // The cost is the expensive part; a reach already above the best
+                        // cannot win, as costs are never negative.
+                        if !(reach < best_q) {
+                            continue;
+                        }
+                        let candidate = reach + self.line_costs.cost(c[p], c[q]);
+                        if candidate < best_q {
+                            best_q = candidate;
+                            from_q = p;
                         }
                     }
+                    best[q] = best_q;
+                    from[q] = from_q;
                 }
             }
         }
@@ -137,7 +171,7 @@ mod tests {
             .collect();
         let costs = LineCosts::new(&points);
         let budget = Budget::unlimited();
-        let mut dp = Breakpoints::new(&costs, points.len(), 3, &budget).unwrap();
+        let mut dp = Breakpoints::new(&costs, points.len(), 3);
         for m in 1..=4 {
             let knots = dp.knots(m, &budget).unwrap().unwrap();
             let total: f64 = knots.windows(2).map(|w| costs.cost(w[0], w[1])).sum();

@@ -24,6 +24,7 @@
 mod breakpoints;
 mod independent;
 mod line_costs;
+mod mixed;
 mod spline;
 
 use super::budget::{Budget, OutOfBudget};
@@ -117,8 +118,37 @@ pub fn fit(
         Breaks::Auto {
             min_steps_per_segment,
             max_segments,
-        } => select(points, min_steps_per_segment, max_segments, joins, budget),
+        } => match joins {
+            Joins::Mixed => {
+                let min_points = check_min_points(points, min_steps_per_segment)?;
+                mixed::select(points, min_points, max_segments, budget)?
+                    .ok_or_else(|| "no segmentation could be fitted".to_string().into())
+            }
+            _ => select(points, min_steps_per_segment, max_segments, joins, budget),
+        },
     }
+}
+
+/// The automatic continuous selection, as [`Joins::Mixed`] uses it on each piece.
+fn select_continuous(
+    points: &[Point],
+    min_points: usize,
+    max_segments: Option<usize>,
+    budget: &Budget,
+) -> Result<AxisFit, Stage2Error> {
+    select(points, min_points, max_segments, Joins::Continuous, budget)
+}
+
+/// The fewest points a segment holds, or why the points cannot hold one.
+fn check_min_points(points: &[Point], min_steps_per_segment: usize) -> Result<usize, Stage2Error> {
+    let min_points = min_steps_per_segment.max(2);
+    if points.len() < min_points {
+        return Err(Stage2Error::Unfittable(format!(
+            "{} steps cannot hold a segment of {min_points} steps",
+            points.len()
+        )));
+    }
+    Ok(min_points)
 }
 
 /// The corrected output's largest jump at a breakpoint, deg/s, and whether the corrected output
@@ -136,34 +166,58 @@ pub fn continuity(segments: &[Segment]) -> (f64, bool) {
     (max_jump, monotonic)
 }
 
-/// Leave-one-step-out cross-validation: each step's stage-2 error when the curve is refitted
-/// without it, on the breakpoints `knots` that the fit chose. `None` when some fold cannot be
-/// fitted (a manual segment left with too few steps).
+/// Folds of the cross-validation with automatic breakpoints.
+pub const CV_FOLDS: usize = 5;
+
+/// Cross-validation of the whole fit, model selection included: the steps are dealt into
+/// [`CV_FOLDS`] folds by their order along `x` (step `i` into fold `i mod K`, so every fold
+/// spans the range), and each fold's steps are corrected by a curve selected and fitted, as
+/// [`fit`] would, on the other folds alone. The two outermost steps stay in every training set:
+/// the held-out sessions this figure stands for are taken at the same rates, inside the
+/// calibrated range, and a fold without an end step would judge an extrapolation instead. With
+/// fixed breakpoints there is nothing to select and each step is left out on its own.
 ///
-/// The breakpoints stay where the full fit put them: redoing the selection for each of the ~60
-/// folds of an axis would cost some 60 selections per fit, and one step moves the breakpoints of
-/// a well-determined curve rarely and by one step at most. The fully honest figure, with nothing
-/// fitted on the data judged, is a held-out session (`evaluate`).
+/// Returns each judged step's stage-2 error, `None` when some fold cannot be fitted (too few
+/// steps left for a segment).
 pub fn cross_validate(
     points: &[Point],
-    knots: &[f64],
+    breaks: Breaks<'_>,
     joins: Joins,
     budget: &Budget,
 ) -> Result<Option<Vec<f64>>, OutOfBudget> {
-    let mut rest = Vec::with_capacity(points.len().saturating_sub(1));
-    let mut errors = Vec::with_capacity(points.len());
-    for (held_out, p) in points.iter().enumerate() {
+    let n = points.len();
+    let folds = match breaks {
+        Breaks::Fixed(_) => n,
+        Breaks::Auto { .. } => CV_FOLDS.min(n),
+    };
+    let judged = |i: usize| i > 0 && i + 1 < n;
+    let mut train = Vec::with_capacity(n);
+    let mut errors = Vec::with_capacity(n);
+    for fold in 0..folds {
         budget.check()?;
-        rest.clear();
-        rest.extend_from_slice(&points[..held_out]);
-        rest.extend_from_slice(&points[held_out + 1..]);
-        let Ok(segments) = fit_on_knots(&rest, knots, joins) else {
-            return Ok(None);
+        train.clear();
+        train.extend(
+            (0..n)
+                .filter(|&i| i % folds != fold || !judged(i))
+                .map(|i| points[i]),
+        );
+        if train.len() == n {
+            continue;
+        }
+        let segments = match fit(&train, breaks, joins, budget) {
+            Ok(f) => f.segments,
+            Err(Stage2Error::OutOfBudget(out)) => return Err(out),
+            Err(Stage2Error::Unfittable(_)) => return Ok(None),
         };
-        let Some(s) = segment::find(&segments, p.x) else {
-            return Ok(None);
-        };
-        errors.push(p.x - s.error_at(p.x) - p.rate_dps);
+        for p in (0..n)
+            .filter(|&i| i % folds == fold && judged(i))
+            .map(|i| &points[i])
+        {
+            let Some(s) = segment::find(&segments, p.x) else {
+                return Ok(None);
+            };
+            errors.push(p.x - s.error_at(p.x) - p.rate_dps);
+        }
     }
     Ok(Some(errors))
 }
@@ -173,7 +227,8 @@ fn fit_on_knots(points: &[Point], knots: &[f64], joins: Joins) -> Result<Vec<Seg
         return Err("needs at least two breakpoints".into());
     }
     match joins {
-        Joins::Continuous => spline::fit(points, knots)
+        // Fixed breakpoints leave no jump to find: mixed joins are the continuous curve there.
+        Joins::Continuous | Joins::Mixed => spline::fit(points, knots)
             .map(|(values, _)| segment::segments_through(knots, &values))
             .ok_or_else(|| {
                 format!("the breakpoints {knots:?} leave a segment with no steps to determine it")
@@ -203,7 +258,7 @@ fn chi2(points: &[Point], segments: &[Segment]) -> f64 {
 fn parameters(m: usize, joins: Joins) -> f64 {
     match joins {
         // m + 1 knot values.
-        Joins::Continuous => (2 * m) as f64,
+        Joins::Continuous | Joins::Mixed => (2 * m) as f64,
         // 2 per line.
         Joins::Independent => (3 * m - 1) as f64,
     }
@@ -254,15 +309,9 @@ fn select(
     joins: Joins,
     budget: &Budget,
 ) -> Result<AxisFit, Stage2Error> {
-    let min_points = min_steps_per_segment.max(2);
-    if points.len() < min_points {
-        return Err(Stage2Error::Unfittable(format!(
-            "{} steps cannot hold a segment of {min_points} steps",
-            points.len()
-        )));
-    }
+    let min_points = check_min_points(points, min_steps_per_segment)?;
     let line_costs = LineCosts::new(points);
-    let mut table = Breakpoints::new(&line_costs, points.len(), min_points, budget)?;
+    let mut table = Breakpoints::new(&line_costs, points.len(), min_points);
     let log_n = (points.len() as f64).ln();
     let bic = |m: usize, chi2: f64| chi2 + parameters(m, joins) * log_n;
     let limit = max_segments.unwrap_or(usize::MAX).min(table.max_segments());
@@ -285,7 +334,7 @@ fn select(
     }
     // Joined into one curve, the leading candidates may gain from moving breakpoints (see
     // `refine`); the others are too far behind for a refinement to bring them level.
-    if joins == Joins::Continuous
+    if joins != Joins::Independent
         && let Some(lead) = argmin(tried.iter().enumerate().map(|(i, (_, c))| bic(i + 1, *c)))
     {
         let end = (lead + 2).min(tried.len());
@@ -321,7 +370,9 @@ fn knots_chi2(points: &[Point], indices: &[usize], joins: Joins, knots: &mut Vec
     knots.clear();
     knots.extend(indices.iter().map(|&i| points[i].x));
     match joins {
-        Joins::Continuous => spline::fit(points, knots).map_or(f64::INFINITY, |(_, chi2)| chi2),
+        Joins::Continuous | Joins::Mixed => {
+            spline::fit(points, knots).map_or(f64::INFINITY, |(_, chi2)| chi2)
+        }
         Joins::Independent => {
             fit_on_knots(points, knots, joins).map_or(f64::INFINITY, |s| chi2(points, &s))
         }
@@ -446,8 +497,7 @@ mod tests {
     fn cross_validated_error_of_the_right_model_is_close_to_the_noise() {
         let sigma = 0.0045;
         let p = points(curve, sigma, 3);
-        let knots = fit(&p, AUTO, Joins::Continuous, &NO_LIMIT).unwrap().knots;
-        let errors = cross_validate(&p, &knots, Joins::Continuous, &NO_LIMIT)
+        let errors = cross_validate(&p, AUTO, Joins::Continuous, &NO_LIMIT)
             .unwrap()
             .unwrap();
         let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
