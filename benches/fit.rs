@@ -3,9 +3,11 @@
 //! `cargo bench --bench fit`
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use gyrocal::calib::axis::Axis;
 use gyrocal::calib::fit::fit;
 use gyrocal::calib::settings::FitSettings;
 use gyrocal::calib::simulator::{DeviceModel, SessionPlan, simulate};
+use gyrocal::calib::steps::Step;
 use gyrocal::ingest::{self, CsvColumns, IngestOptions};
 use std::hint::black_box;
 
@@ -23,6 +25,36 @@ fn session_csv(samples_per_step: usize) -> Vec<u8> {
     ingest::write_csv(&mut csv, simulate(&DeviceModel::paper(), &plan), columns)
         .expect("writing to memory");
     csv
+}
+
+/// Steps of the paper device at `rates` evenly spaced rates per axis over ±300 deg/s, each the
+/// mean of 100 samples of 0.1 deg/s noise, aggregated directly (the fit sees only aggregates;
+/// writing and parsing millions of rows would dwarf what this measures).
+fn many_rate_steps(rates: usize) -> Vec<Step> {
+    use gyrocal::calib::simulator::rng::Xoshiro256StarStar;
+    let device = DeviceModel::paper();
+    let mut noise = Xoshiro256StarStar::for_stream(1, 9);
+    let (count, sigma) = (100u64, 0.1);
+    let mut steps = Vec::with_capacity(3 * rates);
+    for axis in Axis::ALL {
+        for i in 0..rates {
+            let rate = -300.0 + 600.0 * i as f64 / (rates - 1) as f64;
+            let mut w = [0.0; 3];
+            w[axis.index()] = rate;
+            let clean = device.true_output(w);
+            let mean = clean.map(|c| c + sigma / (count as f64).sqrt() * noise.gaussian());
+            let v = sigma * sigma;
+            steps.push(Step {
+                axis,
+                rate_dps: rate,
+                count,
+                mean,
+                covariance: [[v, 0.0, 0.0], [0.0, v, 0.0], [0.0, 0.0, v]],
+                temperature_c: None,
+            });
+        }
+    }
+    steps
 }
 
 fn parse_and_fit(csv: &[u8]) {
@@ -58,6 +90,18 @@ fn benches(c: &mut Criterion) {
     c.bench_function("fit only (183 steps)", |b| {
         b.iter(|| black_box(fit(&steps, &FitSettings::default())))
     });
+
+    // The cost as the number of rates per axis grows, up to the step cap (65,536 steps in all:
+    // 21,845 per axis).
+    let mut group = c.benchmark_group("fit only, rates per axis");
+    group.sample_size(10);
+    for rates in [500, 2000, 21_845] {
+        let steps = many_rate_steps(rates);
+        group.bench_function(format!("{rates}"), |b| {
+            b.iter(|| black_box(fit(&steps, &FitSettings::default()).expect("a fit")))
+        });
+    }
+    group.finish();
 }
 
 criterion_group!(fit_benches, benches);

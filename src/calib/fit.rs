@@ -6,7 +6,7 @@ use super::budget::Budget;
 use super::coefficients::{ALGORITHM_VERSION, CoefficientSet, Range};
 use super::correction::Correction;
 use super::error::FitError;
-use super::metrics::{self, AxisFitMetrics, FitDiagnostics, FitMetrics, Stage1Metrics};
+use super::metrics::{self, AxisFitMetrics, FitDiagnostics, FitMetrics, Jump, Stage1Metrics};
 use super::settings::{FitSettings, Segmentation};
 use super::stage1;
 use super::stage2::{self, Breaks, Point, Stage2Error};
@@ -57,16 +57,41 @@ pub fn fit_within(
             max_segments: settings.max_segments,
         },
     };
-    let fits = AxisMap::try_from_fn(|axis| {
-        stage2::fit(&points[axis], breaks(axis), settings.joins, budget).map_err(|e| match e {
-            Stage2Error::Unfittable(message) => FitError::Segmentation { axis, message },
-            Stage2Error::OutOfBudget(out) => FitError::OutOfBudget(out),
-        })
-    })?;
-    let cv_rms = AxisMap::try_from_fn(|axis| {
-        stage2::cross_validate(&points[axis], breaks(axis), settings.joins, budget)
-            .map(|errors| errors.map(|e| metrics::rms(e.into_iter())))
-    })?;
+    // The three axes' selections and cross-validations are independent: one thread each (two
+    // spawned, the third on this one), every one checking the same budget.
+    let per_axis = |axis: Axis| {
+        let fit = stage2::fit(&points[axis], breaks(axis), settings.joins, budget).map_err(
+            |e| match e {
+                Stage2Error::Unfittable(message) => FitError::Segmentation { axis, message },
+                Stage2Error::OutOfBudget(out) => FitError::OutOfBudget(out),
+            },
+        )?;
+        let cv = stage2::cross_validate(&points[axis], breaks(axis), settings.joins, budget)?
+            .map(|errors| metrics::rms(errors.into_iter()));
+        Ok::<_, FitError>((fit, cv))
+    };
+    let [x, y, z] = std::thread::scope(|scope| {
+        let x = scope.spawn(|| per_axis(Axis::X));
+        let y = scope.spawn(|| per_axis(Axis::Y));
+        let z = per_axis(Axis::Z);
+        let join = |handle: std::thread::ScopedJoinHandle<'_, _>| {
+            handle
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+        };
+        [join(x), join(y), z]
+    });
+    let (x, y, z) = (x?, y?, z?);
+    let fits = AxisMap {
+        x: x.0,
+        y: y.0,
+        z: z.0,
+    };
+    let cv_rms = AxisMap {
+        x: x.1,
+        y: y.1,
+        z: z.1,
+    };
     let segments = AxisMap::from_fn(|axis| fits[axis].segments.clone());
     let correction = Correction {
         bias: &bias,
@@ -80,8 +105,17 @@ pub fn fit_within(
         let (max_jump_dps, monotonic) = stage2::continuity(&segments[axis]);
         let cv_rms_stage2_dps = cv_rms[axis];
         let a = axis.index();
+        let jumps = stage2::jumps(&segments[axis])
+            .into_iter()
+            .map(|(at_dps, size_dps)| Jump {
+                at_dps,
+                size_dps,
+                size_over_noise: size_dps.abs() / errors.noise_floor_dps,
+            })
+            .collect();
         AxisFitMetrics {
             jumps_within_noise: max_jump_dps <= errors.noise_floor_dps,
+            jumps,
             errors,
             cv_rms_stage2_dps,
             scale_factor: matrix[a][a],

@@ -22,14 +22,16 @@ pub enum Segmentation {
 #[serde(rename_all = "snake_case")]
 pub enum Joins {
     /// One continuous piecewise-linear curve: the corrected output cannot jump at a breakpoint.
-    #[default]
     Continuous,
     /// Each segment its own line fitted to the steps inside it, as the paper does. The corrected
     /// output may jump at breakpoints; the fit reports by how much.
     Independent,
     /// A continuous curve that jumps only where a jump pays for its parameter by the
     /// information criterion, e.g. at the ends of a range a correction table leaves out or at
-    /// the zero-rate step of a dead zone. With no such place it is the continuous curve.
+    /// the zero-rate step of a dead zone; or a smooth polynomial curve where that needs fewer
+    /// parameters. The most accurate on held-out sessions of every device class measured
+    /// (`docs/stage2.md`), hence the default.
+    #[default]
     Mixed,
 }
 
@@ -52,7 +54,7 @@ impl Default for FitSettings {
         FitSettings {
             linear_range_dps: None,
             segmentation: Segmentation::Auto,
-            joins: Joins::Continuous,
+            joins: Joins::Mixed,
             min_steps_per_segment: 3,
             max_segments: None,
         }

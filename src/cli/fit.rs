@@ -21,7 +21,7 @@ pub struct FitArgs {
     #[arg(long, default_value = "auto", value_name = "auto|FILE.json")]
     pub segments: String,
     /// How neighbouring stage-2 segments meet.
-    #[arg(long, value_enum, default_value_t = JoinsArg::Continuous)]
+    #[arg(long, value_enum, default_value_t = JoinsArg::Mixed)]
     pub joins: JoinsArg,
     /// Fewest steps in an automatically chosen segment.
     #[arg(long, default_value_t = 3)]

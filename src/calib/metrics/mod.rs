@@ -90,8 +90,23 @@ pub struct AxisFitMetrics {
     pub max_jump_dps: f64,
     /// Whether `max_jump_dps` is within the noise of a step mean (`noise_floor_dps`).
     pub jumps_within_noise: bool,
+    /// Every jump of the corrected output the curve keeps, where and how large.
+    #[serde(default)]
+    pub jumps: Vec<Jump>,
     /// Whether the corrected output rises with the input over the whole range.
     pub monotonic: bool,
+}
+
+/// A jump of the corrected output at a breakpoint.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Jump {
+    /// Where, deg/s of stage-1 output.
+    pub at_dps: f64,
+    /// The corrected output's rise across it, deg/s (negative: it falls).
+    pub size_dps: f64,
+    /// `|size_dps|` over the noise of a step mean (`noise_floor_dps`): below 1 a jump the data
+    /// could not tell from none.
+    pub size_over_noise: f64,
 }
 
 /// The figures a coefficient set carries about its own fit: small enough for a device to fetch.

@@ -3,8 +3,8 @@
 //! The points are split at gaps between neighbouring steps into *pieces*; each piece is a
 //! continuous piecewise-linear curve chosen as [`Joins::Continuous`](super::Joins) chooses one
 //! (or, for an interior piece of one or two steps, a constant or the line through both: the
-//! zero-rate step of a dead zone, isolated by two jumps). A split costs one parameter (where the
-//! jump sits) beyond the pieces' own, and is kept only if it lowers the information criterion
+//! zero-rate step of a dead zone, isolated by two jumps). A split costs [`JUMP_PARAMETERS`] beyond the
+//! pieces' own, and is kept only if it lowers the information criterion
 //! `chi2 + p ln n` of the whole axis: a jump is accepted only where the data demand it, and with
 //! none the fit is exactly the continuous one.
 //!
@@ -23,10 +23,20 @@ const CANDIDATES_PER_ROUND: usize = 4;
 const MAX_JUMPS: usize = 8;
 /// Steps on each side of a gap for its local jump estimate.
 const WINDOW: usize = 3;
-/// Local significance below which a gap is not worth a full refit: a jump costs at least one
-/// parameter, `ln n >= 3` for `n >= 20`, and lowers chi2 by about its squared significance, so
-/// a gap under 1.5 standard errors almost never pays even with the local estimate's spread.
-const MIN_LOCAL_SIGNIFICANCE: f64 = 1.5;
+/// A jump lowers chi2 by about its squared significance and must pay [`JUMP_PARAMETERS`] `ln n`
+/// more than a kink, so a gap whose local significance is below `sqrt(JUMP_PARAMETERS ln n)`
+/// rarely pays; with thousands of gaps this also keeps the chance gaps (some `n` of them at the
+/// 1.5 level) from each costing a full refit.
+fn min_local_significance(n: usize) -> f64 {
+    (JUMP_PARAMETERS * (n as f64).ln()).sqrt()
+}
+
+/// What a split costs beyond the pieces' own parameters. Where the jump sits is one; the other
+/// pays for the search: the split is the best of some `n` gaps, and the best of `n` chance gains
+/// of one parameter each exceeds `ln n` (the price of one parameter) in a large fraction of
+/// sessions without any jump, which the held-out sessions showed as spurious jumps on the
+/// continuous Table 2 curve.
+const JUMP_PARAMETERS: f64 = 2.0;
 
 /// One piece: the points `first..=last` and its fitted curve.
 #[derive(Clone, Debug)]
@@ -132,6 +142,9 @@ fn assemble(points: &[Point], pieces: &[Piece], candidates: Vec<super::Candidate
     knots.dedup();
     AxisFit {
         chi2: pieces.iter().map(|p| p.chi2).sum(),
+        // Each jump adds where it sits to the pieces' own parameters.
+        parameters: pieces.iter().map(|p| p.parameters).sum::<f64>()
+            + JUMP_PARAMETERS * (pieces.len() - 1) as f64,
         segments,
         knots,
         candidates,
@@ -207,9 +220,10 @@ fn fit_piece(
 }
 
 /// The gaps between neighbouring points, inside pieces, most significant local jump first;
-/// gaps below [`MIN_LOCAL_SIGNIFICANCE`] are left out.
+/// gaps below [`min_local_significance`] are left out.
 fn ranked_gaps(points: &[Point], pieces: &[Piece]) -> Vec<usize> {
     let n = points.len();
+    let threshold = min_local_significance(n);
     let mut scored: Vec<(f64, usize)> = (0..n - 1)
         .filter(|&i| pieces.iter().any(|p| p.first <= i && i < p.last))
         // Two steps at the same output cannot be told apart by a breakpoint between them.
@@ -221,7 +235,7 @@ fn ranked_gaps(points: &[Point], pieces: &[Piece]) -> Vec<usize> {
             let (l, lv) = extrapolate(left, middle)?;
             let (r, rv) = extrapolate(right, middle)?;
             let z = (l - r).abs() / (lv + rv).sqrt();
-            (z >= MIN_LOCAL_SIGNIFICANCE).then_some((z, i))
+            (z >= threshold).then_some((z, i))
         })
         .collect();
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));

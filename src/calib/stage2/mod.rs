@@ -25,6 +25,7 @@ mod breakpoints;
 mod independent;
 mod line_costs;
 mod mixed;
+mod smooth;
 mod spline;
 
 use super::budget::{Budget, OutOfBudget};
@@ -77,6 +78,8 @@ pub struct AxisFit {
     /// The breakpoints, outermost ones included (for auto mode, the first and last step).
     pub knots: Vec<f64>,
     pub chi2: f64,
+    /// Free parameters of the curve, as the information criterion counts them.
+    pub parameters: f64,
     /// The candidates the criterion compared (auto mode only).
     pub candidates: Vec<Candidate>,
 }
@@ -108,8 +111,13 @@ pub fn fit(
     match breaks {
         Breaks::Fixed(knots) => {
             let segments = fit_on_knots(points, knots, joins)?;
+            let lines = knots.len().saturating_sub(1);
             Ok(AxisFit {
                 chi2: chi2(points, &segments),
+                parameters: match joins {
+                    Joins::Independent => 2 * lines,
+                    Joins::Continuous | Joins::Mixed => lines + 1,
+                } as f64,
                 segments,
                 knots: knots.to_vec(),
                 candidates: Vec::new(),
@@ -121,8 +129,23 @@ pub fn fit(
         } => match joins {
             Joins::Mixed => {
                 let min_points = check_min_points(points, min_steps_per_segment)?;
-                mixed::select(points, min_points, max_segments, budget)?
-                    .ok_or_else(|| "no segmentation could be fitted".to_string().into())
+                let pieces = mixed::select(points, min_points, max_segments, budget)?;
+                budget.check()?;
+                let smooth = smooth::select(points, max_segments);
+                let log_n = (points.len() as f64).ln();
+                let pieces_criterion = pieces
+                    .as_ref()
+                    .map_or(f64::INFINITY, |f| f.chi2 + f.parameters * log_n);
+                match smooth {
+                    Some(s) if s.chi2 + s.parameters * log_n < pieces_criterion => Ok(AxisFit {
+                        segments: s.segments,
+                        knots: s.knots,
+                        chi2: s.chi2,
+                        parameters: s.parameters,
+                        candidates: Vec::new(),
+                    }),
+                    _ => pieces.ok_or_else(|| "no segmentation could be fitted".to_string().into()),
+                }
             }
             _ => select(points, min_steps_per_segment, max_segments, joins, budget),
         },
@@ -164,6 +187,19 @@ pub fn continuity(segments: &[Segment]) -> (f64, bool) {
         monotonic &= rise >= -1e-12 * at.abs().max(1.0);
     }
     (max_jump, monotonic)
+}
+
+/// Every jump of the corrected output at a breakpoint larger than rounding: where it is and
+/// the output's rise across it, deg/s.
+pub fn jumps(segments: &[Segment]) -> Vec<(f64, f64)> {
+    segments
+        .windows(2)
+        .filter_map(|pair| {
+            let at = pair[0].hi?;
+            let rise = pair[0].error_at(at) - pair[1].error_at(at);
+            (rise.abs() > 1e-12 * at.abs().max(1.0)).then_some((at, rise))
+        })
+        .collect()
 }
 
 /// Folds of the cross-validation with automatic breakpoints.
@@ -302,6 +338,9 @@ fn refine(
     Ok(best)
 }
 
+/// With thinned breakpoint candidates, how many segment counts past the best the search tries.
+const PATIENCE: usize = 6;
+
 fn select(
     points: &[Point],
     min_steps_per_segment: usize,
@@ -319,17 +358,31 @@ fn select(
 
     // The programme's breakpoints for each number of segments. chi2 >= 0, so once the penalty
     // alone reaches the best criterion found, no larger number of segments can win.
+    //
+    // That bound is loose when chi2 is large (thousands of steps: chi2 ~ n), and each further
+    // number of segments costs a layer of the table; with thinned candidates (beyond
+    // `EXACT_CANDIDATES` points, so never for a real session's few hundred) the search also
+    // stops once [`PATIENCE`] numbers in a row have not beaten the best.
+    let patience = if points.len() > breakpoints::EXACT_CANDIDATES {
+        PATIENCE
+    } else {
+        usize::MAX
+    };
     let mut tried: Vec<(Vec<usize>, f64)> = Vec::new();
     let mut best_bic = f64::INFINITY;
+    let mut best_m = 0;
     for m in 1..=limit {
-        if bic(m, 0.0) >= best_bic {
+        if bic(m, 0.0) >= best_bic || m - best_m > patience {
             break;
         }
         let Some(indices) = table.knots(m, budget)? else {
             break;
         };
         let chi2 = knots_chi2(points, &indices, joins, &mut knots);
-        best_bic = best_bic.min(bic(m, chi2));
+        if bic(m, chi2) < best_bic {
+            best_bic = bic(m, chi2);
+            best_m = m;
+        }
         tried.push((indices, chi2));
     }
     // Joined into one curve, the leading candidates may gain from moving breakpoints (see
@@ -358,6 +411,7 @@ fn select(
     let segments = fit_on_knots(points, &knots, joins)?;
     Ok(AxisFit {
         chi2: candidates[chosen].chi2,
+        parameters: parameters(chosen + 1, joins),
         segments,
         knots,
         candidates,
