@@ -62,3 +62,73 @@ fn with_the_papers_linear_range_stage_2_stays_near_the_noise_floor() {
     let median = heldout::median(&mut ratios(trials(&settings).iter()));
     assert!(median <= MEDIAN_TARGET, "median {median}");
 }
+
+/// `gyrocal simulate --class`, `fit` and `evaluate` end to end: the Table 2 curve read literally
+/// jumps at the ends of the range the paper leaves uncovered, and the fit reports those jumps.
+#[test]
+fn the_binary_finds_and_reports_the_jumps_of_table2_read_literally() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_gyrocal"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out.stdout
+    };
+    let path = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    // Device seed 4 of the class: ±300 deg/s in 15 deg/s steps (41 rates), so the gap's ends
+    // fall between the steps at -60 and -45 and at 45 and 60.
+    for (seed, file) in [("1", "fit.csv"), ("2", "held-out.csv")] {
+        let csv = run(&[
+            "simulate",
+            "--class",
+            "table2-literal",
+            "--device-seed",
+            "4",
+            "--seed",
+            seed,
+        ]);
+        std::fs::write(path(file), csv).unwrap();
+    }
+    let coefficients = run(&["fit", "--format", "json", &path("fit.csv")]);
+    std::fs::write(path("c.json"), &coefficients).unwrap();
+    let set: serde_json::Value = serde_json::from_slice(&coefficients).unwrap();
+    assert_eq!(set["settings"]["joins"], "mixed");
+    let evaluation: serde_json::Value = serde_json::from_slice(&run(&[
+        "evaluate",
+        "--format",
+        "json",
+        "--coefficients",
+        &path("c.json"),
+        &path("held-out.csv"),
+    ]))
+    .unwrap();
+    for axis in ["x", "y", "z"] {
+        let metrics = &set["metrics"]["axes"][axis];
+        let jumps = metrics["jumps"].as_array().unwrap();
+        // Each gap end lowers the corrected output by about 0.08 deg/s (the error rises from
+        // -0.084 to 0 at -50 and from 0 to 0.077 at 60), some ten times the 0.009 deg/s noise
+        // of a step mean here; 3 noise-widths leaves room for the noise of the two lines that
+        // meet there.
+        for end in [-52.5, 52.5] {
+            let found = jumps.iter().any(|j| {
+                (j["at_dps"].as_f64().unwrap() - end).abs() < 2.0
+                    && j["size_dps"].as_f64().unwrap() < 0.0
+                    && j["size_over_noise"].as_f64().unwrap() > 3.0
+            });
+            assert!(found, "{axis}: no jump at {end}: {jumps:?}");
+        }
+        assert_eq!(metrics["jumps_within_noise"], false);
+        assert_eq!(metrics["monotonic"], false);
+        // Held out, within the worst ratio the class showed over 4 devices (1.41).
+        let judged = &evaluation["axes"][axis];
+        let ratio = judged["rms_stage2_dps"].as_f64().unwrap()
+            / judged["noise_floor_dps"].as_f64().unwrap();
+        assert!(ratio < 1.5, "{axis}: {ratio}");
+    }
+}

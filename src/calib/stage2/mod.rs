@@ -11,12 +11,13 @@
 //! (within-step variance / count, carried through stage 1) and `p` counts the curve's values and
 //! breakpoints. No tuning constant enters.
 //!
-//! By default the segments join into one continuous curve, refitted by least squares on the
-//! chosen breakpoints. Continuity is the choice because the corrected output then cannot jump at
-//! a breakpoint and, with every slope `k < 1`, is monotonic. Independently fitted segments (the
-//! paper's way, available as [`Joins::Independent`]) were measured on held-out sessions of the
-//! paper device: the same stage-2 RMS (5.04 vs 5.04 mdps over 15 axis-sessions), but jumps of
-//! 7-12 mdps at breakpoints, above the 4.4 mdps noise of a step mean (`docs/stage2.md`).
+//! Three ways to join the segments ([`Joins`]): one continuous curve, refitted by least squares
+//! on the chosen breakpoints; independent lines, as the paper fits them; and, by default, mixed:
+//! the continuous curve broken by a jump only where the jump pays by the criterion
+//! ([`mixed`]), or a smooth polynomial with zero-rate features where that needs fewer
+//! parameters ([`smooth`]), whichever has the lower criterion. Mixed was the most accurate on
+//! held-out sessions of every device class simulated (1.08x the noise floor in the median over
+//! 32 devices, against 1.14x continuous and 1.19x independent; `docs/stage2.md`).
 //!
 //! Beyond the calibrated range the outermost segment holds: the first segment is unbounded below,
 //! the last unbounded above, and together the segments cover every value with no gap.

@@ -255,7 +255,7 @@ fn zero_step(points: &[Point]) -> Option<Zero> {
         return None;
     }
     let (left, here, right) = (points[i - 1].x, points[i].x, points[i + 1].x);
-    (left < here && here < right).then(|| Zero {
+    (left < here && here < right).then_some(Zero {
         x: here,
         below: 0.5 * (left + here),
         above: 0.5 * (here + right),
