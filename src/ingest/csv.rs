@@ -24,10 +24,6 @@ use std::io::Read;
 
 /// Bytes read from the source at a time.
 const CHUNK: usize = 256 * 1024;
-
-/// Smallest run of rows split between two threads: below it, starting a thread costs more than
-/// the half it would parse (some 20-50 us against ~150 us for 64 KiB).
-const PARALLEL_MIN: usize = 128 * 1024;
 /// A line may be at most this long; past it the input is not a session and buffering it whole
 /// would let one line take unbounded memory.
 pub const MAX_LINE: usize = 1 << 20;
@@ -222,7 +218,7 @@ fn next_line(s: &[u8], p: usize) -> usize {
 
 /// Where the parser delivers each accepted row: the step accumulators of a session, or a
 /// consumer of the individual samples.
-trait RowSink: Sized {
+trait RowSink {
     /// One data row: `values` indexed by `RATE`, `GX`, `GY`, `GZ`, `TIME`, `TEMPERATURE` (the last
     /// two meaningful when the layout has them).
     fn accept(
@@ -232,17 +228,6 @@ trait RowSink: Sized {
         values: &[f64; 6],
         layout: &Layout,
     ) -> Result<(), IngestError>;
-
-    /// Reads the rows of `s` from `p` into `parser`'s sink. In file order, one row after the
-    /// other, unless the sink can pool rows read out of order.
-    fn rows_of(
-        parser: &mut Parser<Self>,
-        s: &[u8],
-        p: usize,
-        layout: &Layout,
-    ) -> Result<(), IngestError> {
-        parser.rows(s, p, layout)
-    }
 }
 
 /// Pools rows into per-step accumulators.
@@ -265,9 +250,9 @@ impl Default for StepSink {
     }
 }
 
-impl StepSink {
+impl RowSink for StepSink {
     #[inline(always)]
-    fn accept_row(
+    fn accept(
         &mut self,
         line: u64,
         axis: Axis,
@@ -286,85 +271,6 @@ impl StepSink {
             accumulator.push_temperature(values[TEMPERATURE]);
         }
         Ok(())
-    }
-}
-
-impl StepSink {
-    /// Pools the steps of a later part of the input into this one's, in their order of first
-    /// appearance, as if its rows had come here.
-    fn absorb(&mut self, later: StepSink) -> Result<(), IngestError> {
-        for entry in later.table.into_entries() {
-            let slot = self
-                .table
-                .slot(entry.axis, entry.rate_dps, entry.first_line)?;
-            self.table.accumulator(slot).merge(&entry.accumulator);
-        }
-        // The cached slot was this sink's last row's; the next row follows the later part's.
-        self.last_rate_bits = f64::NAN.to_bits();
-        Ok(())
-    }
-}
-
-/// Whether a second core is there to parse on.
-fn parallel() -> bool {
-    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get())) > 1
-}
-
-/// Step accumulators pool in any order (Chan's parallel update), so a long run of rows is read
-/// in two halves on two threads, split at a line end, and the later half's steps are pooled
-/// into the earlier's in their order of first appearance: the same steps, first lines and
-/// counts as one pass, the means and covariances equal up to rounding. If the later half has an
-/// error it is read again after the earlier one, in order, so that the error reported is the
-/// one a single pass meets first.
-impl RowSink for StepSink {
-    #[inline(always)]
-    fn accept(
-        &mut self,
-        line: u64,
-        axis: Axis,
-        values: &[f64; 6],
-        layout: &Layout,
-    ) -> Result<(), IngestError> {
-        self.accept_row(line, axis, values, layout)
-    }
-
-    fn rows_of(
-        parser: &mut Parser<Self>,
-        s: &[u8],
-        p: usize,
-        layout: &Layout,
-    ) -> Result<(), IngestError> {
-        let length = s.len() - p;
-        if length < PARALLEL_MIN || !parallel() {
-            return parser.rows(s, p, layout);
-        }
-        let middle = p + length / 2;
-        let Some(split) = memchr(b'\n', &s[middle..]).map(|i| middle + i + 1) else {
-            return parser.rows(s, p, layout);
-        };
-        if split >= s.len() {
-            return parser.rows(s, p, layout);
-        }
-        let lines_before = memchr::memchr_iter(b'\n', &s[p..split]).count() as u64;
-        let mut later = Parser::new(StepSink::default());
-        later.line = parser.line + lines_before;
-        later.header_line = parser.header_line;
-        let (earlier_result, later_result) = std::thread::scope(|scope| {
-            let handle = scope.spawn(|| later.rows(&s[split..], 0, layout));
-            let earlier = parser.rows(&s[..split], p, layout);
-            let later = handle
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-            (earlier, later)
-        });
-        earlier_result?;
-        if later_result.is_err() {
-            return parser.rows(&s[split..], 0, layout);
-        }
-        parser.line = later.line;
-        parser.rows += later.rows;
-        parser.sink.absorb(later.sink)
     }
 }
 
@@ -442,7 +348,7 @@ impl<S: RowSink> Parser<S> {
                 None => return Ok(()),
             },
         };
-        let result = S::rows_of(self, region, p, &layout);
+        let result = self.rows(region, p, &layout);
         self.layout = Some(layout);
         result
     }
@@ -1093,27 +999,7 @@ mod tests {
         }
         let collected = collect(&text).unwrap();
         assert_eq!(collected.rows, i);
-        // Long runs are read in two halves on two threads and pooled (Chan's update), so the
-        // moments agree with one sequential pass up to rounding: relative 1e-12 is a thousand
-        // times the rounding of ~30,000 updates of values up to 7,500.
-        let got = collected.table.into_entries()[0]
-            .accumulator
-            .finish(Axis::Z, -120.0);
-        let want = expected.finish(Axis::Z, -120.0);
-        assert_eq!(got.count, want.count);
-        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1e-300);
-        for i in 0..3 {
-            assert!(close(got.mean[i], want.mean[i]), "mean {i}");
-            for j in 0..3 {
-                assert!(
-                    close(got.covariance[i][j], want.covariance[i][j])
-                        || got.covariance[i][j].abs() < 1e-9,
-                    "covariance {i} {j}: {} {}",
-                    got.covariance[i][j],
-                    want.covariance[i][j]
-                );
-            }
-        }
+        assert_eq!(collected.table.into_entries()[0].accumulator, expected);
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //!
 //! Knots may sit at any point while there are at most [`EXACT_CANDIDATES`] of them, which covers
 //! every real session (a few hundred rates an axis), and the programme is then exact. Beyond
-//! that the knots are thinned to that many evenly spaced candidates (the first and last point
+//! that the knots are thinned to [`THINNED_CANDIDATES`] evenly spaced candidates (the first and last point
 //! always among them), and the cost of a segment is still the line through *all* its points:
 //! with thousands of rates, neighbouring rates are a small fraction of a segment apart and the
 //! best knot moves by less than the spacing of the candidates. Each layer costs
@@ -18,8 +18,12 @@
 use super::line_costs::LineCosts;
 use crate::calib::budget::{Budget, OutOfBudget};
 
-/// Most knot candidates; with more points than this, the candidates are thinned.
+/// Most points for which every point is a knot candidate; with more, the candidates are
+/// thinned to [`THINNED_CANDIDATES`].
 pub const EXACT_CANDIDATES: usize = 512;
+/// Knot candidates beyond [`EXACT_CANDIDATES`] points: a quarter of the table's cost per layer,
+/// with candidates still closer than 0.4% of the range apart.
+pub const THINNED_CANDIDATES: usize = 256;
 
 pub struct Breakpoints<'a> {
     line_costs: &'a LineCosts,
@@ -39,8 +43,8 @@ impl<'a> Breakpoints<'a> {
             (0..n).collect()
         } else {
             let last = (n - 1) as f64;
-            let spacing = last / (EXACT_CANDIDATES - 1) as f64;
-            let mut c: Vec<usize> = (0..EXACT_CANDIDATES)
+            let spacing = last / (THINNED_CANDIDATES - 1) as f64;
+            let mut c: Vec<usize> = (0..THINNED_CANDIDATES)
                 .map(|i| (i as f64 * spacing).round() as usize)
                 .collect();
             c.dedup();

@@ -339,7 +339,9 @@ fn refine(
     Ok(best)
 }
 
-/// With thinned breakpoint candidates, how many segment counts past the best the search tries.
+/// With more points than this (more than any session of the device classes, 201 rates an axis),
+/// the search over segment counts stops [`PATIENCE`] counts past the best.
+const PATIENT_ABOVE: usize = 256;
 const PATIENCE: usize = 6;
 
 fn select(
@@ -361,10 +363,9 @@ fn select(
     // alone reaches the best criterion found, no larger number of segments can win.
     //
     // That bound is loose when chi2 is large (thousands of steps: chi2 ~ n), and each further
-    // number of segments costs a layer of the table; with thinned candidates (beyond
-    // `EXACT_CANDIDATES` points, so never for a real session's few hundred) the search also
-    // stops once [`PATIENCE`] numbers in a row have not beaten the best.
-    let patience = if points.len() > breakpoints::EXACT_CANDIDATES {
+    // number of segments costs a layer of the table; beyond [`PATIENT_ABOVE`] points the search
+    // also stops once [`PATIENCE`] numbers in a row have not beaten the best.
+    let patience = if points.len() > PATIENT_ABOVE {
         PATIENCE
     } else {
         usize::MAX
