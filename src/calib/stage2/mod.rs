@@ -575,6 +575,41 @@ mod tests {
     }
 
     #[test]
+    fn thousands_of_rates_fit_with_mixed_joins_and_a_cancelled_budget_stops_every_stage() {
+        // 6,000 steps: past the exact candidates, so the thinned table and the patience bound
+        // are what runs.
+        let mut noise = Normal(17);
+        let sigma = 0.0045;
+        let p: Vec<Point> = (0..6000)
+            .map(|i| {
+                let rate = -300.0 + 0.1 * i as f64;
+                let e = curve(rate) + sigma * noise.sample();
+                Point {
+                    x: rate + e,
+                    error: e,
+                    variance: sigma * sigma,
+                    rate_dps: rate,
+                }
+            })
+            .collect();
+        let fit = fit(&p, AUTO, Joins::Mixed, &NO_LIMIT).unwrap();
+        // The curve's four kinks need five segments; chi2 per step near 1 says it was found.
+        assert!(fit.chi2 / p.len() as f64 <= 1.1, "{}", fit.chi2);
+        let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+        let cancelled = Budget::unlimited().cancelled_by(flag);
+        for joins in [Joins::Continuous, Joins::Independent, Joins::Mixed] {
+            assert_eq!(
+                super::fit(&p, AUTO, joins, &cancelled),
+                Err(Stage2Error::OutOfBudget(OutOfBudget::Cancelled))
+            );
+            assert_eq!(
+                cross_validate(&p, AUTO, joins, &cancelled),
+                Err(OutOfBudget::Cancelled)
+            );
+        }
+    }
+
+    #[test]
     fn fixed_breakpoints_reproduce_a_manual_segmentation() {
         let p = points(curve, 0.0045, 5);
         let fit = fit(&p, Breaks::Fixed(&KNOTS), Joins::Continuous, &NO_LIMIT).unwrap();
