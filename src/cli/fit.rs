@@ -21,7 +21,7 @@ pub struct FitArgs {
     #[arg(long, default_value = "auto", value_name = "auto|FILE.json")]
     pub segments: String,
     /// How neighbouring stage-2 segments meet.
-    #[arg(long, value_enum, default_value_t = JoinsArg::Continuous)]
+    #[arg(long, value_enum, default_value_t = JoinsArg::Mixed)]
     pub joins: JoinsArg,
     /// Fewest steps in an automatically chosen segment.
     #[arg(long, default_value_t = 3)]
@@ -69,6 +69,7 @@ pub enum InputFormat {
 pub enum JoinsArg {
     Continuous,
     Independent,
+    Mixed,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, ValueEnum)]
@@ -131,6 +132,7 @@ pub fn run(args: &FitArgs, mut out: impl Write) -> Result<(), CliError> {
         joins: match args.joins {
             JoinsArg::Continuous => Joins::Continuous,
             JoinsArg::Independent => Joins::Independent,
+            JoinsArg::Mixed => Joins::Mixed,
         },
         min_steps_per_segment: args.min_steps_per_segment,
         max_segments: args.max_segments,

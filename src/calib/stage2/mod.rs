@@ -11,12 +11,13 @@
 //! (within-step variance / count, carried through stage 1) and `p` counts the curve's values and
 //! breakpoints. No tuning constant enters.
 //!
-//! By default the segments join into one continuous curve, refitted by least squares on the
-//! chosen breakpoints. Continuity is the choice because the corrected output then cannot jump at
-//! a breakpoint and, with every slope `k < 1`, is monotonic. Independently fitted segments (the
-//! paper's way, available as [`Joins::Independent`]) were measured on held-out sessions of the
-//! paper device: the same stage-2 RMS (5.04 vs 5.04 mdps over 15 axis-sessions), but jumps of
-//! 7-12 mdps at breakpoints, above the 4.4 mdps noise of a step mean (`docs/stage2.md`).
+//! Three ways to join the segments ([`Joins`]): one continuous curve, refitted by least squares
+//! on the chosen breakpoints; independent lines, as the paper fits them; and, by default, mixed:
+//! the continuous curve broken by a jump only where the jump pays by the criterion
+//! ([`mixed`]), or a smooth polynomial with zero-rate features where that needs fewer
+//! parameters ([`smooth`]), whichever has the lower criterion. Mixed was the most accurate on
+//! held-out sessions of every device class simulated (1.08x the noise floor in the median over
+//! 32 devices, against 1.14x continuous and 1.19x independent; `docs/stage2.md`).
 //!
 //! Beyond the calibrated range the outermost segment holds: the first segment is unbounded below,
 //! the last unbounded above, and together the segments cover every value with no gap.
@@ -24,6 +25,8 @@
 mod breakpoints;
 mod independent;
 mod line_costs;
+mod mixed;
+mod smooth;
 mod spline;
 
 use super::budget::{Budget, OutOfBudget};
@@ -76,6 +79,8 @@ pub struct AxisFit {
     /// The breakpoints, outermost ones included (for auto mode, the first and last step).
     pub knots: Vec<f64>,
     pub chi2: f64,
+    /// Free parameters of the curve, as the information criterion counts them.
+    pub parameters: f64,
     /// The candidates the criterion compared (auto mode only).
     pub candidates: Vec<Candidate>,
 }
@@ -107,8 +112,13 @@ pub fn fit(
     match breaks {
         Breaks::Fixed(knots) => {
             let segments = fit_on_knots(points, knots, joins)?;
+            let lines = knots.len().saturating_sub(1);
             Ok(AxisFit {
                 chi2: chi2(points, &segments),
+                parameters: match joins {
+                    Joins::Independent => 2 * lines,
+                    Joins::Continuous | Joins::Mixed => lines + 1,
+                } as f64,
                 segments,
                 knots: knots.to_vec(),
                 candidates: Vec::new(),
@@ -117,8 +127,52 @@ pub fn fit(
         Breaks::Auto {
             min_steps_per_segment,
             max_segments,
-        } => select(points, min_steps_per_segment, max_segments, joins, budget),
+        } => match joins {
+            Joins::Mixed => {
+                let min_points = check_min_points(points, min_steps_per_segment)?;
+                let pieces = mixed::select(points, min_points, max_segments, budget)?;
+                budget.check()?;
+                let smooth = smooth::select(points, max_segments);
+                let log_n = (points.len() as f64).ln();
+                let pieces_criterion = pieces
+                    .as_ref()
+                    .map_or(f64::INFINITY, |f| f.chi2 + f.parameters * log_n);
+                match smooth {
+                    Some(s) if s.chi2 + s.parameters * log_n < pieces_criterion => Ok(AxisFit {
+                        segments: s.segments,
+                        knots: s.knots,
+                        chi2: s.chi2,
+                        parameters: s.parameters,
+                        candidates: Vec::new(),
+                    }),
+                    _ => pieces.ok_or_else(|| "no segmentation could be fitted".to_string().into()),
+                }
+            }
+            _ => select(points, min_steps_per_segment, max_segments, joins, budget),
+        },
     }
+}
+
+/// The automatic continuous selection, as [`Joins::Mixed`] uses it on each piece.
+fn select_continuous(
+    points: &[Point],
+    min_points: usize,
+    max_segments: Option<usize>,
+    budget: &Budget,
+) -> Result<AxisFit, Stage2Error> {
+    select(points, min_points, max_segments, Joins::Continuous, budget)
+}
+
+/// The fewest points a segment holds, or why the points cannot hold one.
+fn check_min_points(points: &[Point], min_steps_per_segment: usize) -> Result<usize, Stage2Error> {
+    let min_points = min_steps_per_segment.max(2);
+    if points.len() < min_points {
+        return Err(Stage2Error::Unfittable(format!(
+            "{} steps cannot hold a segment of {min_points} steps",
+            points.len()
+        )));
+    }
+    Ok(min_points)
 }
 
 /// The corrected output's largest jump at a breakpoint, deg/s, and whether the corrected output
@@ -136,34 +190,71 @@ pub fn continuity(segments: &[Segment]) -> (f64, bool) {
     (max_jump, monotonic)
 }
 
-/// Leave-one-step-out cross-validation: each step's stage-2 error when the curve is refitted
-/// without it, on the breakpoints `knots` that the fit chose. `None` when some fold cannot be
-/// fitted (a manual segment left with too few steps).
+/// Every jump of the corrected output at a breakpoint larger than rounding: where it is and
+/// the output's rise across it, deg/s.
+pub fn jumps(segments: &[Segment]) -> Vec<(f64, f64)> {
+    segments
+        .windows(2)
+        .filter_map(|pair| {
+            let at = pair[0].hi?;
+            let rise = pair[0].error_at(at) - pair[1].error_at(at);
+            (rise.abs() > 1e-12 * at.abs().max(1.0)).then_some((at, rise))
+        })
+        .collect()
+}
+
+/// Folds of the cross-validation with automatic breakpoints.
+pub const CV_FOLDS: usize = 5;
+
+/// Cross-validation of the whole fit, model selection included: the steps are dealt into
+/// [`CV_FOLDS`] folds by their order along `x` (step `i` into fold `i mod K`, so every fold
+/// spans the range), and each fold's steps are corrected by a curve selected and fitted, as
+/// [`fit`] would, on the other folds alone. The two outermost steps stay in every training set:
+/// the held-out sessions this figure stands for are taken at the same rates, inside the
+/// calibrated range, and a fold without an end step would judge an extrapolation instead. With
+/// fixed breakpoints there is nothing to select and each step is left out on its own.
 ///
-/// The breakpoints stay where the full fit put them: redoing the selection for each of the ~60
-/// folds of an axis would cost some 60 selections per fit, and one step moves the breakpoints of
-/// a well-determined curve rarely and by one step at most. The fully honest figure, with nothing
-/// fitted on the data judged, is a held-out session (`evaluate`).
+/// Returns each judged step's stage-2 error, `None` when some fold cannot be fitted (too few
+/// steps left for a segment).
 pub fn cross_validate(
     points: &[Point],
-    knots: &[f64],
+    breaks: Breaks<'_>,
     joins: Joins,
     budget: &Budget,
 ) -> Result<Option<Vec<f64>>, OutOfBudget> {
-    let mut rest = Vec::with_capacity(points.len().saturating_sub(1));
-    let mut errors = Vec::with_capacity(points.len());
-    for (held_out, p) in points.iter().enumerate() {
+    let n = points.len();
+    let folds = match breaks {
+        Breaks::Fixed(_) => n,
+        Breaks::Auto { .. } => CV_FOLDS.min(n),
+    };
+    let judged = |i: usize| i > 0 && i + 1 < n;
+    let mut train = Vec::with_capacity(n);
+    let mut errors = Vec::with_capacity(n);
+    for fold in 0..folds {
         budget.check()?;
-        rest.clear();
-        rest.extend_from_slice(&points[..held_out]);
-        rest.extend_from_slice(&points[held_out + 1..]);
-        let Ok(segments) = fit_on_knots(&rest, knots, joins) else {
-            return Ok(None);
+        train.clear();
+        train.extend(
+            (0..n)
+                .filter(|&i| i % folds != fold || !judged(i))
+                .map(|i| points[i]),
+        );
+        if train.len() == n {
+            continue;
+        }
+        let segments = match fit(&train, breaks, joins, budget) {
+            Ok(f) => f.segments,
+            Err(Stage2Error::OutOfBudget(out)) => return Err(out),
+            Err(Stage2Error::Unfittable(_)) => return Ok(None),
         };
-        let Some(s) = segment::find(&segments, p.x) else {
-            return Ok(None);
-        };
-        errors.push(p.x - s.error_at(p.x) - p.rate_dps);
+        for p in (0..n)
+            .filter(|&i| i % folds == fold && judged(i))
+            .map(|i| &points[i])
+        {
+            let Some(s) = segment::find(&segments, p.x) else {
+                return Ok(None);
+            };
+            errors.push(p.x - s.error_at(p.x) - p.rate_dps);
+        }
     }
     Ok(Some(errors))
 }
@@ -173,7 +264,8 @@ fn fit_on_knots(points: &[Point], knots: &[f64], joins: Joins) -> Result<Vec<Seg
         return Err("needs at least two breakpoints".into());
     }
     match joins {
-        Joins::Continuous => spline::fit(points, knots)
+        // Fixed breakpoints leave no jump to find: mixed joins are the continuous curve there.
+        Joins::Continuous | Joins::Mixed => spline::fit(points, knots)
             .map(|(values, _)| segment::segments_through(knots, &values))
             .ok_or_else(|| {
                 format!("the breakpoints {knots:?} leave a segment with no steps to determine it")
@@ -203,7 +295,7 @@ fn chi2(points: &[Point], segments: &[Segment]) -> f64 {
 fn parameters(m: usize, joins: Joins) -> f64 {
     match joins {
         // m + 1 knot values.
-        Joins::Continuous => (2 * m) as f64,
+        Joins::Continuous | Joins::Mixed => (2 * m) as f64,
         // 2 per line.
         Joins::Independent => (3 * m - 1) as f64,
     }
@@ -247,6 +339,11 @@ fn refine(
     Ok(best)
 }
 
+/// With more points than this (more than any session of the device classes, 201 rates an axis),
+/// the search over segment counts stops [`PATIENCE`] counts past the best.
+const PATIENT_ABOVE: usize = 256;
+const PATIENCE: usize = 6;
+
 fn select(
     points: &[Point],
     min_steps_per_segment: usize,
@@ -254,15 +351,9 @@ fn select(
     joins: Joins,
     budget: &Budget,
 ) -> Result<AxisFit, Stage2Error> {
-    let min_points = min_steps_per_segment.max(2);
-    if points.len() < min_points {
-        return Err(Stage2Error::Unfittable(format!(
-            "{} steps cannot hold a segment of {min_points} steps",
-            points.len()
-        )));
-    }
+    let min_points = check_min_points(points, min_steps_per_segment)?;
     let line_costs = LineCosts::new(points);
-    let mut table = Breakpoints::new(&line_costs, points.len(), min_points, budget)?;
+    let mut table = Breakpoints::new(&line_costs, points.len(), min_points);
     let log_n = (points.len() as f64).ln();
     let bic = |m: usize, chi2: f64| chi2 + parameters(m, joins) * log_n;
     let limit = max_segments.unwrap_or(usize::MAX).min(table.max_segments());
@@ -270,22 +361,35 @@ fn select(
 
     // The programme's breakpoints for each number of segments. chi2 >= 0, so once the penalty
     // alone reaches the best criterion found, no larger number of segments can win.
+    //
+    // That bound is loose when chi2 is large (thousands of steps: chi2 ~ n), and each further
+    // number of segments costs a layer of the table; beyond [`PATIENT_ABOVE`] points the search
+    // also stops once [`PATIENCE`] numbers in a row have not beaten the best.
+    let patience = if points.len() > PATIENT_ABOVE {
+        PATIENCE
+    } else {
+        usize::MAX
+    };
     let mut tried: Vec<(Vec<usize>, f64)> = Vec::new();
     let mut best_bic = f64::INFINITY;
+    let mut best_m = 0;
     for m in 1..=limit {
-        if bic(m, 0.0) >= best_bic {
+        if bic(m, 0.0) >= best_bic || m - best_m > patience {
             break;
         }
         let Some(indices) = table.knots(m, budget)? else {
             break;
         };
         let chi2 = knots_chi2(points, &indices, joins, &mut knots);
-        best_bic = best_bic.min(bic(m, chi2));
+        if bic(m, chi2) < best_bic {
+            best_bic = bic(m, chi2);
+            best_m = m;
+        }
         tried.push((indices, chi2));
     }
     // Joined into one curve, the leading candidates may gain from moving breakpoints (see
     // `refine`); the others are too far behind for a refinement to bring them level.
-    if joins == Joins::Continuous
+    if joins != Joins::Independent
         && let Some(lead) = argmin(tried.iter().enumerate().map(|(i, (_, c))| bic(i + 1, *c)))
     {
         let end = (lead + 2).min(tried.len());
@@ -309,6 +413,7 @@ fn select(
     let segments = fit_on_knots(points, &knots, joins)?;
     Ok(AxisFit {
         chi2: candidates[chosen].chi2,
+        parameters: parameters(chosen + 1, joins),
         segments,
         knots,
         candidates,
@@ -321,7 +426,9 @@ fn knots_chi2(points: &[Point], indices: &[usize], joins: Joins, knots: &mut Vec
     knots.clear();
     knots.extend(indices.iter().map(|&i| points[i].x));
     match joins {
-        Joins::Continuous => spline::fit(points, knots).map_or(f64::INFINITY, |(_, chi2)| chi2),
+        Joins::Continuous | Joins::Mixed => {
+            spline::fit(points, knots).map_or(f64::INFINITY, |(_, chi2)| chi2)
+        }
         Joins::Independent => {
             fit_on_knots(points, knots, joins).map_or(f64::INFINITY, |s| chi2(points, &s))
         }
@@ -446,8 +553,7 @@ mod tests {
     fn cross_validated_error_of_the_right_model_is_close_to_the_noise() {
         let sigma = 0.0045;
         let p = points(curve, sigma, 3);
-        let knots = fit(&p, AUTO, Joins::Continuous, &NO_LIMIT).unwrap().knots;
-        let errors = cross_validate(&p, &knots, Joins::Continuous, &NO_LIMIT)
+        let errors = cross_validate(&p, AUTO, Joins::Continuous, &NO_LIMIT)
             .unwrap()
             .unwrap();
         let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
@@ -466,6 +572,41 @@ mod tests {
         let continuous = fit(&p, AUTO, Joins::Continuous, &NO_LIMIT).unwrap();
         assert!(continuity(&independent.segments).0 > 1e-6);
         assert!(continuity(&continuous.segments).0 < 1e-12);
+    }
+
+    #[test]
+    fn thousands_of_rates_fit_with_mixed_joins_and_a_cancelled_budget_stops_every_stage() {
+        // 6,000 steps: past the exact candidates, so the thinned table and the patience bound
+        // are what runs.
+        let mut noise = Normal(17);
+        let sigma = 0.0045;
+        let p: Vec<Point> = (0..6000)
+            .map(|i| {
+                let rate = -300.0 + 0.1 * i as f64;
+                let e = curve(rate) + sigma * noise.sample();
+                Point {
+                    x: rate + e,
+                    error: e,
+                    variance: sigma * sigma,
+                    rate_dps: rate,
+                }
+            })
+            .collect();
+        let fit = fit(&p, AUTO, Joins::Mixed, &NO_LIMIT).unwrap();
+        // The curve's four kinks need five segments; chi2 per step near 1 says it was found.
+        assert!(fit.chi2 / p.len() as f64 <= 1.1, "{}", fit.chi2);
+        let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+        let cancelled = Budget::unlimited().cancelled_by(flag);
+        for joins in [Joins::Continuous, Joins::Independent, Joins::Mixed] {
+            assert_eq!(
+                super::fit(&p, AUTO, joins, &cancelled),
+                Err(Stage2Error::OutOfBudget(OutOfBudget::Cancelled))
+            );
+            assert_eq!(
+                cross_validate(&p, AUTO, joins, &cancelled),
+                Err(OutOfBudget::Cancelled)
+            );
+        }
     }
 
     #[test]
