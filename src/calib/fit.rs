@@ -24,16 +24,38 @@ pub struct Fit {
     pub diagnostics: FitDiagnostics,
 }
 
-/// Fits bias, matrix and stage-2 segments to the steps of a session, with no time bound.
-pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<Fit, FitError> {
-    fit_within(steps, settings, &Budget::UNLIMITED)
+/// How many threads one fit may use for its three axes' stage 2.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AxisThreads {
+    /// One thread per axis: the fastest single fit (the CLI, benchmarks).
+    Parallel,
+    /// The calling thread alone: a server bounds its CPU use by its number of fit workers, which
+    /// nested threads would multiply by three.
+    Sequential,
 }
 
-/// [`fit`], stopping with [`FitError::OutOfBudget`] once `budget` runs out.
+/// Fits bias, matrix and stage-2 segments to the steps of a session, with no time bound and the
+/// axes in parallel.
+pub fn fit(steps: &[Step], settings: &FitSettings) -> Result<Fit, FitError> {
+    fit_with(steps, settings, &Budget::UNLIMITED, AxisThreads::Parallel)
+}
+
+/// [`fit`] on the calling thread alone, stopping with [`FitError::OutOfBudget`] once `budget`
+/// runs out: what a server's fit worker runs.
 pub fn fit_within(
     steps: &[Step],
     settings: &FitSettings,
     budget: &Budget,
+) -> Result<Fit, FitError> {
+    fit_with(steps, settings, budget, AxisThreads::Sequential)
+}
+
+/// The fit, with the given budget and threads.
+pub fn fit_with(
+    steps: &[Step],
+    settings: &FitSettings,
+    budget: &Budget,
+    threads: AxisThreads,
 ) -> Result<Fit, FitError> {
     check_steps(steps)?;
     check_settings(settings)?;
@@ -57,8 +79,9 @@ pub fn fit_within(
             max_segments: settings.max_segments,
         },
     };
-    // The three axes' selections and cross-validations are independent: one thread each (two
-    // spawned, the third on this one), every one checking the same budget.
+    // The three axes' selections and cross-validations are independent: with
+    // `AxisThreads::Parallel` one thread each (two spawned, the third on this one), every one
+    // checking the same budget.
     let per_axis = |axis: Axis| {
         let fit = stage2::fit(&points[axis], breaks(axis), settings.joins, budget).map_err(
             |e| match e {
@@ -70,17 +93,20 @@ pub fn fit_within(
             .map(|errors| metrics::rms(errors.into_iter()));
         Ok::<_, FitError>((fit, cv))
     };
-    let [x, y, z] = std::thread::scope(|scope| {
-        let x = scope.spawn(|| per_axis(Axis::X));
-        let y = scope.spawn(|| per_axis(Axis::Y));
-        let z = per_axis(Axis::Z);
-        let join = |handle: std::thread::ScopedJoinHandle<'_, _>| {
-            handle
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
-        };
-        [join(x), join(y), z]
-    });
+    let [x, y, z] = match threads {
+        AxisThreads::Sequential => Axis::ALL.map(per_axis),
+        AxisThreads::Parallel => std::thread::scope(|scope| {
+            let x = scope.spawn(|| per_axis(Axis::X));
+            let y = scope.spawn(|| per_axis(Axis::Y));
+            let z = per_axis(Axis::Z);
+            let join = |handle: std::thread::ScopedJoinHandle<'_, _>| {
+                handle
+                    .join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            };
+            [join(x), join(y), z]
+        }),
+    };
     let (x, y, z) = (x?, y?, z?);
     let fits = AxisMap {
         x: x.0,

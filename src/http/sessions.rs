@@ -59,6 +59,7 @@ pub fn router() -> OpenApiRouter<AppState> {
 pub enum JoinsParam {
     Continuous,
     Independent,
+    Mixed,
 }
 
 /// Upload parameters: who and where, the device's model, and the fit options.
@@ -97,7 +98,7 @@ pub struct UploadQuery {
     /// `auto` (default), or manual ranges as JSON: `{"x": [[-300,-50],[60,300]], "y": null, "z": null}`.
     #[param(pattern = "^(auto|\\{.*\\})$")]
     pub segmentation: Option<String>,
-    /// How stage-2 segments meet (default `continuous`).
+    /// How stage-2 segments meet: `mixed` (default: continuous, with a jump only where the data pay for one), `continuous` or `independent` (docs/stage2.md).
     #[param(inline)]
     pub joins: Option<JoinsParam>,
     /// Fewest samples a step may have (default 100).
@@ -316,7 +317,7 @@ fn segmentation_schema() -> utoipa::openapi::schema::Schema {
 /// What an upload or refit produced.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"session_id": 7, "serial": "GYRO-0001", "version": 2, "status": "active",
-    "created_at": "2026-12-12T15:17:16.123Z", "algorithm_version": "gyrocal-2stage/1",
+    "created_at": "2026-12-12T15:17:16.123Z", "algorithm_version": "gyrocal-2stage/2",
     "location": "/api/v1/devices/GYRO-0001/coefficients/versions/2",
     "rms": {
         "x": {"rms_raw_dps": 2.91, "rms_stage1_dps": 0.21, "rms_stage2_dps": 0.1, "reduction_pct": 52.4},
@@ -419,7 +420,9 @@ fn options(
         segmentation,
         joins: match joins {
             Some(JoinsParam::Independent) => Joins::Independent,
-            Some(JoinsParam::Continuous) | None => Joins::Continuous,
+            Some(JoinsParam::Continuous) => Joins::Continuous,
+            Some(JoinsParam::Mixed) => Joins::Mixed,
+            None => defaults.joins,
         },
         min_steps_per_segment: check_int("min_steps_per_segment", min_steps_per_segment, 2, 1000)?
             .unwrap_or(defaults.min_steps_per_segment),
