@@ -2,6 +2,7 @@
 //! (both ends included, so neighbours share the step at their common end, as in the paper).
 
 use super::Point;
+use super::moments::Moments;
 use crate::calib::segment::Segment;
 
 /// The segments, or the index of an interval that holds fewer than two distinct points.
@@ -22,22 +23,12 @@ pub fn fit(points: &[Point], knots: &[f64]) -> Result<Vec<Segment>, usize> {
 }
 
 fn weighted_line(points: &[&Point]) -> Option<(f64, f64)> {
-    let sw: f64 = points.iter().map(|p| p.weight()).sum();
-    if points.len() < 2 || !(sw > 0.0) {
+    if points.len() < 2 {
         return None;
     }
-    let mx = points.iter().map(|p| p.weight() * p.x).sum::<f64>() / sw;
-    let my = points.iter().map(|p| p.weight() * p.error).sum::<f64>() / sw;
-    let sxx: f64 = points.iter().map(|p| p.weight() * (p.x - mx).powi(2)).sum();
-    let sxy: f64 = points
-        .iter()
-        .map(|p| p.weight() * (p.x - mx) * (p.error - my))
-        .sum();
-    if !(sxx > 0.0) {
-        return None;
-    }
-    let k = sxy / sxx;
-    Some((k, my - k * mx))
+    let m = Moments::of(points.iter().copied());
+    let k = m.slope()?;
+    Some((k, m.my - k * m.mx))
 }
 
 #[cfg(test)]

@@ -13,6 +13,7 @@
 //! gap, gives a jump estimate and its standard error; the few gaps with the largest ratio are
 //! refitted in full and the best one kept if it pays.
 
+use super::moments::Moments;
 use super::{AxisFit, Point, select_continuous};
 use crate::calib::budget::{Budget, OutOfBudget};
 use crate::calib::segment::Segment;
@@ -248,36 +249,19 @@ fn extrapolate(points: &[Point], at: f64) -> Option<(f64, f64)> {
     if points.len() == 1 {
         return Some((points[0].error, points[0].variance));
     }
-    let sw: f64 = points.iter().map(|p| p.weight()).sum();
-    let mx = points.iter().map(|p| p.weight() * p.x).sum::<f64>() / sw;
-    let my = points.iter().map(|p| p.weight() * p.error).sum::<f64>() / sw;
-    let sxx: f64 = points.iter().map(|p| p.weight() * (p.x - mx).powi(2)).sum();
-    let sxy: f64 = points
-        .iter()
-        .map(|p| p.weight() * (p.x - mx) * (p.error - my))
-        .sum();
-    if !(sw > 0.0 && sxx > 0.0) {
-        return None;
-    }
-    let k = sxy / sxx;
-    Some((my + k * (at - mx), 1.0 / sw + (at - mx).powi(2) / sxx))
+    let m = Moments::of(points.iter());
+    let k = m.slope()?;
+    Some((
+        m.my + k * (at - m.mx),
+        1.0 / m.sw + (at - m.mx).powi(2) / m.sxx,
+    ))
 }
 
 /// The weighted least-squares line through the points and its chi-square.
 fn weighted_line(points: &[Point]) -> Option<(f64, f64, f64)> {
-    let sw: f64 = points.iter().map(|p| p.weight()).sum();
-    let mx = points.iter().map(|p| p.weight() * p.x).sum::<f64>() / sw;
-    let my = points.iter().map(|p| p.weight() * p.error).sum::<f64>() / sw;
-    let sxx: f64 = points.iter().map(|p| p.weight() * (p.x - mx).powi(2)).sum();
-    let sxy: f64 = points
-        .iter()
-        .map(|p| p.weight() * (p.x - mx) * (p.error - my))
-        .sum();
-    if !(sw > 0.0 && sxx > 0.0) {
-        return None;
-    }
-    let k = sxy / sxx;
-    let b = my - k * mx;
+    let m = Moments::of(points.iter());
+    let k = m.slope()?;
+    let b = m.my - k * m.mx;
     let chi2 = points
         .iter()
         .map(|p| p.weight() * (p.error - k * p.x - b).powi(2))

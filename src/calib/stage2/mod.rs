@@ -26,6 +26,7 @@ mod breakpoints;
 mod independent;
 mod line_costs;
 mod mixed;
+mod moments;
 mod smooth;
 mod spline;
 
