@@ -76,7 +76,7 @@ pub fn token_digest(token: &str) -> [u8; 32] {
 use crate::hex::encode as hex;
 
 /// Checks a token name (the audit trail's actor): 1 to 128 characters, no control characters,
-/// no bidirectional controls (the rule of every label, [`crate::http::extract::label`]).
+/// no bidirectional controls (the rule of every label, [`crate::service::values::Label`]).
 pub fn check_name(name: &str) -> Result<(), String> {
     if name.trim().is_empty() || name.chars().count() > 128 {
         return Err("a token name needs 1 to 128 characters".into());
@@ -86,7 +86,7 @@ pub fn check_name(name: &str) -> Result<(), String> {
     }
     if let Some(c) = name
         .chars()
-        .find(|&c| crate::http::extract::is_bidi_control(c))
+        .find(|&c| crate::service::values::is_bidi_control(c))
     {
         return Err(format!(
             "a token name must not contain U+{:04X}, a bidirectional control character, which \
@@ -107,7 +107,7 @@ pub enum SerialScope {
 }
 
 impl SerialScope {
-    /// A prefix by the serial-number rule ([`crate::http::extract::Serial::parse`]): every
+    /// A prefix by the serial-number rule ([`crate::service::values::Serial::parse`]): every
     /// non-empty start of a valid serial number is itself one, so the rule is the same. An empty
     /// prefix would match every device, so it is refused: say [`SerialScope::Any`] instead.
     pub fn prefix(prefix: &str) -> Result<Self, String> {
@@ -118,7 +118,7 @@ impl SerialScope {
                     .into(),
             );
         }
-        crate::http::extract::Serial::parse(prefix)
+        crate::service::values::Serial::parse(prefix)
             .map(|_| SerialScope::Prefix(prefix.to_string()))
             .map_err(|rule| {
                 format!(

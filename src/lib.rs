@@ -4,7 +4,10 @@
 //! - [`calib`]: the calibration math (stage 1, stage 2, metrics, apply, simulator). It does no I/O.
 //! - [`ingest`]: parsing and validating uploaded sessions (CSV, JSON) into step aggregates.
 //! - [`store`]: persistence behind the [`store::Repository`] interface (SQLite now).
-//! - [`http`]: the REST API (axum), one module per resource, problem+json errors, OpenAPI.
+//! - [`service`]: the use cases (upload, refit, versions, sessions, QA, limits, tokens); it owns
+//!   the repository, the fit pool, the signer and the signed-body cache.
+//! - [`http`]: the REST API (axum): thin handlers (parse, call the service, render), one module
+//!   per resource, problem+json errors, OpenAPI.
 //! - [`firmware`]: the binary coefficient-set layout for devices; [`signing`]: Ed25519 keys and signatures.
 //! - [`auth`]: API tokens and roles (generation, hashing).
 //! - [`server`]: configuration, startup and graceful shutdown of the service.
@@ -23,5 +26,6 @@ pub mod hex;
 pub mod http;
 pub mod ingest;
 pub mod server;
+pub mod service;
 pub mod signing;
 pub mod store;

@@ -114,7 +114,8 @@ async fn shutdown_finishes_the_uploads_in_flight_on_every_serving_thread() {
     let server = Server::bind(&config).await.unwrap();
     let addr = server.local_addr().unwrap();
     let repo = gyrocal::store::connect(&database).await.unwrap();
-    let (token, _) = gyrocal::cli::token::create_token(&*repo, Role::Station, "conn-st", None)
+    let (token, _) = gyrocal::service::tokens::Tokens::new(&*repo)
+        .create_for(Role::Station, "conn-st", None)
         .await
         .unwrap();
     repo.close().await;

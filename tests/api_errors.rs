@@ -374,10 +374,10 @@ async fn uploads_refused_before_their_body_is_read_leave_the_connection_usable()
         .pool_max_idle_per_host(1)
         .build()
         .unwrap();
-    let (station, _) =
-        gyrocal::cli::token::create_token(&*app.repo, gyrocal::auth::Role::Station, "st", None)
-            .await
-            .unwrap();
+    let (station, _) = gyrocal::service::tokens::Tokens::new(&*app.repo)
+        .create_for(gyrocal::auth::Role::Station, "st", None)
+        .await
+        .unwrap();
     let body = session_csv(1);
     for round in 0..10 {
         for (query, token, status) in [

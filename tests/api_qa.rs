@@ -138,3 +138,61 @@ async fn bad_qa_filters_are_400_problems() {
     }
     app.stop().await;
 }
+
+/// Times are parsed as times: what only looks like one (the digits and the letters of one, in
+/// the wrong places, or a day that does not exist) is a 400 naming the parameter, on both
+/// queries; a real instant with an offset, and a date, select by the instant.
+#[tokio::test]
+async fn times_that_are_not_times_are_400_naming_the_parameter() {
+    let app = spawn_app().await;
+    let r = app.upload_csv("T1", session_csv(31), "").await;
+    assert_eq!(r.status(), 201);
+    for path in ["/qa/rms-history", "/qa/summary"] {
+        for (name, value) in [
+            ("from", "2026-99-99T::Z"),
+            ("to", "2026-02-30"),
+            ("from", "2026-12-12T25:00:00Z"),
+            ("to", "2026-12-12T10:00"),
+        ] {
+            let query = format!("{path}?{name}={value}");
+            let r = app.get(&query).await;
+            assert_eq!(r.status(), 400, "{query}");
+            assert_eq!(r.headers()["content-type"], "application/problem+json");
+            let doc: serde_json::Value = r.json().await.unwrap();
+            let detail = doc["detail"].as_str().unwrap();
+            assert!(
+                detail.starts_with(&format!("{name} must be an RFC 3339")),
+                "{query}: {detail}"
+            );
+            assert!(detail.contains(value), "{query}: {detail}");
+        }
+    }
+    // The upload's creation time, in another offset, bounds it: one millisecond after it is past
+    // it; a date a day ahead covers it; an offset time an hour ahead of UTC is the same instant.
+    let created = app.json("/qa/rms-history").await["items"][0]["created_at"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let at: jiff::Timestamp = created.parse().unwrap();
+    let in_paris = at
+        .to_zoned_datetime(jiff::tz::TimeZone::fixed(jiff::tz::offset(1)))
+        .strftime("%Y-%m-%dT%H:%M:%S%.3f%:z")
+        .to_string();
+    let count = |query: String| {
+        let app = &app;
+        async move { app.json(&format!("/qa/rms-history?{query}")).await["total"].clone() }
+    };
+    let plus = |t: &str| t.replace('+', "%2B");
+    assert_eq!(count(format!("from={}", plus(&in_paris))).await, 1);
+    assert_eq!(count(format!("to={}", plus(&in_paris))).await, 0);
+    let later = (at + jiff::SignedDuration::from_millis(1)).to_string();
+    assert_eq!(count(format!("from={later}")).await, 0);
+    let tomorrow = at
+        .to_zoned_datetime(jiff::tz::TimeZone::UTC)
+        .date()
+        .tomorrow()
+        .unwrap();
+    assert_eq!(count(format!("to={tomorrow}")).await, 1);
+    assert_eq!(count(format!("from={tomorrow}")).await, 0);
+    app.stop().await;
+}

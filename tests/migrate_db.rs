@@ -225,18 +225,20 @@ async fn a_site_moved_from_sqlite_to_postgres_is_the_same_site_row_for_row() {
     // of an older version, a model set by an admin (audited with its detail) after a version
     // was judged without one.
     let repo = gyrocal::store::connect(&sqlite).await.unwrap();
-    let (admin, _) = gyrocal::cli::token::create_token(repo.as_ref(), Role::Admin, "adm", None)
+    let (admin, _) = gyrocal::service::tokens::Tokens::new(repo.as_ref())
+        .create_for(Role::Admin, "adm", None)
         .await
         .unwrap();
-    let (station, _) =
-        gyrocal::cli::token::create_token(repo.as_ref(), Role::Station, "st-1", None)
-            .await
-            .unwrap();
-    let (device, _) =
-        gyrocal::cli::token::create_token(repo.as_ref(), Role::Device, "dev", Some("MG-"))
-            .await
-            .unwrap();
-    gyrocal::cli::token::create_token(repo.as_ref(), Role::Qa, "qa-old", None)
+    let (station, _) = gyrocal::service::tokens::Tokens::new(repo.as_ref())
+        .create_for(Role::Station, "st-1", None)
+        .await
+        .unwrap();
+    let (device, _) = gyrocal::service::tokens::Tokens::new(repo.as_ref())
+        .create_for(Role::Device, "dev", Some("MG-"))
+        .await
+        .unwrap();
+    gyrocal::service::tokens::Tokens::new(repo.as_ref())
+        .create_for(Role::Qa, "qa-old", None)
         .await
         .unwrap();
     repo.revoke_token("qa-old").await.unwrap().unwrap();
@@ -390,7 +392,8 @@ async fn a_site_moved_from_sqlite_to_postgres_is_the_same_site_row_for_row() {
     assert_eq!(new["version"], 4, "{new}");
     assert_eq!(new["session_id"], 6, "{new}");
     let repo = gyrocal::store::connect(&postgres).await.unwrap();
-    let (_, token) = gyrocal::cli::token::create_token(repo.as_ref(), Role::Qa, "qa-new", None)
+    let (_, token) = gyrocal::service::tokens::Tokens::new(repo.as_ref())
+        .create_for(Role::Qa, "qa-new", None)
         .await
         .unwrap();
     assert_eq!(token.id, 5);
@@ -455,7 +458,8 @@ async fn a_value_in_a_retired_sqlite_column_stops_the_move_before_anything_is_co
         serve(&sqlite, dir.path()).await
     };
     let repo = gyrocal::store::connect(&sqlite).await.unwrap();
-    let (station, _) = gyrocal::cli::token::create_token(repo.as_ref(), Role::Station, "st", None)
+    let (station, _) = gyrocal::service::tokens::Tokens::new(repo.as_ref())
+        .create_for(Role::Station, "st", None)
         .await
         .unwrap();
     repo.close().await;

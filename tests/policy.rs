@@ -657,13 +657,9 @@ async fn bidirectional_controls_are_refused_in_labels_and_token_names_and_the_sp
                 "{name} {code}: {body}"
             );
         }
-        let refused = gyrocal::cli::token::create_token(
-            &*app.repo,
-            Role::Station,
-            &format!("station{c}1"),
-            None,
-        )
-        .await;
+        let refused = gyrocal::service::tokens::Tokens::new(&*app.repo)
+            .create_for(Role::Station, &format!("station{c}1"), None)
+            .await;
         assert!(refused.is_err(), "token name with U+{:04X}", c as u32);
     }
     let r = app

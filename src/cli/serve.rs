@@ -1,6 +1,6 @@
 use super::CliError;
-use crate::http::inflight::UploadLimits;
 use crate::server::{ConnectionLimits, ServerConfig, serve};
+use crate::service::inflight::UploadLimits;
 use clap::Args;
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -56,7 +56,7 @@ pub struct ServeArgs {
     #[arg(long, env = "GYROCAL_INFLATED_LIMIT")]
     pub inflated_limit: Option<u64>,
     /// Budget of request-body bytes being received or fitted at once, bytes.
-    #[arg(long, env = "GYROCAL_INFLIGHT_BYTES", default_value_t = crate::http::inflight::DEFAULT_INFLIGHT_BYTES)]
+    #[arg(long, env = "GYROCAL_INFLIGHT_BYTES", default_value_t = crate::service::inflight::DEFAULT_INFLIGHT_BYTES)]
     pub inflight_bytes: u64,
     /// How long an upload waits for room in that budget before a 503 with Retry-After.
     #[arg(long, env = "GYROCAL_INFLIGHT_WAIT", default_value = "10s", value_parser = humantime::parse_duration)]
@@ -65,7 +65,7 @@ pub struct ServeArgs {
     #[arg(long, env = "GYROCAL_BODY_IDLE_TIMEOUT", default_value = "30s", value_parser = humantime::parse_duration)]
     pub body_idle_timeout: Duration,
     /// Slowest average body rate, bytes/s, once the grace period has passed (then 408); 0: none.
-    #[arg(long, env = "GYROCAL_BODY_MIN_RATE", default_value_t = crate::http::inflight::DEFAULT_BODY_MIN_RATE)]
+    #[arg(long, env = "GYROCAL_BODY_MIN_RATE", default_value_t = crate::service::inflight::DEFAULT_BODY_MIN_RATE)]
     pub body_min_rate: u64,
     /// Time a body has before the minimum rate applies.
     #[arg(long, env = "GYROCAL_BODY_RATE_GRACE", default_value = "10s", value_parser = humantime::parse_duration)]

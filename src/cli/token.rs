@@ -7,8 +7,9 @@
 //! of a serial number, never empty) or, explicitly, `--any-serial`.
 
 use super::CliError;
-use crate::auth::{Role, SerialScope, check_name, generate_token, token_hash};
-use crate::store::{NewToken, Repository, StoreError, TokenRecord};
+use crate::auth::Role;
+use crate::service::ServiceError;
+use crate::service::tokens::{TokenRequest, Tokens};
 use clap::{Args, Subcommand};
 use std::io::Write;
 
@@ -63,40 +64,7 @@ impl clap::ValueEnum for Role {
     }
 }
 
-/// Creates a token in `repo` and returns its text (the CLI and the tests use this).
-/// `serial_prefix`: `Some` for a device token restricted to it (checked, never empty); `None`
-/// for no restriction (the CLI asks for `--any-serial` to say so).
-pub async fn create_token(
-    repo: &dyn Repository,
-    role: Role,
-    name: &str,
-    serial_prefix: Option<&str>,
-) -> Result<(String, TokenRecord), CliError> {
-    check_name(name).map_err(CliError::Usage)?;
-    if serial_prefix.is_some() && role != Role::Device {
-        return Err(CliError::Usage(
-            "--serial-prefix applies to device tokens only".into(),
-        ));
-    }
-    let scope = match serial_prefix {
-        Some(prefix) => SerialScope::prefix(prefix).map_err(CliError::Usage)?,
-        None => SerialScope::Any,
-    };
-    let token = generate_token()
-        .map_err(|e| CliError::Usage(format!("no random numbers from the OS: {e}")))?;
-    let record = repo
-        .insert_token(NewToken {
-            name: name.to_string(),
-            role,
-            serial_prefix: scope.stored().map(str::to_string),
-            token_sha256: token_hash(&token),
-        })
-        .await
-        .map_err(store_error)?;
-    Ok((token, record))
-}
-
-fn store_error(e: StoreError) -> CliError {
+fn service_error(e: ServiceError) -> CliError {
     CliError::Usage(e.to_string())
 }
 
@@ -112,14 +80,14 @@ pub fn run(args: &TokenArgs, mut out: impl Write) -> Result<(), CliError> {
                 crate::store::redacted_url(&args.database)
             ))
         })?;
-        let result = command(repo.as_ref(), &args.command, &mut out).await;
+        let result = command(&Tokens::new(repo.as_ref()), &args.command, &mut out).await;
         repo.close().await;
         result
     })
 }
 
 async fn command(
-    repo: &dyn Repository,
+    tokens: &Tokens<'_>,
     command: &TokenCommand,
     out: &mut impl Write,
 ) -> Result<(), CliError> {
@@ -142,7 +110,14 @@ async fn command(
                     "--any-serial applies to device tokens only".into(),
                 ));
             }
-            let (token, record) = create_token(repo, *role, name, serial_prefix.as_deref()).await?;
+            let (token, record) = tokens
+                .create(TokenRequest {
+                    role: *role,
+                    name: name.clone(),
+                    serial_prefix: serial_prefix.clone(),
+                })
+                .await
+                .map_err(service_error)?;
             writeln!(
                 out,
                 "created token {} (id {}, role {}{}); it is shown only now:",
@@ -159,7 +134,7 @@ async fn command(
             .map_err(CliError::Output)
         }
         TokenCommand::List => {
-            let tokens = repo.list_tokens().await.map_err(store_error)?;
+            let tokens = tokens.list().await.map_err(service_error)?;
             writeln!(out, "id\tname\trole\tserial_prefix\tcreated_at\trevoked_at")
                 .map_err(CliError::Output)?;
             for t in tokens {
@@ -178,16 +153,15 @@ async fn command(
             Ok(())
         }
         TokenCommand::Revoke { name } => {
-            match repo.revoke_token(name).await.map_err(store_error)? {
-                Some(t) => writeln!(
-                    out,
-                    "revoked token {} at {}; a running server stops accepting it within 2 s",
-                    t.name,
-                    t.revoked_at.as_deref().unwrap_or("?")
-                )
-                .map_err(CliError::Output),
-                None => Err(CliError::Usage(format!("no token named {name:?}"))),
-            }
+            let t = tokens.revoke(name).await.map_err(service_error)?;
+            writeln!(
+                out,
+                "revoked token {} at {}; a running server stops accepting it within {} s",
+                t.name,
+                t.revoked_at.as_deref().unwrap_or("?"),
+                crate::service::tokens::TOKEN_CACHE_TTL.as_secs()
+            )
+            .map_err(CliError::Output)
         }
     }
 }

@@ -14,32 +14,16 @@
 
 use super::AppState;
 use super::error::ApiError;
-use crate::auth::{Role, token_digest};
-use crate::store::Repository;
+use crate::auth::Role;
 use axum::extract::{FromRequestParts, MatchedPath, RawPathParams, Request, State};
 use axum::http::request::Parts;
 use axum::http::{Method, header};
 use axum::middleware::Next;
 use axum::response::Response;
-use std::collections::HashMap;
-use std::sync::{Arc, RwLock};
-use std::time::{Duration, Instant};
+use std::sync::Arc;
 
-/// How long a token lookup is trusted (and so the longest a revoked token keeps working).
-pub const TOKEN_CACHE_TTL: Duration = Duration::from_secs(2);
-
-/// Cached lookups beyond this many are dropped all at once (bounds memory under a flood of
-/// made-up tokens).
-const TOKEN_CACHE_MAX: usize = 10_000;
-
-/// Who is calling: the token's id, name (the audit actor), role and serial prefix.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Caller {
-    pub token_id: i64,
-    pub name: String,
-    pub role: Role,
-    pub serial_prefix: Option<String>,
-}
+pub use crate::service::Caller;
+pub use crate::service::tokens::TOKEN_CACHE_TTL;
 
 impl<S: Send + Sync> FromRequestParts<S> for Caller {
     type Rejection = ApiError;
@@ -50,58 +34,6 @@ impl<S: Send + Sync> FromRequestParts<S> for Caller {
             .get::<Arc<Caller>>()
             .map(|caller| Caller::clone(caller))
             .ok_or_else(|| ApiError::Unauthorized("this operation needs a bearer token".into()))
-    }
-}
-
-/// When a token was looked up, and who holds it (`None`: no such token, or revoked).
-type Lookup = (Instant, Option<Arc<Caller>>);
-
-/// Token digest -> the last lookup.
-pub struct TokenCache {
-    ttl: Duration,
-    map: RwLock<HashMap<[u8; 32], Lookup>>,
-}
-
-impl TokenCache {
-    pub fn new(ttl: Duration) -> Self {
-        TokenCache {
-            ttl,
-            map: RwLock::default(),
-        }
-    }
-
-    /// The caller holding `token`, from the cache or the repository.
-    pub async fn lookup(
-        &self,
-        repo: &dyn Repository,
-        token: &str,
-    ) -> Result<Option<Arc<Caller>>, ApiError> {
-        let digest = token_digest(token);
-        if let Ok(map) = self.map.read()
-            && let Some((at, caller)) = map.get(&digest)
-            && at.elapsed() < self.ttl
-        {
-            return Ok(caller.clone());
-        }
-        let caller = repo
-            .token_by_hash(&crate::hex::encode(&digest))
-            .await?
-            .filter(|t| t.revoked_at.is_none())
-            .map(|t| {
-                Arc::new(Caller {
-                    token_id: t.id,
-                    name: t.name,
-                    role: t.role,
-                    serial_prefix: t.serial_prefix,
-                })
-            });
-        if let Ok(mut map) = self.map.write() {
-            if map.len() >= TOKEN_CACHE_MAX {
-                map.clear();
-            }
-            map.insert(digest, (Instant::now(), caller.clone()));
-        }
-        Ok(caller)
     }
 }
 
@@ -258,8 +190,8 @@ pub async fn authorize(
     };
     let token = bearer(&parts)?;
     let caller = app
-        .tokens
-        .lookup(app.repo.as_ref(), token)
+        .service
+        .authenticate(token)
         .await?
         .ok_or_else(|| ApiError::Unauthorized("the token is unknown or revoked".into()))?;
     let role = caller.role;
@@ -283,7 +215,7 @@ pub async fn authorize(
     }
     if role == Role::Station
         && let Some(id) = param(&params, "id").and_then(|v| v.parse::<i64>().ok())
-        && let Some(session) = app.repo.session(id).await?
+        && let Some(session) = app.service.repository().session(id).await?
         && session.uploaded_by != Some(caller.token_id)
     {
         return Err(ApiError::Forbidden(format!(

@@ -3,11 +3,9 @@
 
 use super::AppState;
 use super::auth::Caller;
-use super::cache::CachedActive;
-use super::devices::unknown;
 use super::error::{ApiError, Problem};
-use super::extract::{AppPath, serial};
-use super::types::{SignedVersionDoc, VersionDoc, VersionSummary, version_json};
+use super::extract::{AppPath, VersionPath, serial};
+use super::types::{SignedVersionDoc, VersionBody, VersionDoc, VersionSummary};
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
@@ -40,7 +38,7 @@ fn etag_matches(headers: &HeaderMap, etag: &str) -> bool {
 /// form of docs/firmware-format.md. Each representation has its own ETag (`Vary: Accept`).
 #[utoipa::path(get, path = "/devices/{serial}/coefficients", tag = "coefficients",
     params(
-        ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number"),
+        ("serial" = String, Path, description = "Device serial number"),
         ("If-None-Match" = Option<String>, Header, description = "ETag of the set the device has"),
         ("Accept" = Option<String>, Header, description = "`application/octet-stream` for the binary form; JSON otherwise")
     ),
@@ -60,21 +58,7 @@ pub async fn active(
     request: axum::extract::Request,
 ) -> Result<Response, ApiError> {
     let headers = request.headers();
-    let serial = serial(&raw)?;
-    let entry = match app.cache.get(serial.as_str()) {
-        Some(entry) => entry,
-        None => {
-            let active = app
-                .repo
-                .active_version(serial.as_str())
-                .await?
-                .ok_or_else(|| unknown(serial.as_str()))?;
-            app.cache.put(
-                serial.as_str(),
-                CachedActive::render(&active, &app.signing_key)?,
-            )
-        }
-    };
+    let entry = app.service.active_set(&serial(&raw)?).await?;
     let (rendered, content_type) = super::negotiate::representation(&entry, headers);
     let etag = rendered.etag.to_str().unwrap_or("");
     let vary = (header::VARY, axum::http::HeaderValue::from_static("accept"));
@@ -101,7 +85,7 @@ pub async fn active(
 
 /// List all versions of a device with their metrics and status.
 #[utoipa::path(get, path = "/devices/{serial}/coefficients/versions", tag = "coefficients",
-    params(("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number")),
+    params(("serial" = String, Path, description = "Device serial number")),
     responses(
         (status = 200, description = "All versions, oldest first", body = Vec<VersionSummary>),
         (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),
@@ -111,18 +95,14 @@ pub async fn list_versions(
     State(app): State<AppState>,
     AppPath(raw): AppPath<String>,
 ) -> Result<Json<Vec<VersionSummary>>, ApiError> {
-    let serial = serial(&raw)?;
-    let versions = app.repo.versions(serial.as_str()).await?;
-    if versions.is_empty() && app.repo.device(serial.as_str()).await?.is_none() {
-        return Err(unknown(serial.as_str()));
-    }
+    let versions = app.service.versions(&serial(&raw)?).await?;
     Ok(Json(versions.iter().map(VersionSummary::from).collect()))
 }
 
 /// Get one version with its coefficient set.
 #[utoipa::path(get, path = "/devices/{serial}/coefficients/versions/{version}", tag = "coefficients",
     params(
-        ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number"),
+        ("serial" = String, Path, description = "Device serial number"),
         ("version" = i64, Path, description = "Version number, from 1")
     ),
     responses(
@@ -132,29 +112,19 @@ pub async fn list_versions(
     ))]
 pub async fn get_version(
     State(app): State<AppState>,
-    AppPath((raw, version)): AppPath<(String, i64)>,
+    AppPath(VersionPath {
+        serial: raw,
+        version,
+    }): AppPath<VersionPath>,
 ) -> Result<Response, ApiError> {
-    let serial = serial(&raw)?;
-    let v = app
-        .repo
-        .version(serial.as_str(), version)
-        .await?
-        .ok_or_else(|| no_version(serial.as_str(), version))?;
-    Ok((
-        [(header::CONTENT_TYPE, "application/json")],
-        version_json(&v),
-    )
-        .into_response())
-}
-
-fn no_version(serial: &str, version: i64) -> ApiError {
-    ApiError::NotFound(format!("device {serial:?} has no version {version}"))
+    let v = app.service.version(&serial(&raw)?, version).await?;
+    Ok(Json(VersionBody::of(&v)?).into_response())
 }
 
 /// Make a version the active one (roll back or forward). Audited.
 #[utoipa::path(post, path = "/devices/{serial}/coefficients/versions/{version}/activate", tag = "coefficients",
     params(
-        ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number"),
+        ("serial" = String, Path, description = "Device serial number"),
         ("version" = i64, Path, description = "Version number, from 1")
     ),
     responses(
@@ -165,19 +135,15 @@ fn no_version(serial: &str, version: i64) -> ApiError {
     ))]
 pub async fn activate(
     State(app): State<AppState>,
-    AppPath((raw, version)): AppPath<(String, i64)>,
+    AppPath(VersionPath {
+        serial: raw,
+        version,
+    }): AppPath<VersionPath>,
     caller: Caller,
 ) -> Result<Json<VersionSummary>, ApiError> {
-    let serial = serial(&raw)?;
-    let actor = caller.name;
     let active = app
-        .repo
-        .activate(serial.as_str(), version, &actor)
-        .await?
-        .ok_or_else(|| no_version(serial.as_str(), version))?;
-    app.cache.put(
-        serial.as_str(),
-        CachedActive::render(&active, &app.signing_key)?,
-    );
+        .service
+        .activate(&caller, &serial(&raw)?, version)
+        .await?;
     Ok(Json(VersionSummary::from(&active.version)))
 }

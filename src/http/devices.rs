@@ -8,7 +8,8 @@
 use super::AppState;
 use super::auth::Caller;
 use super::error::{ApiError, Problem};
-use super::extract::{AppJson, AppPath, label, serial};
+use super::extract::{AppJson, AppPath, serial};
+use crate::service::Label;
 use crate::store::{AuditEvent, Device};
 use axum::Json;
 use axum::extract::State;
@@ -108,7 +109,7 @@ pub struct ModelDoc {
 /// Versions stored earlier keep the model they were judged by (QA counts them under it). A
 /// change is audited (`model`, with the old and the new model).
 #[utoipa::path(put, path = "/devices/{serial}/model", tag = "devices",
-    params(("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number")),
+    params(("serial" = String, Path, description = "Device serial number")),
     request_body(content = ModelDoc, content_type = "application/json"),
     responses(
         (status = 200, description = "The device, with its model", body = DeviceDoc),
@@ -123,12 +124,8 @@ pub async fn put_model(
     AppJson(body): AppJson<ModelDoc>,
 ) -> Result<Json<DeviceDoc>, ApiError> {
     let serial = serial(&raw)?;
-    let model = label("model", Some(body.model))?
-        .ok_or_else(|| ApiError::BadRequest("model is empty".into()))?;
-    let device = app
-        .repo
-        .set_model(serial.as_str(), &model, &caller.name)
-        .await?;
+    let model = Label::required("model", body.model)?;
+    let device = app.service.set_model(&caller, &serial, &model).await?;
     Ok(Json(device.into()))
 }
 
@@ -136,13 +133,13 @@ pub async fn put_model(
 #[utoipa::path(get, path = "/devices", tag = "devices",
     responses((status = 200, description = "All devices, by serial", body = Vec<DeviceDoc>)))]
 pub async fn list_devices(State(app): State<AppState>) -> Result<Json<Vec<DeviceDoc>>, ApiError> {
-    let devices = app.repo.list_devices().await?;
+    let devices = app.service.devices().await?;
     Ok(Json(devices.into_iter().map(DeviceDoc::from).collect()))
 }
 
 /// Get one device.
 #[utoipa::path(get, path = "/devices/{serial}", tag = "devices",
-    params(("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number")),
+    params(("serial" = String, Path, description = "Device serial number")),
     responses(
         (status = 200, description = "The device", body = DeviceDoc),
         (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),
@@ -152,18 +149,13 @@ pub async fn get_device(
     State(app): State<AppState>,
     AppPath(raw): AppPath<String>,
 ) -> Result<Json<DeviceDoc>, ApiError> {
-    let serial = serial(&raw)?;
-    let device = app
-        .repo
-        .device(serial.as_str())
-        .await?
-        .ok_or_else(|| unknown(serial.as_str()))?;
+    let device = app.service.device(&serial(&raw)?).await?;
     Ok(Json(device.into()))
 }
 
 /// The audit trail of one device: who uploaded, fitted and activated what, and when.
 #[utoipa::path(get, path = "/devices/{serial}/audit", tag = "devices",
-    params(("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number")),
+    params(("serial" = String, Path, description = "Device serial number")),
     responses(
         (status = 200, description = "Audit events, oldest first", body = Vec<AuditEventDoc>),
         (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),
@@ -173,14 +165,6 @@ pub async fn device_audit(
     State(app): State<AppState>,
     AppPath(raw): AppPath<String>,
 ) -> Result<Json<Vec<AuditEventDoc>>, ApiError> {
-    let serial = serial(&raw)?;
-    if app.repo.device(serial.as_str()).await?.is_none() {
-        return Err(unknown(serial.as_str()));
-    }
-    let events = app.repo.audit(serial.as_str()).await?;
+    let events = app.service.audit(&serial(&raw)?).await?;
     Ok(Json(events.into_iter().map(AuditEventDoc::from).collect()))
-}
-
-pub fn unknown(serial: &str) -> ApiError {
-    ApiError::NotFound(format!("no device with serial number {serial:?}"))
 }

@@ -1,5 +1,6 @@
 //! The HTTP layer's one error type, rendered once as `application/problem+json` (RFC 9457).
 
+use crate::service::ServiceError;
 use crate::store::StoreError;
 use axum::extract::rejection::{BytesRejection, JsonRejection, PathRejection, QueryRejection};
 use axum::http::{HeaderValue, StatusCode, header};
@@ -62,10 +63,6 @@ pub enum ApiError {
     Unfittable(String),
     #[error("{0}")]
     Unavailable(String),
-    /// The database could not take a write in time (locked by another process): 503 with
-    /// `Retry-After`.
-    #[error("{0}")]
-    DatabaseBusy(String),
     /// An `Idempotency-Key` this caller used before for other bytes: 422, nothing written.
     #[error("{0}")]
     IdempotencyKeyReused(String),
@@ -78,37 +75,77 @@ pub enum ApiError {
     /// An extractor's rejection: its status and its text.
     #[error("{detail}")]
     Rejection { status: StatusCode, detail: String },
+    /// The store's error, kept as it is: its kind decides the status (a conflict 409, a busy
+    /// or unreachable database 503 with `Retry-After`, anything else 500).
+    #[error("{0}")]
+    Store(#[source] StoreError),
     /// Logged in full, shown as a generic message.
     #[error("internal error: {0}")]
-    Internal(String),
+    Internal(#[source] crate::service::error::BoxError),
 }
 
 impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
+        ApiError::Store(e)
+    }
+}
+
+/// The one mapping of the service's errors to the API's.
+impl From<ServiceError> for ApiError {
+    fn from(e: ServiceError) -> Self {
         match e {
-            StoreError::Conflict(m) => ApiError::Conflict(m),
-            e @ StoreError::ModelConflict { .. } => ApiError::Conflict(e.to_string()),
-            StoreError::Busy(e) => {
-                super::observability::record_db_error();
-                tracing::warn!(error = %e, "the database is busy");
-                ApiError::DatabaseBusy(format!(
-                    "the database is locked by another connection and could not take the write \
-                     within {} s; try again in {RETRY_AFTER_SECS} s",
-                    crate::store::WRITE_BUSY_TIMEOUT.as_secs()
-                ))
-            }
-            StoreError::Unreachable(e) => {
-                super::observability::record_db_error();
-                tracing::warn!(error = %e, "the database server is not reachable");
-                ApiError::DatabaseBusy(format!(
-                    "the database server is not reachable now; try again in {RETRY_AFTER_SECS} s"
-                ))
-            }
-            other => {
-                super::observability::record_db_error();
-                ApiError::Internal(other.to_string())
-            }
+            ServiceError::Invalid(m) => ApiError::BadRequest(m),
+            ServiceError::InvalidSession(m) => ApiError::InvalidSession(m),
+            ServiceError::SessionTooLarge(m) => ApiError::PayloadTooLarge(m),
+            ServiceError::Unfittable(m) => ApiError::Unfittable(m),
+            ServiceError::NotFound(m) => ApiError::NotFound(m),
+            ServiceError::IdempotencyKeyReused(m) => ApiError::IdempotencyKeyReused(m),
+            ServiceError::Busy {
+                detail,
+                retry_after_s,
+            } => ApiError::Busy {
+                detail,
+                retry_after_s,
+            },
+            ServiceError::Cancelled(m) => ApiError::Unavailable(m),
+            ServiceError::Store(e) => ApiError::Store(e),
+            e @ ServiceError::Internal { .. } => ApiError::Internal(Box::new(e)),
         }
+    }
+}
+
+/// How a store error is shown: its status, slug and title, and the detail.
+fn store_parts(e: &StoreError) -> (StatusCode, &'static str, &'static str) {
+    match e {
+        StoreError::Conflict(_) | StoreError::ModelConflict { .. } => {
+            (StatusCode::CONFLICT, "conflict", "Conflict")
+        }
+        StoreError::Busy(_) | StoreError::Unreachable(_) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            "database-busy",
+            "The database is busy",
+        ),
+        _ => (
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "internal",
+            "Internal server error",
+        ),
+    }
+}
+
+fn store_detail(e: &StoreError) -> String {
+    match e {
+        StoreError::Conflict(m) => m.clone(),
+        e @ StoreError::ModelConflict { .. } => e.to_string(),
+        StoreError::Busy(_) => format!(
+            "the database is locked by another connection and could not take the write within \
+             {} s; try again in {RETRY_AFTER_SECS} s",
+            crate::store::WRITE_BUSY_TIMEOUT.as_secs()
+        ),
+        StoreError::Unreachable(_) => {
+            format!("the database server is not reachable now; try again in {RETRY_AFTER_SECS} s")
+        }
+        _ => "an internal error occurred; it has been logged".to_string(),
     }
 }
 
@@ -121,7 +158,13 @@ macro_rules! from_rejection {
         }
     )*};
 }
-from_rejection!(JsonRejection, QueryRejection, PathRejection, BytesRejection);
+from_rejection!(JsonRejection, QueryRejection, BytesRejection);
+
+impl From<PathRejection> for ApiError {
+    fn from(r: PathRejection) -> Self {
+        super::extract::path_rejection(r)
+    }
+}
 
 impl ApiError {
     fn parts(&self) -> (StatusCode, &'static str, &'static str) {
@@ -166,11 +209,6 @@ impl ApiError {
                 "unavailable",
                 "Service unavailable",
             ),
-            DatabaseBusy(_) => (
-                StatusCode::SERVICE_UNAVAILABLE,
-                "database-busy",
-                "The database is busy",
-            ),
             IdempotencyKeyReused(_) => (
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "idempotency-key-reused",
@@ -188,6 +226,7 @@ impl ApiError {
                 422 => (*status, "invalid-body", "Invalid request body"),
                 _ => (*status, "bad-request", "Bad request"),
             },
+            Store(e) => store_parts(e),
             Internal(_) => (
                 StatusCode::INTERNAL_SERVER_ERROR,
                 "internal",
@@ -200,6 +239,7 @@ impl ApiError {
         let (status, slug, title) = self.parts();
         let detail = match self {
             ApiError::Internal(_) => "an internal error occurred; it has been logged".to_string(),
+            ApiError::Store(e) => store_detail(e),
             other => other.to_string(),
         };
         Problem {
@@ -239,8 +279,20 @@ pub fn with_instance(response: Response, path: &str) -> Response {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        if let ApiError::Internal(message) = &self {
-            tracing::error!(error = %message, "internal error");
+        match &self {
+            ApiError::Internal(e) => tracing::error!(error = %e, "internal error"),
+            ApiError::Store(StoreError::Conflict(_) | StoreError::ModelConflict { .. }) => {}
+            ApiError::Store(e) => {
+                super::observability::record_db_error();
+                match e {
+                    StoreError::Busy(_) => tracing::warn!(error = %e, "the database is busy"),
+                    StoreError::Unreachable(_) => {
+                        tracing::warn!(error = %e, "the database server is not reachable")
+                    }
+                    _ => tracing::error!(error = %e, "storage error"),
+                }
+            }
+            _ => {}
         }
         let problem = self.problem();
         let mut response = problem_response(&problem);
@@ -256,7 +308,7 @@ impl IntoResponse for ApiError {
                     .headers_mut()
                     .insert(header::RETRY_AFTER, HeaderValue::from(*retry_after_s));
             }
-            ApiError::DatabaseBusy(_) => {
+            ApiError::Store(StoreError::Busy(_) | StoreError::Unreachable(_)) => {
                 response
                     .headers_mut()
                     .insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECS));

@@ -2,15 +2,14 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::inflight::{GROWTH_STEP, Reservation, UploadLimits};
+use crate::service::inflight::{GROWTH_STEP, Reservation, UploadLimits};
 use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::request::Parts;
 use bytes::BytesMut;
 use http_body_util::BodyExt;
+use serde::Deserialize;
 use serde::de::DeserializeOwned;
-use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
-use utoipa::ToSchema;
 
 /// A JSON body (`application/json` or `application/*+json`) with problem+json rejections whose
 /// text is in this API's words: where in the document (a path like `limits.max_rms_stage2_dps`)
@@ -209,66 +208,64 @@ fn percent_decode(text: &str) -> Vec<u8> {
     out
 }
 
-/// `axum::extract::Path` with problem+json rejections.
-#[derive(Debug, Clone, Copy, Default)]
+/// `axum::extract::Path` with problem+json rejections in the API's words
+/// ([`path_rejection`]). A numeric parameter is read as a named field of a struct (e.g.
+/// [`SessionPath`]), so that a rejection can name it.
+#[derive(Debug, Clone, Copy, Default, FromRequestParts)]
+#[from_request(via(axum::extract::Path), rejection(ApiError))]
 pub struct AppPath<T>(pub T);
 
-impl<T, S> FromRequestParts<S> for AppPath<T>
-where
-    T: DeserializeOwned + Send,
-    S: Send + Sync,
-{
-    type Rejection = ApiError;
-
-    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
-        use axum::extract::path::ErrorKind;
-        use axum::extract::rejection::PathRejection;
-        match axum::extract::Path::<T>::from_request_parts(parts, state).await {
-            Ok(axum::extract::Path(value)) => Ok(AppPath(value)),
-            // axum's own text names the Rust type (`to a \`i64\``): say it in the API's words.
-            Err(PathRejection::FailedToDeserializePathParams(e)) => {
-                let (key, value, expected_type) = match e.kind() {
-                    ErrorKind::ParseErrorAtKey {
-                        key,
-                        value,
-                        expected_type,
-                    } => (Some(key.clone()), value, expected_type),
-                    ErrorKind::ParseError {
-                        value,
-                        expected_type,
-                    }
-                    | ErrorKind::ParseErrorAtIndex {
-                        value,
-                        expected_type,
-                        ..
-                    } => (param_named_by(parts, value).await, value, expected_type),
-                    _ => {
-                        return Err(ApiError::BadRequest(format!(
-                            "invalid path parameters: {}",
-                            domain_words(&e.body_text())
-                        )));
-                    }
-                };
-                let key = key.map(|k| format!(" `{k}`")).unwrap_or_default();
-                Err(ApiError::BadRequest(format!(
-                    "path parameter{key}: `{value}` is not {}",
-                    path_type_words(expected_type)
-                )))
-            }
-            Err(other) => Err(other.into()),
-        }
-    }
+/// `/sessions/{id}...`.
+#[derive(Debug, Deserialize)]
+pub struct SessionPath {
+    pub id: i64,
 }
 
-/// The name of the path parameter holding `value` (a single parameter's rejection names none).
-async fn param_named_by(parts: &mut Parts, value: &str) -> Option<String> {
-    let params = axum::extract::RawPathParams::from_request_parts(parts, &())
-        .await
-        .ok()?;
-    params
-        .iter()
-        .find(|(_, v)| *v == value)
-        .map(|(k, _)| k.to_string())
+/// `/devices/{serial}/coefficients/versions/{version}...`.
+#[derive(Debug, Deserialize)]
+pub struct VersionPath {
+    pub serial: String,
+    pub version: i64,
+}
+
+/// axum's path rejection, whose own text names the Rust type (`to a \`i64\``), in the API's
+/// words.
+pub fn path_rejection(rejection: axum::extract::rejection::PathRejection) -> ApiError {
+    use axum::extract::path::ErrorKind;
+    use axum::extract::rejection::PathRejection;
+    let PathRejection::FailedToDeserializePathParams(e) = rejection else {
+        return ApiError::Rejection {
+            status: rejection.status(),
+            detail: rejection.body_text(),
+        };
+    };
+    let (key, value, expected_type) = match e.kind() {
+        ErrorKind::ParseErrorAtKey {
+            key,
+            value,
+            expected_type,
+        } => (Some(key.as_str()), value, expected_type),
+        ErrorKind::ParseError {
+            value,
+            expected_type,
+        }
+        | ErrorKind::ParseErrorAtIndex {
+            value,
+            expected_type,
+            ..
+        } => (None, value, expected_type),
+        _ => {
+            return ApiError::BadRequest(format!(
+                "invalid path parameters: {}",
+                domain_words(&e.body_text())
+            ));
+        }
+    };
+    let key = key.map(|k| format!(" `{k}`")).unwrap_or_default();
+    ApiError::BadRequest(format!(
+        "path parameter{key}: `{value}` is not {}",
+        path_type_words(expected_type)
+    ))
 }
 
 /// A path parameter's Rust type as the API describes it.
@@ -309,7 +306,8 @@ impl FromRequest<AppState> for AppBody {
         }
         let mut reservation = Reservation::default();
         state
-            .inflight
+            .service
+            .inflight()
             .reserve(&mut reservation, declared.unwrap_or(GROWTH_STEP))
             .await?;
         let too_large = || {
@@ -343,7 +341,11 @@ impl FromRequest<AppState> for AppBody {
             }
             if length > reservation.bytes() {
                 let more = (length - reservation.bytes()).max(GROWTH_STEP);
-                state.inflight.reserve(&mut reservation, more).await?;
+                state
+                    .service
+                    .inflight()
+                    .reserve(&mut reservation, more)
+                    .await?;
             }
             buf.extend_from_slice(&data);
         }
@@ -421,96 +423,9 @@ pub fn declared_length(headers: &axum::http::HeaderMap) -> Option<u64> {
         .ok()
 }
 
-/// The longest serial number accepted.
-pub const SERIAL_MAX_LEN: usize = 64;
+pub use crate::service::values::{LABEL_PATTERN, SERIAL_PATTERN, Serial, is_bidi_control};
 
-/// A device serial number: 1 to 64 characters from `A-Z a-z 0-9 - _ .`, not starting with `.`.
-#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
-#[serde(try_from = "String", into = "String")]
-#[schema(value_type = String, example = "GYRO-0001", pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$")]
-pub struct Serial(String);
-
-impl Serial {
-    pub fn parse(s: &str) -> Result<Self, String> {
-        if s.is_empty() {
-            return Err("serial number is empty; it needs 1 to 64 characters".into());
-        }
-        if s.len() > SERIAL_MAX_LEN {
-            return Err(format!(
-                "serial number is {} bytes long; at most {SERIAL_MAX_LEN} are allowed",
-                s.len()
-            ));
-        }
-        if s.starts_with('.') {
-            return Err("serial number must not start with '.'".into());
-        }
-        if let Some(c) = s
-            .chars()
-            .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')))
-        {
-            return Err(format!(
-                "serial number contains {c:?}; only A-Z, a-z, 0-9, '-', '_' and '.' are allowed"
-            ));
-        }
-        Ok(Serial(s.to_string()))
-    }
-
-    pub fn as_str(&self) -> &str {
-        &self.0
-    }
-}
-
-impl TryFrom<String> for Serial {
-    type Error = String;
-    fn try_from(s: String) -> Result<Self, String> {
-        Serial::parse(&s)
-    }
-}
-
-impl From<Serial> for String {
-    fn from(s: Serial) -> String {
-        s.0
-    }
-}
-
-/// Validates a path serial, reporting the rule broken as 400.
+/// Parses a path serial, reporting the rule broken as 400.
 pub fn serial(raw: &str) -> Result<Serial, ApiError> {
     Serial::parse(raw).map_err(ApiError::BadRequest)
-}
-
-/// The JSON Schema pattern of a [`label`]: no control characters (C0, DEL, C1) and no
-/// bidirectional controls ([`is_bidi_control`]).
-pub const LABEL_PATTERN: &str =
-    "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$";
-
-/// Unicode's Bidi_Control characters: the marks ALM, LRM and RLM (U+061C, U+200E, U+200F), the
-/// embeddings and overrides LRE, RLE, PDF, LRO, RLO (U+202A-U+202E) and the isolates LRI, RLI,
-/// FSI, PDI (U+2066-U+2069). In a label they make text display as other text (`st1` + RLO +
-/// `7` looks like another station in a report), and no station, operator or model name needs
-/// them.
-pub fn is_bidi_control(c: char) -> bool {
-    matches!(c, '\u{061C}' | '\u{200E}' | '\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}')
-}
-
-/// A free-text label (station, operator, model, revision): at most 128 characters, no control
-/// characters, no bidirectional controls.
-pub fn label(name: &str, value: Option<String>) -> Result<Option<String>, ApiError> {
-    match value {
-        None => Ok(None),
-        Some(v) if v.is_empty() => Ok(None),
-        Some(v) if v.chars().count() > 128 => Err(ApiError::BadRequest(format!(
-            "{name} is longer than 128 characters"
-        ))),
-        Some(v) if v.chars().any(char::is_control) => Err(ApiError::BadRequest(format!(
-            "{name} contains a control character"
-        ))),
-        Some(v) => match v.chars().find(|&c| is_bidi_control(c)) {
-            Some(c) => Err(ApiError::BadRequest(format!(
-                "{name} contains U+{:04X}, a bidirectional control character, which can make \
-                 it display as other text",
-                c as u32
-            ))),
-            None => Ok(Some(v)),
-        },
-    }
 }

@@ -53,7 +53,7 @@ pub async fn healthz() -> Json<Health> {
         (status = 503, description = "The database is not reachable, or cannot take a write (locked by another process, read-only); `detail` says which", body = Problem, content_type = "application/problem+json")
     ))]
 pub async fn readyz(State(app): State<AppState>) -> Result<Json<Health>, ApiError> {
-    match app.repo.ping().await {
+    match app.service.repository().ping().await {
         Ok(()) => {}
         // The path is the operator's own configuration, not an internal detail.
         Err(e @ (StoreError::FileGone { .. } | StoreError::FileReplaced(_))) => {
@@ -69,7 +69,7 @@ pub async fn readyz(State(app): State<AppState>) -> Result<Json<Health>, ApiErro
             ));
         }
     }
-    match app.repo.writable().await {
+    match app.service.repository().writable().await {
         Ok(()) => Ok(Json(Health {
             status: "ok".into(),
         })),

@@ -4,9 +4,10 @@
 use super::AppState;
 use super::auth::Caller;
 use super::error::{ApiError, Problem};
-use super::extract::{AppJson, AppPath, label};
+use super::extract::{AppJson, AppPath};
 use crate::calib::acceptance::Limits;
-use crate::store::{ModelLimits, now_rfc3339};
+use crate::service::Label;
+use crate::service::limits::StoredLimits;
 use axum::Json;
 use axum::extract::State;
 use serde::{Deserialize, Serialize};
@@ -81,31 +82,12 @@ pub struct ModelLimitsDoc {
     pub updated_by: String,
 }
 
-fn model(raw: &str) -> Result<String, ApiError> {
-    label("model", Some(raw.to_string()))?
-        .ok_or_else(|| ApiError::BadRequest("model is empty".into()))
-}
-
-fn parse(stored: &ModelLimits) -> Result<Limits, ApiError> {
-    serde_json::from_str(&stored.limits_json)
-        .map_err(|e| ApiError::Internal(format!("stored limits of {:?}: {e}", stored.model)))
-}
-
-/// The limits of a model, if any are set (the handlers of uploads and refits use this).
-pub async fn limits_of(app: &AppState, model: Option<&str>) -> Result<Option<Limits>, ApiError> {
-    let Some(model) = model else { return Ok(None) };
-    match app.repo.limits(model).await? {
-        Some(stored) => Ok(Some(parse(&stored)?)),
-        None => Ok(None),
-    }
-}
-
-fn doc(stored: ModelLimits, limits: Limits) -> ModelLimitsDoc {
+fn doc(stored: StoredLimits) -> ModelLimitsDoc {
     ModelLimitsDoc {
-        model: stored.model,
-        limits: limits.into(),
-        updated_at: stored.updated_at,
-        updated_by: stored.updated_by,
+        model: stored.record.model,
+        limits: stored.limits.into(),
+        updated_at: stored.record.updated_at,
+        updated_by: stored.record.updated_by,
     }
 }
 
@@ -121,14 +103,8 @@ pub async fn get_limits(
     State(app): State<AppState>,
     AppPath(raw): AppPath<String>,
 ) -> Result<Json<ModelLimitsDoc>, ApiError> {
-    let model = model(&raw)?;
-    let stored = app.repo.limits(&model).await?.ok_or_else(|| {
-        ApiError::NotFound(format!(
-            "no limits are set for model {model:?}; every successful fit passes"
-        ))
-    })?;
-    let limits = parse(&stored)?;
-    Ok(Json(doc(stored, limits)))
+    let model = Label::required("model", raw)?;
+    Ok(Json(doc(app.service.limits(&model).await?)))
 }
 
 /// Set (replace) a model's acceptance limits. Later uploads and refits are judged by them.
@@ -147,16 +123,10 @@ pub async fn put_limits(
     caller: Caller,
     AppJson(body): AppJson<LimitsDoc>,
 ) -> Result<Json<ModelLimitsDoc>, ApiError> {
-    let model = model(&raw)?;
-    let limits = Limits::from(body);
-    limits.validate().map_err(ApiError::BadRequest)?;
-    let stored = ModelLimits {
-        model,
-        limits_json: serde_json::to_string(&limits)
-            .map_err(|e| ApiError::Internal(e.to_string()))?,
-        updated_at: now_rfc3339(),
-        updated_by: caller.name,
-    };
-    app.repo.set_limits(stored.clone()).await?;
-    Ok(Json(doc(stored, limits)))
+    let model = Label::required("model", raw)?;
+    let stored = app
+        .service
+        .set_limits(model, Limits::from(body), &caller.name)
+        .await?;
+    Ok(Json(doc(stored)))
 }

@@ -3,16 +3,13 @@
 //! routes and the OpenAPI spec from one source (utoipa-axum).
 
 pub mod auth;
-pub mod cache;
 pub mod coefficients;
 pub mod devices;
 pub mod docs;
 pub mod drain;
 pub mod error;
 pub mod extract;
-pub mod fit_pool;
 pub mod health;
-pub mod inflight;
 pub mod limits;
 pub mod negotiate;
 pub mod observability;
@@ -20,11 +17,13 @@ pub mod qa;
 pub mod request_id;
 pub mod sessions;
 pub mod signing_key;
-pub mod types;
 
+pub use crate::service::documents as types;
+pub use crate::service::inflight;
 pub use error::{ApiError, Problem};
 
-use crate::store::Repository;
+use crate::service::Service;
+use crate::service::inflight::UploadLimits;
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, Request, State};
 use axum::http::Method;
@@ -45,21 +44,11 @@ pub struct AppState(Arc<AppShared>);
 /// The shared part of [`AppState`]: one allocation, so that the per-request clones axum makes of
 /// the state cost one reference count, not one per field.
 pub struct AppShared {
-    pub repo: Arc<dyn Repository>,
-    pub cache: Arc<cache::ActiveCache>,
-    /// Runs the CPU-bound ingest + fit jobs, a bounded number at once, each within the deadline.
-    pub fit_pool: Arc<fit_pool::FitPool>,
+    /// The use cases.
+    pub service: Arc<Service>,
     pub body_limit: usize,
-    /// The budget of body bytes being received or fitted at once.
-    pub inflight: inflight::BodyBudget,
     /// Body pace, inflated-size limit, fit deadline.
-    pub uploads: inflight::UploadLimits,
-    /// The largest inflated session of a gzip body, bytes.
-    pub inflated_limit: u64,
-    /// Signs every coefficient set a device fetches.
-    pub signing_key: Arc<crate::signing::Keypair>,
-    /// Bearer-token lookups, cached briefly.
-    pub tokens: Arc<auth::TokenCache>,
+    pub uploads: UploadLimits,
 }
 
 impl std::ops::Deref for AppState {
@@ -70,23 +59,11 @@ impl std::ops::Deref for AppState {
 }
 
 impl AppState {
-    pub fn new(
-        repo: Arc<dyn Repository>,
-        body_limit: usize,
-        fit_workers: usize,
-        uploads: inflight::UploadLimits,
-        signing_key: Arc<crate::signing::Keypair>,
-    ) -> Self {
+    pub fn new(service: Arc<Service>, body_limit: usize, uploads: UploadLimits) -> Self {
         AppState(Arc::new(AppShared {
-            repo,
-            cache: Arc::default(),
-            fit_pool: Arc::new(fit_pool::FitPool::new(fit_workers, uploads.fit_deadline)),
+            service,
             body_limit,
-            inflight: inflight::BodyBudget::new(uploads.inflight_bytes, uploads.inflight_wait),
-            inflated_limit: uploads.inflated_limit(body_limit),
             uploads,
-            signing_key,
-            tokens: Arc::new(auth::TokenCache::new(auth::TOKEN_CACHE_TTL)),
         }))
     }
 }
@@ -127,15 +104,42 @@ fn routers() -> OpenApiRouter<AppState> {
 /// The OpenAPI document, as served at `/api/v1/openapi.json`.
 pub fn openapi() -> utoipa::openapi::OpenApi {
     let mut spec = routers().split_for_parts().1;
-    auth::document(&mut spec);
+    document(&mut spec);
     spec
+}
+
+/// What the spec says beyond the route attributes: access control, and the serial-number rule
+/// from the one constant the parser applies (utoipa's `pattern` takes only a literal).
+fn document(spec: &mut utoipa::openapi::OpenApi) {
+    auth::document(spec);
+    for item in spec.paths.paths.values_mut() {
+        let ops = [
+            &mut item.get,
+            &mut item.put,
+            &mut item.post,
+            &mut item.delete,
+            &mut item.patch,
+        ];
+        for op in ops.into_iter().flatten() {
+            for p in op.parameters.iter_mut().flatten() {
+                if let utoipa::openapi::RefOr::T(p) = p
+                    && p.name == "serial"
+                    && let Some(utoipa::openapi::RefOr::T(utoipa::openapi::schema::Schema::Object(
+                        schema,
+                    ))) = p.schema.as_mut()
+                {
+                    schema.pattern = Some(extract::SERIAL_PATTERN.to_string());
+                }
+            }
+        }
+    }
 }
 
 /// The OpenAPI document as pretty JSON with a final newline (the committed form).
 pub fn openapi_json() -> String {
     let mut s = openapi()
         .to_pretty_json()
-        .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
+        .unwrap_or_else(|e| serde_json::json!({ "error": e.to_string() }).to_string());
     s.push('\n');
     s
 }
@@ -146,7 +150,7 @@ pub type Application = observability::Edge<<DefaultBodyLimit as Layer<Router>>::
 /// The whole application, ready to serve.
 pub fn app(state: AppState) -> Application {
     let (api, mut spec) = routers().split_for_parts();
-    auth::document(&mut spec);
+    document(&mut spec);
     let limit = state.body_limit;
     // Per matched route: the route template for logs and metrics, and access control on the API
     // (public routes are let through by its table).

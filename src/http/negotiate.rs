@@ -1,31 +1,45 @@
-//! Content negotiation of the device fetch: JSON unless the client asks for the binary form.
+//! Content negotiation, one `Accept` parser for every resource with more than one
+//! representation: the device fetch (JSON or the signed binary form) and the QA history (JSON
+//! or CSV).
 
-use super::cache::{CachedActive, Rendered};
 use crate::firmware::MEDIA_TYPE;
+use crate::service::cache::{CachedActive, Rendered};
 use axum::http::{HeaderMap, header};
 
-/// The binary form when `Accept` names `application/octet-stream` (with q > 0) and ranks it
-/// above `application/json`; JSON otherwise (also for a missing or `*/*` Accept).
-pub fn wants_binary(headers: &HeaderMap) -> bool {
-    let mut binary_q = 0.0f32;
-    let mut json_q = 0.0f32;
+/// The quality (`q`, 0 to 1) that `Accept` gives `media_type` by name; 0 when it is not named
+/// (wildcards are not counted: each caller has its own default for them).
+fn quality(headers: &HeaderMap, media_type: &str) -> f32 {
+    let mut best = 0.0f32;
     for value in headers.get_all(header::ACCEPT) {
         let Ok(text) = value.to_str() else { continue };
         for item in text.split(',') {
             let mut parts = item.split(';');
-            let essence = parts.next().unwrap_or("").trim().to_ascii_lowercase();
+            let essence = parts.next().unwrap_or("").trim();
+            if !essence.eq_ignore_ascii_case(media_type) {
+                continue;
+            }
             let q = parts
                 .filter_map(|p| p.trim().strip_prefix("q="))
                 .find_map(|q| q.trim().parse::<f32>().ok())
                 .unwrap_or(1.0);
-            match essence.as_str() {
-                MEDIA_TYPE => binary_q = binary_q.max(q),
-                "application/json" => json_q = json_q.max(q),
-                _ => {}
-            }
+            best = best.max(q);
         }
     }
-    binary_q > 0.0 && binary_q > json_q
+    best
+}
+
+/// The device fetch's binary form when `Accept` names `application/octet-stream` (with q > 0)
+/// and ranks it above `application/json`; JSON otherwise (also for a missing or `*/*` Accept).
+pub fn wants_binary(headers: &HeaderMap) -> bool {
+    let binary = quality(headers, MEDIA_TYPE);
+    binary > 0.0 && binary > quality(headers, "application/json")
+}
+
+/// CSV for the QA history when `Accept` names `text/csv` (with q > 0) and ranks it at least as
+/// high as `application/json`; JSON otherwise.
+pub fn wants_csv(headers: &HeaderMap) -> bool {
+    let csv = quality(headers, "text/csv");
+    csv > 0.0 && csv >= quality(headers, "application/json")
 }
 
 /// The representation to send and its content type.
@@ -62,5 +76,16 @@ mod tests {
             "application/json, application/octet-stream;q=0.9"
         )));
         assert!(!wants_binary(&accept("application/octet-stream;q=0")));
+    }
+
+    #[test]
+    fn csv_when_named_and_not_ranked_below_json() {
+        assert!(!wants_csv(&HeaderMap::new()));
+        assert!(!wants_csv(&accept("*/*")));
+        assert!(wants_csv(&accept("text/csv")));
+        assert!(wants_csv(&accept("Text/CSV; charset=utf-8")));
+        assert!(wants_csv(&accept("application/json, text/csv")));
+        assert!(!wants_csv(&accept("application/json, text/csv;q=0.5")));
+        assert!(!wants_csv(&accept("text/csv;q=0")));
     }
 }

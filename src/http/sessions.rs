@@ -10,41 +10,27 @@
 
 use super::AppState;
 use super::auth::Caller;
-use super::cache::CachedActive;
-use super::devices::unknown;
 use super::error::{ApiError, Problem};
-use super::extract::{AppBody, AppJson, AppPath, AppQuery, domain_words, label, serial};
-use super::limits::limits_of;
-use super::types::{AxesRms, VersionStatus, with_member};
-use crate::calib::acceptance::{Limits, evaluate};
+use super::extract::{AppBody, AppJson, AppPath, AppQuery, SessionPath, domain_words, serial};
+use super::types::{AxesRms, VersionStatus, stored_json};
 use crate::calib::axis_map::AxisMap;
-use crate::calib::budget::Budget;
-use crate::calib::coefficients::CoefficientSet;
-use crate::calib::error::FitError;
-use crate::calib::fit::fit_within;
-use crate::calib::settings::{FitSettings, Joins, Segmentation};
-use crate::ingest::{
-    Bounded, BoundedError, IngestError, IngestOptions, SessionFormat, read_session,
-};
-use crate::store::{
-    ActiveVersion, AxisRms, CallerKey, NewFit, NewUpload, PriorUpload, StoreError, UploadOutcome,
-};
+use crate::calib::settings::{Joins, Segmentation};
+use crate::ingest::SessionFormat;
+use crate::service::upload::{Upload, UploadLabels, Uploaded};
+use crate::service::{FitParams, FitRequest, IdempotencyKey, Label};
+use crate::store::{SessionMeta, UploadOutcome};
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use bytes::Bytes;
-use flate2::Compression;
-use flate2::write::GzEncoder;
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
-use std::io::Write;
+use serde_json::value::RawValue;
 use std::sync::Arc;
 use utoipa::{IntoParams, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-const GZIP_MAGIC: [u8; 2] = [0x1f, 0x8b];
+use crate::service::fit::GZIP_MAGIC;
 
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
@@ -375,64 +361,17 @@ fn result_response(status: StatusCode, outcome: &UploadOutcome) -> Response {
     response
 }
 
-fn check_range(name: &str, v: Option<f64>) -> Result<Option<f64>, ApiError> {
-    match v {
-        Some(x) if !(x.is_finite() && (0.001..=100_000.0).contains(&x)) => {
-            Err(ApiError::BadRequest(format!(
-                "{name} must be a number from 0.001 to 100000 deg/s"
-            )))
-        }
-        other => Ok(other),
-    }
+/// The fit options of a request in the service's terms.
+fn fit_params(request: FitRequest) -> Result<FitParams, ApiError> {
+    Ok(FitParams::try_from(request)?)
 }
 
-fn check_int<T: PartialOrd + Copy + std::fmt::Display>(
-    name: &str,
-    v: Option<T>,
-    lo: T,
-    hi: T,
-) -> Result<Option<T>, ApiError> {
-    match v {
-        Some(x) if x < lo || x > hi => Err(ApiError::BadRequest(format!(
-            "{name} must be from {lo} to {hi}"
-        ))),
-        other => Ok(other),
-    }
-}
-
-struct Options {
-    settings: FitSettings,
-    ingest: IngestOptions,
-}
-
-#[allow(clippy::too_many_arguments)]
-fn options(
-    linear_range_dps: Option<f64>,
-    segmentation: Segmentation,
-    joins: Option<JoinsParam>,
-    min_samples: Option<u64>,
-    max_segments: Option<usize>,
-    min_steps_per_segment: Option<usize>,
-) -> Result<Options, ApiError> {
-    let defaults = FitSettings::default();
-    let settings = FitSettings {
-        linear_range_dps: check_range("linear_range_dps", linear_range_dps)?,
-        segmentation,
-        joins: match joins {
-            Some(JoinsParam::Independent) => Joins::Independent,
-            Some(JoinsParam::Continuous) => Joins::Continuous,
-            Some(JoinsParam::Mixed) => Joins::Mixed,
-            None => defaults.joins,
-        },
-        min_steps_per_segment: check_int("min_steps_per_segment", min_steps_per_segment, 2, 1000)?
-            .unwrap_or(defaults.min_steps_per_segment),
-        max_segments: check_int("max_segments", max_segments, 1, 64)?,
-    };
-    let ingest = IngestOptions {
-        min_samples: check_int("min_samples", min_samples, 1, 10_000_000)?
-            .unwrap_or(IngestOptions::default().min_samples),
-    };
-    Ok(Options { settings, ingest })
+fn joins(j: Option<JoinsParam>) -> Option<Joins> {
+    j.map(|j| match j {
+        JoinsParam::Independent => Joins::Independent,
+        JoinsParam::Continuous => Joins::Continuous,
+        JoinsParam::Mixed => Joins::Mixed,
+    })
 }
 
 fn query_segmentation(text: Option<&str>) -> Result<Segmentation, ApiError> {
@@ -464,110 +403,7 @@ fn body_segmentation(value: Option<serde_json::Value>) -> Result<Segmentation, A
     }
 }
 
-/// The CPU-bound part of an upload or refit, run off the async runtime.
-struct Fitted {
-    fit: NewFit,
-    steps_json: String,
-    /// The fit settings of the new set, stored with the session.
-    settings_json: String,
-    rows: u64,
-}
-
-fn axis_rms(set: &CoefficientSet) -> [AxisRms; 3] {
-    let a = &set.metrics.axes;
-    [&a.x, &a.y, &a.z].map(|m| AxisRms {
-        rms_raw_dps: m.errors.rms_raw_dps,
-        rms_stage1_dps: m.errors.rms_stage1_dps,
-        rms_stage2_dps: m.errors.rms_stage2_dps,
-        reduction_pct: m.errors.reduction_pct,
-    })
-}
-
-/// The bounds of one job: the pool's budget, and the inflated-size limit of a gzip body.
-struct JobBounds<'b> {
-    budget: &'b Budget,
-    inflated_limit: u64,
-}
-
-fn ingest_and_fit(
-    body: &[u8],
-    format: SessionFormat,
-    options: &Options,
-    limits: Option<&Limits>,
-    bounds: JobBounds<'_>,
-) -> Result<Fitted, ApiError> {
-    let reader = Bounded::new(body, bounds.inflated_limit, bounds.budget.clone())
-        .map_err(|e| session_error(e, body.len()))?;
-    let parsed =
-        read_session(reader, format, &options.ingest).map_err(|e| session_error(e, body.len()))?;
-    let started = std::time::Instant::now();
-    let fitted = fit_within(&parsed.steps, &options.settings, bounds.budget);
-    super::observability::record_fit(started.elapsed(), fitted.is_ok());
-    let set = fitted
-        .map_err(|e| match e {
-            FitError::OutOfBudget(out) => super::fit_pool::out_of_budget(out),
-            other => ApiError::Unfittable(other.to_string()),
-        })?
-        .coefficients;
-    let rms = axis_rms(&set);
-    if rms
-        .iter()
-        .flat_map(|r| {
-            [
-                r.rms_raw_dps,
-                r.rms_stage1_dps,
-                r.rms_stage2_dps,
-                r.reduction_pct,
-            ]
-        })
-        .any(|v| !v.is_finite())
-    {
-        return Err(ApiError::Unfittable(
-            "the fit produced non-finite RMS figures (e.g. a zero stage-1 error)".into(),
-        ));
-    }
-    let violations = limits.map(|l| evaluate(&set, l)).unwrap_or_default();
-    let rejected_reasons = (!violations.is_empty())
-        .then(|| violations.into_iter().map(|v| v.reason).collect::<Vec<_>>());
-    if rejected_reasons.is_some() {
-        super::observability::record_fit_rejected();
-    }
-    let coefficients_json =
-        serde_json::to_string(&set).map_err(|e| ApiError::Internal(e.to_string()))?;
-    let steps_json =
-        serde_json::to_string(&parsed.steps).map_err(|e| ApiError::Internal(e.to_string()))?;
-    let settings_json =
-        serde_json::to_string(&set.settings).map_err(|e| ApiError::Internal(e.to_string()))?;
-    Ok(Fitted {
-        fit: NewFit {
-            coefficients_json,
-            algorithm_version: set.algorithm_version.clone(),
-            rms,
-            rejected_reasons,
-        },
-        steps_json,
-        settings_json,
-        rows: parsed.rows,
-    })
-}
-
-/// An ingest error as the client sees it: a bound that a [`Bounded`] reader hit, or an invalid
-/// session. `compressed` is the size of the body as sent.
-fn session_error(error: IngestError, compressed: usize) -> ApiError {
-    match BoundedError::of(&error) {
-        Some(BoundedError::InflatedTooLarge { limit }) => ApiError::PayloadTooLarge(format!(
-            "the gzip body of {compressed} bytes inflates to more than {limit} bytes, the \
-             server's limit on an inflated session (--inflated-limit; by default {} x the body \
-             limit)",
-            super::inflight::INFLATE_FACTOR
-        )),
-        Some(BoundedError::OutOfBudget(out)) => super::fit_pool::out_of_budget(*out),
-        Some(bounded) => ApiError::InvalidSession(bounded.to_string()),
-        None => ApiError::InvalidSession(error.to_string()),
-    }
-}
-
-fn session_format(headers: &HeaderMap) -> Result<(SessionFormat, &'static str), ApiError> {
+fn session_format(headers: &HeaderMap) -> Result<SessionFormat, ApiError> {
     let Some(value) = headers.get(header::CONTENT_TYPE) else {
         return Err(ApiError::UnsupportedMediaType(
             "missing Content-Type: send the session as text/csv or application/json".into(),
@@ -582,8 +418,8 @@ fn session_format(headers: &HeaderMap) -> Result<(SessionFormat, &'static str), 
         .trim()
         .to_ascii_lowercase();
     match essence.as_str() {
-        "text/csv" => Ok((SessionFormat::Csv, "text/csv")),
-        "application/json" => Ok((SessionFormat::Json, "application/json")),
+        "text/csv" => Ok(SessionFormat::Csv),
+        "application/json" => Ok(SessionFormat::Json),
         other => Err(ApiError::UnsupportedMediaType(format!(
             "Content-Type {other:?} is not supported: send the session as text/csv or application/json"
         ))),
@@ -602,7 +438,8 @@ fn check_encoding(headers: &HeaderMap, body: &[u8]) -> Result<(), ApiError> {
         .as_str()
     {
         "" | "identity" => Ok(()),
-        "gzip" if body.starts_with(&GZIP_MAGIC) => Ok(()),
+        // An empty body is refused as such by the upload.
+        "gzip" if body.is_empty() || body.starts_with(&GZIP_MAGIC) => Ok(()),
         "gzip" => Err(ApiError::InvalidSession(
             "Content-Encoding is gzip but the body does not start with the gzip magic bytes".into(),
         )),
@@ -612,16 +449,13 @@ fn check_encoding(headers: &HeaderMap, body: &[u8]) -> Result<(), ApiError> {
     }
 }
 
-fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
+fn idempotency_key(headers: &HeaderMap) -> Result<Option<IdempotencyKey>, ApiError> {
     let Some(value) = headers.get("idempotency-key") else {
         return Ok(None);
     };
-    match value.to_str() {
-        Ok(s) if !s.trim().is_empty() && s.len() <= 200 => Ok(Some(s.trim().to_string())),
-        _ => Err(ApiError::BadRequest(
-            "Idempotency-Key must be 1 to 200 visible ASCII characters".into(),
-        )),
-    }
+    // A value that is not visible ASCII breaks the key's rule as any other does.
+    let text = value.to_str().unwrap_or("\u{0}");
+    Ok(Some(IdempotencyKey::parse(text)?))
 }
 
 /// Upload a session: ingest, fit, judge against the limits, store the bytes and a new version.
@@ -637,7 +471,7 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
 /// matched exactly, case included.
 #[utoipa::path(post, path = "/devices/{serial}/sessions", tag = "sessions",
     params(
-        ("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
+        ("serial" = String, Path, description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
         ("Idempotency-Key" = Option<String>, Header, max_length = 200, pattern = "^[\\x21-\\x7E]([\\x20-\\x7E]{0,198}[\\x21-\\x7E])?$", description = "1 to 200 visible ASCII characters, scoped to the token and the device: the same key with the same body returns the first result (200); with another body, 422 and nothing stored"),
         UploadQuery
     ),
@@ -668,182 +502,40 @@ pub async fn upload(
     headers: HeaderMap,
     AppBody(body, reservation): AppBody,
 ) -> Result<Response, ApiError> {
-    // The body's bytes stay reserved until this request has been answered and its job has
-    // ended, whichever is later.
-    let reservation = Arc::new(reservation);
-    let serial = serial(&raw_serial)?;
-    let station = label("station", q.station)?;
-    let operator = label("operator", q.operator)?;
-    let model = label("model", q.model)?;
-    let revision = label("revision", q.revision)?;
-    let options = options(
-        q.linear_range_dps,
-        query_segmentation(q.segmentation.as_deref())?,
-        q.joins,
-        q.min_samples,
-        q.max_segments,
-        q.min_steps_per_segment,
-    )?;
-    let (format, content_type) = session_format(&headers)?;
-    if body.is_empty() {
-        return Err(ApiError::InvalidSession(
-            "the body is empty: send the session's CSV or JSON".into(),
-        ));
-    }
-    check_encoding(&headers, &body)?;
-    let key = idempotency_key(&headers)?;
-    let actor = caller.name.clone();
-    // Hashing a body of up to the size limit takes milliseconds: not on a runtime worker.
-    let hashed = body.clone();
-    let sha256 = tokio::task::spawn_blocking(move || crate::hex::encode(&Sha256::digest(&hashed)))
-        .await
-        .map_err(|e| ApiError::Internal(format!("hashing task failed: {e}")))?;
-    let caller_key = key.as_deref().map(|key| CallerKey {
-        token_id: caller.token_id,
-        key,
-    });
-    if let Some(prior) = app
-        .repo
-        .find_upload(serial.as_str(), &sha256, caller_key)
-        .await?
-    {
-        return replay(prior, &sha256, key.as_deref());
-    }
-    let size_bytes = body.len() as i64;
-    // The device's own model judges it; the upload's `model` only names the model of a device
-    // that has none yet.
-    let device_model = app
-        .repo
-        .device(serial.as_str())
-        .await?
-        .and_then(|d| d.model);
-    let judged_model = match (device_model, model) {
-        (Some(device), Some(request)) if device != request => {
-            return Err(StoreError::ModelConflict {
-                serial: serial.as_str().to_string(),
-                device: Some(device),
-                request: Some(request),
-            }
-            .into());
-        }
-        (Some(device), _) => Some(device),
-        (None, request) => request,
+    let upload = Upload {
+        serial: serial(&raw_serial)?,
+        labels: UploadLabels {
+            station: Label::parse("station", q.station)?,
+            operator: Label::parse("operator", q.operator)?,
+            model: Label::parse("model", q.model)?,
+            revision: Label::parse("revision", q.revision)?,
+        },
+        params: fit_params(FitRequest {
+            linear_range_dps: q.linear_range_dps,
+            segmentation: query_segmentation(q.segmentation.as_deref())?,
+            joins: joins(q.joins),
+            min_samples: q.min_samples,
+            max_segments: q.max_segments,
+            min_steps_per_segment: q.min_steps_per_segment,
+        })?,
+        format: session_format(&headers)?,
+        body: {
+            check_encoding(&headers, &body)?;
+            body
+        },
+        idempotency_key: idempotency_key(&headers)?,
+        // The body's bytes stay reserved until this request has been answered and its job
+        // has ended, whichever is later.
+        reservation: Arc::new(reservation),
     };
-    let limits = limits_of(&app, judged_model.as_deref()).await?;
-    // The body moves into the job, the one holder left once hashed: `keep_raw` can then take
-    // a client's gzip as it is, without a copy, and a plain body is freed before the insert.
-    let held = reservation.clone();
-    let inflated_limit = app.inflated_limit;
-    let (fitted, raw, client_gzip) = app
-        .fit_pool
-        .run(move |budget| {
-            let _held = held;
-            let bounds = JobBounds {
-                budget,
-                inflated_limit,
-            };
-            let fitted = ingest_and_fit(&body, format, &options, limits.as_ref(), bounds)?;
-            let (raw, client_gzip) = keep_raw(body, budget)?;
-            Ok((fitted, raw, client_gzip))
-        })
-        .await?;
-    let upload = NewUpload {
-        serial: serial.as_str().to_string(),
-        model: judged_model,
-        revision,
-        station,
-        operator,
-        actor,
-        content_type: content_type.to_string(),
-        raw,
-        client_gzip,
-        sha256: sha256.clone(),
-        size_bytes,
-        row_count: fitted.rows as i64,
-        steps_json: fitted.steps_json,
-        settings_json: fitted.settings_json,
-        idempotency_key: key.clone(),
-        uploaded_by: Some(caller.token_id),
-        fit: fitted.fit,
-    };
-    match app.repo.insert_upload(upload).await {
-        Ok(outcome) => {
-            cache_outcome(&app, &outcome);
-            Ok(result_response(StatusCode::CREATED, &outcome))
-        }
-        Err(StoreError::Conflict(message)) => {
-            // A concurrent upload of the same bytes or key won the race: answer as if it had
-            // come first.
-            match app
-                .repo
-                .find_upload(serial.as_str(), &sha256, caller_key)
-                .await?
-            {
-                Some(prior) => replay(prior, &sha256, key.as_deref()),
-                None => Err(ApiError::Conflict(message)),
-            }
-        }
-        Err(e) => Err(e.into()),
-    }
-}
-
-/// The answer to an upload that repeats an earlier one: its result (200), unless the caller's
-/// idempotency key came with other bytes than the first time (422, nothing written).
-fn replay(prior: PriorUpload, sha256: &str, key: Option<&str>) -> Result<Response, ApiError> {
-    if prior.by_key && prior.sha256 != sha256 {
-        return Err(ApiError::IdempotencyKeyReused(format!(
-            "Idempotency-Key {:?} was used by this token for session {} of this device with \
-             another body (SHA-256 {}; this body's is {sha256}); nothing was stored. Use a new \
-             key for a new session",
-            key.unwrap_or_default(),
-            prior.outcome.session_id,
-            prior.sha256
-        )));
-    }
-    Ok(result_response(StatusCode::OK, &prior.outcome))
-}
-
-/// The raw bytes to store: the client's gzip untouched (the body's own buffer when nothing else
-/// holds it), else our gzip of the exact bytes, compressed within the job's budget.
-fn keep_raw(body: Bytes, budget: &Budget) -> Result<(Vec<u8>, bool), ApiError> {
-    if body.starts_with(&GZIP_MAGIC) {
-        return Ok((Vec::from(body), true));
-    }
-    const PIECE: usize = 1 << 20;
-    let mut encoder = GzEncoder::new(Vec::with_capacity(body.len() / 3), Compression::fast());
-    for piece in body.chunks(PIECE) {
-        budget.check().map_err(super::fit_pool::out_of_budget)?;
-        encoder
-            .write_all(piece)
-            .map_err(|e| ApiError::Internal(format!("compressing the raw session: {e}")))?;
-    }
-    encoder
-        .finish()
-        .map(|gz| (gz, false))
-        .map_err(|e| ApiError::Internal(format!("compressing the raw session: {e}")))
-}
-
-/// Caches the version a write made active (newest generation wins). A rejected version was not
-/// made active: the device keeps what it had, and so does the cache.
-fn cache_outcome(app: &AppState, outcome: &UploadOutcome) {
-    if !outcome.version.active {
-        return;
-    }
-    let active = ActiveVersion {
-        version: outcome.version.clone(),
-        generation: outcome.generation,
-    };
-    let serial = active.version.serial.as_str();
-    match CachedActive::render(&active, &app.signing_key) {
-        Ok(entry) => {
-            app.cache.put(serial, entry);
-        }
-        Err(e) => tracing::error!(error = %e, serial, "rendering the coefficient cache"),
-    }
+    Ok(match app.service.upload(&caller, upload).await? {
+        Uploaded::Created(outcome) => result_response(StatusCode::CREATED, &outcome),
+        Uploaded::Repeated(outcome) => result_response(StatusCode::OK, &outcome),
+    })
 }
 
 /// A session's metadata.
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Serialize, ToSchema)]
 pub struct SessionSummary {
     pub id: i64,
     pub serial: String,
@@ -860,7 +552,7 @@ pub struct SessionSummary {
     pub row_count: i64,
     /// The fit settings of the upload.
     #[schema(value_type = Object)]
-    pub settings: serde_json::Value,
+    pub settings: Box<RawValue>,
 }
 
 /// A step of the session: the per-step aggregates.
@@ -878,15 +570,17 @@ pub struct StepDoc {
 }
 
 /// A session with its step table.
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[derive(Debug, Serialize, ToSchema)]
 pub struct SessionDoc {
     #[serde(flatten)]
     pub summary: SessionSummary,
-    pub steps: Vec<StepDoc>,
+    #[schema(value_type = Vec<StepDoc>)]
+    pub steps: Box<RawValue>,
 }
 
-fn summary(s: &crate::store::SessionMeta) -> SessionSummary {
-    SessionSummary {
+fn summary(s: &SessionMeta) -> Result<SessionSummary, ApiError> {
+    let what = format!("fit settings of session {}", s.id);
+    Ok(SessionSummary {
         id: s.id,
         serial: s.serial.clone(),
         station: s.station.clone(),
@@ -896,13 +590,13 @@ fn summary(s: &crate::store::SessionMeta) -> SessionSummary {
         sha256: s.sha256.clone(),
         size_bytes: s.size_bytes,
         row_count: s.row_count,
-        settings: serde_json::from_str(&s.settings_json).unwrap_or(serde_json::Value::Null),
-    }
+        settings: stored_json(&what, &s.settings_json)?.to_owned(),
+    })
 }
 
 /// List the sessions of a device.
 #[utoipa::path(get, path = "/devices/{serial}/sessions", tag = "sessions",
-    params(("serial" = String, Path, pattern = "^[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}$", description = "Device serial number")),
+    params(("serial" = String, Path, description = "Device serial number")),
     responses(
         (status = 200, description = "The device's sessions, oldest first", body = Vec<SessionSummary>),
         (status = 400, description = "Invalid serial number", body = Problem, content_type = "application/problem+json"),
@@ -912,16 +606,10 @@ pub async fn list_sessions(
     State(app): State<AppState>,
     AppPath(raw): AppPath<String>,
 ) -> Result<Json<Vec<SessionSummary>>, ApiError> {
-    let serial = serial(&raw)?;
-    if app.repo.device(serial.as_str()).await?.is_none() {
-        return Err(unknown(serial.as_str()));
-    }
-    let sessions = app.repo.list_sessions(serial.as_str()).await?;
-    Ok(Json(sessions.iter().map(summary).collect()))
-}
-
-fn no_session(id: i64) -> ApiError {
-    ApiError::NotFound(format!("no session with id {id}"))
+    let sessions = app.service.sessions(&serial(&raw)?).await?;
+    Ok(Json(
+        sessions.iter().map(summary).collect::<Result<_, _>>()?,
+    ))
 }
 
 /// Get a session's metadata and step table.
@@ -934,13 +622,14 @@ fn no_session(id: i64) -> ApiError {
     ))]
 pub async fn get_session(
     State(app): State<AppState>,
-    AppPath(id): AppPath<i64>,
-) -> Result<Response, ApiError> {
-    let s = app.repo.session(id).await?.ok_or_else(|| no_session(id))?;
-    // The stored steps are the engine's JSON; splice them in unchanged.
-    let meta = serde_json::to_vec(&summary(&s)).map_err(|e| ApiError::Internal(e.to_string()))?;
-    let out = with_member(meta, "steps", s.steps_json.as_bytes());
-    Ok(([(header::CONTENT_TYPE, "application/json")], out).into_response())
+    AppPath(SessionPath { id }): AppPath<SessionPath>,
+) -> Result<Json<SessionDoc>, ApiError> {
+    let s = app.service.session(id).await?;
+    let steps = stored_json(&format!("steps of session {id}"), &s.steps_json)?.to_owned();
+    Ok(Json(SessionDoc {
+        summary: summary(&s)?,
+        steps,
+    }))
 }
 
 /// Get the session exactly as uploaded.
@@ -960,35 +649,18 @@ pub async fn get_session(
     ))]
 pub async fn get_raw(
     State(app): State<AppState>,
-    AppPath(id): AppPath<i64>,
+    AppPath(SessionPath { id }): AppPath<SessionPath>,
 ) -> Result<Response, ApiError> {
-    let raw = app
-        .repo
-        .raw_session(id)
-        .await?
-        .ok_or_else(|| no_session(id))?;
+    let raw = app.service.raw_session(id).await?;
     let content_type = HeaderValue::from_str(&raw.content_type)
         .unwrap_or(HeaderValue::from_static("application/octet-stream"));
-    if raw.client_gzip {
-        return Ok((
-            [
-                (header::CONTENT_TYPE, content_type),
-                (header::CONTENT_ENCODING, HeaderValue::from_static("gzip")),
-            ],
-            raw.raw,
-        )
-            .into_response());
+    let mut response = ([(header::CONTENT_TYPE, content_type)], raw.bytes).into_response();
+    if raw.gzip {
+        response
+            .headers_mut()
+            .insert(header::CONTENT_ENCODING, HeaderValue::from_static("gzip"));
     }
-    let bytes = app
-        .fit_pool
-        .run(move |_budget| {
-            let mut out = Vec::with_capacity(raw.raw.len() * 3);
-            std::io::Read::read_to_end(&mut flate2::read::GzDecoder::new(&raw.raw[..]), &mut out)
-                .map_err(|e| ApiError::Internal(format!("stored raw session is corrupt: {e}")))?;
-            Ok(out)
-        })
-        .await?;
-    Ok(([(header::CONTENT_TYPE, content_type)], Bytes::from(bytes)).into_response())
+    Ok(response)
 }
 
 /// Refit a stored session with other options: a new version, made active.
@@ -1010,63 +682,20 @@ pub async fn get_raw(
     ))]
 pub async fn refit(
     State(app): State<AppState>,
-    AppPath(id): AppPath<i64>,
+    AppPath(SessionPath { id }): AppPath<SessionPath>,
     caller: Caller,
     AppJson(body): AppJson<FitOptions>,
 ) -> Result<Response, ApiError> {
-    label("operator", body.operator)?;
-    let actor = caller.name;
-    let options = options(
-        body.linear_range_dps,
-        body_segmentation(body.segmentation)?,
-        body.joins,
-        body.min_samples,
-        body.max_segments,
-        body.min_steps_per_segment,
-    )?;
-    let raw = app
-        .repo
-        .raw_session(id)
-        .await?
-        .ok_or_else(|| no_session(id))?;
-    let format = if raw.content_type == "application/json" {
-        SessionFormat::Json
-    } else {
-        SessionFormat::Csv
-    };
-    let judged_model = app.repo.device(&raw.serial).await?.and_then(|d| d.model);
-    let limits = limits_of(&app, judged_model.as_deref()).await?;
-    // Stored bytes are gzip; the readers decompress gzip themselves.
-    // The stored session was readable when it was uploaded: if it is not now, the options (a
-    // larger `min_samples`) or a lower inflated-size limit are why, and the session cannot be
-    // fitted with them (422).
-    let mut reservation = super::inflight::Reservation::default();
-    app.inflight
-        .reserve(&mut reservation, raw.raw.len() as u64)
-        .await?;
-    let inflated_limit = app.inflated_limit;
-    let fitted = app
-        .fit_pool
-        .run(move |budget| {
-            let _reservation = reservation;
-            let bounds = JobBounds {
-                budget,
-                inflated_limit,
-            };
-            ingest_and_fit(&raw.raw, format, &options, limits.as_ref(), bounds).map_err(|e| match e
-            {
-                ApiError::InvalidSession(message) | ApiError::PayloadTooLarge(message) => {
-                    ApiError::Unfittable(message)
-                }
-                other => other,
-            })
-        })
-        .await?;
-    let outcome = app
-        .repo
-        .insert_refit(id, &actor, judged_model.as_deref(), fitted.fit)
-        .await?
-        .ok_or_else(|| no_session(id))?;
-    cache_outcome(&app, &outcome);
+    // Checked, not stored: the audit actor is the token's name.
+    Label::parse("operator", body.operator)?;
+    let params = fit_params(FitRequest {
+        linear_range_dps: body.linear_range_dps,
+        segmentation: body_segmentation(body.segmentation)?,
+        joins: joins(body.joins),
+        min_samples: body.min_samples,
+        max_segments: body.max_segments,
+        min_steps_per_segment: body.min_steps_per_segment,
+    })?;
+    let outcome = app.service.refit(&caller, id, params).await?;
     Ok(result_response(StatusCode::CREATED, &outcome))
 }

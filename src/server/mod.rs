@@ -7,8 +7,9 @@ pub mod fd_limit;
 mod head_errors;
 mod listeners;
 
-use crate::http::inflight::UploadLimits;
 use crate::http::{AppState, DEFAULT_BODY_LIMIT, app};
+use crate::service::Service;
+use crate::service::inflight::UploadLimits;
 use crate::store::{Repository, StoreError};
 use std::future::Future;
 use std::io;
@@ -161,13 +162,14 @@ impl Server {
                 addr: config.listen,
                 source,
             })?;
-        let state = AppState::new(
+        let service = Arc::new(Service::new(
             repo.clone(),
-            config.body_limit,
-            config.fit_workers,
-            config.uploads.clone(),
             signing_key,
-        );
+            config.fit_workers,
+            &config.uploads,
+            config.body_limit,
+        ));
+        let state = AppState::new(service, config.body_limit, config.uploads.clone());
         let mut connections = config.connections.clone();
         connections.max_connections =
             fd_limit::connection_limit(connections.max_connections, fd_limit::raise_nofile());
@@ -188,6 +190,12 @@ impl Server {
         })
     }
 
+    /// The use cases this server serves: what other front ends in the same process (tests, a
+    /// dashboard) call to share its cache and fit pool.
+    pub fn service(&self) -> Arc<Service> {
+        self.state.service.clone()
+    }
+
     /// The connection limits in force.
     pub fn connection_limits(&self) -> &ConnectionLimits {
         &self.connections
@@ -205,7 +213,8 @@ impl Server {
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<(), ServerError> {
         crate::http::observability::spawn_metrics_upkeep();
-        let fit_pool = self.state.fit_pool.clone();
+        let service = self.state.service.clone();
+        let fit_pool = service.fit_pool();
         let app = app(self.state);
         let limits = self.connections;
         let open = accept::Connections::new(limits.max_connections);

@@ -22,6 +22,8 @@ pub struct TestApp {
     pub anonymous: reqwest::Client,
     /// The database, opened a second time as the CLI does (for creating tokens).
     pub repo: Arc<dyn Repository>,
+    /// The server's own service (the one its handlers call: same cache, same fit pool).
+    pub service: Arc<gyrocal::service::Service>,
     pub dir: TempDir,
     pub database: String,
     shutdown: oneshot::Sender<()>,
@@ -39,7 +41,8 @@ impl TestApp {
 
     /// Creates a token the way `gyrocal token create` does and returns it.
     pub async fn token(&self, role: Role, name: &str, serial_prefix: Option<&str>) -> String {
-        gyrocal::cli::token::create_token(&*self.repo, role, name, serial_prefix)
+        gyrocal::service::tokens::Tokens::new(&*self.repo)
+            .create_for(role, name, serial_prefix)
             .await
             .expect("token created")
             .0
@@ -130,6 +133,7 @@ pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
     config.signing_key = Some(dir.path().join("gyrocal-signing.key"));
     let server = Server::bind(&config).await.expect("server binds");
     let addr = server.local_addr().expect("addr");
+    let service = server.service();
     let repo = gyrocal::store::connect(&database).await.expect("database");
     // `test-admin`; on a database reused after a restart, `test-admin-2`, ...
     let mut admin = None;
@@ -138,8 +142,9 @@ pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
             1 => "test-admin".to_string(),
             n => format!("test-admin-{n}"),
         };
-        if let Ok((token, _)) =
-            gyrocal::cli::token::create_token(&*repo, Role::Admin, &name, None).await
+        if let Ok((token, _)) = gyrocal::service::tokens::Tokens::new(&*repo)
+            .create_for(Role::Admin, &name, None)
+            .await
         {
             admin = Some(token);
             break;
@@ -160,6 +165,7 @@ pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
         client: client_with(&admin),
         anonymous: reqwest::Client::new(),
         repo,
+        service,
         dir,
         database,
         shutdown,

@@ -1,8 +1,11 @@
-//! Response and request bodies, with their OpenAPI schemas. The coefficient set itself is the
-//! engine's JSON, spliced in byte for byte; [`CoefficientSetDoc`] documents its shape.
+//! The documents of coefficient-set versions, with their OpenAPI schemas: what the HTTP layer
+//! sends and what the signed-body cache holds rendered. The coefficient set itself is the
+//! engine's JSON as stored, written out unchanged ([`RawValue`]); [`CoefficientSetDoc`]
+//! documents its shape.
 
-use crate::store::{AxisRms, Version};
+use crate::store::{AxisRms, StoreError, Version};
 use serde::{Deserialize, Serialize};
+use serde_json::value::RawValue;
 use utoipa::ToSchema;
 
 /// The status of a coefficient-set version. At most one version of a device is `active`: the
@@ -137,26 +140,38 @@ pub struct SignatureDoc {
     pub value: String,
 }
 
-/// Renders a version with the stored coefficient JSON spliced in unchanged.
-pub fn version_json(v: &Version) -> Vec<u8> {
-    let summary = serde_json::to_vec(&VersionSummary::from(v)).unwrap_or_else(|_| b"{}".to_vec());
-    with_member(summary, "coefficients", v.coefficients_json.as_bytes())
+/// A version with its stored coefficient set, written out as stored ([`RawValue`]).
+#[derive(Serialize)]
+pub struct VersionBody<'a> {
+    #[serde(flatten)]
+    pub summary: VersionSummary,
+    pub coefficients: &'a RawValue,
 }
 
-/// The serialised JSON object `object` with one more member, `name` (a plain key, not escaped),
-/// whose value is the JSON text `value`, spliced in byte for byte.
-pub fn with_member(mut object: Vec<u8>, name: &str, value: &[u8]) -> Vec<u8> {
-    // Replace the object's closing brace with the new member.
-    object.pop();
-    if object.len() > 1 {
-        object.push(b',');
+/// [`VersionBody`] with the signature of the set: the device fetch.
+#[derive(Serialize)]
+pub struct SignedVersionBody<'a> {
+    #[serde(flatten)]
+    pub version: VersionBody<'a>,
+    pub signature: SignatureDoc,
+}
+
+/// The stored JSON text `json` of `what`, checked to be JSON; a stored record that is not is
+/// [`StoreError::Corrupt`], never a silent default.
+pub fn stored_json<'a>(what: &str, json: &'a str) -> Result<&'a RawValue, StoreError> {
+    serde_json::from_str(json).map_err(|e| StoreError::Corrupt(format!("{what}: {e}")))
+}
+
+impl<'a> VersionBody<'a> {
+    pub fn of(v: &'a Version) -> Result<Self, StoreError> {
+        Ok(VersionBody {
+            summary: VersionSummary::from(v),
+            coefficients: stored_json(
+                &format!("coefficient set of {} version {}", v.serial, v.version),
+                &v.coefficients_json,
+            )?,
+        })
     }
-    object.push(b'"');
-    object.extend_from_slice(name.as_bytes());
-    object.extend_from_slice(b"\":");
-    object.extend_from_slice(value);
-    object.push(b'}');
-    object
 }
 
 /// One stage-2 segment: `out = v - (k*v + b)` for `lo <= v < hi`.

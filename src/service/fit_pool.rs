@@ -13,7 +13,7 @@
 //! cannot be fitted within this server's limit: the same session takes as long again, so a retry
 //! would only burn another deadline of CPU).
 
-use super::error::ApiError;
+use super::error::ServiceError;
 use crate::calib::budget::{Budget, OutOfBudget};
 use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
@@ -54,22 +54,22 @@ impl FitPool {
     /// counted from the start of the job, and the cancellation flag) that it must check.
     pub async fn run<T: Send + 'static>(
         &self,
-        job: impl FnOnce(&Budget) -> Result<T, ApiError> + Send + 'static,
-    ) -> Result<T, ApiError> {
+        job: impl FnOnce(&Budget) -> Result<T, ServiceError> + Send + 'static,
+    ) -> Result<T, ServiceError> {
         let retry_after_s = self.deadline.as_secs().max(1);
         let permit = match tokio::time::timeout(self.deadline, self.permits.clone().acquire_owned())
             .await
         {
             Ok(Ok(permit)) => permit,
             Ok(Err(_closed)) => {
-                return Err(ApiError::Busy {
+                return Err(ServiceError::Busy {
                     detail: "the server is shutting down; retry on another instance or later"
                         .into(),
                     retry_after_s,
                 });
             }
             Err(_elapsed) => {
-                return Err(ApiError::Busy {
+                return Err(ServiceError::Busy {
                     detail: format!(
                         "all {} fit workers stayed busy for the fit deadline of {} ms; retry later",
                         self.workers,
@@ -89,15 +89,15 @@ impl FitPool {
             .name(FIT_THREAD_NAME.into())
             .spawn(move || {
                 let result = std::panic::catch_unwind(AssertUnwindSafe(|| job(&budget)))
-                    .unwrap_or_else(|_| Err(ApiError::Internal("a fit job panicked".into())));
+                    .unwrap_or_else(|_| Err(ServiceError::internal("a fit job", "it panicked")));
                 let _ = tx.send(result);
                 // The slot is free only now, with the job's work done.
                 drop(running);
                 drop(permit);
             })
-            .map_err(|e| ApiError::Internal(format!("starting a fit thread: {e}")))?;
+            .map_err(|e| ServiceError::internal("starting a fit thread", e))?;
         rx.await
-            .map_err(|_| ApiError::Internal("a fit thread ended without a result".into()))?
+            .map_err(|_| ServiceError::internal("a fit thread", "it ended without a result"))?
     }
 
     /// Admits no new job, then waits until the running ones have ended, at most `within`.
@@ -111,16 +111,16 @@ impl FitPool {
 }
 
 /// The error of a job whose budget ran out.
-pub fn out_of_budget(out: OutOfBudget) -> ApiError {
+pub fn out_of_budget(out: OutOfBudget) -> ServiceError {
     match out {
-        OutOfBudget::Deadline { limit } => ApiError::Unfittable(format!(
+        OutOfBudget::Deadline { limit } => ServiceError::Unfittable(format!(
             "the session could not be read and fitted within the server's fit deadline of {} ms \
              (--fit-deadline); fewer rates per axis, a larger min_samples or manual segmentation \
              make the fit cheaper",
             limit.as_millis()
         )),
         // Only a request that is gone cancels its job: nobody reads this answer.
-        OutOfBudget::Cancelled => ApiError::Unavailable("the request was cancelled".into()),
+        OutOfBudget::Cancelled => ServiceError::Cancelled("the request was cancelled".into()),
     }
 }
 
@@ -155,7 +155,7 @@ mod tests {
     use super::*;
 
     /// A job that spins until its budget runs out, as a long fit does.
-    fn spin(budget: &Budget) -> Result<(), ApiError> {
+    fn spin(budget: &Budget) -> Result<(), ServiceError> {
         loop {
             budget.check().map_err(out_of_budget)?;
             std::thread::yield_now();
@@ -167,7 +167,7 @@ mod tests {
         let pool = FitPool::new(1, Duration::from_millis(50));
         let err = pool.run(spin).await.unwrap_err();
         assert!(
-            matches!(err, ApiError::Unfittable(ref m) if m.contains("50 ms")),
+            matches!(err, ServiceError::Unfittable(ref m) if m.contains("50 ms")),
             "{err:?}"
         );
         assert!(pool.drain(Duration::from_secs(30)).await);
@@ -197,7 +197,7 @@ mod tests {
         assert!(pool.drain(Duration::from_secs(60)).await);
         // Drained: no new job is admitted.
         let refused = pool.run(|_| Ok(())).await.unwrap_err();
-        assert!(matches!(refused, ApiError::Busy { .. }), "{refused:?}");
+        assert!(matches!(refused, ServiceError::Busy { .. }), "{refused:?}");
     }
 
     #[tokio::test]
@@ -224,7 +224,7 @@ mod tests {
         assert!(
             matches!(
                 err,
-                ApiError::Busy {
+                ServiceError::Busy {
                     retry_after_s: 1,
                     ..
                 }

@@ -7,7 +7,7 @@
 //! `--inflight-wait`, then gets 503 with `Retry-After`; its body stays unread in the socket
 //! meanwhile (the kernel's buffers, not the server's memory).
 
-use super::error::ApiError;
+use super::error::ServiceError;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
@@ -91,7 +91,7 @@ impl BodyBudget {
 
     /// Reserves `bytes` more, waiting for room up to the configured wait. A body larger than
     /// the whole budget reserves all of it, and so runs alone.
-    pub async fn reserve(&self, held: &mut Reservation, bytes: u64) -> Result<(), ApiError> {
+    pub async fn reserve(&self, held: &mut Reservation, bytes: u64) -> Result<(), ServiceError> {
         let held_units = held.units();
         let wanted = bytes
             .div_ceil(UNIT)
@@ -104,9 +104,11 @@ impl BodyBudget {
             tokio::time::timeout(self.wait, self.units.clone().acquire_many_owned(wanted)).await;
         let mut permit = match acquired {
             Ok(Ok(permit)) => permit,
-            Ok(Err(_closed)) => return Err(ApiError::Internal("the body budget is closed".into())),
+            Ok(Err(_closed)) => {
+                return Err(ServiceError::internal("the body budget", "it is closed"));
+            }
             Err(_elapsed) => {
-                return Err(ApiError::Busy {
+                return Err(ServiceError::Busy {
                     detail: format!(
                         "the server is receiving or fitting its budget of {} bytes of upload \
                          bodies (--inflight-bytes) and had no room for {bytes} more within {} ms; \
@@ -151,7 +153,7 @@ mod tests {
         let mut second = Reservation::default();
         let err = budget.reserve(&mut second, 4 * UNIT).await.unwrap_err();
         assert!(
-            matches!(err, ApiError::Busy { retry_after_s: 1, ref detail } if detail.contains("10240 bytes")),
+            matches!(err, ServiceError::Busy { retry_after_s: 1, ref detail } if detail.contains("10240 bytes")),
             "{err:?}"
         );
         let job = Arc::new(first);

@@ -1,0 +1,191 @@
+//! The device-fetch hot path: each device's active version rendered once (JSON body with its
+//! signature, signed binary form, and a strong ETag for each), kept in memory.
+//!
+//! The service keeps it in step with the database ([`super::Service::publish`] after every
+//! write that changes what a device fetches). Its interface is small on purpose: [`get`],
+//! [`put`] (newest generation wins), [`invalidate`] and [`invalidate_all`] (for changes made
+//! elsewhere, such as another replica). A load that read the database before an invalidation
+//! cannot put its older result back afterwards ([`Ticket`]).
+//!
+//! [`get`]: ActiveCache::get
+//! [`put`]: ActiveCache::put
+//! [`invalidate`]: ActiveCache::invalidate
+//! [`invalidate_all`]: ActiveCache::invalidate_all
+
+use super::documents::{SignatureDoc, SignedVersionBody, VersionBody};
+use super::error::ServiceError;
+use crate::calib::coefficients::CoefficientSet;
+use crate::firmware::{self, FirmwareSet};
+use crate::signing::{self, Keypair};
+use crate::store::{ActiveVersion, StoreError};
+use axum::http::HeaderValue;
+use bytes::Bytes;
+use sha2::{Digest, Sha256};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, RwLock};
+
+/// One representation of the active set with its validator.
+pub struct Rendered {
+    pub etag: HeaderValue,
+    pub body: Bytes,
+}
+
+pub struct CachedActive {
+    pub generation: i64,
+    pub version: i64,
+    /// `application/json`: the version document with a `signature` member.
+    pub json: Rendered,
+    /// `application/octet-stream`: the signed binary form (docs/firmware-format.md).
+    pub binary: Rendered,
+}
+
+fn etag(version: i64, body: &[u8], suffix: &str) -> HeaderValue {
+    let digest = Sha256::digest(body);
+    let hex = crate::hex::encode(&digest[..12]);
+    let etag = format!("\"v{version}-{hex}{suffix}\"");
+    HeaderValue::from_str(&etag).unwrap_or(HeaderValue::from_static("\"0\""))
+}
+
+impl CachedActive {
+    /// Renders both representations, signing the canonical bytes of the set once: the binary
+    /// form carries the signature at its end, the JSON form in its `signature` member.
+    pub fn render(active: &ActiveVersion, key: &Keypair) -> Result<Self, ServiceError> {
+        let v = &active.version;
+        let set: CoefficientSet = serde_json::from_str(&v.coefficients_json).map_err(|e| {
+            StoreError::Corrupt(format!(
+                "coefficient set of {} version {}: {e}",
+                v.serial, v.version
+            ))
+        })?;
+        let number = u32::try_from(v.version).map_err(|_| {
+            StoreError::Corrupt(format!("{} version {} exceeds u32", v.serial, v.version))
+        })?;
+        let binary = key
+            .sign_binary(&FirmwareSet::from_set(&v.serial, number, &set))
+            .map_err(|e| ServiceError::internal("the binary form of a coefficient set", e))?;
+        let (_, signature) = firmware::split_signature(&binary).ok_or_else(|| {
+            ServiceError::internal("the signed binary form", "it is shorter than a signature")
+        })?;
+        let body = SignedVersionBody {
+            version: VersionBody::of(v)?,
+            signature: SignatureDoc {
+                algorithm: signing::ALGORITHM.to_string(),
+                canonical_form: firmware::canonical_form().to_string(),
+                value: crate::hex::encode(signature),
+            },
+        };
+        let json = serde_json::to_vec(&body)
+            .map_err(|e| ServiceError::internal("the signed version document", e))?;
+        Ok(CachedActive {
+            generation: active.generation,
+            version: v.version,
+            json: Rendered {
+                etag: etag(v.version, &json, ""),
+                body: Bytes::from(json),
+            },
+            binary: Rendered {
+                etag: etag(v.version, &binary, "-bin"),
+                body: Bytes::from(binary),
+            },
+        })
+    }
+}
+
+/// Taken before a load from the database; a put with it is refused if an invalidation came in
+/// between (the load may have read what the invalidation said is stale).
+#[derive(Clone, Copy, Debug)]
+pub struct Ticket(u64);
+
+#[derive(Default)]
+pub struct ActiveCache {
+    map: RwLock<HashMap<String, Arc<CachedActive>>>,
+    /// Counts invalidations.
+    epoch: AtomicU64,
+}
+
+impl ActiveCache {
+    pub fn get(&self, serial: &str) -> Option<Arc<CachedActive>> {
+        self.map.read().ok()?.get(serial).cloned()
+    }
+
+    /// To take before reading the database for a [`ActiveCache::put`].
+    pub fn ticket(&self) -> Ticket {
+        Ticket(self.epoch.load(Ordering::Acquire))
+    }
+
+    /// Keeps the newer of the cached and the given entry (by generation), so racing writers and
+    /// readers that loaded an older state cannot overwrite a newer one; keeps nothing when an
+    /// invalidation came after `ticket` was taken. Returns the entry to serve.
+    pub fn put(&self, serial: &str, entry: CachedActive, ticket: Ticket) -> Arc<CachedActive> {
+        let entry = Arc::new(entry);
+        let Ok(mut map) = self.map.write() else {
+            return entry;
+        };
+        // Under the write lock, which `invalidate` takes too: no invalidation is half done.
+        if self.epoch.load(Ordering::Acquire) != ticket.0 {
+            return entry;
+        }
+        match map.get(serial) {
+            Some(existing) if existing.generation >= entry.generation => existing.clone(),
+            _ => {
+                map.insert(serial.to_string(), entry.clone());
+                entry
+            }
+        }
+    }
+
+    /// Forgets `serial`'s entry: the next fetch reads the database.
+    pub fn invalidate(&self, serial: &str) {
+        if let Ok(mut map) = self.map.write() {
+            self.epoch.fetch_add(1, Ordering::AcqRel);
+            map.remove(serial);
+        }
+    }
+
+    /// Forgets every entry (e.g. after losing track of changes made elsewhere).
+    pub fn invalidate_all(&self) {
+        if let Ok(mut map) = self.map.write() {
+            self.epoch.fetch_add(1, Ordering::AcqRel);
+            map.clear();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn entry(generation: i64) -> CachedActive {
+        let rendered = || Rendered {
+            etag: HeaderValue::from_static("\"e\""),
+            body: Bytes::new(),
+        };
+        CachedActive {
+            generation,
+            version: generation,
+            json: rendered(),
+            binary: rendered(),
+        }
+    }
+
+    #[test]
+    fn the_newest_generation_wins_and_a_load_from_before_an_invalidation_is_not_kept() {
+        let cache = ActiveCache::default();
+        cache.put("A", entry(2), cache.ticket());
+        // An older state loaded by a slower reader does not replace the newer one.
+        assert_eq!(cache.put("A", entry(1), cache.ticket()).generation, 2);
+        assert_eq!(cache.get("A").unwrap().generation, 2);
+        // A load that began before an invalidation is served to its caller, not cached.
+        let before = cache.ticket();
+        cache.invalidate("A");
+        assert!(cache.get("A").is_none());
+        assert_eq!(cache.put("A", entry(3), before).generation, 3);
+        assert!(cache.get("A").is_none());
+        cache.put("A", entry(3), cache.ticket());
+        cache.put("B", entry(1), cache.ticket());
+        assert_eq!(cache.get("A").unwrap().generation, 3);
+        cache.invalidate_all();
+        assert!(cache.get("A").is_none() && cache.get("B").is_none());
+    }
+}

@@ -1,0 +1,140 @@
+//! The CPU-bound part of an upload or refit, run on the fit pool: read the session, fit it,
+//! judge it against the limits, and (uploads) keep its raw bytes compressed.
+
+use super::error::{ServiceError, ServiceResult};
+use super::fit_pool::out_of_budget;
+use super::values::FitParams;
+use crate::calib::acceptance::{Limits, evaluate};
+use crate::calib::budget::Budget;
+use crate::calib::coefficients::CoefficientSet;
+use crate::calib::error::FitError;
+use crate::calib::fit::fit_within;
+use crate::ingest::{Bounded, BoundedError, IngestError, SessionFormat, read_session};
+use crate::store::{AxisRms, NewFit};
+use bytes::Bytes;
+use flate2::Compression;
+use flate2::write::GzEncoder;
+use std::io::Write;
+
+pub const GZIP_MAGIC: [u8; 2] = [0x1f, 0x8b];
+
+/// What a fit job produced.
+pub struct Fitted {
+    pub fit: NewFit,
+    pub steps_json: String,
+    /// The fit settings of the new set, stored with the session.
+    pub settings_json: String,
+    pub rows: u64,
+}
+
+/// The bounds of one job: the pool's budget, and the inflated-size limit of a gzip body.
+pub struct JobBounds<'b> {
+    pub budget: &'b Budget,
+    pub inflated_limit: u64,
+}
+
+fn axis_rms(set: &CoefficientSet) -> [AxisRms; 3] {
+    let a = &set.metrics.axes;
+    [&a.x, &a.y, &a.z].map(|m| AxisRms {
+        rms_raw_dps: m.errors.rms_raw_dps,
+        rms_stage1_dps: m.errors.rms_stage1_dps,
+        rms_stage2_dps: m.errors.rms_stage2_dps,
+        reduction_pct: m.errors.reduction_pct,
+    })
+}
+
+/// Reads `body` and fits it with `params`, judged by `limits`.
+pub fn ingest_and_fit(
+    body: &[u8],
+    format: SessionFormat,
+    params: &FitParams,
+    limits: Option<&Limits>,
+    bounds: JobBounds<'_>,
+) -> ServiceResult<Fitted> {
+    let reader = Bounded::new(body, bounds.inflated_limit, bounds.budget.clone())
+        .map_err(|e| session_error(e, body.len()))?;
+    let parsed =
+        read_session(reader, format, &params.ingest).map_err(|e| session_error(e, body.len()))?;
+    let started = std::time::Instant::now();
+    let fitted = fit_within(&parsed.steps, &params.settings, bounds.budget);
+    super::metrics::record_fit(started.elapsed(), fitted.is_ok());
+    let set = fitted
+        .map_err(|e| match e {
+            FitError::OutOfBudget(out) => out_of_budget(out),
+            other => ServiceError::Unfittable(other.to_string()),
+        })?
+        .coefficients;
+    let rms = axis_rms(&set);
+    if rms
+        .iter()
+        .flat_map(|r| {
+            [
+                r.rms_raw_dps,
+                r.rms_stage1_dps,
+                r.rms_stage2_dps,
+                r.reduction_pct,
+            ]
+        })
+        .any(|v| !v.is_finite())
+    {
+        return Err(ServiceError::Unfittable(
+            "the fit produced non-finite RMS figures (e.g. a zero stage-1 error)".into(),
+        ));
+    }
+    let violations = limits.map(|l| evaluate(&set, l)).unwrap_or_default();
+    let rejected_reasons = (!violations.is_empty())
+        .then(|| violations.into_iter().map(|v| v.reason).collect::<Vec<_>>());
+    if rejected_reasons.is_some() {
+        super::metrics::record_fit_rejected();
+    }
+    let json = |what: &'static str, r: serde_json::Result<String>| {
+        r.map_err(|e| ServiceError::internal(what, e))
+    };
+    Ok(Fitted {
+        fit: NewFit {
+            coefficients_json: json("the coefficient set", serde_json::to_string(&set))?,
+            algorithm_version: set.algorithm_version.clone(),
+            rms,
+            rejected_reasons,
+        },
+        steps_json: json("the step table", serde_json::to_string(&parsed.steps))?,
+        settings_json: json("the fit settings", serde_json::to_string(&set.settings))?,
+        rows: parsed.rows,
+    })
+}
+
+/// An ingest error as the caller sees it: a bound that a [`Bounded`] reader hit, or an invalid
+/// session. `compressed` is the size of the body as sent.
+fn session_error(error: IngestError, compressed: usize) -> ServiceError {
+    match BoundedError::of(&error) {
+        Some(BoundedError::InflatedTooLarge { limit }) => ServiceError::SessionTooLarge(format!(
+            "the gzip body of {compressed} bytes inflates to more than {limit} bytes, the \
+             server's limit on an inflated session (--inflated-limit; by default {} x the body \
+             limit)",
+            super::inflight::INFLATE_FACTOR
+        )),
+        Some(BoundedError::OutOfBudget(out)) => out_of_budget(*out),
+        Some(bounded) => ServiceError::InvalidSession(bounded.to_string()),
+        None => ServiceError::InvalidSession(error.to_string()),
+    }
+}
+
+/// The raw bytes to store: the client's gzip untouched (the body's own buffer when nothing else
+/// holds it), else our gzip of the exact bytes, compressed within the job's budget.
+pub fn keep_raw(body: Bytes, budget: &Budget) -> ServiceResult<(Vec<u8>, bool)> {
+    if body.starts_with(&GZIP_MAGIC) {
+        return Ok((Vec::from(body), true));
+    }
+    const PIECE: usize = 1 << 20;
+    let mut encoder = GzEncoder::new(Vec::with_capacity(body.len() / 3), Compression::fast());
+    for piece in body.chunks(PIECE) {
+        budget.check().map_err(out_of_budget)?;
+        encoder
+            .write_all(piece)
+            .map_err(|e| ServiceError::internal("compressing the raw session", e))?;
+    }
+    encoder
+        .finish()
+        .map(|gz| (gz, false))
+        .map_err(|e| ServiceError::internal("compressing the raw session", e))
+}

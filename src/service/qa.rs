@@ -1,0 +1,196 @@
+//! QA queries: the RMS history of versions (paged) and per model and station summaries.
+
+use super::Service;
+use super::error::{ServiceError, ServiceResult};
+use super::values::{Label, QaTime, Serial};
+use crate::store::{AxisRms, HistoryFilter, HistoryRow};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use utoipa::ToSchema;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Axis {
+    X,
+    Y,
+    Z,
+}
+
+/// What a QA query selects: versions by device, judged model, station, and creation time
+/// (`from` inclusive, `to` exclusive).
+#[derive(Clone, Debug, Default)]
+pub struct QaQuery {
+    pub serial: Option<Serial>,
+    pub model: Option<Label>,
+    pub station: Option<Label>,
+    pub from: Option<QaTime>,
+    pub to: Option<QaTime>,
+}
+
+/// A page of the history.
+#[derive(Clone, Copy, Debug)]
+pub struct Page {
+    pub limit: i64,
+    pub offset: i64,
+}
+
+impl Page {
+    pub const DEFAULT_LIMIT: i64 = 100;
+    pub const MAX_LIMIT: i64 = 1000;
+
+    pub fn new(limit: Option<i64>, offset: Option<i64>) -> ServiceResult<Self> {
+        let limit = limit.unwrap_or(Self::DEFAULT_LIMIT);
+        let offset = offset.unwrap_or(0);
+        if !(1..=Self::MAX_LIMIT).contains(&limit) {
+            return Err(ServiceError::Invalid("limit must be from 1 to 1000".into()));
+        }
+        if offset < 0 {
+            return Err(ServiceError::Invalid("offset must be 0 or more".into()));
+        }
+        Ok(Page { limit, offset })
+    }
+}
+
+fn filter(q: &QaQuery, limit: i64, offset: i64) -> HistoryFilter {
+    HistoryFilter {
+        serial: q.serial.as_ref().map(|s| s.as_str().to_string()),
+        model: q.model.as_ref().map(|l| l.as_str().to_string()),
+        station: q.station.as_ref().map(|l| l.as_str().to_string()),
+        from: q.from.map(QaTime::stored_form),
+        to: q.to.map(QaTime::stored_form),
+        limit,
+        offset,
+    }
+}
+
+/// The axes a query asks for (all three, or only `axis`): each one's index in `[x, y, z]` and
+/// its name.
+pub fn wanted_axes(axis: Option<Axis>) -> impl Iterator<Item = (usize, &'static str)> {
+    [("x", Axis::X), ("y", Axis::Y), ("z", Axis::Z)]
+        .into_iter()
+        .enumerate()
+        .filter(move |(_, (_, a))| axis.is_none_or(|want| want == *a))
+        .map(|(i, (name, _))| (i, name))
+}
+
+/// Mean, median and 95th percentile (nearest rank) of a figure.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct Stats {
+    pub mean: f64,
+    pub median: f64,
+    pub p95: f64,
+}
+
+/// Statistics of one axis over a group's versions.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct AxisSummary {
+    pub rms_stage1_dps: Stats,
+    pub rms_stage2_dps: Stats,
+    pub reduction_pct: Stats,
+}
+
+/// One model and station.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct SummaryGroup {
+    /// The model the group's versions were judged by.
+    pub model: Option<String>,
+    pub station: Option<String>,
+    /// Coefficient-set versions in the group.
+    pub versions: usize,
+    /// Distinct devices in the group.
+    pub devices: usize,
+    /// Versions within the model's acceptance limits (yield = passed / versions).
+    pub passed: usize,
+    /// Versions rejected by the acceptance limits.
+    pub failed: usize,
+    pub axes: BTreeMap<String, AxisSummary>,
+}
+
+fn stats(mut v: Vec<f64>) -> Stats {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        return Stats {
+            mean: 0.0,
+            median: 0.0,
+            p95: 0.0,
+        };
+    }
+    let mean = v.iter().sum::<f64>() / n as f64;
+    let median = if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    };
+    let rank = ((0.95 * n as f64).ceil() as usize).clamp(1, n);
+    Stats {
+        mean,
+        median,
+        p95: v[rank - 1],
+    }
+}
+
+impl Service {
+    /// A page of the versions matching `query`, oldest first, and how many match in all.
+    pub async fn rms_history(
+        &self,
+        query: &QaQuery,
+        page: Page,
+    ) -> ServiceResult<(Vec<HistoryRow>, i64)> {
+        Ok(self
+            .repo
+            .history(&filter(query, page.limit, page.offset))
+            .await?)
+    }
+
+    /// Per model and station: counts, yield, and statistics of the RMS figures per axis.
+    pub async fn qa_summary(
+        &self,
+        query: &QaQuery,
+        axis: Option<Axis>,
+    ) -> ServiceResult<Vec<SummaryGroup>> {
+        let (rows, _) = self.repo.history(&filter(query, i64::MAX, 0)).await?;
+        let mut groups: BTreeMap<(Option<String>, Option<String>), Vec<&HistoryRow>> =
+            BTreeMap::new();
+        for row in &rows {
+            groups
+                .entry((row.model.clone(), row.station.clone()))
+                .or_default()
+                .push(row);
+        }
+        Ok(groups
+            .into_iter()
+            .map(|((model, station), rows)| {
+                let devices = rows
+                    .iter()
+                    .map(|r| r.serial.as_str())
+                    .collect::<std::collections::BTreeSet<_>>()
+                    .len();
+                let axes = wanted_axes(axis)
+                    .map(|(i, name)| {
+                        let col = |f: fn(&AxisRms) -> f64| {
+                            stats(rows.iter().map(|r| f(&r.rms[i])).collect())
+                        };
+                        (
+                            name.to_string(),
+                            AxisSummary {
+                                rms_stage1_dps: col(|r| r.rms_stage1_dps),
+                                rms_stage2_dps: col(|r| r.rms_stage2_dps),
+                                reduction_pct: col(|r| r.reduction_pct),
+                            },
+                        )
+                    })
+                    .collect();
+                SummaryGroup {
+                    model,
+                    station,
+                    versions: rows.len(),
+                    devices,
+                    passed: rows.iter().filter(|r| !r.rejected).count(),
+                    failed: rows.iter().filter(|r| r.rejected).count(),
+                    axes,
+                }
+            })
+            .collect())
+    }
+}

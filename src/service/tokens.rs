@@ -1,0 +1,172 @@
+//! API tokens: creating, listing and revoking them (the CLI and the tests), and looking up the
+//! caller behind a bearer token (every protected request), cached for [`TOKEN_CACHE_TTL`].
+
+use super::Service;
+use super::error::{ServiceError, ServiceResult};
+use crate::auth::{Role, SerialScope, check_name, generate_token, token_digest, token_hash};
+use crate::store::{NewToken, Repository, TokenRecord};
+use std::collections::HashMap;
+use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+
+/// How long a token lookup is trusted (and so the longest a revoked token keeps working).
+pub const TOKEN_CACHE_TTL: Duration = Duration::from_secs(2);
+
+/// Cached lookups beyond this many are dropped all at once (bounds memory under a flood of
+/// made-up tokens).
+const TOKEN_CACHE_MAX: usize = 10_000;
+
+/// Who is calling: the token's id, name (the audit actor), role and serial prefix.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Caller {
+    pub token_id: i64,
+    pub name: String,
+    pub role: Role,
+    pub serial_prefix: Option<String>,
+}
+
+/// When a token was looked up, and who holds it (`None`: no such token, or revoked).
+type Lookup = (Instant, Option<Arc<Caller>>);
+
+/// Token digest -> the last lookup.
+pub struct TokenCache {
+    ttl: Duration,
+    map: RwLock<HashMap<[u8; 32], Lookup>>,
+}
+
+impl TokenCache {
+    pub fn new(ttl: Duration) -> Self {
+        TokenCache {
+            ttl,
+            map: RwLock::default(),
+        }
+    }
+
+    /// The caller holding `token`, from the cache or the repository.
+    async fn lookup(
+        &self,
+        repo: &dyn Repository,
+        token: &str,
+    ) -> ServiceResult<Option<Arc<Caller>>> {
+        let digest = token_digest(token);
+        if let Ok(map) = self.map.read()
+            && let Some((at, caller)) = map.get(&digest)
+            && at.elapsed() < self.ttl
+        {
+            return Ok(caller.clone());
+        }
+        let caller = repo
+            .token_by_hash(&crate::hex::encode(&digest))
+            .await?
+            .filter(|t| t.revoked_at.is_none())
+            .map(|t| {
+                Arc::new(Caller {
+                    token_id: t.id,
+                    name: t.name,
+                    role: t.role,
+                    serial_prefix: t.serial_prefix,
+                })
+            });
+        if let Ok(mut map) = self.map.write() {
+            if map.len() >= TOKEN_CACHE_MAX {
+                map.clear();
+            }
+            map.insert(digest, (Instant::now(), caller.clone()));
+        }
+        Ok(caller)
+    }
+}
+
+impl Service {
+    /// The caller holding the bearer token `token` (`None`: unknown or revoked).
+    pub async fn authenticate(&self, token: &str) -> ServiceResult<Option<Arc<Caller>>> {
+        self.tokens.lookup(self.repo.as_ref(), token).await
+    }
+}
+
+/// A token to create: its role, its name (the audit actor) and, for a device token, the serial
+/// numbers it may read.
+#[derive(Clone, Debug)]
+pub struct TokenRequest {
+    pub role: Role,
+    pub name: String,
+    /// `Some`: a device token restricted to this prefix (checked, never empty); `None`: no
+    /// restriction.
+    pub serial_prefix: Option<String>,
+}
+
+impl TokenRequest {
+    pub fn new(role: Role, name: &str, serial_prefix: Option<&str>) -> Self {
+        TokenRequest {
+            role,
+            name: name.to_string(),
+            serial_prefix: serial_prefix.map(str::to_string),
+        }
+    }
+}
+
+/// Token administration (the CLI's `gyrocal token`, the tests), over any repository.
+pub struct Tokens<'r> {
+    repo: &'r dyn Repository,
+}
+
+impl<'r> Tokens<'r> {
+    pub fn new(repo: &'r dyn Repository) -> Self {
+        Tokens { repo }
+    }
+
+    /// Creates a token and returns its text (shown once; only its SHA-256 is stored).
+    pub async fn create(&self, request: TokenRequest) -> ServiceResult<(String, TokenRecord)> {
+        let TokenRequest {
+            role,
+            name,
+            serial_prefix,
+        } = request;
+        check_name(&name).map_err(ServiceError::Invalid)?;
+        if serial_prefix.is_some() && role != Role::Device {
+            return Err(ServiceError::Invalid(
+                "--serial-prefix applies to device tokens only".into(),
+            ));
+        }
+        let scope = match serial_prefix.as_deref() {
+            Some(prefix) => SerialScope::prefix(prefix).map_err(ServiceError::Invalid)?,
+            None => SerialScope::Any,
+        };
+        let token = generate_token()
+            .map_err(|e| ServiceError::internal("no random numbers from the OS", e))?;
+        let record = self
+            .repo
+            .insert_token(NewToken {
+                name,
+                role,
+                serial_prefix: scope.stored().map(str::to_string),
+                token_sha256: token_hash(&token),
+            })
+            .await?;
+        Ok((token, record))
+    }
+
+    /// [`Tokens::create`] of a role, a name and an optional serial prefix.
+    pub async fn create_for(
+        &self,
+        role: Role,
+        name: &str,
+        serial_prefix: Option<&str>,
+    ) -> ServiceResult<(String, TokenRecord)> {
+        self.create(TokenRequest::new(role, name, serial_prefix))
+            .await
+    }
+
+    pub async fn list(&self) -> ServiceResult<Vec<TokenRecord>> {
+        Ok(self.repo.list_tokens().await?)
+    }
+
+    /// Revokes the token named `name` (a running server stops accepting it within
+    /// [`TOKEN_CACHE_TTL`]); `NotFound` when there is none.
+    pub async fn revoke(&self, name: &str) -> ServiceResult<TokenRecord> {
+        self.repo
+            .revoke_token(name)
+            .await?
+            .ok_or_else(|| ServiceError::NotFound(format!("no token named {name:?}")))
+    }
+}
