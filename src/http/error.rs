@@ -54,8 +54,6 @@ pub enum ApiError {
     #[error("{0}")]
     MethodNotAllowed(String),
     #[error("{0}")]
-    Conflict(String),
-    #[error("{0}")]
     PayloadTooLarge(String),
     #[error("{0}")]
     UnsupportedMediaType(String),
@@ -158,7 +156,13 @@ macro_rules! from_rejection {
         }
     )*};
 }
-from_rejection!(JsonRejection, QueryRejection, BytesRejection);
+from_rejection!(JsonRejection, BytesRejection);
+
+impl From<QueryRejection> for ApiError {
+    fn from(r: QueryRejection) -> Self {
+        super::extract::query_rejection(r)
+    }
+}
 
 impl From<PathRejection> for ApiError {
     fn from(r: PathRejection) -> Self {
@@ -188,7 +192,6 @@ impl ApiError {
                 "method-not-allowed",
                 "Method not allowed",
             ),
-            Conflict(_) => (StatusCode::CONFLICT, "conflict", "Conflict"),
             PayloadTooLarge(_) => (
                 StatusCode::PAYLOAD_TOO_LARGE,
                 "payload-too-large",

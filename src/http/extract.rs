@@ -4,7 +4,6 @@ use super::AppState;
 use super::error::ApiError;
 use crate::service::inflight::{GROWTH_STEP, Reservation, UploadLimits};
 use axum::extract::{FromRequest, FromRequestParts, Request};
-use axum::http::request::Parts;
 use bytes::BytesMut;
 use http_body_util::BodyExt;
 use serde::Deserialize;
@@ -135,35 +134,31 @@ fn expected_words(expected: &str) -> String {
     }
 }
 
-/// A query string read into `T`, with problem+json rejections (400) naming the parameter. A
-/// parameter whose percent-decoded bytes are not UTF-8 (`station=%FF`) is refused here, before
-/// the form decoder would replace them with U+FFFD.
-#[derive(Debug, Clone, Copy, Default)]
+/// A query string read into `T`, with problem+json rejections (400) naming the parameter
+/// ([`query_rejection`]). A parameter whose percent-decoded bytes are not UTF-8 (`station=%FF`)
+/// never gets here: [`utf8_query`] refuses it before any handler, where the form decoder would
+/// replace them with U+FFFD.
+#[derive(Debug, Clone, Copy, Default, FromRequestParts)]
+#[from_request(via(axum::extract::Query), rejection(ApiError))]
 pub struct AppQuery<T>(pub T);
 
-impl<T, S> FromRequestParts<S> for AppQuery<T>
-where
-    T: DeserializeOwned,
-    S: Send + Sync,
-{
-    type Rejection = ApiError;
+/// axum's query rejection in the API's words.
+pub fn query_rejection(rejection: axum::extract::rejection::QueryRejection) -> ApiError {
+    let text = rejection.body_text();
+    let what = text
+        .strip_prefix("Failed to deserialize query string: ")
+        .unwrap_or(&text);
+    ApiError::BadRequest(format!("invalid query parameter {}", domain_words(what)))
+}
 
-    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
-        check_query_utf8(parts.uri.query().unwrap_or_default())?;
-        match axum::extract::Query::<T>::from_request_parts(parts, state).await {
-            Ok(axum::extract::Query(value)) => Ok(AppQuery(value)),
-            Err(rejection) => {
-                let text = rejection.body_text();
-                let what = text
-                    .strip_prefix("Failed to deserialize query string: ")
-                    .unwrap_or(&text);
-                Err(ApiError::BadRequest(format!(
-                    "invalid query parameter {}",
-                    domain_words(what)
-                )))
-            }
-        }
-    }
+/// The route layer that refuses, with a 400 naming the parameter, a query string with a name
+/// or value that does not percent-decode to UTF-8: every query parameter of the API is text.
+pub async fn utf8_query(
+    req: Request,
+    next: axum::middleware::Next,
+) -> Result<axum::response::Response, ApiError> {
+    check_query_utf8(req.uri().query().unwrap_or_default())?;
+    Ok(next.run(req).await)
 }
 
 /// Every name and value of a query string percent-decodes to UTF-8.

@@ -154,7 +154,10 @@ pub fn app(state: AppState) -> Application {
     let limit = state.body_limit;
     // Per matched route: the route template for logs and metrics, and access control on the API
     // (public routes are let through by its table).
-    let api = api.route_layer(middleware::from_fn_with_state(state.clone(), api_route));
+    // Inside out: access control first, then the query check, then the handler.
+    let api = api
+        .route_layer(middleware::from_fn(extract::utf8_query))
+        .route_layer(middleware::from_fn_with_state(state.clone(), api_route));
     let plain = health::plain_router()
         .merge(docs::router(spec))
         .merge(observability::router())

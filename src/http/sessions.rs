@@ -361,11 +361,6 @@ fn result_response(status: StatusCode, outcome: &UploadOutcome) -> Response {
     response
 }
 
-/// The fit options of a request in the service's terms.
-fn fit_params(request: FitRequest) -> Result<FitParams, ApiError> {
-    Ok(FitParams::try_from(request)?)
-}
-
 fn joins(j: Option<JoinsParam>) -> Option<Joins> {
     j.map(|j| match j {
         JoinsParam::Independent => Joins::Independent,
@@ -510,7 +505,7 @@ pub async fn upload(
             model: Label::parse("model", q.model)?,
             revision: Label::parse("revision", q.revision)?,
         },
-        params: fit_params(FitRequest {
+        params: FitParams::try_from(FitRequest {
             linear_range_dps: q.linear_range_dps,
             segmentation: query_segmentation(q.segmentation.as_deref())?,
             joins: joins(q.joins),
@@ -688,7 +683,7 @@ pub async fn refit(
 ) -> Result<Response, ApiError> {
     // Checked, not stored: the audit actor is the token's name.
     Label::parse("operator", body.operator)?;
-    let params = fit_params(FitRequest {
+    let params = FitParams::try_from(FitRequest {
         linear_range_dps: body.linear_range_dps,
         segmentation: body_segmentation(body.segmentation)?,
         joins: joins(body.joins),
