@@ -56,3 +56,39 @@ async fn swagger_ui_is_served_offline_at_docs() {
     assert!(r.text().await.unwrap().contains("swagger"));
     app.stop().await;
 }
+
+/// The spec states the serial-number rule the server applies: every `serial` parameter (path
+/// or query) carries the one pattern the parser matches against, and the server agrees with it
+/// on both sides of each part of the rule.
+#[test]
+fn every_serial_parameter_carries_the_pattern_the_parser_applies() {
+    use gyrocal::service::Serial;
+    use gyrocal::service::values::SERIAL_PATTERN;
+    let spec = serde_json::to_value(gyrocal::http::openapi()).unwrap();
+    let mut seen = 0;
+    for item in spec["paths"].as_object().unwrap().values() {
+        for op in item.as_object().unwrap().values() {
+            for p in op["parameters"].as_array().into_iter().flatten() {
+                if p["name"] == "serial" {
+                    assert_eq!(p["schema"]["pattern"], SERIAL_PATTERN, "{p}");
+                    seen += 1;
+                }
+            }
+        }
+    }
+    // Nine routes with a serial in the path; the QA history and summary as a filter.
+    assert_eq!(seen, 11);
+    let longest = "A".repeat(64);
+    let too_long = "A".repeat(65);
+    for (serial, valid) in [
+        ("GYRO-0001", true),
+        ("_a.b", true),
+        (longest.as_str(), true),
+        (too_long.as_str(), false),
+        (".hidden", false),
+        ("", false),
+        ("a/b", false),
+    ] {
+        assert_eq!(Serial::parse(serial).is_ok(), valid, "{serial:?}");
+    }
+}
