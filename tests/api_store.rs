@@ -4,7 +4,9 @@
 
 mod support;
 
-use gyrocal::store::{AxisRms, CallerKey, NewFit, NewUpload, Repository, SqliteRepository};
+use gyrocal::store::{
+    AxisRms, CallerKey, NewFit, NewUpload, Repository, SqliteRepository, StoredRaw,
+};
 
 fn upload(rms_stage2: f64) -> NewUpload {
     let rms = AxisRms {
@@ -21,9 +23,10 @@ fn upload(rms_stage2: f64) -> NewUpload {
         operator: None,
         actor: "test".into(),
         content_type: "text/csv".into(),
-        raw: vec![1, 2, 3],
-        client_gzip: false,
-        sha256: format!("{rms_stage2}"),
+        raw: StoredRaw::compress(bytes::Bytes::from_static(&[1, 2, 3]), || Ok::<_, ()>(()))
+            .unwrap(),
+        // Stands for the bytes' hash: one per rms figure, 64 hex digits as stored.
+        sha256: format!("{:064x}", rms_stage2.to_bits()),
         size_bytes: 3,
         row_count: 1,
         steps_json: "[]".into(),

@@ -67,12 +67,13 @@ async fn through_the_repository(repo: &dyn Repository) -> String {
             out += &format!("{s:?}\n{:?}\n", repo.session(s.id).await.unwrap());
             let raw = repo.raw_session(s.id).await.unwrap().unwrap();
             out += &format!(
-                "raw {} {} {} {} sha256 {}\n",
+                "raw {} {} {} {:?} stored sha256 {} sent sha256 {}\n",
                 s.id,
                 raw.serial,
                 raw.content_type,
-                raw.client_gzip,
-                hex_sha256(&raw.raw)
+                raw.stored.columns().0,
+                hex_sha256(raw.stored.bytes()),
+                hex_sha256(&raw.original(u64::MAX).unwrap())
             );
         }
         for v in repo.versions(&d.serial).await.unwrap() {

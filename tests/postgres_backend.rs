@@ -6,7 +6,9 @@
 
 mod support;
 
-use gyrocal::store::{AxisRms, NewFit, NewUpload, PostgresRepository, Repository, StoreError};
+use gyrocal::store::{
+    AxisRms, NewFit, NewUpload, PostgresRepository, Repository, StoreError, StoredRaw,
+};
 use std::collections::BTreeSet;
 use std::sync::Arc;
 
@@ -36,8 +38,10 @@ fn upload(serial: &str, n: u64, coefficients_json: &str) -> NewUpload {
         operator: None,
         actor: "test".into(),
         content_type: "text/csv".into(),
-        raw: n.to_le_bytes().to_vec(),
-        client_gzip: false,
+        raw: StoredRaw::compress(bytes::Bytes::from(n.to_le_bytes().to_vec()), || {
+            Ok::<_, ()>(())
+        })
+        .unwrap(),
         sha256: format!("{n:064x}"),
         size_bytes: 8,
         row_count: 1,

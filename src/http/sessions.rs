@@ -26,19 +26,18 @@ use crate::calib::settings::{FitSettings, Joins, Segmentation};
 use crate::ingest::{
     Bounded, BoundedError, IngestError, IngestOptions, SessionFormat, read_session,
 };
+use crate::store::codec::CompressError;
 use crate::store::{
-    ActiveVersion, AxisRms, CallerKey, NewFit, NewUpload, PriorUpload, StoreError, UploadOutcome,
+    ActiveVersion, AxisRms, CallerKey, NewFit, NewUpload, PriorUpload, StoreError, StoredRaw,
+    UploadOutcome,
 };
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use bytes::Bytes;
-use flate2::Compression;
-use flate2::write::GzEncoder;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use std::io::Write;
 use std::sync::Arc;
 use utoipa::{IntoParams, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
@@ -734,7 +733,7 @@ pub async fn upload(
     // a client's gzip as it is, without a copy, and a plain body is freed before the insert.
     let held = reservation.clone();
     let inflated_limit = app.inflated_limit;
-    let (fitted, raw, client_gzip) = app
+    let (fitted, raw) = app
         .fit_pool
         .run(move |budget| {
             let _held = held;
@@ -743,8 +742,8 @@ pub async fn upload(
                 inflated_limit,
             };
             let fitted = ingest_and_fit(&body, format, &options, limits.as_ref(), bounds)?;
-            let (raw, client_gzip) = keep_raw(body, budget)?;
-            Ok((fitted, raw, client_gzip))
+            let raw = keep_raw(body, budget)?;
+            Ok((fitted, raw))
         })
         .await?;
     let upload = NewUpload {
@@ -756,7 +755,6 @@ pub async fn upload(
         actor,
         content_type: content_type.to_string(),
         raw,
-        client_gzip,
         sha256: sha256.clone(),
         size_bytes,
         row_count: fitted.rows as i64,
@@ -803,24 +801,13 @@ fn replay(prior: PriorUpload, sha256: &str, key: Option<&str>) -> Result<Respons
     Ok(result_response(StatusCode::OK, &prior.outcome))
 }
 
-/// The raw bytes to store: the client's gzip untouched (the body's own buffer when nothing else
-/// holds it), else our gzip of the exact bytes, compressed within the job's budget.
-fn keep_raw(body: Bytes, budget: &Budget) -> Result<(Vec<u8>, bool), ApiError> {
-    if body.starts_with(&GZIP_MAGIC) {
-        return Ok((Vec::from(body), true));
-    }
-    const PIECE: usize = 1 << 20;
-    let mut encoder = GzEncoder::new(Vec::with_capacity(body.len() / 3), Compression::fast());
-    for piece in body.chunks(PIECE) {
-        budget.check().map_err(super::fit_pool::out_of_budget)?;
-        encoder
-            .write_all(piece)
-            .map_err(|e| ApiError::Internal(format!("compressing the raw session: {e}")))?;
-    }
-    encoder
-        .finish()
-        .map(|gz| (gz, false))
-        .map_err(|e| ApiError::Internal(format!("compressing the raw session: {e}")))
+/// The raw bytes to store (`store::codec`): the client's gzip untouched, else the zstd of the
+/// exact bytes, compressed within the job's budget.
+fn keep_raw(body: Bytes, budget: &Budget) -> Result<StoredRaw, ApiError> {
+    StoredRaw::compress(body, || budget.check()).map_err(|e| match e {
+        CompressError::Stopped(out) => super::fit_pool::out_of_budget(out),
+        CompressError::Io(e) => ApiError::Internal(format!("compressing the raw session: {e}")),
+    })
 }
 
 /// Caches the version a write made active (newest generation wins). A rejected version was not
@@ -969,24 +956,20 @@ pub async fn get_raw(
         .ok_or_else(|| no_session(id))?;
     let content_type = HeaderValue::from_str(&raw.content_type)
         .unwrap_or(HeaderValue::from_static("application/octet-stream"));
-    if raw.client_gzip {
+    if let Some(gzip) = raw.stored.client_gzip() {
         return Ok((
             [
                 (header::CONTENT_TYPE, content_type),
                 (header::CONTENT_ENCODING, HeaderValue::from_static("gzip")),
             ],
-            raw.raw,
+            gzip.to_vec(),
         )
             .into_response());
     }
+    let limit = app.inflated_limit;
     let bytes = app
         .fit_pool
-        .run(move |_budget| {
-            let mut out = Vec::with_capacity(raw.raw.len() * 3);
-            std::io::Read::read_to_end(&mut flate2::read::GzDecoder::new(&raw.raw[..]), &mut out)
-                .map_err(|e| ApiError::Internal(format!("stored raw session is corrupt: {e}")))?;
-            Ok(out)
-        })
+        .run(move |_budget| Ok(raw.original(limit)?))
         .await?;
     Ok(([(header::CONTENT_TYPE, content_type)], Bytes::from(bytes)).into_response())
 }
@@ -1042,7 +1025,7 @@ pub async fn refit(
     // fitted with them (422).
     let mut reservation = super::inflight::Reservation::default();
     app.inflight
-        .reserve(&mut reservation, raw.raw.len() as u64)
+        .reserve(&mut reservation, raw.stored.bytes().len() as u64)
         .await?;
     let inflated_limit = app.inflated_limit;
     let fitted = app
@@ -1053,13 +1036,18 @@ pub async fn refit(
                 budget,
                 inflated_limit,
             };
-            ingest_and_fit(&raw.raw, format, &options, limits.as_ref(), bounds).map_err(|e| match e
-            {
-                ApiError::InvalidSession(message) | ApiError::PayloadTooLarge(message) => {
-                    ApiError::Unfittable(message)
-                }
-                other => other,
-            })
+            let readable = raw.readable(inflated_limit).map_err(|e| match e {
+                e @ StoreError::RawTooLarge { .. } => ApiError::Unfittable(e.to_string()),
+                e => e.into(),
+            })?;
+            ingest_and_fit(&readable, format, &options, limits.as_ref(), bounds).map_err(
+                |e| match e {
+                    ApiError::InvalidSession(message) | ApiError::PayloadTooLarge(message) => {
+                        ApiError::Unfittable(message)
+                    }
+                    other => other,
+                },
+            )
         })
         .await?;
     let outcome = app

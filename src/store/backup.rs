@@ -78,7 +78,7 @@ async fn copy_into(url: &str, out: &Path, target: &str) -> StoreResult<BackupRep
         .fetch_one(&mut copy)
         .await?;
     if check != "ok" {
-        return Err(StoreError::Corrupt(format!(
+        return Err(StoreError::Inconsistent(format!(
             "the backup fails its integrity check: {check}"
         )));
     }

@@ -3,7 +3,9 @@
 //! PostgreSQL in [`postgres`]. [`connect`] picks one from the database URL's scheme.
 
 pub mod backup;
+pub mod codec;
 pub mod postgres;
+mod rows;
 pub mod sqlite;
 pub mod transfer;
 
@@ -11,6 +13,7 @@ use async_trait::async_trait;
 use serde::Serialize;
 use std::sync::Arc;
 
+pub use codec::StoredRaw;
 pub use postgres::PostgresRepository;
 pub use sqlite::SqliteRepository;
 
@@ -131,8 +134,25 @@ pub enum StoreError {
     Database(#[source] sqlx::Error),
     #[error("migration error: {0}")]
     Migrate(#[from] sqlx::migrate::MigrateError),
-    #[error("stored data is corrupt: {0}")]
-    Corrupt(String),
+    /// A stored value breaks the schema's rules (an unknown role or content type, JSON that
+    /// does not parse, a hash of the wrong length, a timestamp that is not RFC 3339): the row
+    /// is named, the value never replaced by a default. The API answers a generic 500.
+    #[error("stored data is corrupt: {table}.{column} of the row with {key}: {reason}")]
+    Corrupt {
+        table: &'static str,
+        column: &'static str,
+        /// The row's key, e.g. `id 12` or `serial "GYRO-1" version 3`.
+        key: String,
+        reason: String,
+    },
+    /// A stored session inflates past the bound it is read with now (a lower inflated-size
+    /// limit than when it was uploaded).
+    #[error("session {id} inflates to more than {limit} bytes, the server's inflated-size limit")]
+    RawTooLarge { id: i64, limit: u64 },
+    /// The database as a whole fails a check (a backup's integrity check, a transfer whose row
+    /// counts differ, a retired column still filled).
+    #[error("{0}")]
+    Inconsistent(String),
     /// A database URL that names no backend, or the wrong one for the command.
     #[error("{0}")]
     Url(String),
@@ -260,12 +280,44 @@ pub struct SessionMeta {
 /// The stored raw upload.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RawSession {
+    /// The session's id.
+    pub id: i64,
     /// The device it was recorded on.
     pub serial: String,
     pub content_type: String,
-    /// Gzip bytes; when `client_gzip` they are exactly what the client sent.
-    pub raw: Vec<u8>,
-    pub client_gzip: bool,
+    /// The bytes as stored: they give back exactly what the client sent.
+    pub stored: StoredRaw,
+}
+
+impl RawSession {
+    /// The exact bytes the client sent, inflated, at most `limit` bytes.
+    pub fn original(&self, limit: u64) -> StoreResult<Vec<u8>> {
+        self.stored
+            .original(limit)
+            .map_err(|e| self.decode_error(e))
+    }
+
+    /// Bytes the session readers take (plain or gzip, which they inflate themselves within
+    /// their own bound), inflating zstd here to at most `limit` bytes.
+    pub fn readable(&self, limit: u64) -> StoreResult<std::borrow::Cow<'_, [u8]>> {
+        self.stored
+            .readable(limit)
+            .map_err(|e| self.decode_error(e))
+    }
+
+    fn decode_error(&self, e: codec::DecodeError) -> StoreError {
+        match e {
+            codec::DecodeError::Corrupt(e) => StoreError::Corrupt {
+                table: "sessions",
+                column: "raw",
+                key: format!("id {}", self.id),
+                reason: format!("does not decompress: {e}"),
+            },
+            codec::DecodeError::TooLarge { limit } => {
+                StoreError::RawTooLarge { id: self.id, limit }
+            }
+        }
+    }
 }
 
 /// Per-axis figures kept in columns for queries.
@@ -313,8 +365,7 @@ pub struct NewUpload {
     pub operator: Option<String>,
     pub actor: String,
     pub content_type: String,
-    pub raw: Vec<u8>,
-    pub client_gzip: bool,
+    pub raw: StoredRaw,
     pub sha256: String,
     pub size_bytes: i64,
     pub row_count: i64,

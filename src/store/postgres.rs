@@ -13,11 +13,15 @@
 //! `Retry-After`, as on SQLite. A connection that breaks or a server that is shutting down or
 //! starting is [`StoreError::Unreachable`], answered the same way.
 //!
-//! The methods are in the order of [`super::sqlite`], and the row types are that module's, so a
-//! change to one backend ports to the other line by line. The SQL is portable PostgreSQL (no
+//! The methods are in the order of [`super::sqlite`], and the rows are both backends'
+//! ([`super::rows`]), so a change to one backend ports to the other line by line. The SQL is portable PostgreSQL (no
 //! extensions); the schema is in `migrations/postgres/`.
 
-use super::sqlite::{AuditRow, DeviceRow, RawRow, SessionRow, TokenRow, VersionRow};
+use super::rows::{
+    self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HistoryDbRow, LIMITS_SELECT,
+    LimitsRow, PriorRow, RAW_SELECT, RawRow, SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow,
+    VERSION_COLUMNS, VersionRow,
+};
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
     NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult,
@@ -27,7 +31,7 @@ use async_trait::async_trait;
 use sqlx::postgres::{PgConnectOptions, PgConnection, PgPool, PgPoolOptions};
 // Every dynamic SQL string here is assembled from constants of this file only; values are
 // always bound, never formatted in.
-use sqlx::{AssertSqlSafe, Connection, FromRow, PgExecutor, Postgres, Transaction};
+use sqlx::{AssertSqlSafe, Connection, PgExecutor, Postgres, Transaction};
 use std::str::FromStr;
 use std::time::Duration;
 
@@ -48,32 +52,6 @@ const WRITTEN_TABLES: &str = "devices, sessions, coefficient_sets, active_versio
 
 pub struct PostgresRepository {
     pool: PgPool,
-}
-
-const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, c.created_by, \
-    c.coefficients_json, c.algorithm_version, \
-    c.rms_raw_x, c.rms_raw_y, c.rms_raw_z, c.rms_stage1_x, c.rms_stage1_y, c.rms_stage1_z, \
-    c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z, c.reduction_x, c.reduction_y, c.reduction_z, \
-    c.rejected_reasons, (a.version IS NOT NULL) AS active";
-
-const DEVICE_SELECT: &str = "SELECT d.serial, d.model, d.revision, d.first_seen, \
-    a.version AS active_version, \
-    (SELECT COUNT(*) FROM coefficient_sets c WHERE c.serial = d.serial) AS versions, \
-    (SELECT COUNT(*) FROM sessions s WHERE s.serial = d.serial) AS sessions \
-    FROM devices d LEFT JOIN active_versions a ON a.serial = d.serial";
-
-const SESSION_SELECT: &str = "SELECT id, serial, station, operator, uploaded_at, content_type, \
-    sha256, size_bytes, row_count, steps_json, settings_json, uploaded_by FROM sessions";
-
-const TOKEN_COLUMNS: &str = "id, name, role, serial_prefix, created_at, revoked_at";
-
-#[derive(FromRow)]
-struct HistoryDbRow {
-    judged_model: Option<String>,
-    station: Option<String>,
-    operator: Option<String>,
-    #[sqlx(flatten)]
-    v: VersionRow,
 }
 
 impl PostgresRepository {
@@ -190,11 +168,7 @@ impl PostgresRepository {
         .bind(x.reduction_pct)
         .bind(y.reduction_pct)
         .bind(z.reduction_pct)
-        .bind(
-            fit.rejected_reasons
-                .as_ref()
-                .map(|r| serde_json::to_string(r).unwrap_or_else(|_| "[]".into())),
-        )
+        .bind(fit.rejected_reasons.as_ref().map(|r| rows::reasons_json(r)))
         .bind(judged_model)
         .execute(&mut **tx)
         .await?;
@@ -206,18 +180,7 @@ impl PostgresRepository {
             0
         };
         // The version as just written: nothing to read back.
-        let version = Version {
-            serial: serial.to_string(),
-            version: next,
-            session_id,
-            created_at: now,
-            created_by: actor.to_string(),
-            active: fit.rejected_reasons.is_none(),
-            algorithm_version: fit.algorithm_version,
-            coefficients_json: fit.coefficients_json,
-            rms: fit.rms,
-            rejected_reasons: fit.rejected_reasons,
-        };
+        let version = rows::written_version(serial, next, session_id, now, actor, fit);
         Ok(UploadOutcome {
             session_id,
             version,
@@ -254,7 +217,7 @@ async fn version_of<'e>(
         .bind(version)
         .fetch_optional(executor)
         .await?;
-    Ok(row.map(Version::from))
+    row.map(Version::try_from).transpose()
 }
 
 async fn audit_in(
@@ -327,23 +290,6 @@ fn unique_violation(e: &sqlx::Error) -> bool {
     matches!(e, sqlx::Error::Database(d) if d.is_unique_violation())
 }
 
-/// A history row from its version (as read) and the session and device columns beside it.
-fn history_row(r: HistoryDbRow) -> HistoryRow {
-    let v = Version::from(r.v);
-    HistoryRow {
-        rejected: v.rejected_reasons.is_some(),
-        serial: v.serial,
-        model: r.judged_model,
-        station: r.station,
-        operator: r.operator,
-        version: v.version,
-        session_id: v.session_id,
-        created_at: v.created_at,
-        active: v.active,
-        rms: v.rms,
-    }
-}
-
 #[async_trait]
 impl Repository for PostgresRepository {
     async fn ping(&self) -> StoreResult<()> {
@@ -383,7 +329,7 @@ impl Repository for PostgresRepository {
         let rows = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
             .fetch_all(&self.pool)
             .await?;
-        Ok(rows.into_iter().map(Device::from).collect())
+        rows::all(rows)
     }
 
     async fn device(&self, serial: &str) -> StoreResult<Option<Device>> {
@@ -392,7 +338,7 @@ impl Repository for PostgresRepository {
             .bind(serial)
             .fetch_optional(&self.pool)
             .await?;
-        Ok(row.map(Device::from))
+        row.map(Device::try_from).transpose()
     }
 
     async fn find_upload(
@@ -416,32 +362,14 @@ impl Repository for PostgresRepository {
                     AND s.scoped_idempotency_key = $4::text)) \
              ORDER BY by_key DESC, c.version LIMIT 1"
         );
-        #[derive(FromRow)]
-        struct Row {
-            #[sqlx(flatten)]
-            v: VersionRow,
-            session_sha256: String,
-            by_key: bool,
-        }
-        let row = sqlx::query_as::<_, Row>(AssertSqlSafe(sql))
+        let row = sqlx::query_as::<_, PriorRow>(AssertSqlSafe(sql))
             .bind(serial)
             .bind(sha256)
             .bind(key.map(|k| k.token_id))
             .bind(key.map(|k| k.key))
             .fetch_optional(&self.pool)
             .await?;
-        Ok(row.map(|r| {
-            let v = Version::from(r.v);
-            PriorUpload {
-                outcome: UploadOutcome {
-                    session_id: v.session_id,
-                    version: v,
-                    generation: 0,
-                },
-                sha256: r.session_sha256,
-                by_key: r.by_key,
-            }
-        }))
+        row.map(PriorUpload::try_from).transpose()
     }
 
     async fn insert_upload(&self, u: NewUpload) -> StoreResult<UploadOutcome> {
@@ -462,11 +390,12 @@ impl Repository for PostgresRepository {
         .bind(&now)
         .execute(&mut *tx)
         .await?;
+        let (codec, client_gzip, raw) = u.raw.columns();
         let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
             "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
-             client_gzip, sha256, size_bytes, row_count, steps_json, settings_json, \
+             client_gzip, raw_codec, sha256, size_bytes, row_count, steps_json, settings_json, \
              scoped_idempotency_key, uploaded_by) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15) \
              RETURNING id",
         )
         .bind(&u.serial)
@@ -474,8 +403,9 @@ impl Repository for PostgresRepository {
         .bind(&u.operator)
         .bind(&now)
         .bind(&u.content_type)
-        .bind(&u.raw)
-        .bind(u.client_gzip)
+        .bind(raw)
+        .bind(client_gzip)
+        .bind(codec)
         .bind(&u.sha256)
         .bind(u.size_bytes)
         .bind(u.row_count)
@@ -585,7 +515,7 @@ impl Repository for PostgresRepository {
             .fetch_one(&mut *tx)
             .await?;
         tx.commit().await?;
-        Ok(device.into())
+        device.try_into()
     }
 
     async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>> {
@@ -594,7 +524,7 @@ impl Repository for PostgresRepository {
             .bind(serial)
             .fetch_all(&self.pool)
             .await?;
-        Ok(rows.into_iter().map(SessionMeta::from).collect())
+        rows::all(rows)
     }
 
     async fn session(&self, id: i64) -> StoreResult<Option<SessionMeta>> {
@@ -603,17 +533,16 @@ impl Repository for PostgresRepository {
             .bind(id)
             .fetch_optional(&self.pool)
             .await?;
-        Ok(row.map(SessionMeta::from))
+        row.map(SessionMeta::try_from).transpose()
     }
 
     async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>> {
-        let row = sqlx::query_as::<_, RawRow>(
-            "SELECT serial, content_type, raw, client_gzip FROM sessions WHERE id = $1",
-        )
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
-        Ok(row.map(RawSession::from))
+        let sql = format!("{RAW_SELECT} WHERE id = $1");
+        let row = sqlx::query_as::<_, RawRow>(AssertSqlSafe(sql))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.map(RawSession::try_from).transpose()
     }
 
     async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>> {
@@ -622,20 +551,11 @@ impl Repository for PostgresRepository {
              JOIN coefficient_sets c ON c.serial = a.serial AND c.version = a.version \
              WHERE a.serial = $1"
         );
-        #[derive(FromRow)]
-        struct Row {
-            #[sqlx(flatten)]
-            v: VersionRow,
-            generation: i64,
-        }
-        let row = sqlx::query_as::<_, Row>(AssertSqlSafe(sql))
+        let row = sqlx::query_as::<_, ActiveRow>(AssertSqlSafe(sql))
             .bind(serial)
             .fetch_optional(&self.pool)
             .await?;
-        Ok(row.map(|r| ActiveVersion {
-            version: r.v.into(),
-            generation: r.generation,
-        }))
+        row.map(ActiveVersion::try_from).transpose()
     }
 
     async fn versions(&self, serial: &str) -> StoreResult<Vec<Version>> {
@@ -648,7 +568,7 @@ impl Repository for PostgresRepository {
             .bind(serial)
             .fetch_all(&self.pool)
             .await?;
-        Ok(rows.into_iter().map(Version::from).collect())
+        rows::all(rows)
     }
 
     async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>> {
@@ -667,11 +587,7 @@ impl Repository for PostgresRepository {
             return Ok(None);
         };
         if let Some(reasons) = &existing.rejected_reasons {
-            return Err(StoreError::Conflict(format!(
-                "version {version} of {serial:?} was rejected by the acceptance limits ({}); a \
-                 rejected version cannot be activated",
-                reasons.join("; ")
-            )));
+            return Err(rows::rejected_conflict(serial, version, reasons));
         }
         let now = now_rfc3339();
         let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
@@ -716,18 +632,16 @@ impl Repository for PostgresRepository {
             .bind(&f.to)
             .fetch_one(&self.pool)
             .await?;
-        Ok((rows.into_iter().map(history_row).collect(), total))
+        Ok((rows::all(rows)?, total))
     }
 
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {
-        let rows = sqlx::query_as::<_, AuditRow>(
-            "SELECT id, at, actor, action, serial, session_id, version, detail FROM audit_events \
-             WHERE serial = $1 ORDER BY id",
-        )
-        .bind(serial)
-        .fetch_all(&self.pool)
-        .await?;
-        Ok(rows.into_iter().map(AuditEvent::from).collect())
+        let sql = format!("{AUDIT_SELECT} WHERE serial = $1 ORDER BY id");
+        let rows = sqlx::query_as::<_, AuditRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_all(&self.pool)
+            .await?;
+        rows::all(rows)
     }
 
     async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
@@ -794,21 +708,12 @@ impl Repository for PostgresRepository {
     }
 
     async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>> {
-        let row: Option<(String, String, String, String)> = sqlx::query_as(
-            "SELECT model, limits_json, updated_at, updated_by FROM model_limits \
-             WHERE model = $1",
-        )
-        .bind(model)
-        .fetch_optional(&self.pool)
-        .await?;
-        Ok(
-            row.map(|(model, limits_json, updated_at, updated_by)| ModelLimits {
-                model,
-                limits_json,
-                updated_at,
-                updated_by,
-            }),
-        )
+        let sql = format!("{LIMITS_SELECT} WHERE model = $1");
+        let row = sqlx::query_as::<_, LimitsRow>(AssertSqlSafe(sql))
+            .bind(model)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.map(ModelLimits::try_from).transpose()
     }
 
     async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {

@@ -12,10 +12,15 @@
 //! files the database file's mode); an existing one readable or writable by group or others is
 //! warned about.
 
+use super::rows::{
+    self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HistoryDbRow, LIMITS_SELECT,
+    LimitsRow, PriorRow, RAW_SELECT, RawRow, SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow,
+    VERSION_COLUMNS, VersionRow,
+};
 use super::{
-    ActiveVersion, AuditEvent, AxisRms, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits,
-    NewFit, NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError,
-    StoreResult, TokenRecord, UploadOutcome, Version, now_rfc3339,
+    ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
+    NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult,
+    TokenRecord, UploadOutcome, Version, now_rfc3339,
 };
 use async_trait::async_trait;
 use sqlx::sqlite::{
@@ -23,7 +28,7 @@ use sqlx::sqlite::{
 };
 // Every dynamic SQL string here is assembled from constants of this file only; values are
 // always bound, never formatted in.
-use sqlx::{AssertSqlSafe, FromRow, Sqlite, SqliteExecutor, Transaction};
+use sqlx::{AssertSqlSafe, Sqlite, SqliteExecutor, Transaction};
 use std::path::Path;
 use std::str::FromStr;
 use std::time::Duration;
@@ -88,231 +93,6 @@ impl DatabaseFile {
                 path: self.path.clone(),
                 source,
             }),
-        }
-    }
-}
-
-const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, c.created_by, \
-    c.coefficients_json, c.algorithm_version, \
-    c.rms_raw_x, c.rms_raw_y, c.rms_raw_z, c.rms_stage1_x, c.rms_stage1_y, c.rms_stage1_z, \
-    c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z, c.reduction_x, c.reduction_y, c.reduction_z, \
-    c.rejected_reasons, (a.version IS NOT NULL) AS active";
-
-#[derive(FromRow)]
-pub(super) struct VersionRow {
-    serial: String,
-    version: i64,
-    session_id: i64,
-    created_at: String,
-    created_by: String,
-    coefficients_json: String,
-    algorithm_version: String,
-    rms_raw_x: f64,
-    rms_raw_y: f64,
-    rms_raw_z: f64,
-    rms_stage1_x: f64,
-    rms_stage1_y: f64,
-    rms_stage1_z: f64,
-    rms_stage2_x: f64,
-    rms_stage2_y: f64,
-    rms_stage2_z: f64,
-    reduction_x: f64,
-    reduction_y: f64,
-    reduction_z: f64,
-    rejected_reasons: Option<String>,
-    active: bool,
-}
-
-pub(super) fn rms_of(r: &VersionRow) -> [AxisRms; 3] {
-    [
-        AxisRms {
-            rms_raw_dps: r.rms_raw_x,
-            rms_stage1_dps: r.rms_stage1_x,
-            rms_stage2_dps: r.rms_stage2_x,
-            reduction_pct: r.reduction_x,
-        },
-        AxisRms {
-            rms_raw_dps: r.rms_raw_y,
-            rms_stage1_dps: r.rms_stage1_y,
-            rms_stage2_dps: r.rms_stage2_y,
-            reduction_pct: r.reduction_y,
-        },
-        AxisRms {
-            rms_raw_dps: r.rms_raw_z,
-            rms_stage1_dps: r.rms_stage1_z,
-            rms_stage2_dps: r.rms_stage2_z,
-            reduction_pct: r.reduction_z,
-        },
-    ]
-}
-
-impl From<VersionRow> for Version {
-    fn from(r: VersionRow) -> Self {
-        let rms = rms_of(&r);
-        Version {
-            serial: r.serial,
-            version: r.version,
-            session_id: r.session_id,
-            created_at: r.created_at,
-            created_by: r.created_by,
-            active: r.active,
-            algorithm_version: r.algorithm_version,
-            coefficients_json: r.coefficients_json,
-            rms,
-            // Written by this file only, as a JSON array of strings.
-            rejected_reasons: r
-                .rejected_reasons
-                .map(|j| serde_json::from_str(&j).unwrap_or_else(|_| vec![j.clone()])),
-        }
-    }
-}
-
-#[derive(FromRow)]
-pub(super) struct DeviceRow {
-    serial: String,
-    model: Option<String>,
-    revision: Option<String>,
-    first_seen: String,
-    active_version: Option<i64>,
-    versions: i64,
-    sessions: i64,
-}
-
-impl From<DeviceRow> for Device {
-    fn from(r: DeviceRow) -> Self {
-        Device {
-            serial: r.serial,
-            model: r.model,
-            revision: r.revision,
-            first_seen: r.first_seen,
-            active_version: r.active_version,
-            versions: r.versions,
-            sessions: r.sessions,
-        }
-    }
-}
-
-const DEVICE_SELECT: &str = "SELECT d.serial, d.model, d.revision, d.first_seen, \
-    a.version AS active_version, \
-    (SELECT COUNT(*) FROM coefficient_sets c WHERE c.serial = d.serial) AS versions, \
-    (SELECT COUNT(*) FROM sessions s WHERE s.serial = d.serial) AS sessions \
-    FROM devices d LEFT JOIN active_versions a ON a.serial = d.serial";
-
-#[derive(FromRow)]
-pub(super) struct SessionRow {
-    id: i64,
-    serial: String,
-    station: Option<String>,
-    operator: Option<String>,
-    uploaded_at: String,
-    content_type: String,
-    sha256: String,
-    size_bytes: i64,
-    row_count: i64,
-    steps_json: String,
-    settings_json: String,
-    uploaded_by: Option<i64>,
-}
-
-impl From<SessionRow> for SessionMeta {
-    fn from(r: SessionRow) -> Self {
-        SessionMeta {
-            id: r.id,
-            serial: r.serial,
-            station: r.station,
-            operator: r.operator,
-            uploaded_at: r.uploaded_at,
-            content_type: r.content_type,
-            sha256: r.sha256,
-            size_bytes: r.size_bytes,
-            row_count: r.row_count,
-            steps_json: r.steps_json,
-            settings_json: r.settings_json,
-            uploaded_by: r.uploaded_by,
-        }
-    }
-}
-
-const SESSION_SELECT: &str = "SELECT id, serial, station, operator, uploaded_at, content_type, \
-    sha256, size_bytes, row_count, steps_json, settings_json, uploaded_by FROM sessions";
-
-#[derive(FromRow)]
-pub(super) struct TokenRow {
-    id: i64,
-    name: String,
-    role: String,
-    serial_prefix: Option<String>,
-    created_at: String,
-    revoked_at: Option<String>,
-}
-
-impl TryFrom<TokenRow> for TokenRecord {
-    type Error = StoreError;
-    fn try_from(r: TokenRow) -> StoreResult<Self> {
-        Ok(TokenRecord {
-            role: r.role.parse().map_err(StoreError::Corrupt)?,
-            id: r.id,
-            name: r.name,
-            serial_prefix: r.serial_prefix,
-            created_at: r.created_at,
-            revoked_at: r.revoked_at,
-        })
-    }
-}
-
-const TOKEN_COLUMNS: &str = "id, name, role, serial_prefix, created_at, revoked_at";
-
-#[derive(FromRow)]
-pub(super) struct RawRow {
-    serial: String,
-    content_type: String,
-    raw: Vec<u8>,
-    client_gzip: bool,
-}
-
-impl From<RawRow> for RawSession {
-    fn from(r: RawRow) -> Self {
-        RawSession {
-            serial: r.serial,
-            content_type: r.content_type,
-            raw: r.raw,
-            client_gzip: r.client_gzip,
-        }
-    }
-}
-
-#[derive(FromRow)]
-struct HistoryDbRow {
-    judged_model: Option<String>,
-    station: Option<String>,
-    operator: Option<String>,
-    #[sqlx(flatten)]
-    v: VersionRow,
-}
-
-#[derive(FromRow)]
-pub(super) struct AuditRow {
-    id: i64,
-    at: String,
-    actor: String,
-    action: String,
-    serial: String,
-    session_id: Option<i64>,
-    version: Option<i64>,
-    detail: Option<String>,
-}
-
-impl From<AuditRow> for AuditEvent {
-    fn from(r: AuditRow) -> Self {
-        AuditEvent {
-            id: r.id,
-            at: r.at,
-            actor: r.actor,
-            action: r.action,
-            serial: r.serial,
-            session_id: r.session_id,
-            version: r.version,
-            detail: r.detail,
         }
     }
 }
@@ -424,11 +204,7 @@ impl SqliteRepository {
         .bind(x.reduction_pct)
         .bind(y.reduction_pct)
         .bind(z.reduction_pct)
-        .bind(
-            fit.rejected_reasons
-                .as_ref()
-                .map(|r| serde_json::to_string(r).unwrap_or_else(|_| "[]".into())),
-        )
+        .bind(fit.rejected_reasons.as_ref().map(|r| rows::reasons_json(r)))
         .bind(judged_model)
         .execute(&mut **tx)
         .await?;
@@ -440,18 +216,7 @@ impl SqliteRepository {
             0
         };
         // The version as just written: nothing to read back.
-        let version = Version {
-            serial: serial.to_string(),
-            version: next,
-            session_id,
-            created_at: now,
-            created_by: actor.to_string(),
-            active: fit.rejected_reasons.is_none(),
-            algorithm_version: fit.algorithm_version,
-            coefficients_json: fit.coefficients_json,
-            rms: fit.rms,
-            rejected_reasons: fit.rejected_reasons,
-        };
+        let version = rows::written_version(serial, next, session_id, now, actor, fit);
         Ok(UploadOutcome {
             session_id,
             version,
@@ -476,7 +241,7 @@ async fn version_of<'e>(
         .bind(version)
         .fetch_optional(executor)
         .await?;
-    Ok(row.map(Version::from))
+    row.map(Version::try_from).transpose()
 }
 
 async fn audit_in(
@@ -592,7 +357,7 @@ impl Repository for SqliteRepository {
         let rows = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
             .fetch_all(&self.reader)
             .await?;
-        Ok(rows.into_iter().map(Device::from).collect())
+        rows::all(rows)
     }
 
     async fn device(&self, serial: &str) -> StoreResult<Option<Device>> {
@@ -601,7 +366,7 @@ impl Repository for SqliteRepository {
             .bind(serial)
             .fetch_optional(&self.reader)
             .await?;
-        Ok(row.map(Device::from))
+        row.map(Device::try_from).transpose()
     }
 
     async fn find_upload(
@@ -622,32 +387,14 @@ impl Repository for SqliteRepository {
                 OR (?3 IS NOT NULL AND s.uploaded_by = ?3 AND s.scoped_idempotency_key = ?4)) \
              ORDER BY by_key DESC, c.version LIMIT 1"
         );
-        #[derive(FromRow)]
-        struct Row {
-            #[sqlx(flatten)]
-            v: VersionRow,
-            session_sha256: String,
-            by_key: bool,
-        }
-        let row = sqlx::query_as::<_, Row>(AssertSqlSafe(sql))
+        let row = sqlx::query_as::<_, PriorRow>(AssertSqlSafe(sql))
             .bind(serial)
             .bind(sha256)
             .bind(key.map(|k| k.token_id))
             .bind(key.map(|k| k.key))
             .fetch_optional(&self.reader)
             .await?;
-        Ok(row.map(|r| {
-            let v = Version::from(r.v);
-            PriorUpload {
-                outcome: UploadOutcome {
-                    session_id: v.session_id,
-                    version: v,
-                    generation: 0,
-                },
-                sha256: r.session_sha256,
-                by_key: r.by_key,
-            }
-        }))
+        row.map(PriorUpload::try_from).transpose()
     }
 
     async fn insert_upload(&self, u: NewUpload) -> StoreResult<UploadOutcome> {
@@ -667,10 +414,11 @@ impl Repository for SqliteRepository {
         .bind(&now)
         .execute(&mut *tx)
         .await?;
+        let (codec, client_gzip, raw) = u.raw.columns();
         let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
             "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
-             client_gzip, sha256, size_bytes, row_count, steps_json, settings_json, \
-             scoped_idempotency_key, uploaded_by) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) \
+             client_gzip, raw_codec, sha256, size_bytes, row_count, steps_json, settings_json, \
+             scoped_idempotency_key, uploaded_by) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) \
              RETURNING id",
         )
         .bind(&u.serial)
@@ -678,8 +426,9 @@ impl Repository for SqliteRepository {
         .bind(&u.operator)
         .bind(&now)
         .bind(&u.content_type)
-        .bind(&u.raw)
-        .bind(u.client_gzip)
+        .bind(raw)
+        .bind(client_gzip)
+        .bind(codec)
         .bind(&u.sha256)
         .bind(u.size_bytes)
         .bind(u.row_count)
@@ -783,7 +532,7 @@ impl Repository for SqliteRepository {
             .fetch_one(&mut *tx)
             .await?;
         tx.commit().await?;
-        Ok(device.into())
+        device.try_into()
     }
 
     async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>> {
@@ -792,7 +541,7 @@ impl Repository for SqliteRepository {
             .bind(serial)
             .fetch_all(&self.reader)
             .await?;
-        Ok(rows.into_iter().map(SessionMeta::from).collect())
+        rows::all(rows)
     }
 
     async fn session(&self, id: i64) -> StoreResult<Option<SessionMeta>> {
@@ -801,17 +550,16 @@ impl Repository for SqliteRepository {
             .bind(id)
             .fetch_optional(&self.reader)
             .await?;
-        Ok(row.map(SessionMeta::from))
+        row.map(SessionMeta::try_from).transpose()
     }
 
     async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>> {
-        let row = sqlx::query_as::<_, RawRow>(
-            "SELECT serial, content_type, raw, client_gzip FROM sessions WHERE id = ?",
-        )
-        .bind(id)
-        .fetch_optional(&self.reader)
-        .await?;
-        Ok(row.map(RawSession::from))
+        let sql = format!("{RAW_SELECT} WHERE id = ?");
+        let row = sqlx::query_as::<_, RawRow>(AssertSqlSafe(sql))
+            .bind(id)
+            .fetch_optional(&self.reader)
+            .await?;
+        row.map(RawSession::try_from).transpose()
     }
 
     async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>> {
@@ -820,20 +568,11 @@ impl Repository for SqliteRepository {
              JOIN coefficient_sets c ON c.serial = a.serial AND c.version = a.version \
              WHERE a.serial = ?"
         );
-        #[derive(FromRow)]
-        struct Row {
-            #[sqlx(flatten)]
-            v: VersionRow,
-            generation: i64,
-        }
-        let row = sqlx::query_as::<_, Row>(AssertSqlSafe(sql))
+        let row = sqlx::query_as::<_, ActiveRow>(AssertSqlSafe(sql))
             .bind(serial)
             .fetch_optional(&self.reader)
             .await?;
-        Ok(row.map(|r| ActiveVersion {
-            version: r.v.into(),
-            generation: r.generation,
-        }))
+        row.map(ActiveVersion::try_from).transpose()
     }
 
     async fn versions(&self, serial: &str) -> StoreResult<Vec<Version>> {
@@ -846,7 +585,7 @@ impl Repository for SqliteRepository {
             .bind(serial)
             .fetch_all(&self.reader)
             .await?;
-        Ok(rows.into_iter().map(Version::from).collect())
+        rows::all(rows)
     }
 
     async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>> {
@@ -864,11 +603,7 @@ impl Repository for SqliteRepository {
             return Ok(None);
         };
         if let Some(reasons) = &existing.rejected_reasons {
-            return Err(StoreError::Conflict(format!(
-                "version {version} of {serial:?} was rejected by the acceptance limits ({}); a \
-                 rejected version cannot be activated",
-                reasons.join("; ")
-            )));
+            return Err(rows::rejected_conflict(serial, version, reasons));
         }
         let now = now_rfc3339();
         let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
@@ -911,36 +646,16 @@ impl Repository for SqliteRepository {
             .bind(&f.to)
             .fetch_one(&self.reader)
             .await?;
-        let rows = rows
-            .into_iter()
-            .map(|r| {
-                let rms = rms_of(&r.v);
-                HistoryRow {
-                    serial: r.v.serial,
-                    model: r.judged_model,
-                    station: r.station,
-                    operator: r.operator,
-                    version: r.v.version,
-                    session_id: r.v.session_id,
-                    created_at: r.v.created_at,
-                    active: r.v.active,
-                    rejected: r.v.rejected_reasons.is_some(),
-                    rms,
-                }
-            })
-            .collect();
-        Ok((rows, total))
+        Ok((rows::all(rows)?, total))
     }
 
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {
-        let rows = sqlx::query_as::<_, AuditRow>(
-            "SELECT id, at, actor, action, serial, session_id, version, detail FROM audit_events \
-             WHERE serial = ? ORDER BY id",
-        )
-        .bind(serial)
-        .fetch_all(&self.reader)
-        .await?;
-        Ok(rows.into_iter().map(AuditEvent::from).collect())
+        let sql = format!("{AUDIT_SELECT} WHERE serial = ? ORDER BY id");
+        let rows = sqlx::query_as::<_, AuditRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .fetch_all(&self.reader)
+            .await?;
+        rows::all(rows)
     }
 
     async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
@@ -1007,20 +722,12 @@ impl Repository for SqliteRepository {
     }
 
     async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>> {
-        let row: Option<(String, String, String, String)> = sqlx::query_as(
-            "SELECT model, limits_json, updated_at, updated_by FROM model_limits WHERE model = ?",
-        )
-        .bind(model)
-        .fetch_optional(&self.reader)
-        .await?;
-        Ok(
-            row.map(|(model, limits_json, updated_at, updated_by)| ModelLimits {
-                model,
-                limits_json,
-                updated_at,
-                updated_by,
-            }),
-        )
+        let sql = format!("{LIMITS_SELECT} WHERE model = ?");
+        let row = sqlx::query_as::<_, LimitsRow>(AssertSqlSafe(sql))
+            .bind(model)
+            .fetch_optional(&self.reader)
+            .await?;
+        row.map(ModelLimits::try_from).transpose()
     }
 
     async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {

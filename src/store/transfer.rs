@@ -96,6 +96,7 @@ const TABLES: &[Table] = &[
             ("content_type", Text),
             ("raw", Bytes),
             ("client_gzip", Bool),
+            ("raw_codec", Text),
             ("sha256", Text),
             ("size_bytes", Int),
             ("row_count", Int),
@@ -280,7 +281,7 @@ async fn copy_all(
         .fetch_one(&mut *tx)
         .await?;
         if copied != source_rows as u64 || target_rows != source_rows {
-            return Err(StoreError::Corrupt(format!(
+            return Err(StoreError::Inconsistent(format!(
                 "table {}: {source_rows} rows in the source, {copied} copied, {target_rows} in \
                  the target",
                 table.name
@@ -347,7 +348,7 @@ async fn check_columns(
         .fetch_one(&mut *source)
         .await?;
         if filled > 0 {
-            return Err(StoreError::Corrupt(format!(
+            return Err(StoreError::Inconsistent(format!(
                 "table {}: {filled} rows have a value in the retired column {column}, which no \
                  migration of this gyrocal leaves filled; nothing was copied",
                 table.name
@@ -389,14 +390,14 @@ async fn copy_table(
         };
         after = last.try_get(0)?;
         for row in &rows {
+            let rowid: i64 = row.try_get(0)?;
             let mut query = sqlx::query::<Postgres>(AssertSqlSafe(insert.clone()));
             for (i, (column, kind)) in table.columns.iter().enumerate() {
-                query = bind_column(query, row, i + 1, kind).map_err(|e| {
-                    StoreError::Corrupt(format!(
-                        "table {}, column {column}, rowid {}: {e}",
-                        table.name,
-                        row.try_get::<i64, _>(0).unwrap_or_default()
-                    ))
+                query = bind_column(query, row, i + 1, kind).map_err(|e| StoreError::Corrupt {
+                    table: table.name,
+                    column,
+                    key: format!("rowid {rowid}"),
+                    reason: e.to_string(),
                 })?;
             }
             query.execute(&mut *target).await?;

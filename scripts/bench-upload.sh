@@ -1,0 +1,87 @@
+#!/usr/bin/env bash
+# Uploads + fits per second against the fit ceiling, on loopback (issue 9, "Uploads at half the
+# fit ceiling"). The fit ceiling is the cores divided by the whole-process time of `gyrocal fit`
+# on the standard session (hyperfine median); the upload rate is the median of ROUNDS wrk runs of
+# DURATION_S seconds, 4 connections, the standard session to a new device per request (a real
+# ingest + fit + store + sign, never a duplicate), on a fresh SQLite file.
+# Needs: hyperfine, wrk. Usage: scripts/bench-upload.sh [DURATION_S=10] [ROUNDS=3] [BIN]
+# (BIN: a gyrocal binary to measure instead of building this tree's release binary).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DURATION=${1:-10}
+ROUNDS=${2:-3}
+BIN=${3:-}
+APP_PORT=18090
+WORK=$(mktemp -d)
+APP_PID=""
+cleanup() {
+    [ -n "$APP_PID" ] && kill "$APP_PID" 2>/dev/null && wait "$APP_PID" 2>/dev/null || true
+    rm -rf "$WORK"
+}
+trap cleanup EXIT
+if [ -z "$BIN" ]; then
+    cargo build --release --quiet
+    BIN=target/release/gyrocal
+fi
+CORES=$(nproc)
+$BIN simulate --seed 1 > "$WORK/session.csv"
+echo "standard session: $(($(wc -l < "$WORK/session.csv") - 1)) rows, $(wc -c < "$WORK/session.csv") bytes; $CORES cores; load $(cut -d' ' -f1-3 /proc/loadavg)"
+
+hyperfine -N -w 3 -r 30 --export-json "$WORK/fit.json" "$BIN fit --format json $WORK/session.csv" >/dev/null
+read -r FIT_S FIT_CPU_S < <(python3 -c "
+import json, sys
+r = json.load(open(sys.argv[1]))['results'][0]
+print(r['median'], r['user'] + r['system'])" "$WORK/fit.json")
+CEILING=$(python3 -c "print(f'{$CORES / $FIT_S:.0f}')")
+CPU_CEILING=$(python3 -c "print(f'{$CORES / $FIT_CPU_S:.0f}')")
+echo "gyrocal fit, whole process: median $(python3 -c "print(f'{$FIT_S * 1000:.2f}')") ms wall -> fit ceiling $CEILING uploads/s; $(python3 -c "print(f'{$FIT_CPU_S * 1000:.2f}')") ms CPU (mean user + sys) -> $CPU_CEILING/s"
+
+STATION=$($BIN token create --role station --name bench-station --database "sqlite://$WORK/bench.db" | tail -n 1)
+RUST_LOG=warn $BIN serve --listen 127.0.0.1:$APP_PORT --database "sqlite://$WORK/bench.db" &
+APP_PID=$!
+for _ in $(seq 50); do curl -sf http://127.0.0.1:$APP_PORT/readyz >/dev/null && break; sleep 0.1; done
+
+cat > "$WORK/upload.lua" <<'LUA'
+local counter = 0
+local threads = {}
+function setup(thread)
+    thread:set("tid", #threads)
+    table.insert(threads, thread)
+end
+function init(args)
+    local f = assert(io.open(args[1], "rb"))
+    wrk.method = "POST"
+    wrk.body = f:read("*a")
+    f:close()
+    wrk.headers["Content-Type"] = "text/csv"
+    wrk.headers["Authorization"] = "Bearer " .. args[2]
+    round = args[3]
+end
+-- A new device for every request: the same bytes for another device are a real upload + fit.
+function request()
+    counter = counter + 1
+    return wrk.format(nil, "/api/v1/devices/UP-" .. round .. "-" .. tid .. "-" .. counter .. "/sessions")
+end
+function done(summary, latency, requests)
+    io.write(string.format("%.1f %d %d\n", summary.requests / (summary.duration / 1e6), summary.errors.status, summary.requests))
+end
+LUA
+: > "$WORK/rates.txt"
+: > "$WORK/cpu.txt"
+TICK=$(getconf CLK_TCK)
+# The server's CPU time (user + sys), seconds: less disturbed by other load than wall time.
+server_cpu() { awk -v t="$TICK" '{ print ($14 + $15) / t }' "/proc/$APP_PID/stat"; }
+for round in $(seq "$ROUNDS"); do
+    before=$(server_cpu)
+    r=$(wrk -t2 -c4 -d"${DURATION}s" -s "$WORK/upload.lua" "http://127.0.0.1:$APP_PORT" \
+        -- "$WORK/session.csv" "$STATION" "$round" | tail -n 1)
+    cpu_ms=$(python3 -c "print(f'{($(server_cpu) - $before) * 1000 / $(echo "$r" | cut -d' ' -f3):.2f}')")
+    echo "round $round: uploads + fits $(echo "$r" | cut -d' ' -f1)/s, non-2xx $(echo "$r" | cut -d' ' -f2), server CPU $cpu_ms ms an upload; load $(cut -d' ' -f1 /proc/loadavg)"
+    echo "$r" | cut -d' ' -f1 >> "$WORK/rates.txt"
+    echo "$cpu_ms" >> "$WORK/cpu.txt"
+done
+MEDIAN=$(sort -n "$WORK/rates.txt" | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }')
+CPU_MEDIAN=$(sort -n "$WORK/cpu.txt" | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }')
+echo "median uploads + fits: $MEDIAN/s; fit ceiling $CEILING/s; ratio $(python3 -c "print(f'{$MEDIAN / $CEILING:.2f}')")"
+echo "median server CPU an upload: $CPU_MEDIAN ms -> $(python3 -c "print(f'{$CORES * 1000 / $CPU_MEDIAN:.0f}')")/s on $CORES idle cores; ratio to the CPU fit ceiling $(python3 -c "print(f'{$CORES * 1000 / $CPU_MEDIAN / $CPU_CEILING:.2f}')")"
+echo "database: $(du -k "$WORK"/bench.db* | awk '{ s += $1 } END { print s }') KiB after the runs"

@@ -1,0 +1,563 @@
+//! The rows both backends read, and their one conversion each into the store's records. The
+//! backends keep only their SQL; the column lists here are portable (no placeholders), so
+//! [`super::sqlite`] and [`super::postgres`] select the same columns into the same rows.
+//!
+//! A conversion checks what the database's types cannot: a known role or content type, a
+//! SHA-256 of 64 lowercase hex digits, JSON that parses, an RFC 3339 timestamp. A row that fails
+//! is a [`StoreError::Corrupt`] naming its table, column and key, never a silent default: the
+//! API answers a generic 500 and the log says which row to look at.
+//!
+//! JSON columns are TEXT on both backends and are read as text, checked with serde_json
+//! ([`RawValue`] for the documents passed through as stored, `Vec<String>` for
+//! `rejected_reasons`), not decoded by `sqlx::types::Json` in the row: a decode error there
+//! would name a column index but not the row, and PostgreSQL's `Json` is `jsonb`, whose text
+//! output reorders keys and respaces a document, where the coefficient sets must stay byte for
+//! byte what was signed. Written JSON is serde_json's, never assembled by hand.
+
+use super::codec::StoredRaw;
+use super::{
+    AuditEvent, AxisRms, Device, HistoryRow, ModelLimits, NewFit, PriorUpload, RawSession,
+    SessionMeta, StoreError, StoreResult, TokenRecord, UploadOutcome, Version,
+};
+use serde_json::value::RawValue;
+use sqlx::FromRow;
+
+pub(super) const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, \
+    c.created_by, c.coefficients_json, c.algorithm_version, \
+    c.rms_raw_x, c.rms_raw_y, c.rms_raw_z, c.rms_stage1_x, c.rms_stage1_y, c.rms_stage1_z, \
+    c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z, c.reduction_x, c.reduction_y, c.reduction_z, \
+    c.rejected_reasons, (a.version IS NOT NULL) AS active";
+
+pub(super) const DEVICE_SELECT: &str = "SELECT d.serial, d.model, d.revision, d.first_seen, \
+    a.version AS active_version, \
+    (SELECT COUNT(*) FROM coefficient_sets c WHERE c.serial = d.serial) AS versions, \
+    (SELECT COUNT(*) FROM sessions s WHERE s.serial = d.serial) AS sessions \
+    FROM devices d LEFT JOIN active_versions a ON a.serial = d.serial";
+
+pub(super) const SESSION_SELECT: &str = "SELECT id, serial, station, operator, uploaded_at, \
+    content_type, sha256, size_bytes, row_count, steps_json, settings_json, uploaded_by \
+    FROM sessions";
+
+pub(super) const RAW_SELECT: &str =
+    "SELECT id, serial, content_type, raw, client_gzip, raw_codec FROM sessions";
+
+pub(super) const TOKEN_COLUMNS: &str = "id, name, role, serial_prefix, created_at, revoked_at";
+
+pub(super) const AUDIT_SELECT: &str =
+    "SELECT id, at, actor, action, serial, session_id, version, detail FROM audit_events";
+
+pub(super) const LIMITS_SELECT: &str =
+    "SELECT model, limits_json, updated_at, updated_by FROM model_limits";
+
+/// The content types a session is stored with (the upload's `Content-Type` essence).
+const CONTENT_TYPES: [&str; 2] = ["text/csv", "application/json"];
+
+/// The error for a stored value that breaks the schema's rules.
+pub(super) fn corrupt(
+    table: &'static str,
+    column: &'static str,
+    key: impl std::fmt::Display,
+    reason: impl Into<String>,
+) -> StoreError {
+    StoreError::Corrupt {
+        table,
+        column,
+        key: key.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// Checks that `value` is an RFC 3339 timestamp (as [`super::now_rfc3339`] writes them).
+fn timestamp(
+    table: &'static str,
+    column: &'static str,
+    key: &dyn std::fmt::Display,
+    value: String,
+) -> StoreResult<String> {
+    match time::OffsetDateTime::parse(&value, &time::format_description::well_known::Rfc3339) {
+        Ok(_) => Ok(value),
+        Err(e) => Err(corrupt(
+            table,
+            column,
+            key,
+            format!("{value:?} is not an RFC 3339 timestamp: {e}"),
+        )),
+    }
+}
+
+fn optional_timestamp(
+    table: &'static str,
+    column: &'static str,
+    key: &dyn std::fmt::Display,
+    value: Option<String>,
+) -> StoreResult<Option<String>> {
+    value.map(|v| timestamp(table, column, key, v)).transpose()
+}
+
+/// Checks that `value` is one JSON document; it is kept as the text stored.
+fn json_text(
+    table: &'static str,
+    column: &'static str,
+    key: &dyn std::fmt::Display,
+    value: String,
+) -> StoreResult<String> {
+    match serde_json::from_str::<&RawValue>(&value) {
+        Ok(_) => Ok(value),
+        Err(e) => Err(corrupt(table, column, key, format!("not JSON: {e}"))),
+    }
+}
+
+/// Checks that `value` is a SHA-256 as stored: 64 lowercase hex digits.
+fn sha256(
+    table: &'static str,
+    column: &'static str,
+    key: &dyn std::fmt::Display,
+    value: String,
+) -> StoreResult<String> {
+    let hex = value.len() == 64
+        && value
+            .bytes()
+            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b));
+    if hex {
+        Ok(value)
+    } else {
+        Err(corrupt(
+            table,
+            column,
+            key,
+            format!(
+                "{} characters, not a SHA-256 of 64 lowercase hex digits",
+                value.chars().count()
+            ),
+        ))
+    }
+}
+
+fn content_type(
+    table: &'static str,
+    key: &dyn std::fmt::Display,
+    value: String,
+) -> StoreResult<String> {
+    if CONTENT_TYPES.contains(&value.as_str()) {
+        Ok(value)
+    } else {
+        Err(corrupt(
+            table,
+            "content_type",
+            key,
+            format!("unknown content type {value:?}; expected text/csv or application/json"),
+        ))
+    }
+}
+
+/// The JSON of `rejected_reasons`: an array of strings.
+pub(super) fn reasons_json(reasons: &[String]) -> String {
+    serde_json::Value::from(reasons).to_string()
+}
+
+#[derive(FromRow)]
+pub(super) struct VersionRow {
+    serial: String,
+    version: i64,
+    session_id: i64,
+    created_at: String,
+    created_by: String,
+    coefficients_json: String,
+    algorithm_version: String,
+    rms_raw_x: f64,
+    rms_raw_y: f64,
+    rms_raw_z: f64,
+    rms_stage1_x: f64,
+    rms_stage1_y: f64,
+    rms_stage1_z: f64,
+    rms_stage2_x: f64,
+    rms_stage2_y: f64,
+    rms_stage2_z: f64,
+    reduction_x: f64,
+    reduction_y: f64,
+    reduction_z: f64,
+    rejected_reasons: Option<String>,
+    active: bool,
+}
+
+impl TryFrom<VersionRow> for Version {
+    type Error = StoreError;
+    fn try_from(r: VersionRow) -> StoreResult<Self> {
+        const TABLE: &str = "coefficient_sets";
+        let key = format!("serial {:?} version {}", r.serial, r.version);
+        let axis = |raw, stage1, stage2, reduction| AxisRms {
+            rms_raw_dps: raw,
+            rms_stage1_dps: stage1,
+            rms_stage2_dps: stage2,
+            reduction_pct: reduction,
+        };
+        let rejected_reasons = match r.rejected_reasons {
+            None => None,
+            Some(json) => Some(serde_json::from_str::<Vec<String>>(&json).map_err(|e| {
+                corrupt(
+                    TABLE,
+                    "rejected_reasons",
+                    &key,
+                    format!("not a JSON array of strings: {e}"),
+                )
+            })?),
+        };
+        Ok(Version {
+            created_at: timestamp(TABLE, "created_at", &key, r.created_at)?,
+            coefficients_json: json_text(TABLE, "coefficients_json", &key, r.coefficients_json)?,
+            rms: [
+                axis(r.rms_raw_x, r.rms_stage1_x, r.rms_stage2_x, r.reduction_x),
+                axis(r.rms_raw_y, r.rms_stage1_y, r.rms_stage2_y, r.reduction_y),
+                axis(r.rms_raw_z, r.rms_stage1_z, r.rms_stage2_z, r.reduction_z),
+            ],
+            rejected_reasons,
+            serial: r.serial,
+            version: r.version,
+            session_id: r.session_id,
+            created_by: r.created_by,
+            active: r.active,
+            algorithm_version: r.algorithm_version,
+        })
+    }
+}
+
+/// The version a write has just stored, as written: nothing to read back.
+pub(super) fn written_version(
+    serial: &str,
+    version: i64,
+    session_id: i64,
+    created_at: String,
+    actor: &str,
+    fit: NewFit,
+) -> Version {
+    Version {
+        serial: serial.to_string(),
+        version,
+        session_id,
+        created_at,
+        created_by: actor.to_string(),
+        active: fit.rejected_reasons.is_none(),
+        algorithm_version: fit.algorithm_version,
+        coefficients_json: fit.coefficients_json,
+        rms: fit.rms,
+        rejected_reasons: fit.rejected_reasons,
+    }
+}
+
+/// Why a rejected version cannot be made active.
+pub(super) fn rejected_conflict(serial: &str, version: i64, reasons: &[String]) -> StoreError {
+    StoreError::Conflict(format!(
+        "version {version} of {serial:?} was rejected by the acceptance limits ({}); a rejected \
+         version cannot be activated",
+        reasons.join("; ")
+    ))
+}
+
+/// The active version with its generation ([`VERSION_COLUMNS`] and `a.generation`).
+#[derive(FromRow)]
+pub(super) struct ActiveRow {
+    #[sqlx(flatten)]
+    v: VersionRow,
+    generation: i64,
+}
+
+impl TryFrom<ActiveRow> for super::ActiveVersion {
+    type Error = StoreError;
+    fn try_from(r: ActiveRow) -> StoreResult<Self> {
+        Ok(super::ActiveVersion {
+            version: r.v.try_into()?,
+            generation: r.generation,
+        })
+    }
+}
+
+/// An earlier upload found by its bytes or its key ([`VERSION_COLUMNS`], the session's hash, and
+/// whether the key matched).
+#[derive(FromRow)]
+pub(super) struct PriorRow {
+    #[sqlx(flatten)]
+    v: VersionRow,
+    session_sha256: String,
+    by_key: bool,
+}
+
+impl TryFrom<PriorRow> for PriorUpload {
+    type Error = StoreError;
+    fn try_from(r: PriorRow) -> StoreResult<Self> {
+        let v = Version::try_from(r.v)?;
+        let key = format!("id {}", v.session_id);
+        Ok(PriorUpload {
+            sha256: sha256("sessions", "sha256", &key, r.session_sha256)?,
+            outcome: UploadOutcome {
+                session_id: v.session_id,
+                version: v,
+                generation: 0,
+            },
+            by_key: r.by_key,
+        })
+    }
+}
+
+#[derive(FromRow)]
+pub(super) struct DeviceRow {
+    serial: String,
+    model: Option<String>,
+    revision: Option<String>,
+    first_seen: String,
+    active_version: Option<i64>,
+    versions: i64,
+    sessions: i64,
+}
+
+impl TryFrom<DeviceRow> for Device {
+    type Error = StoreError;
+    fn try_from(r: DeviceRow) -> StoreResult<Self> {
+        let key = format!("serial {:?}", r.serial);
+        Ok(Device {
+            first_seen: timestamp("devices", "first_seen", &key, r.first_seen)?,
+            serial: r.serial,
+            model: r.model,
+            revision: r.revision,
+            active_version: r.active_version,
+            versions: r.versions,
+            sessions: r.sessions,
+        })
+    }
+}
+
+#[derive(FromRow)]
+pub(super) struct SessionRow {
+    id: i64,
+    serial: String,
+    station: Option<String>,
+    operator: Option<String>,
+    uploaded_at: String,
+    content_type: String,
+    sha256: String,
+    size_bytes: i64,
+    row_count: i64,
+    steps_json: String,
+    settings_json: String,
+    uploaded_by: Option<i64>,
+}
+
+impl TryFrom<SessionRow> for SessionMeta {
+    type Error = StoreError;
+    fn try_from(r: SessionRow) -> StoreResult<Self> {
+        const TABLE: &str = "sessions";
+        let key = format!("id {}", r.id);
+        Ok(SessionMeta {
+            uploaded_at: timestamp(TABLE, "uploaded_at", &key, r.uploaded_at)?,
+            content_type: content_type(TABLE, &key, r.content_type)?,
+            sha256: sha256(TABLE, "sha256", &key, r.sha256)?,
+            steps_json: json_text(TABLE, "steps_json", &key, r.steps_json)?,
+            settings_json: json_text(TABLE, "settings_json", &key, r.settings_json)?,
+            id: r.id,
+            serial: r.serial,
+            station: r.station,
+            operator: r.operator,
+            size_bytes: r.size_bytes,
+            row_count: r.row_count,
+            uploaded_by: r.uploaded_by,
+        })
+    }
+}
+
+#[derive(FromRow)]
+pub(super) struct RawRow {
+    id: i64,
+    serial: String,
+    content_type: String,
+    raw: Vec<u8>,
+    client_gzip: bool,
+    raw_codec: String,
+}
+
+impl TryFrom<RawRow> for RawSession {
+    type Error = StoreError;
+    fn try_from(r: RawRow) -> StoreResult<Self> {
+        const TABLE: &str = "sessions";
+        let key = format!("id {}", r.id);
+        let stored = StoredRaw::from_columns(&r.raw_codec, r.client_gzip, r.raw)
+            .map_err(|reason| corrupt(TABLE, "raw_codec", &key, reason))?;
+        Ok(RawSession {
+            content_type: content_type(TABLE, &key, r.content_type)?,
+            id: r.id,
+            serial: r.serial,
+            stored,
+        })
+    }
+}
+
+#[derive(FromRow)]
+pub(super) struct HistoryDbRow {
+    judged_model: Option<String>,
+    station: Option<String>,
+    operator: Option<String>,
+    #[sqlx(flatten)]
+    v: VersionRow,
+}
+
+impl TryFrom<HistoryDbRow> for HistoryRow {
+    type Error = StoreError;
+    fn try_from(r: HistoryDbRow) -> StoreResult<Self> {
+        let v = Version::try_from(r.v)?;
+        Ok(HistoryRow {
+            rejected: v.rejected_reasons.is_some(),
+            serial: v.serial,
+            model: r.judged_model,
+            station: r.station,
+            operator: r.operator,
+            version: v.version,
+            session_id: v.session_id,
+            created_at: v.created_at,
+            active: v.active,
+            rms: v.rms,
+        })
+    }
+}
+
+#[derive(FromRow)]
+pub(super) struct TokenRow {
+    id: i64,
+    name: String,
+    role: String,
+    serial_prefix: Option<String>,
+    created_at: String,
+    revoked_at: Option<String>,
+}
+
+impl TryFrom<TokenRow> for TokenRecord {
+    type Error = StoreError;
+    fn try_from(r: TokenRow) -> StoreResult<Self> {
+        const TABLE: &str = "api_tokens";
+        let key = format!("id {}", r.id);
+        Ok(TokenRecord {
+            role: r
+                .role
+                .parse()
+                .map_err(|reason: String| corrupt(TABLE, "role", &key, reason))?,
+            created_at: timestamp(TABLE, "created_at", &key, r.created_at)?,
+            revoked_at: optional_timestamp(TABLE, "revoked_at", &key, r.revoked_at)?,
+            id: r.id,
+            name: r.name,
+            serial_prefix: r.serial_prefix,
+        })
+    }
+}
+
+#[derive(FromRow)]
+pub(super) struct AuditRow {
+    id: i64,
+    at: String,
+    actor: String,
+    action: String,
+    serial: String,
+    session_id: Option<i64>,
+    version: Option<i64>,
+    detail: Option<String>,
+}
+
+impl TryFrom<AuditRow> for AuditEvent {
+    type Error = StoreError;
+    fn try_from(r: AuditRow) -> StoreResult<Self> {
+        let key = format!("id {}", r.id);
+        Ok(AuditEvent {
+            at: timestamp("audit_events", "at", &key, r.at)?,
+            id: r.id,
+            actor: r.actor,
+            action: r.action,
+            serial: r.serial,
+            session_id: r.session_id,
+            version: r.version,
+            detail: r.detail,
+        })
+    }
+}
+
+#[derive(FromRow)]
+pub(super) struct LimitsRow {
+    model: String,
+    limits_json: String,
+    updated_at: String,
+    updated_by: String,
+}
+
+impl TryFrom<LimitsRow> for ModelLimits {
+    type Error = StoreError;
+    fn try_from(r: LimitsRow) -> StoreResult<Self> {
+        const TABLE: &str = "model_limits";
+        let key = format!("model {:?}", r.model);
+        Ok(ModelLimits {
+            limits_json: json_text(TABLE, "limits_json", &key, r.limits_json)?,
+            updated_at: timestamp(TABLE, "updated_at", &key, r.updated_at)?,
+            model: r.model,
+            updated_by: r.updated_by,
+        })
+    }
+}
+
+/// Converts every row, stopping at the first corrupt one.
+pub(super) fn all<R, T>(rows: Vec<R>) -> StoreResult<Vec<T>>
+where
+    T: TryFrom<R, Error = StoreError>,
+{
+    rows.into_iter().map(T::try_from).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn token(role: &str, created_at: &str) -> TokenRow {
+        TokenRow {
+            id: 7,
+            name: "t".into(),
+            role: role.into(),
+            serial_prefix: None,
+            created_at: created_at.into(),
+            revoked_at: None,
+        }
+    }
+
+    #[test]
+    fn a_good_row_converts() {
+        let t = TokenRecord::try_from(token("qa", "2026-12-12T15:17:16.123Z")).unwrap();
+        assert_eq!(t.role, crate::auth::Role::Qa);
+    }
+
+    #[test]
+    fn corrupt_values_name_table_column_and_key() {
+        let e = TokenRecord::try_from(token("superuser", "2026-12-12T15:17:16.123Z")).unwrap_err();
+        assert!(
+            matches!(&e, StoreError::Corrupt { table: "api_tokens", column: "role", key, .. } if key == "id 7"),
+            "{e}"
+        );
+        // The issue's example of a timestamp that a hand-written check let through.
+        let e = TokenRecord::try_from(token("qa", "2026-99-99T::Z")).unwrap_err();
+        assert!(
+            matches!(
+                &e,
+                StoreError::Corrupt {
+                    column: "created_at",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let short = sha256("sessions", "sha256", &"id 1", "abc".into()).unwrap_err();
+        assert!(short.to_string().contains("3 characters"), "{short}");
+        let upper = "A".repeat(64);
+        assert!(sha256("sessions", "sha256", &"id 1", upper).is_err());
+        assert!(json_text("sessions", "steps_json", &"id 1", "[1, 2".into()).is_err());
+        assert!(json_text("sessions", "steps_json", &"id 1", "[1, 2] x".into()).is_err());
+        assert!(content_type("sessions", &"id 1", "text/plain".into()).is_err());
+    }
+
+    #[test]
+    fn reasons_round_trip_through_their_json() {
+        let reasons = vec!["x: \"quoted\"".to_string(), "ünïcode".to_string()];
+        let json = reasons_json(&reasons);
+        assert_eq!(serde_json::from_str::<Vec<String>>(&json).unwrap(), reasons);
+    }
+}
