@@ -25,6 +25,16 @@ async fn execute(database: &str, sql: &str) {
     }
 }
 
+/// `bytes` as an SQL literal of the database's dialect.
+fn bytes_literal(database: &str, bytes: &[u8]) -> String {
+    let hex: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+    if database.starts_with("sqlite:") {
+        format!("X'{hex}'")
+    } else {
+        format!("'\\x{hex}'::bytea")
+    }
+}
+
 fn gzip(bytes: &[u8]) -> Vec<u8> {
     let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
     e.write_all(bytes).unwrap();
@@ -102,6 +112,37 @@ async fn raw_sessions_round_trip_and_corrupt_rows_are_a_logged_500() {
     };
     assert_eq!(codecs, ["zstd", "zstd", "zstd", "zstd", "zstd", "gzip"]);
 
+    // A row as every row from before the codec column holds it: the server's gzip, which the
+    // migration labelled `gzip`. It still reads byte for byte, and refits; so do the zstd and
+    // the client-gzip rows.
+    execute(
+        &database,
+        &format!(
+            "UPDATE sessions SET raw = {}, raw_codec = 'gzip', client_gzip = {} WHERE id = {}",
+            bytes_literal(&database, &gzip(&sent[3])),
+            if database.starts_with("sqlite:") {
+                "0"
+            } else {
+                "false"
+            },
+            ids[3]
+        ),
+    )
+    .await;
+    let (status, headers, body) =
+        get(&admin, server.api(&format!("/sessions/{}/raw", ids[3]))).await;
+    assert_eq!((status, body.as_ref()), (200, &sent[3][..]));
+    assert!(headers.get("content-encoding").is_none());
+    for id in [ids[0], ids[3], ids[5]] {
+        let r = admin
+            .post(server.api(&format!("/sessions/{id}/fit")))
+            .json(&serde_json::json!({}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 201, "refit of session {id}");
+    }
+
     // (what is damaged, the request that reads it, what the log must name)
     let cases = [
         (
@@ -137,11 +178,7 @@ async fn raw_sessions_round_trip_and_corrupt_rows_are_a_logged_500() {
             // A zstd frame's magic bytes, then nothing of the frame.
             format!(
                 "UPDATE sessions SET raw = {} WHERE id = {}",
-                if database.starts_with("sqlite:") {
-                    "X'28b52ffd00'"
-                } else {
-                    "'\\x28b52ffd00'::bytea"
-                },
+                bytes_literal(&database, &[0x28, 0xb5, 0x2f, 0xfd, 0x00]),
                 ids[4]
             ),
             format!("/sessions/{}/raw", ids[4]),
