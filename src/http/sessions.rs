@@ -574,7 +574,6 @@ pub struct SessionDoc {
 }
 
 fn summary(s: &SessionMeta) -> Result<SessionSummary, ApiError> {
-    let what = format!("fit settings of session {}", s.id);
     Ok(SessionSummary {
         id: s.id,
         serial: s.serial.clone(),
@@ -585,7 +584,13 @@ fn summary(s: &SessionMeta) -> Result<SessionSummary, ApiError> {
         sha256: s.sha256.clone(),
         size_bytes: s.size_bytes,
         row_count: s.row_count,
-        settings: stored_json(&what, &s.settings_json)?.to_owned(),
+        settings: stored_json(
+            "sessions",
+            "settings_json",
+            || format!("id {}", s.id),
+            &s.settings_json,
+        )?
+        .to_owned(),
     })
 }
 
@@ -620,7 +625,13 @@ pub async fn get_session(
     AppPath(SessionPath { id }): AppPath<SessionPath>,
 ) -> Result<Json<SessionDoc>, ApiError> {
     let s = app.service.session(id).await?;
-    let steps = stored_json(&format!("steps of session {id}"), &s.steps_json)?.to_owned();
+    let steps = stored_json(
+        "sessions",
+        "steps_json",
+        || format!("id {id}"),
+        &s.steps_json,
+    )?
+    .to_owned();
     Ok(Json(SessionDoc {
         summary: summary(&s)?,
         steps,

@@ -52,14 +52,18 @@ impl CachedActive {
     /// form carries the signature at its end, the JSON form in its `signature` member.
     pub fn render(active: &ActiveVersion, key: &Keypair) -> Result<Self, ServiceError> {
         let v = &active.version;
-        let set: CoefficientSet = serde_json::from_str(&v.coefficients_json).map_err(|e| {
-            StoreError::Corrupt(format!(
-                "coefficient set of {} version {}: {e}",
-                v.serial, v.version
-            ))
-        })?;
-        let number = u32::try_from(v.version).map_err(|_| {
-            StoreError::Corrupt(format!("{} version {} exceeds u32", v.serial, v.version))
+        let set: CoefficientSet =
+            serde_json::from_str(&v.coefficients_json).map_err(|e| StoreError::Corrupt {
+                table: "coefficient_sets",
+                column: "coefficients_json",
+                key: format!("serial {:?} version {}", v.serial, v.version),
+                reason: format!("not a coefficient set: {e}"),
+            })?;
+        let number = u32::try_from(v.version).map_err(|_| StoreError::Corrupt {
+            table: "coefficient_sets",
+            column: "version",
+            key: format!("serial {:?} version {}", v.serial, v.version),
+            reason: "exceeds u32".into(),
         })?;
         let binary = key
             .sign_binary(&FirmwareSet::from_set(&v.serial, number, &set))

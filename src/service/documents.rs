@@ -158,8 +158,18 @@ pub struct SignedVersionBody<'a> {
 
 /// The stored JSON text `json` of `what`, checked to be JSON; a stored record that is not is
 /// [`StoreError::Corrupt`], never a silent default.
-pub fn stored_json<'a>(what: &str, json: &'a str) -> Result<&'a RawValue, StoreError> {
-    serde_json::from_str(json).map_err(|e| StoreError::Corrupt(format!("{what}: {e}")))
+pub fn stored_json<'a>(
+    table: &'static str,
+    column: &'static str,
+    key: impl FnOnce() -> String,
+    json: &'a str,
+) -> Result<&'a RawValue, StoreError> {
+    serde_json::from_str(json).map_err(|e| StoreError::Corrupt {
+        table,
+        column,
+        key: key(),
+        reason: format!("not JSON: {e}"),
+    })
 }
 
 impl<'a> VersionBody<'a> {
@@ -167,7 +177,9 @@ impl<'a> VersionBody<'a> {
         Ok(VersionBody {
             summary: VersionSummary::from(v),
             coefficients: stored_json(
-                &format!("coefficient set of {} version {}", v.serial, v.version),
+                "coefficient_sets",
+                "coefficients_json",
+                || format!("serial {:?} version {}", v.serial, v.version),
                 &v.coefficients_json,
             )?,
         })

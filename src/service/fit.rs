@@ -10,11 +10,9 @@ use crate::calib::coefficients::CoefficientSet;
 use crate::calib::error::FitError;
 use crate::calib::fit::fit_within;
 use crate::ingest::{Bounded, BoundedError, IngestError, SessionFormat, read_session};
-use crate::store::{AxisRms, NewFit};
+use crate::store::codec::CompressError;
+use crate::store::{AxisRms, NewFit, StoredRaw};
 use bytes::Bytes;
-use flate2::Compression;
-use flate2::write::GzEncoder;
-use std::io::Write;
 
 pub const GZIP_MAGIC: [u8; 2] = [0x1f, 0x8b];
 
@@ -119,22 +117,11 @@ fn session_error(error: IngestError, compressed: usize) -> ServiceError {
     }
 }
 
-/// The raw bytes to store: the client's gzip untouched (the body's own buffer when nothing else
-/// holds it), else our gzip of the exact bytes, compressed within the job's budget.
-pub fn keep_raw(body: Bytes, budget: &Budget) -> ServiceResult<(Vec<u8>, bool)> {
-    if body.starts_with(&GZIP_MAGIC) {
-        return Ok((Vec::from(body), true));
-    }
-    const PIECE: usize = 1 << 20;
-    let mut encoder = GzEncoder::new(Vec::with_capacity(body.len() / 3), Compression::fast());
-    for piece in body.chunks(PIECE) {
-        budget.check().map_err(out_of_budget)?;
-        encoder
-            .write_all(piece)
-            .map_err(|e| ServiceError::internal("compressing the raw session", e))?;
-    }
-    encoder
-        .finish()
-        .map(|gz| (gz, false))
-        .map_err(|e| ServiceError::internal("compressing the raw session", e))
+/// The raw bytes to store (`store::codec`): the client's gzip untouched, else the zstd of the
+/// exact bytes, compressed within the job's budget.
+pub fn keep_raw(body: Bytes, budget: &Budget) -> ServiceResult<StoredRaw> {
+    StoredRaw::compress(body, || budget.check()).map_err(|e| match e {
+        CompressError::Stopped(out) => out_of_budget(out),
+        CompressError::Io(e) => ServiceError::internal("compressing the raw session", e),
+    })
 }

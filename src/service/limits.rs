@@ -15,7 +15,13 @@ pub struct StoredLimits {
 
 fn parse(stored: &ModelLimits) -> ServiceResult<Limits> {
     serde_json::from_str(&stored.limits_json).map_err(|e| {
-        StoreError::Corrupt(format!("stored limits of {:?}: {e}", stored.model)).into()
+        StoreError::Corrupt {
+            table: "model_limits",
+            column: "limits_json",
+            key: format!("model {:?}", stored.model),
+            reason: format!("not a set of limits: {e}"),
+        }
+        .into()
     })
 }
 

@@ -8,7 +8,7 @@ use super::sessions::no_session;
 use super::upload::stored_format;
 use super::values::FitParams;
 use super::{Caller, Service};
-use crate::store::UploadOutcome;
+use crate::store::{StoreError, UploadOutcome};
 
 impl Service {
     pub async fn refit(
@@ -31,7 +31,7 @@ impl Service {
         // fitted with them.
         let mut reservation = Reservation::default();
         self.inflight
-            .reserve(&mut reservation, raw.raw.len() as u64)
+            .reserve(&mut reservation, raw.stored.bytes().len() as u64)
             .await?;
         let inflated_limit = self.inflated_limit;
         let fitted = self
@@ -42,7 +42,11 @@ impl Service {
                     budget,
                     inflated_limit,
                 };
-                ingest_and_fit(&raw.raw, format, &params, limits.as_ref(), bounds).map_err(|e| {
+                let readable = raw.readable(inflated_limit).map_err(|e| match e {
+                    e @ StoreError::RawTooLarge { .. } => ServiceError::Unfittable(e.to_string()),
+                    e => e.into(),
+                })?;
+                ingest_and_fit(&readable, format, &params, limits.as_ref(), bounds).map_err(|e| {
                     match e {
                         ServiceError::InvalidSession(message)
                         | ServiceError::SessionTooLarge(message) => {

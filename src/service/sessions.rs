@@ -37,32 +37,21 @@ impl Service {
             .raw_session(id)
             .await?
             .ok_or_else(|| no_session(id))?;
-        if raw.client_gzip {
+        if let Some(gzip) = raw.stored.client_gzip() {
             return Ok(RawBytes {
                 content_type: raw.content_type,
-                bytes: Bytes::from(raw.raw),
+                bytes: Bytes::copy_from_slice(gzip),
                 gzip: true,
             });
         }
-        let stored = raw.raw;
+        let limit = self.inflated_limit;
+        let content_type = raw.content_type.clone();
         let bytes = self
             .fit_pool
-            .run(move |_budget| {
-                let mut out = Vec::with_capacity(stored.len() * 3);
-                std::io::Read::read_to_end(
-                    &mut flate2::read::GzDecoder::new(&stored[..]),
-                    &mut out,
-                )
-                .map_err(|e| {
-                    ServiceError::Store(crate::store::StoreError::Corrupt(format!(
-                        "stored raw session {id}: {e}"
-                    )))
-                })?;
-                Ok(out)
-            })
+            .run(move |_budget| Ok(raw.original(limit)?))
             .await?;
         Ok(RawBytes {
-            content_type: raw.content_type,
+            content_type,
             bytes: Bytes::from(bytes),
             gzip: false,
         })

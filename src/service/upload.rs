@@ -120,7 +120,7 @@ impl Service {
         // take a client's gzip as it is, without a copy, and a plain body is freed before the
         // insert.
         let inflated_limit = self.inflated_limit;
-        let (fitted, raw, client_gzip) = self
+        let (fitted, raw) = self
             .fit_pool
             .run(move |budget| {
                 let _held = reservation;
@@ -129,8 +129,8 @@ impl Service {
                     inflated_limit,
                 };
                 let fitted = ingest_and_fit(&body, format, &params, limits.as_ref(), bounds)?;
-                let (raw, client_gzip) = keep_raw(body, budget)?;
-                Ok((fitted, raw, client_gzip))
+                let raw = keep_raw(body, budget)?;
+                Ok((fitted, raw))
             })
             .await?;
         let upload = NewUpload {
@@ -142,7 +142,6 @@ impl Service {
             actor: caller.name.clone(),
             content_type: media_type(format).to_string(),
             raw,
-            client_gzip,
             sha256: sha256.clone(),
             size_bytes,
             row_count: fitted.rows as i64,
