@@ -3,9 +3,10 @@
 //!
 //! - A client's own gzip body is kept as sent (`client_gzip`, codec `gzip`): a download returns
 //!   those very bytes with `Content-Encoding: gzip`.
-//! - A plain body is compressed with zstd at [`ZSTD_LEVEL`] (codec `zstd`). zstd's level 1 takes a
-//!   fraction of the CPU time of gzip's fastest level (miniz_oxide), which was half of an upload's
-//!   CPU time, and its frames are smaller (BENCHMARKS.md, "Uploads").
+//! - A plain body is compressed with zstd at [`ZSTD_LEVEL`] (codec `zstd`). zstd's level 1 takes
+//!   about half the CPU time of gzip's fastest level (miniz_oxide), which was half of an upload's
+//!   CPU time, and its frames are some 16% smaller (BENCHMARKS.md, "Uploads against the fit
+//!   ceiling").
 //! - Rows written before the codec column existed hold gzip (codec `gzip`, not `client_gzip`),
 //!   and read as ever.
 //!
