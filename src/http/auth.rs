@@ -70,6 +70,13 @@ impl TokenCache {
         }
     }
 
+    /// Forgets every lookup: a token was revoked or changed (by any process, [`crate::store::changes`]).
+    pub fn clear(&self) {
+        if let Ok(mut map) = self.map.write() {
+            map.clear();
+        }
+    }
+
     /// The caller holding `token`, from the cache or the repository.
     pub async fn lookup(
         &self,

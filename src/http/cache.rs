@@ -75,6 +75,9 @@ impl CachedActive {
 #[derive(Default)]
 pub struct ActiveCache {
     map: RwLock<HashMap<String, Arc<CachedActive>>>,
+    /// Per device, the newest generation another process is known to have made active
+    /// ([`ActiveCache::invalidate`]): an entry older than it is stale, and is not put.
+    floors: RwLock<HashMap<String, i64>>,
 }
 
 impl ActiveCache {
@@ -86,6 +89,13 @@ impl ActiveCache {
     /// readers that loaded an older state cannot overwrite a newer one.
     pub fn put(&self, serial: &str, entry: CachedActive) -> Arc<CachedActive> {
         let entry = Arc::new(entry);
+        // Held while putting, so that an invalidation comes wholly before or after the put.
+        let Ok(floors) = self.floors.read() else {
+            return entry;
+        };
+        if floors.get(serial).is_some_and(|f| entry.generation < *f) {
+            return entry;
+        }
         let Ok(mut map) = self.map.write() else {
             return entry;
         };
@@ -95,6 +105,21 @@ impl ActiveCache {
                 map.insert(serial.to_string(), entry.clone());
                 entry
             }
+        }
+    }
+
+    /// Another process made a version of `serial` active with `generation`: an older entry is
+    /// dropped, and an older one loaded meanwhile (a fetch racing the change) will not be put.
+    pub fn invalidate(&self, serial: &str, generation: i64) {
+        let Ok(mut floors) = self.floors.write() else {
+            return;
+        };
+        let floor = floors.entry(serial.to_string()).or_insert(generation);
+        *floor = (*floor).max(generation);
+        if let Ok(mut map) = self.map.write()
+            && map.get(serial).is_some_and(|e| e.generation < generation)
+        {
+            map.remove(serial);
         }
     }
 }

@@ -2,6 +2,7 @@
 //! shutdown.
 
 mod accept;
+mod cache_sync;
 mod connection;
 pub mod fd_limit;
 mod head_errors;
@@ -205,6 +206,14 @@ impl Server {
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> Result<(), ServerError> {
         crate::http::observability::spawn_metrics_upkeep();
+        // Other replicas' writes, applied to this one's caches (PostgreSQL only).
+        let sync = self.repo.changes().map(|changes| {
+            AbortOnDrop(tokio::spawn(cache_sync::run(
+                changes,
+                self.state.cache.clone(),
+                self.state.tokens.clone(),
+            )))
+        });
         let fit_pool = self.state.fit_pool.clone();
         let app = app(self.state);
         let limits = self.connections;
@@ -260,8 +269,18 @@ impl Server {
                 "fits still running at the fit deadline; exiting without them"
             );
         }
+        drop(sync);
         self.repo.close().await;
         result.and(others.map(drop)).map_err(ServerError::Serve)
+    }
+}
+
+/// A task that ends with its owner.
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
     }
 }
 

@@ -3,6 +3,7 @@
 //! PostgreSQL in [`postgres`]. [`connect`] picks one from the database URL's scheme.
 
 pub mod backup;
+pub mod changes;
 pub mod postgres;
 pub mod sqlite;
 pub mod transfer;
@@ -500,6 +501,12 @@ pub trait Repository: Send + Sync + 'static {
     async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>>;
     /// Closes the connections (SQLite: checkpointing the WAL). Calls after it fail.
     async fn close(&self);
+    /// What any process commits to the shared database, for the caches of a server with
+    /// replicas ([`changes`]); `None` where the server is the database's only writer (SQLite).
+    /// Starts a task on the current Tokio runtime, which ends when the receiver is dropped.
+    fn changes(&self) -> Option<tokio::sync::mpsc::Receiver<changes::Change>> {
+        None
+    }
 }
 
 /// Now as RFC 3339 UTC with milliseconds, e.g. `2026-12-12T15:17:16.123Z`.

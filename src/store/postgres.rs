@@ -830,4 +830,8 @@ impl Repository for PostgresRepository {
     async fn close(&self) {
         PostgresRepository::close(self).await;
     }
+
+    fn changes(&self) -> Option<tokio::sync::mpsc::Receiver<super::changes::Change>> {
+        Some(super::changes::postgres_feed(self.pool.clone()))
+    }
 }
