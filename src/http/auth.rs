@@ -9,13 +9,15 @@
 //! - a `station` token may only read the sessions it uploaded.
 //!
 //! Token lookups are cached in memory for [`TOKEN_CACHE_TTL`], so the device fetch does not hit
-//! SQLite per request; a token revoked with the CLI (another process) stops working within that
-//! time.
+//! the database per request; a token revoked with the CLI (another process) stops working within
+//! that time, and on PostgreSQL as soon as the change feed tells ([`crate::store::changes`]).
+//! While the database cannot be reached, a lookup made earlier stands (nothing can be revoked
+//! without the database).
 
 use super::AppState;
 use super::error::ApiError;
 use crate::auth::{Role, token_digest};
-use crate::store::Repository;
+use crate::store::{Repository, StoreError};
 use axum::extract::{FromRequestParts, MatchedPath, RawPathParams, Request, State};
 use axum::http::request::Parts;
 use axum::http::{Method, header};
@@ -84,15 +86,22 @@ impl TokenCache {
         token: &str,
     ) -> Result<Option<Arc<Caller>>, ApiError> {
         let digest = token_digest(token);
-        if let Ok(map) = self.map.read()
-            && let Some((at, caller)) = map.get(&digest)
+        let cached = self.map.read().ok().and_then(|map| map.get(&digest).cloned());
+        if let Some((at, caller)) = &cached
             && at.elapsed() < self.ttl
         {
             return Ok(caller.clone());
         }
-        let caller = repo
-            .token_by_hash(&crate::hex::encode(&digest))
-            .await?
+        let record = match repo.token_by_hash(&crate::hex::encode(&digest)).await {
+            Ok(record) => record,
+            // The database away: no token can be revoked meanwhile either, so the last answer
+            // stands, and devices go on fetching cached sets through an outage.
+            Err(StoreError::Unreachable(_) | StoreError::Busy(_)) if cached.is_some() => {
+                return Ok(cached.and_then(|(_, caller)| caller));
+            }
+            Err(e) => return Err(e.into()),
+        };
+        let caller = record
             .filter(|t| t.revoked_at.is_none())
             .map(|t| {
                 Arc::new(Caller {

@@ -88,6 +88,15 @@ impl From<StoreError> for ApiError {
         match e {
             StoreError::Conflict(m) => ApiError::Conflict(m),
             e @ StoreError::ModelConflict { .. } => ApiError::Conflict(e.to_string()),
+            // No connection of the pool came free, nor could a new one be made, in time: the
+            // database server may be away as well as overloaded.
+            StoreError::Busy(sqlx::Error::PoolTimedOut) => {
+                super::observability::record_db_error();
+                tracing::warn!("no database connection within the pool's acquire timeout");
+                ApiError::DatabaseBusy(format!(
+                    "no database connection was to be had in time (the database server is                      overloaded or not reachable); try again in {RETRY_AFTER_SECS} s"
+                ))
+            }
             StoreError::Busy(e) => {
                 super::observability::record_db_error();
                 tracing::warn!(error = %e, "the database is busy");

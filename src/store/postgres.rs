@@ -8,8 +8,8 @@
 //! `(serial, version)` primary key refuses a duplicate whatever happens.
 //!
 //! A write waits at most [`WRITE_BUSY_TIMEOUT`] for a lock (`lock_timeout`: another process's
-//! `LOCK TABLE`, a long transaction on the device's row) and at most [`ACQUIRE_TIMEOUT`] for a
-//! connection; then it fails with [`StoreError::Busy`], which the API answers 503 with
+//! `LOCK TABLE`, a long transaction on the device's row) and at most [`POOL_ACQUIRE_TIMEOUT`]
+//! for a connection; then it fails with [`StoreError::Busy`], which the API answers 503 with
 //! `Retry-After`, as on SQLite. A connection that breaks or a server that is shutting down or
 //! starting is [`StoreError::Unreachable`], answered the same way.
 //!
@@ -31,9 +31,13 @@ use sqlx::{AssertSqlSafe, Connection, FromRow, PgExecutor, Postgres, Transaction
 use std::str::FromStr;
 use std::time::Duration;
 
-/// How long a request waits for a free connection of the pool before it fails, and start-up for
-/// its first connection.
+/// How long start-up waits for its first connection (the database may be starting too).
 pub const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long a request waits for a connection of the pool, a free one or a new one, before it
+/// fails with [`StoreError::Busy`] (503, `Retry-After`). While the server is down a new
+/// connection is refused and sqlx tries again until this time is up: short, so that writes and
+/// `/readyz` answer 503 promptly through an outage rather than hang.
+pub const POOL_ACQUIRE_TIMEOUT: Duration = Duration::from_secs(2);
 /// Longest a statement may run (PostgreSQL's `statement_timeout`), so no query holds a
 /// connection and its locks for ever.
 pub const STATEMENT_TIMEOUT: &str = "30s";
@@ -109,7 +113,7 @@ impl PostgresRepository {
         first.close().await?;
         let pool = PgPoolOptions::new()
             .max_connections(Self::pool_size())
-            .acquire_timeout(ACQUIRE_TIMEOUT)
+            .acquire_timeout(POOL_ACQUIRE_TIMEOUT)
             .connect_with(options)
             .await?;
         Ok(Self { pool })
