@@ -1,15 +1,15 @@
-# NOT YET RUN BY scripts/docker-smoke.sh: prepared for the PostgreSQL backend (issue 9), which is
-# not on this branch yet. Once it lands, the smoke test is to bring this file up too (with a
-# host-networking override like docker-compose.smoke.yml) and upload through one replica and
-# fetch through the other.
-#
 # PostgreSQL 15, two gyrocal replicas on it and nginx in front on port 8080:
 #   export GYROCAL_PG_PASSWORD=...      # required; PostgreSQL's password for user gyrocal
 #   COMPOSE_DOCKER_CLI_BUILD=1 DOCKER_BUILDKIT=1 docker-compose -f docker-compose.postgres.yml up -d --build
 #   docker-compose -f docker-compose.postgres.yml exec -T gyrocal-1 gyrocal token create --role admin --name ops-alice | tail -n 1
 # Both replicas sign with the same key: it lives on the shared volume gyrocal-key, created by
 # gyrocal-1 on its first start (gyrocal-2 starts once gyrocal-1 is healthy). Back it up once
-# (docs/operations.md, "Container"); back up the database with pg_dump.
+# (docs/operations.md, "Container"); back up the database with pg_dump:
+#   docker-compose -f docker-compose.postgres.yml exec -T postgres pg_dump -U gyrocal --format=custom gyrocal >gyrocal-$(date -u +%Y%m%dT%H%M%SZ).dump
+# The replicas keep their caches in step through PostgreSQL's LISTEN/NOTIFY (docs/operations.md,
+# "Several replicas"). scripts/docker-smoke.sh brings this file up (with
+# docker-compose.postgres-smoke.yml: host networking on free ports), uploads through one replica
+# and fetches through the other and through nginx.
 x-gyrocal: &gyrocal
   build: .
   image: gyrocal:latest
@@ -68,25 +68,31 @@ services:
     restart: unless-stopped
     ports:
       - "8080:80"
+    environment:
+      # Where nginx listens and the replicas it spreads requests over.
+      NGINX_PORT: "80"
+      GYROCAL_REPLICA_1: "gyrocal-1:8080"
+      GYROCAL_REPLICA_2: "gyrocal-2:8080"
     depends_on:
       gyrocal-1:
         condition: service_healthy
       gyrocal-2:
         condition: service_healthy
-    # The site's configuration, written at start so that this file is the whole deployment.
-    # `$$` is a literal `$` for nginx.
+    # The site's configuration, written at start so that this file is the whole deployment
+    # (in place of the official image's default.conf, which would take port 80 first).
+    # `$$` is a literal `$` for the shell; `\$$` a literal `$` for nginx.
     command:
       - sh
       - -c
       - |
-        cat >/etc/nginx/conf.d/gyrocal.conf <<'NGINX'
+        cat >/etc/nginx/conf.d/default.conf <<NGINX
         upstream gyrocal {
-            server gyrocal-1:8080 max_fails=1 fail_timeout=5s;
-            server gyrocal-2:8080 max_fails=1 fail_timeout=5s;
+            server $${GYROCAL_REPLICA_1} max_fails=1 fail_timeout=5s;
+            server $${GYROCAL_REPLICA_2} max_fails=1 fail_timeout=5s;
             keepalive 32;
         }
         server {
-            listen 80;
+            listen $${NGINX_PORT};
             # gyrocal enforces its own limit (GYROCAL_BODY_LIMIT); nginx must not be smaller.
             client_max_body_size 64m;
             proxy_request_buffering off;
@@ -94,16 +100,17 @@ services:
                 proxy_pass http://gyrocal;
                 proxy_http_version 1.1;
                 proxy_set_header Connection "";
-                proxy_set_header Host $$host;
-                proxy_set_header X-Forwarded-For $$proxy_add_x_forwarded_for;
+                proxy_set_header Host \$$host;
+                proxy_set_header X-Forwarded-For \$$proxy_add_x_forwarded_for;
                 proxy_read_timeout 120s;
-                # Failed connections go to the other replica; a request already sent is
-                # not repeated for POST (nginx retries non-idempotent methods only if told to).
+                # Failed connections and a replica's 503 (not ready: its database away) go to
+                # the other replica; a POST already sent is not repeated (nginx retries
+                # non-idempotent methods only if told to).
                 proxy_next_upstream error timeout http_502 http_503;
             }
         }
         NGINX
-        exec nginx -g 'daemon off;'
+        nginx -t -q && exec nginx -g 'daemon off;'
 
 volumes:
   postgres-data:

@@ -10,7 +10,10 @@
 #      If-None-Match) and the same signing key, and its health check reports `healthy` on the
 #      non-default port;
 #   6. brings up docker-compose.yml (with docker-compose.smoke.yml), checks /readyz and the
-#      health check through it, and runs the file's documented backup commands twice.
+#      health check through it, and runs the file's documented backup commands twice;
+#   7. brings up docker-compose.postgres.yml (with docker-compose.postgres-smoke.yml): PostgreSQL,
+#      two replicas, nginx; checks readiness and health, uploads through gyrocal-1 and fetches
+#      the same signed bytes and ETag through gyrocal-2 and nginx (304 for the ETag at gyrocal-2).
 # Everything it starts is removed on exit, failed or not; the engine keeps running.
 #
 # Environment: GYROCAL_DOCKER_ENGINE (path of engine.sh; default: shared/docker/engine.sh in
@@ -246,5 +249,63 @@ docker-compose stop >/dev/null
 docker-compose down -v >/dev/null 2>&1
 compose_s=$((SECONDS - phase_start))
 
+# --- PostgreSQL, two replicas, nginx -------------------------------------------------------
+phase "docker-compose.postgres.yml"
+phase_start=$SECONDS
+export COMPOSE_FILE=$tmp/compose-postgres.yml
+export GYROCAL_PG_PASSWORD=smoke-$$-$RANDOM
+export GYROCAL_SMOKE_PG_PORT GYROCAL_SMOKE_PORT_1 GYROCAL_SMOKE_PORT_2 GYROCAL_SMOKE_NGINX_PORT
+GYROCAL_SMOKE_PG_PORT=$(free_port)
+GYROCAL_SMOKE_PORT_1=$(free_port)
+GYROCAL_SMOKE_PORT_2=$(free_port)
+GYROCAL_SMOKE_NGINX_PORT=$(free_port)
+env -u COMPOSE_FILE docker-compose -f docker-compose.postgres.yml -f docker-compose.postgres-smoke.yml config |
+  "$compose_python" -c 'import sys, yaml
+config = yaml.safe_load(sys.stdin)
+for service in config["services"].values():
+    service.pop("ports", None)
+yaml.safe_dump(config, sys.stdout)' >"$COMPOSE_FILE"
+# The image is the one built above (gyrocal:smoke); the stand-ins are the engine's.
+docker-compose up -d --no-build 2>"$tmp/compose-up.log" || fail "docker-compose up: $(cat "$tmp/compose-up.log")"
+for p in "$GYROCAL_SMOKE_PORT_1" "$GYROCAL_SMOKE_PORT_2" "$GYROCAL_SMOKE_NGINX_PORT"; do
+  wait_for 90 "GET /readyz on port $p" ready "$p"
+done
+for n in 1 2; do
+  service=$(docker-compose ps -q "gyrocal-$n")
+  port_var=GYROCAL_SMOKE_PORT_$n
+  wait_for 60 "health of gyrocal-$n" healthy_on "$service" "${!port_var}"
+  check_unprivileged "$service"
+done
+token=$(docker-compose exec -T gyrocal-1 gyrocal token create --role admin --name smoke-admin | tail -n 1)
+case $token in gyc_*) ;; *) fail "token create printed '$token'" ;; esac
+auth="Authorization: Bearer $token"
+one=http://127.0.0.1:$GYROCAL_SMOKE_PORT_1
+two=http://127.0.0.1:$GYROCAL_SMOKE_PORT_2
+front=http://127.0.0.1:$GYROCAL_SMOKE_NGINX_PORT
+code=$(curl -sS -o "$tmp/upload.json" -w '%{http_code}' -H "$auth" -H 'content-type: text/csv' \
+  --data-binary "@$tmp/session.csv" "$one/api/v1/devices/SMOKE-PG/sessions")
+[ "$code" = 201 ] || fail "upload through gyrocal-1 answered $code: $(head -c 500 "$tmp/upload.json")"
+fetch_from() {
+  curl -fsS -D "$tmp/$2.headers" -o "$tmp/$2.json" -H "$auth" "$1/api/v1/devices/SMOKE-PG/coefficients"
+}
+fetch_from "$two" pg-two
+fetch_from "$one" pg-one
+fetch_from "$front" pg-front
+[ "$(version_of pg-two)" = 1 ] || fail "gyrocal-2 serves version $(version_of pg-two), not 1"
+[ -n "$(etag_of pg-two)" ] && [ "$(etag_of pg-two)" = "$(etag_of pg-one)" ] ||
+  fail "ETags differ between the replicas: $(etag_of pg-one) and $(etag_of pg-two)"
+[ "$(etag_of pg-front)" = "$(etag_of pg-one)" ] || fail "nginx serves ETag $(etag_of pg-front)"
+cmp -s "$tmp/pg-one.json" "$tmp/pg-two.json" || fail "the replicas sign different bytes"
+code=$(curl -sS -o /dev/null -w '%{http_code}' -H "$auth" -H "If-None-Match: $(etag_of pg-one)" \
+  "$two/api/v1/devices/SMOKE-PG/coefficients")
+[ "$code" = 304 ] || fail "gyrocal-2 answered $code to gyrocal-1's ETag, not 304"
+docker-compose stop >/dev/null
+for n in 1 2; do
+  [ "$($D inspect --format '{{.State.ExitCode}}' "$(docker-compose ps -q "gyrocal-$n")")" = 0 ] ||
+    fail "gyrocal-$n exit code after stop"
+done
+docker-compose down -v >/dev/null 2>&1
+postgres_s=$((SECONDS - phase_start))
+
 echo "docker-smoke: ok in $((SECONDS - started)) s (engine ${engine_s} s, build ${build_s} s," \
-  "run/stop/restart ${run_s} s, compose ${compose_s} s)"
+  "run/stop/restart ${run_s} s, compose ${compose_s} s, postgres compose ${postgres_s} s)"

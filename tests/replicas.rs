@@ -14,9 +14,7 @@ use support::{Served, client_with, create_token_cli, session_csv, test_postgres}
 fn skipped() -> bool {
     let skip = test_postgres().is_none();
     if skip {
-        eprintln!(
-            "skipped: GYROCAL_TEST_POSTGRES is not set (run under scripts/with-postgres.sh)"
-        );
+        eprintln!("skipped: GYROCAL_TEST_POSTGRES is not set (run under scripts/with-postgres.sh)");
     }
     skip
 }
@@ -25,9 +23,20 @@ fn skipped() -> bool {
 fn device_token(database: &str) -> String {
     let out = support::token_cli(
         database,
-        &["create", "--role", "device", "--name", "device-1", "--any-serial"],
+        &[
+            "create",
+            "--role",
+            "device",
+            "--name",
+            "device-1",
+            "--any-serial",
+        ],
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8(out.stdout).expect("utf-8");
     stdout.lines().last().expect("the token").to_string()
 }
@@ -119,7 +128,11 @@ async fn concurrent_uploads_for_one_device_through_two_replicas_number_versions_
         versions.extend(t.await.unwrap());
     }
     versions.sort_unstable();
-    assert_eq!(versions, (1..=18).collect::<Vec<i64>>(), "no gap, no duplicate");
+    assert_eq!(
+        versions,
+        (1..=18).collect::<Vec<i64>>(),
+        "no gap, no duplicate"
+    );
     // Both replicas list the same 18 versions, and the last one is active on both.
     let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
     for server in [&a, &b] {
@@ -161,7 +174,10 @@ async fn a_set_activated_through_one_replica_is_served_by_the_other_within_a_sec
     let (status, etag2, version) = fetch(&admin, &b, "REPL-2", None).await;
     assert_eq!((status, version), (200, Some(2)));
     let (_, etag2_a, _) = fetch(&admin, &a, "REPL-2", None).await;
-    assert_eq!(etag2, etag2_a, "one ETag for one set, whichever replica renders it");
+    assert_eq!(
+        etag2, etag2_a,
+        "one ETag for one set, whichever replica renders it"
+    );
     assert_eq!(fetch(&admin, &b, "REPL-2", Some(&etag2)).await.0, 304);
     assert_eq!(fetch(&admin, &a, "REPL-2", Some(&etag2)).await.0, 304);
 
@@ -181,7 +197,10 @@ async fn a_set_activated_through_one_replica_is_served_by_the_other_within_a_sec
         if status == 200 && version == Some(1) {
             break (etag, activated.elapsed());
         }
-        assert_eq!(status, 304, "B serves version 2 until it hears of the change");
+        assert_eq!(
+            status, 304,
+            "B serves version 2 until it hears of the change"
+        );
         assert!(
             Instant::now() < deadline,
             "B still serves version 2 one second after A activated version 1"
@@ -189,7 +208,10 @@ async fn a_set_activated_through_one_replica_is_served_by_the_other_within_a_sec
         // Paces the polling only; the deadline is what is checked.
         tokio::time::sleep(Duration::from_millis(10)).await;
     };
-    eprintln!("B served the rollback {} ms after A answered", seen_after.as_millis());
+    eprintln!(
+        "B served the rollback {} ms after A answered",
+        seen_after.as_millis()
+    );
     assert_ne!(etag1, etag2);
     let (_, etag1_a, version) = fetch(&admin, &a, "REPL-2", None).await;
     assert_eq!((etag1_a.as_str(), version), (etag1.as_str(), Some(1)));
@@ -228,7 +250,11 @@ async fn a_revoked_token_is_refused_by_every_replica_within_the_token_window() {
         assert_eq!(fetch(&device, server, "REPL-3", None).await.0, 200);
     }
     let out = support::token_cli(&database, &["revoke", "device-1"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let revoked = Instant::now();
     // docs/operations.md: a revoked token is refused within TOKEN_CACHE_TTL (2 s) at the most;
     // the change feed makes it milliseconds.
@@ -339,8 +365,7 @@ fn uploader(
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_replica_killed_mid_upload_loses_nothing_acknowledged_and_leaves_nothing_half_written()
-{
+async fn a_replica_killed_mid_upload_loses_nothing_acknowledged_and_leaves_nothing_half_written() {
     if skipped() {
         return;
     }
@@ -353,9 +378,21 @@ async fn a_replica_killed_mid_upload_loses_nothing_acknowledged_and_leaves_nothi
     // Two uploaders on A (one shares its device with B's uploader), one on B.
     let on_a = [
         uploader(station.clone(), a.api(""), "KILL-A".into(), 0, acks.clone()),
-        uploader(station.clone(), a.api(""), "KILL-AB".into(), 1_000, acks.clone()),
+        uploader(
+            station.clone(),
+            a.api(""),
+            "KILL-AB".into(),
+            1_000,
+            acks.clone(),
+        ),
     ];
-    let on_b = uploader(station.clone(), b.api(""), "KILL-AB".into(), 2_000, acks.clone());
+    let on_b = uploader(
+        station.clone(),
+        b.api(""),
+        "KILL-AB".into(),
+        2_000,
+        acks.clone(),
+    );
     drop(acks);
     let mut acked = Vec::new();
     while acked.iter().filter(|(s, _, _)| s != "KILL-AB").count() < 3 {
@@ -395,7 +432,11 @@ async fn a_replica_killed_mid_upload_loses_nothing_acknowledged_and_leaves_nothi
             .send()
             .await
             .unwrap();
-        assert_eq!(r.status(), 200, "{serial} v{version} acknowledged, then lost");
+        assert_eq!(
+            r.status(),
+            200,
+            "{serial} v{version} acknowledged, then lost"
+        );
         let v: serde_json::Value = r.json().await.unwrap();
         assert_eq!(v["session_id"], *session);
     }
@@ -428,7 +469,8 @@ impl Cluster {
             .filter(|d| d.join("initdb").exists())
             .collect();
         dirs.sort();
-        dirs.pop().expect("an initdb under /usr/lib/postgresql/*/bin")
+        dirs.pop()
+            .expect("an initdb under /usr/lib/postgresql/*/bin")
     }
 
     fn command(&self, program: &str) -> std::process::Command {
@@ -476,14 +518,19 @@ impl Cluster {
         // SAFETY: getuid has no preconditions.
         if unsafe { libc::getuid() } == 0 {
             let mut chown = std::process::Command::new("chown");
-            chown.arg("postgres").arg(cluster.dir.path()).arg(cluster.data());
+            chown
+                .arg("postgres")
+                .arg(cluster.dir.path())
+                .arg(cluster.data());
             cluster.run(chown, "chown postgres");
         }
         let mut initdb = cluster.command("initdb");
-        initdb
-            .arg("-D")
-            .arg(cluster.data())
-            .args(["-U", "postgres", "--auth=trust", "--encoding=UTF8"]);
+        initdb.arg("-D").arg(cluster.data()).args([
+            "-U",
+            "postgres",
+            "--auth=trust",
+            "--encoding=UTF8",
+        ]);
         cluster.run(initdb, "initdb");
         cluster.start();
         cluster
@@ -565,7 +612,11 @@ async fn with_postgresql_stopped_under_load_writes_get_503_and_it_recovers_by_it
     let mut load = Vec::new();
     for (n, server) in [&a, &b].into_iter().enumerate() {
         let jobs: [(&'static str, reqwest::Client, String); 3] = [
-            ("upload", station.clone(), server.api(&format!("/devices/LOAD-{n}/sessions"))),
+            (
+                "upload",
+                station.clone(),
+                server.api(&format!("/devices/LOAD-{n}/sessions")),
+            ),
             (
                 "fetch",
                 device.clone(),
@@ -596,9 +647,10 @@ async fn with_postgresql_stopped_under_load_writes_get_503_and_it_recovers_by_it
                             started,
                             finished,
                             status: r.status().as_u16(),
-                            problem_json: r.headers().get("content-type").is_some_and(|v| {
-                                v.as_bytes() == b"application/problem+json"
-                            }),
+                            problem_json: r
+                                .headers()
+                                .get("content-type")
+                                .is_some_and(|v| v.as_bytes() == b"application/problem+json"),
                             retry_after: r.headers().contains_key("retry-after"),
                         },
                         Err(_) => Seen {
@@ -686,7 +738,10 @@ async fn with_postgresql_stopped_under_load_writes_get_503_and_it_recovers_by_it
             }
         }
         if during(s) && s.kind != "fetch" {
-            assert_eq!(s.status, 503, "{s:?}: no write or readiness without the database");
+            assert_eq!(
+                s.status, 503,
+                "{s:?}: no write or readiness without the database"
+            );
         }
     }
     assert!(tally("upload", 503, &during) >= 2, "uploads were refused");

@@ -86,7 +86,11 @@ impl TokenCache {
         token: &str,
     ) -> Result<Option<Arc<Caller>>, ApiError> {
         let digest = token_digest(token);
-        let cached = self.map.read().ok().and_then(|map| map.get(&digest).cloned());
+        let cached = self
+            .map
+            .read()
+            .ok()
+            .and_then(|map| map.get(&digest).cloned());
         if let Some((at, caller)) = &cached
             && at.elapsed() < self.ttl
         {
@@ -101,16 +105,14 @@ impl TokenCache {
             }
             Err(e) => return Err(e.into()),
         };
-        let caller = record
-            .filter(|t| t.revoked_at.is_none())
-            .map(|t| {
-                Arc::new(Caller {
-                    token_id: t.id,
-                    name: t.name,
-                    role: t.role,
-                    serial_prefix: t.serial_prefix,
-                })
-            });
+        let caller = record.filter(|t| t.revoked_at.is_none()).map(|t| {
+            Arc::new(Caller {
+                token_id: t.id,
+                name: t.name,
+                role: t.role,
+                serial_prefix: t.serial_prefix,
+            })
+        });
         if let Ok(mut map) = self.map.write() {
             if map.len() >= TOKEN_CACHE_MAX {
                 map.clear();
