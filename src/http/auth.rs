@@ -99,9 +99,14 @@ impl TokenCache {
         let record = match repo.token_by_hash(&crate::hex::encode(&digest)).await {
             Ok(record) => record,
             // The database away: no token can be revoked meanwhile either, so the last answer
-            // stands, and devices go on fetching cached sets through an outage.
+            // stands for another lifetime (the next lookups do not wait for the database
+            // again), and devices go on fetching cached sets through an outage.
             Err(StoreError::Unreachable(_) | StoreError::Busy(_)) if cached.is_some() => {
-                return Ok(cached.and_then(|(_, caller)| caller));
+                let caller = cached.and_then(|(_, caller)| caller);
+                if let Ok(mut map) = self.map.write() {
+                    map.insert(digest, (Instant::now(), caller.clone()));
+                }
+                return Ok(caller);
             }
             Err(e) => return Err(e.into()),
         };
