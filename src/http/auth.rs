@@ -72,7 +72,8 @@ impl TokenCache {
         }
     }
 
-    /// Forgets every lookup: a token was revoked or changed (by any process, [`crate::store::changes`]).
+    /// Forgets every lookup: a token was revoked or changed, by any process
+    /// ([`crate::store::changes`]).
     pub fn clear(&self) {
         if let Ok(mut map) = self.map.write() {
             map.clear();
