@@ -135,6 +135,12 @@ fn store_detail(e: &StoreError) -> String {
     match e {
         StoreError::Conflict(m) => m.clone(),
         e @ StoreError::ModelConflict { .. } => e.to_string(),
+        // No connection of the pool came free, nor could a new one be made, in time: the
+        // database server may be away as well as overloaded.
+        StoreError::Busy(sqlx::Error::PoolTimedOut) => format!(
+            "no database connection was to be had in time (the database server is overloaded \
+             or not reachable); try again in {RETRY_AFTER_SECS} s"
+        ),
         StoreError::Busy(_) => format!(
             "the database is locked by another connection and could not take the write within \
              {} s; try again in {RETRY_AFTER_SECS} s",
@@ -288,6 +294,9 @@ impl IntoResponse for ApiError {
             ApiError::Store(e) => {
                 super::observability::record_db_error();
                 match e {
+                    StoreError::Busy(sqlx::Error::PoolTimedOut) => {
+                        tracing::warn!("no database connection within the pool's acquire timeout")
+                    }
                     StoreError::Busy(_) => tracing::warn!(error = %e, "the database is busy"),
                     StoreError::Unreachable(_) => {
                         tracing::warn!(error = %e, "the database server is not reachable")

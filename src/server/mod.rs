@@ -2,6 +2,7 @@
 //! shutdown.
 
 mod accept;
+mod cache_sync;
 mod connection;
 pub mod fd_limit;
 mod head_errors;
@@ -215,6 +216,11 @@ impl Server {
         crate::http::observability::spawn_metrics_upkeep();
         let service = self.state.service.clone();
         let fit_pool = service.fit_pool();
+        // Other replicas' writes, applied to this one's caches (PostgreSQL only).
+        let sync = self
+            .repo
+            .changes()
+            .map(|changes| AbortOnDrop(tokio::spawn(cache_sync::run(changes, service.clone()))));
         let app = app(self.state);
         let limits = self.connections;
         let open = accept::Connections::new(limits.max_connections);
@@ -269,8 +275,18 @@ impl Server {
                 "fits still running at the fit deadline; exiting without them"
             );
         }
+        drop(sync);
         self.repo.close().await;
         result.and(others.map(drop)).map_err(ServerError::Serve)
+    }
+}
+
+/// A task that ends with its owner.
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
     }
 }
 

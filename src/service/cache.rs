@@ -147,6 +147,20 @@ impl ActiveCache {
         }
     }
 
+    /// Another process made generation `generation` of `serial` active
+    /// ([`crate::store::changes`]): an older entry is dropped and loads begun before are not
+    /// kept; an entry as new or newer (this server's own write coming back through the feed)
+    /// stays.
+    pub fn invalidate_before(&self, serial: &str, generation: i64) {
+        if let Ok(mut map) = self.map.write() {
+            if map.get(serial).is_some_and(|e| e.generation >= generation) {
+                return;
+            }
+            self.epoch.fetch_add(1, Ordering::AcqRel);
+            map.remove(serial);
+        }
+    }
+
     /// Forgets every entry (e.g. after losing track of changes made elsewhere).
     pub fn invalidate_all(&self) {
         if let Ok(mut map) = self.map.write() {
@@ -191,5 +205,29 @@ mod tests {
         assert_eq!(cache.get("A").unwrap().generation, 3);
         cache.invalidate_all();
         assert!(cache.get("A").is_none() && cache.get("B").is_none());
+    }
+
+    #[test]
+    fn a_change_from_elsewhere_drops_older_entries_and_keeps_current_ones() {
+        let cache = ActiveCache::default();
+        cache.put("A", entry(5), cache.ticket());
+        cache.put("B", entry(3), cache.ticket());
+        let racing = cache.ticket();
+        cache.invalidate_before("A", 6);
+        cache.invalidate_before("B", 3);
+        assert!(cache.get("A").is_none(), "an older set is dropped");
+        assert_eq!(
+            cache.get("B").unwrap().generation,
+            3,
+            "a current set is kept"
+        );
+        // A fetch that read generation 5 before hearing of 6 does not cache it...
+        cache.put("A", entry(5), racing);
+        assert!(cache.get("A").is_none());
+        // ... the current one is cached, and this server's own write coming back through the
+        // feed keeps it.
+        cache.put("A", entry(6), cache.ticket());
+        cache.invalidate_before("A", 6);
+        assert_eq!(cache.get("A").unwrap().generation, 6);
     }
 }

@@ -92,6 +92,11 @@ impl Service {
     }
 
     /// The signed-body cache, for invalidations from outside the process (other replicas).
+    /// The token lookups, for the change feed to clear ([`crate::store::changes`]).
+    pub fn token_cache(&self) -> &tokens::TokenCache {
+        &self.tokens
+    }
+
     pub fn cache(&self) -> &ActiveCache {
         &self.cache
     }

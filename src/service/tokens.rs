@@ -1,10 +1,13 @@
 //! API tokens: creating, listing and revoking them (the CLI and the tests), and looking up the
-//! caller behind a bearer token (every protected request), cached for [`TOKEN_CACHE_TTL`].
+//! caller behind a bearer token (every protected request), cached for [`TOKEN_CACHE_TTL`]: a
+//! token revoked by another process (the CLI) stops working within that time, and on PostgreSQL
+//! as soon as the change feed tells ([`crate::store::changes`]). While the database cannot be
+//! reached, a lookup made earlier stands (nothing can be revoked without the database).
 
 use super::Service;
 use super::error::{ServiceError, ServiceResult};
 use crate::auth::{Role, SerialScope, check_name, generate_token, token_digest, token_hash};
-use crate::store::{NewToken, Repository, TokenRecord};
+use crate::store::{NewToken, Repository, StoreError, TokenRecord};
 use std::collections::HashMap;
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
@@ -42,6 +45,14 @@ impl TokenCache {
         }
     }
 
+    /// Forgets every lookup: a token was revoked or changed, by any process
+    /// ([`crate::store::changes`]).
+    pub fn clear(&self) {
+        if let Ok(mut map) = self.map.write() {
+            map.clear();
+        }
+    }
+
     /// The caller holding `token`, from the cache or the repository.
     async fn lookup(
         &self,
@@ -49,24 +60,38 @@ impl TokenCache {
         token: &str,
     ) -> ServiceResult<Option<Arc<Caller>>> {
         let digest = token_digest(token);
-        if let Ok(map) = self.map.read()
-            && let Some((at, caller)) = map.get(&digest)
+        let cached = self
+            .map
+            .read()
+            .ok()
+            .and_then(|map| map.get(&digest).cloned());
+        if let Some((at, caller)) = &cached
             && at.elapsed() < self.ttl
         {
             return Ok(caller.clone());
         }
-        let caller = repo
-            .token_by_hash(&crate::hex::encode(&digest))
-            .await?
-            .filter(|t| t.revoked_at.is_none())
-            .map(|t| {
-                Arc::new(Caller {
-                    token_id: t.id,
-                    name: t.name,
-                    role: t.role,
-                    serial_prefix: t.serial_prefix,
-                })
-            });
+        let record = match repo.token_by_hash(&crate::hex::encode(&digest)).await {
+            Ok(record) => record,
+            // The database away: no token can be revoked meanwhile either, so the last answer
+            // stands for another lifetime (the next lookups do not wait for the database
+            // again), and devices go on fetching cached sets through an outage.
+            Err(StoreError::Unreachable(_) | StoreError::Busy(_)) if cached.is_some() => {
+                let caller = cached.and_then(|(_, caller)| caller);
+                if let Ok(mut map) = self.map.write() {
+                    map.insert(digest, (Instant::now(), caller.clone()));
+                }
+                return Ok(caller);
+            }
+            Err(e) => return Err(e.into()),
+        };
+        let caller = record.filter(|t| t.revoked_at.is_none()).map(|t| {
+            Arc::new(Caller {
+                token_id: t.id,
+                name: t.name,
+                role: t.role,
+                serial_prefix: t.serial_prefix,
+            })
+        });
         if let Ok(mut map) = self.map.write() {
             if map.len() >= TOKEN_CACHE_MAX {
                 map.clear();
