@@ -2,7 +2,7 @@
 //! that shares it with other replicas.
 //!
 //! On PostgreSQL, triggers announce every change of a device's active version and of a token on
-//! the channel [`CHANNEL`] (migrations/postgres/20261215000001_change_feed.sql), and each server
+//! the channel [`CHANNEL`] (migrations/postgres/20261215000002_change_feed.sql), and each server
 //! listens on a connection of its own. Notifications are lost while that connection is down, so
 //! after every (re)connection, once it listens, the feed reads every device's active generation
 //! ([`Change::Resync`]): what was missed is found by comparison. A connection that broke without
