@@ -9,6 +9,8 @@
 //! - [`auth`]: API tokens and roles (generation, hashing).
 //! - [`server`]: configuration, startup and graceful shutdown of the service.
 //! - [`cli`]: the command-line front end.
+//! - [`qa`]: control-chart statistics (pure); [`service::dashboard`]: the dashboard's use cases;
+//!   [`ui`]: the dashboard's pages (server-rendered HTML under `/ui/`).
 
 // Checks written `!(a > b)` are meant to fail for NaN as well; that is the point of the negation.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -22,6 +24,9 @@ pub mod firmware;
 pub mod hex;
 pub mod http;
 pub mod ingest;
+pub mod qa;
 pub mod server;
+pub mod service;
 pub mod signing;
 pub mod store;
+pub mod ui;

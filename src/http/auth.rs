@@ -183,6 +183,11 @@ pub static RULES: std::sync::LazyLock<Vec<Rule>> = std::sync::LazyLock::new(|| {
         ),
         r(Method::GET, "/api/v1/qa/rms-history", Roles(QA)),
         r(Method::GET, "/api/v1/qa/summary", Roles(QA)),
+        r(
+            Method::GET,
+            "/api/v1/qa/stations/{station}/control",
+            Roles(QA),
+        ),
         r(Method::GET, "/api/v1/models/{model}/limits", Roles(QA)),
         r(Method::PUT, "/api/v1/models/{model}/limits", Roles(ADMIN)),
     ]

@@ -169,15 +169,14 @@ pub async fn activate(
     caller: Caller,
 ) -> Result<Json<VersionSummary>, ApiError> {
     let serial = serial(&raw)?;
-    let actor = caller.name;
-    let active = app
-        .repo
-        .activate(serial.as_str(), version, &actor)
-        .await?
-        .ok_or_else(|| no_version(serial.as_str(), version))?;
-    app.cache.put(
+    let active = crate::service::dashboard::activation::activate(
+        app.repo.as_ref(),
+        &app.cache,
+        &app.signing_key,
         serial.as_str(),
-        CachedActive::render(&active, &app.signing_key)?,
-    );
+        version,
+        &caller.name,
+    )
+    .await?;
     Ok(Json(VersionSummary::from(&active.version)))
 }

@@ -5,6 +5,7 @@
 pub mod auth;
 pub mod cache;
 pub mod coefficients;
+pub mod control;
 pub mod devices;
 pub mod docs;
 pub mod drain;
@@ -118,6 +119,7 @@ fn routers() -> OpenApiRouter<AppState> {
         .merge(sessions::router())
         .merge(coefficients::router())
         .merge(qa::router())
+        .merge(control::router())
         .merge(limits::router())
         .merge(health::router())
         .merge(signing_key::router());
@@ -154,6 +156,7 @@ pub fn app(state: AppState) -> Application {
     let plain = health::plain_router()
         .merge(docs::router(spec))
         .merge(observability::router())
+        .merge(crate::ui::router(state.clone()))
         .route_layer(middleware::from_fn(observability::marked));
     let router = api
         .merge(plain)

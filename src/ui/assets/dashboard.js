@@ -1,0 +1,77 @@
+// Draws every chart of the page with uPlot from the JSON next to it (see src/ui/chart.rs).
+// No inline script: the pages' Content-Security-Policy allows scripts from this server only.
+"use strict";
+(function () {
+  function draw(el) {
+    var data = document.querySelector('script[data-for="' + el.id + '"]');
+    if (!data) return;
+    var c = JSON.parse(data.textContent);
+    var series = [{ label: c.x_label }];
+    var columns = [c.x];
+    c.series.forEach(function (s) {
+      var opt = { label: s.label, stroke: s.color, width: s.points ? 0 : 1.5, spanGaps: false,
+        scale: s.right ? "y2" : "y" };
+      if (s.dashed) opt.dash = [6, 4];
+      if (s.points) {
+        opt.paths = function () { return null; };
+        opt.points = { show: true, size: 7, fill: s.color, stroke: s.color };
+      } else {
+        opt.points = { show: c.x.length <= 200, size: 4 };
+      }
+      series.push(opt);
+      columns.push(s.values);
+    });
+    var scales = { x: { time: c.x_kind === "time" }, y: { auto: true } };
+    var axes = [
+      { label: c.x_label, stroke: "#222" },
+      { label: c.y_label, stroke: "#222", size: 80, scale: "y" }
+    ];
+    if (c.y2_label) {
+      scales.y2 = { auto: true };
+      axes.push({ label: c.y2_label, stroke: "#222", size: 80, scale: "y2", side: 1,
+        grid: { show: false } });
+    }
+    var markers = c.markers || [];
+    var opts = {
+      width: Math.max(300, el.clientWidth),
+      height: 300,
+      scales: scales,
+      series: series,
+      axes: axes,
+      legend: { live: true },
+      hooks: {
+        draw: [function (u) {
+          var ctx = u.ctx;
+          ctx.save();
+          ctx.strokeStyle = "#6b4e00";
+          ctx.setLineDash([3, 3]);
+          ctx.lineWidth = 1;
+          markers.forEach(function (m) {
+            var x = u.valToPos(m.at, "x", true);
+            if (x < u.bbox.left || x > u.bbox.left + u.bbox.width) return;
+            ctx.beginPath();
+            ctx.moveTo(x, u.bbox.top);
+            ctx.lineTo(x, u.bbox.top + u.bbox.height);
+            ctx.stroke();
+          });
+          ctx.restore();
+        }]
+      }
+    };
+    el.uplot = new uPlot(opts, columns, el);
+  }
+  function drawAll() {
+    document.querySelectorAll("[data-chart]").forEach(draw);
+  }
+  var resizing;
+  window.addEventListener("resize", function () {
+    clearTimeout(resizing);
+    resizing = setTimeout(function () {
+      document.querySelectorAll("[data-chart]").forEach(function (el) {
+        if (el.uplot) el.uplot.setSize({ width: Math.max(300, el.clientWidth), height: 300 });
+      });
+    }, 150);
+  });
+  if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", drawAll);
+  else drawAll();
+})();

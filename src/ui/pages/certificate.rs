@@ -1,0 +1,61 @@
+//! A printable calibration certificate of one version (A4, at most two pages).
+
+use super::super::layout;
+use super::super::session::Viewer;
+use super::super::{UiState, error_page};
+use super::serial;
+use super::version::coefficients;
+use crate::http::ApiError;
+use crate::service::dashboard::version::version;
+use axum::extract::{Path, State};
+use axum::response::Response;
+use maud::html;
+use sha2::{Digest, Sha256};
+
+/// The signing key's fingerprint: SHA-256 of the 32-byte Ed25519 public key, in groups of four
+/// hex digits.
+pub fn fingerprint(public_key: &[u8; 32]) -> String {
+    let hex = crate::hex::encode(&Sha256::digest(public_key));
+    hex.as_bytes()
+        .chunks(4)
+        .map(|c| std::str::from_utf8(c).unwrap_or(""))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+pub async fn page(
+    State(ui): State<UiState>,
+    viewer: Viewer,
+    Path((raw, number)): Path<(String, i64)>,
+) -> Response {
+    let result = async {
+        let serial = serial(&raw)?;
+        let view = version(ui.app.repo.as_ref(), serial.as_str(), number).await?;
+        let v = &view.version;
+        let s = &view.own.session;
+        let key = ui.app.signing_key.public_key();
+        let body = html! {
+            article.certificate {
+                h1 { "Calibration certificate" }
+                dl.facts {
+                    dt { "Serial number" } dd #cert-serial { (v.serial) }
+                    dt { "Model" } dd { (view.model.as_deref().unwrap_or("—")) }
+                    dt { "Coefficient set" } dd { "version " (v.version) ", " (v.algorithm_version) }
+                    dt { "Date" } dd { (v.created_at) }
+                    dt { "Session" } dd { (s.id) ", uploaded " (s.uploaded_at) ", " (s.row_count) " rows, SHA-256 " span.mono { (s.sha256) } }
+                    dt { "Station" } dd { (s.station.as_deref().unwrap_or("—")) }
+                    dt { "Operator" } dd { (s.operator.as_deref().unwrap_or("—")) }
+                    dt { "Status" } dd { @if v.rejected_reasons.is_some() { "rejected" } @else if v.active { "active" } @else { "inactive" } }
+                }
+                (coefficients(&view))
+                h2 { "Signature" }
+                p { "Devices receive this set signed with Ed25519. Signing key fingerprint (SHA-256 of the public key):" }
+                p.mono #fingerprint { (fingerprint(&key)) }
+                p.muted { "Public key " span.mono { (ui.app.signing_key.public_key_hex()) } }
+            }
+        };
+        Ok::<_, ApiError>(layout::page(&viewer, &format!("Certificate {} v{}", v.serial, v.version), body))
+    }
+    .await;
+    result.unwrap_or_else(error_page)
+}

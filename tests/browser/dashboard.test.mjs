@@ -1,0 +1,354 @@
+// End-to-end tests of the QA dashboard in a real browser (Debian's chromium through
+// playwright-core), against the real binary on a free port with a database seeded through the
+// API from `gyrocal simulate`. Run by scripts/browser-tests.sh (GYROCAL_BIN names the binary).
+// Screenshots and the certificate PDF go to target/browser/.
+import { test, before, after } from "node:test";
+import assert from "node:assert/strict";
+import { spawn, execFileSync } from "node:child_process";
+import { mkdtempSync, mkdirSync, readFileSync, writeFileSync, rmSync } from "node:fs";
+import { createHash } from "node:crypto";
+import { tmpdir } from "node:os";
+import path from "node:path";
+import { createRequire } from "node:module";
+import { chromium } from "playwright-core";
+
+const require = createRequire(import.meta.url);
+const ROOT = path.resolve(import.meta.dirname, "../..");
+const BIN = process.env.GYROCAL_BIN || path.join(ROOT, "target/debug/gyrocal");
+const CHROMIUM = process.env.CHROMIUM || "/usr/bin/chromium";
+const OUT = path.join(ROOT, "target/browser");
+const ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+  "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"];
+const SERIAL = "GYRO-0001";
+
+let dir, db, server, base, browser;
+const tokens = {};
+
+function gyrocal(args) {
+  return execFileSync(BIN, args, { maxBuffer: 64 << 20 });
+}
+
+function token(role, name) {
+  const extra = role === "device" ? ["--any-serial"] : [];
+  const out = gyrocal(["token", "create", "--database", db, "--role", role, "--name", name, ...extra])
+    .toString().trim().split("\n");
+  return out[out.length - 1].trim();
+}
+
+async function api(method, p, tok, body, type = "application/json") {
+  const r = await fetch(base + "/api/v1" + p, {
+    method,
+    headers: { authorization: "Bearer " + tok, ...(body ? { "content-type": type } : {}) },
+    body,
+  });
+  const text = await r.text();
+  return { status: r.status, json: text.startsWith("{") || text.startsWith("[") ? JSON.parse(text) : text };
+}
+
+async function upload(serial, seed, station, model, extra = []) {
+  const csv = gyrocal(["simulate", "--seed", String(seed), "--samples", "100", ...extra]);
+  const q = `?station=${station}&operator=op-${station}&model=${model}`;
+  const r = await api("POST", `/devices/${serial}/sessions${q}`, tokens.station, csv, "text/csv");
+  assert.equal(r.status, 201, `upload ${serial}: ${JSON.stringify(r.json)}`);
+  return r.json;
+}
+
+before(async () => {
+  mkdirSync(OUT, { recursive: true });
+  dir = mkdtempSync(path.join(tmpdir(), "gyrocal-browser-"));
+  db = "sqlite://" + path.join(dir, "gyrocal.db");
+  tokens.admin = token("admin", "alice-admin");
+  tokens.qa = token("qa", "quentin-qa");
+  tokens.station = token("station", "station-a");
+  tokens.device = token("device", "provisioning");
+  server = spawn(BIN, ["serve", "--listen", "127.0.0.1:0", "--database", db,
+    "--signing-key", path.join(dir, "key"), "--log-format", "json"], { stdio: ["ignore", "pipe", "inherit"] });
+  base = await new Promise((resolve, reject) => {
+    let buf = "";
+    server.stdout.on("data", (d) => {
+      buf += d;
+      for (const line of buf.split("\n")) {
+        try {
+          const v = JSON.parse(line);
+          if (v.message === "gyrocal serving" && v.addr) resolve("http://" + v.addr);
+        } catch { /* a partial line */ }
+      }
+    });
+    server.on("exit", (c) => reject(new Error("server exited " + c)));
+    setTimeout(() => reject(new Error("server did not start")), 30000);
+  });
+  const limits = await api("PUT", "/models/MG-300/limits", tokens.admin,
+    JSON.stringify({ max_rms_stage2_dps: 10.0, max_abs_bias_dps: 100.0 }));
+  assert.equal(limits.status, 200, JSON.stringify(limits.json));
+  // The device of the version pages: two sessions, so two versions (v2 active).
+  await upload(SERIAL, 1, "ST-A", "MG-300");
+  await upload(SERIAL, 2, "ST-A", "MG-300");
+  // More devices at two stations, for the control charts (5 points at least for limits).
+  for (let i = 0; i < 6; i++) {
+    await upload(`GYRO-A${i}`, 10 + i, "ST-A", "MG-300");
+    await upload(`GYRO-B${i}`, 30 + i, "ST-B", "MG-300");
+  }
+  browser = await chromium.launch({ executablePath: CHROMIUM, args: ARGS });
+});
+
+after(async () => {
+  await browser?.close();
+  server?.kill("SIGTERM");
+  if (dir) rmSync(dir, { recursive: true, force: true });
+});
+
+/// A signed-in page that records console errors, page errors and failed requests; `allowed`
+/// lists URL parts whose 4xx answers the test asks for.
+async function signedIn(role, { viewport = { width: 1280, height: 900 } } = {}) {
+  const context = await browser.newContext({ viewport });
+  const page = await context.newPage();
+  const problems = [];
+  page.allowed = [];
+  const allowed = (url) => page.allowed.some((a) => url.includes(a));
+  page.on("console", (m) => {
+    if (m.type() === "error" && !allowed(m.location().url)) problems.push("console: " + m.text());
+  });
+  page.on("pageerror", (e) => problems.push("page error: " + e.message));
+  page.on("requestfailed", (r) => {
+    if (!allowed(r.url())) problems.push("failed: " + r.url() + " " + r.failure()?.errorText);
+  });
+  page.on("response", (r) => {
+    if (r.status() >= 400 && !allowed(r.url())) {
+      problems.push(`HTTP ${r.status()} ${r.url()}`);
+    }
+  });
+  page.problems = problems;
+  await page.goto(base + "/");
+  assert.equal(new URL(page.url()).pathname, "/ui/login");
+  await page.getByLabel("API token").fill(tokens[role]);
+  await page.getByRole("button", { name: "Sign in" }).click();
+  await page.waitForURL(base + "/ui/");
+  return page;
+}
+
+function clean(page) {
+  assert.deepEqual(page.problems, [], "console errors or failed requests");
+}
+
+async function chartData(page, id) {
+  await page.waitForFunction((i) => document.getElementById(i)?.uplot, id);
+  return page.evaluate((i) => document.getElementById(i).uplot.data, id);
+}
+
+async function shot(page, name) {
+  await page.screenshot({ path: path.join(OUT, name + ".png"), fullPage: true });
+}
+
+async function axe(page) {
+  // Evaluated through the DevTools protocol, which the page's CSP does not govern.
+  await page.evaluate(readFileSync(require.resolve("axe-core/axe.min.js"), "utf8"));
+  const result = await page.evaluate(() => globalThis.axe.run({ resultTypes: ["violations"] }));
+  const bad = result.violations.filter((v) => v.impact === "serious" || v.impact === "critical");
+  assert.deepEqual(bad.map((v) => `${v.id}: ${v.help} (${v.nodes.length})`), [], "axe: " + page.url());
+}
+
+test("the session cookie is HttpOnly and SameSite=Strict, and sign-out ends the session", async () => {
+  const page = await signedIn("qa");
+  const [cookie] = await page.context().cookies();
+  assert.equal(cookie.name, "gyrocal_session");
+  assert.equal(cookie.httpOnly, true);
+  assert.equal(cookie.sameSite, "Strict");
+  await page.getByRole("button", { name: "Sign out" }).click();
+  await page.waitForURL(base + "/ui/login");
+  await page.goto(base + "/ui/");
+  assert.equal(new URL(page.url()).pathname, "/ui/login");
+  clean(page);
+  await page.context().close();
+});
+
+test("station and device tokens cannot sign in", async () => {
+  for (const role of ["station", "device"]) {
+    const context = await browser.newContext();
+    const page = await context.newPage();
+    await page.goto(base + "/ui/login");
+    await page.getByLabel("API token").fill(tokens[role]);
+    const [response] = await Promise.all([
+      page.waitForResponse((r) => r.url().endsWith("/ui/login") && r.request().method() === "POST"),
+      page.getByRole("button", { name: "Sign in" }).click(),
+    ]);
+    assert.equal(response.status(), 403);
+    await page.getByText(`A ${role} token cannot sign in`).waitFor();
+    assert.deepEqual(await context.cookies(), []);
+    await context.close();
+  }
+});
+
+test("fleet page lists uploads, yield and the RMS distribution", async () => {
+  const page = await signedIn("qa");
+  await page.locator("#recent").getByRole("link", { name: SERIAL }).first().waitFor();
+  const yieldRows = await page.locator("#yield tbody tr").allInnerTexts();
+  assert.ok(yieldRows.some((r) => r.includes("ST-A") && r.includes("8")), yieldRows.join("|"));
+  // The histogram counts every version (14 uploads, one version each).
+  const data = await chartData(page, "rms-distribution");
+  assert.equal(data[1].reduce((a, b) => a + b, 0), 14);
+  await axe(page);
+  await shot(page, "fleet");
+  // Search by prefix, then by the full serial (which opens the device).
+  await page.getByLabel("Serial").fill("GYRO-B");
+  await page.getByRole("button", { name: "Search" }).click();
+  assert.equal(await page.locator("main ul li a").count(), 6);
+  await page.getByLabel("Serial").fill(SERIAL);
+  await page.getByRole("button", { name: "Search" }).click();
+  await page.waitForURL(base + "/ui/devices/" + SERIAL);
+  clean(page);
+  await page.context().close();
+});
+
+test("tablet width: the fleet and version pages do not scroll sideways", async () => {
+  const page = await signedIn("qa", { viewport: { width: 1024, height: 768 } });
+  for (const p of ["/ui/", `/ui/devices/${SERIAL}/versions/2`]) {
+    await page.goto(base + p);
+    const width = await page.evaluate(() => document.documentElement.scrollWidth);
+    assert.ok(width <= 1024, `${p}: ${width}px wide`);
+  }
+  await shot(page, "version-tablet");
+  clean(page);
+  await page.context().close();
+});
+
+test("station control chart plots what the JSON endpoint gives", async () => {
+  const page = await signedIn("qa");
+  await page.goto(base + "/ui/stations/ST-A");
+  const json = await api("GET", "/qa/stations/ST-A/control", tokens.qa);
+  assert.equal(json.status, 200);
+  assert.equal(json.json.points.length, 8);
+  const sfx = json.json.series.find((s) => s.metric === "scale_factor" && s.axis === "x");
+  const data = await chartData(page, "control-scale_factor-x");
+  assert.deepEqual(data[1], sfx.values);
+  // The centre line is the baseline mean.
+  assert.ok(Math.abs(data[2][0] - sfx.limits.mean) <= 1e-15 * Math.abs(sfx.limits.mean));
+  await page.locator("#drift-status").waitFor();
+  await axe(page);
+  await shot(page, "station");
+  clean(page);
+  await page.context().close();
+});
+
+test("version page plots errors whose RMS is the stored metric, and shows pass/fail", async () => {
+  const page = await signedIn("qa");
+  await page.goto(base + `/ui/devices/${SERIAL}/versions/2`);
+  const v = (await api("GET", `/devices/${SERIAL}/coefficients/versions/2`, tokens.qa)).json;
+  for (const axis of ["x", "y", "z"]) {
+    const [rates, raw, stage1, stage2, plus, minus] = await chartData(page, "error-" + axis);
+    assert.equal(rates.length, 61); // -300:300:10
+    const rms = (xs) => Math.sqrt(xs.reduce((a, b) => a + b * b, 0) / xs.length);
+    // The page judges the stored set on the stored steps, as the fit did: the same arithmetic,
+    // so equal to rounding (1e-9 relative).
+    const close = (a, b) => Math.abs(a - b) <= 1e-9 * Math.abs(b);
+    assert.ok(close(rms(stage2), v.rms[axis].rms_stage2_dps), `${axis} stage 2`);
+    assert.ok(close(rms(stage1), v.rms[axis].rms_stage1_dps), `${axis} stage 1`);
+    assert.ok(close(rms(raw), v.rms[axis].rms_raw_dps), `${axis} raw`);
+    assert.ok(plus.every((n, i) => n > 0 && n === -minus[i]), "noise band");
+  }
+  await page.locator("#verdict").getByText("PASS").waitFor();
+  await page.getByRole("link", { name: "signed binary" }).waitFor();
+  await axe(page);
+  await shot(page, "version");
+  // The downloads answer with the version's bytes.
+  const json = await page.evaluate(async (u) => (await fetch(u)).json(),
+    base + `/ui/devices/${SERIAL}/versions/2/coefficients.json`);
+  assert.equal(json.version, 2);
+  clean(page);
+  await page.context().close();
+});
+
+test("compare page judges version 2 on the other session", async () => {
+  const page = await signedIn("qa");
+  await page.goto(base + `/ui/devices/${SERIAL}/versions/2`);
+  await page.getByRole("button", { name: "Compare" }).click();
+  await page.waitForURL(/compare\?session=/);
+  const data = await chartData(page, "compare-x");
+  assert.ok(data[1].some((v) => v !== null) && data[2].some((v) => v !== null));
+  await axe(page);
+  await shot(page, "compare");
+  clean(page);
+  await page.context().close();
+});
+
+test("certificate shows the key fingerprint and prints on at most two A4 pages", async () => {
+  const page = await signedIn("qa");
+  await page.goto(base + `/ui/devices/${SERIAL}/versions/2/certificate`);
+  const key = await (await fetch(base + "/api/v1/signing-key")).json();
+  const digest = createHash("sha256").update(Buffer.from(key.public_key, "hex")).digest("hex");
+  const shown = (await page.locator("#fingerprint").innerText()).replaceAll(" ", "");
+  assert.equal(shown, digest);
+  assert.equal(await page.locator("#cert-serial").innerText(), SERIAL);
+  await axe(page);
+  await shot(page, "certificate");
+  // chromium --headless --print-to-pdf of the page as the browser has it (the CLI carries no
+  // session cookie; a <base> makes its assets load from the server).
+  const html = (await page.content()).replace("<head>", `<head><base href="${base}/">`);
+  const file = path.join(OUT, "certificate.html");
+  writeFileSync(file, html);
+  const pdf = path.join(OUT, "certificate.pdf");
+  execFileSync(CHROMIUM, ["--headless", ...ARGS, "--no-pdf-header-footer",
+    `--print-to-pdf=${pdf}`, "file://" + file], { stdio: "ignore" });
+  const pages = (readFileSync(pdf, "latin1").match(/\/Type\s*\/Page(?!s)/g) || []).length;
+  assert.ok(pages >= 1 && pages <= 2, `${pages} pages`);
+  clean(page);
+  await page.context().close();
+});
+
+test("an admin rolls back to version 1 and a device fetch serves it", async () => {
+  const page = await signedIn("admin");
+  await page.goto(base + `/ui/devices/${SERIAL}`);
+  assert.equal(await page.locator("#active-version").innerText(), "v2");
+  await page.getByRole("link", { name: "Roll back to v1" }).click();
+  await page.getByRole("heading", { name: /Activate version 1/ }).waitFor();
+  await axe(page);
+  await shot(page, "confirm");
+  await page.getByRole("button", { name: "Yes, activate version 1" }).click();
+  await page.waitForURL(/activated=1/);
+  assert.equal(await page.locator("#active-version").innerText(), "v1");
+  await shot(page, "device-after-rollback");
+  const fetched = await api("GET", `/devices/${SERIAL}/coefficients`, tokens.device);
+  assert.equal(fetched.status, 200);
+  assert.equal(fetched.json.version, 1);
+  const audit = (await api("GET", `/devices/${SERIAL}/audit`, tokens.qa)).json;
+  assert.equal(audit.at(-1).action, "activate");
+  assert.equal(audit.at(-1).actor, "alice-admin");
+  clean(page);
+  await page.context().close();
+});
+
+test("a qa session cannot activate", async () => {
+  const page = await signedIn("qa");
+  await page.goto(base + `/ui/devices/${SERIAL}`);
+  const before = await page.locator("#active-version").innerText();
+  assert.equal(await page.getByRole("link", { name: /Activate v|Roll back/ }).count(), 0);
+  await axe(page);
+  await shot(page, "device-qa");
+  const csrf = await page.locator('input[name="csrf"]').first().inputValue();
+  page.allowed.push("/activate");
+  const confirm = await page.goto(base + `/ui/devices/${SERIAL}/versions/2/activate`);
+  assert.equal(confirm.status(), 403);
+  // A forged post with the session's own CSRF token is still refused: the role decides.
+  const status = await page.evaluate(async ([u, c]) => (await fetch(u, {
+    method: "POST", headers: { "content-type": "application/x-www-form-urlencoded" },
+    body: "csrf=" + c,
+  })).status, [base + `/ui/devices/${SERIAL}/versions/2/activate`, csrf]);
+  assert.equal(status, 403);
+  await page.goto(base + `/ui/devices/${SERIAL}`);
+  assert.equal(await page.locator("#active-version").innerText(), before);
+  // Without the session's CSRF token an admin's post is refused too.
+  clean(page);
+  await page.context().close();
+});
+
+test("an activation without the session's CSRF token is refused", async () => {
+  const page = await signedIn("admin");
+  await page.goto(base + `/ui/devices/${SERIAL}`);
+  page.allowed.push("/activate");
+  const status = await page.evaluate(async (u) => (await fetch(u, {
+    method: "POST", headers: { "content-type": "application/x-www-form-urlencoded" },
+    body: "csrf=" + "0".repeat(64),
+  })).status, base + `/ui/devices/${SERIAL}/versions/2/activate`);
+  assert.equal(status, 403);
+  clean(page);
+  await page.context().close();
+});
