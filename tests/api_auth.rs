@@ -76,7 +76,9 @@ async fn world() -> World {
         .unwrap();
     assert_eq!(r.status(), 200);
     // DEV-A1 uploaded by the admin; DEV-A2 by the station.
-    let r = app.upload_csv("DEV-A1", session_csv(1), "?model=M1").await;
+    let r = app
+        .upload_csv("DEV-A1", session_csv(1), "?model=M1&station=S1")
+        .await;
     assert_eq!(r.status(), 201);
     let other_session = r.json::<serde_json::Value>().await.unwrap()["session_id"]
         .as_i64()
@@ -267,6 +269,13 @@ fn cases(w: &World) -> Vec<Case> {
             Method::GET,
             "/api/v1/qa/summary",
             "/api/v1/qa/summary".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::GET,
+            "/api/v1/qa/stations/{station}/control",
+            "/api/v1/qa/stations/S1/control".into(),
             Body::None,
             READERS,
         ),
