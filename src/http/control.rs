@@ -21,8 +21,8 @@ pub struct ControlParams {
     /// The model charted (default: the model of the station's most recent version).
     #[param(max_length = 128)]
     pub model: Option<String>,
-    /// Points (the first ones) the centre line and limits come from: 5 to 500, default 20.
-    #[param(minimum = 5, maximum = 500)]
+    /// Points (the first ones) the centre line and limits come from: 5 to 200, default 20.
+    #[param(minimum = 5, maximum = 200)]
     pub baseline: Option<usize>,
     /// Recent points judged for drift against the other stations: 5 to 200, default 30.
     #[param(minimum = 5, maximum = 200)]
@@ -31,9 +31,9 @@ pub struct ControlParams {
 
 /// Shewhart control charts of a station for one model: the scale factor (`M[a][a]`), bias and
 /// stage-2 RMS of each axis over its sessions (one point per session, the version first fitted
-/// from it; the last 500), with the centre line and ±3σ limits from the first `baseline` points
+/// from it; the last 200), with the centre line and ±3σ limits from the first `baseline` points
 /// (σ from the mean moving range), the points breaking Western Electric rules 1 to 4, and the
-/// drift of the last `window` points from the other stations' devices of the model (medians,
+/// drift of the last `window` points from the other stations' devices of the model (their last 200; medians,
 /// z above 4 is drifting).
 #[utoipa::path(get, path = "/qa/stations/{station}/control", tag = "qa",
     params(

@@ -257,6 +257,31 @@ test("version page plots errors whose RMS is the stored metric, and shows pass/f
   await page.context().close();
 });
 
+test("a chart draws 50,000 points", async () => {
+  const page = await signedIn("qa");
+  const n = 50000;
+  const drawn = await page.evaluate((n) => {
+    const x = Array.from({ length: n }, (_, i) => -300 + (600 * i) / (n - 1));
+    const chart = { id: "big", title: "50,000 points", x_label: "rate, deg/s", y_label: "error, deg/s",
+      x, series: [{ label: "error", color: "#0b4f8a", values: x.map((r) => 1e-3 * Math.sin(r / 10)) }] };
+    const div = document.createElement("div");
+    div.id = "big";
+    const data = document.createElement("script");
+    data.type = "application/json";
+    data.dataset.for = "big";
+    data.textContent = JSON.stringify(chart);
+    document.querySelector("main").append(div, data);
+    const started = performance.now();
+    window.gyrocalDraw(div);
+    return { points: div.uplot.data[1].length, ms: performance.now() - started };
+  }, n);
+  assert.equal(drawn.points, n);
+  console.log(`# 50,000-point chart set up (uPlot constructor) in ${drawn.ms.toFixed(0)} ms`);
+  await shot(page, "chart-50k");
+  clean(page);
+  await page.context().close();
+});
+
 test("compare page judges version 2 on the other session", async () => {
   const page = await signedIn("qa");
   await page.goto(base + `/ui/devices/${SERIAL}/versions/2`);

@@ -5,7 +5,7 @@
 //! One point per session (the version first fitted from it: refits do not add points), the
 //! most recent [`CONTROL_POINTS`] of the station and of the other stations.
 
-use super::{CONTROL_POINTS, coefficient_set};
+use super::{CONTROL_POINTS, coefficient_set, last_rows};
 use crate::calib::axis::Axis;
 use crate::http::ApiError;
 use crate::qa::control::{self, ControlLimits, Drift, Rule};
@@ -97,20 +97,6 @@ async fn figures(repo: &dyn Repository, row: &HistoryRow) -> Result<Option<Figur
         axes.map(|a| set.metrics.axes[a].bias_dps),
         [0, 1, 2].map(|i| row.rms[i].rms_stage2_dps),
     ]))
-}
-
-/// The last `limit` rows matching `filter`, oldest first.
-async fn last_rows(
-    repo: &dyn Repository,
-    mut filter: HistoryFilter,
-    limit: i64,
-) -> Result<Vec<HistoryRow>, ApiError> {
-    filter.limit = 1;
-    filter.offset = 0;
-    let (_, total) = repo.history(&filter).await?;
-    filter.limit = limit;
-    filter.offset = (total - limit).max(0);
-    Ok(repo.history(&filter).await?.0)
 }
 
 /// One row per session: the first version fitted from it.

@@ -1,7 +1,7 @@
 //! The fleet page: recent uploads, yield per model and station over a period, the distribution
 //! of stage-2 RMS, and a serial-number search.
 
-use super::{RECENT_UPLOADS, SEARCH_RESULTS};
+use super::{FLEET_ROWS, RECENT_UPLOADS, SEARCH_RESULTS, last_rows};
 use crate::http::ApiError;
 use crate::store::{Device, HistoryFilter, HistoryRow, Repository};
 use serde::Serialize;
@@ -41,8 +41,8 @@ pub struct RmsHistogram {
 
 pub struct FleetView {
     pub recent: Vec<HistoryRow>,
-    /// Versions in the period.
-    pub versions: i64,
+    /// Versions counted: the period's latest, at most [`FLEET_ROWS`].
+    pub versions: usize,
     pub yields: Vec<YieldRow>,
     pub rms: RmsHistogram,
     /// Devices whose serial starts with the search (at most [`SEARCH_RESULTS`]).
@@ -70,7 +70,9 @@ pub fn histogram(values: &[f64], bins: usize) -> RmsHistogram {
 }
 
 pub fn yields(rows: &[HistoryRow]) -> Vec<YieldRow> {
-    let mut groups: BTreeMap<(Option<&str>, Option<&str>), (usize, usize)> = BTreeMap::new();
+    // (model, station) -> (passed, failed)
+    type Group<'a> = (Option<&'a str>, Option<&'a str>);
+    let mut groups: BTreeMap<Group, (usize, usize)> = BTreeMap::new();
     for r in rows {
         let g = groups
             .entry((r.model.as_deref(), r.station.as_deref()))
@@ -98,11 +100,9 @@ pub async fn fleet(repo: &dyn Repository, q: &FleetQuery) -> Result<FleetView, A
     let period = HistoryFilter {
         from: q.from.clone(),
         to: q.to.clone(),
-        limit: i64::MAX,
-        offset: 0,
         ..HistoryFilter::default()
     };
-    let (rows, total) = repo.history(&period).await?;
+    let rows = last_rows(repo, period, FLEET_ROWS).await?;
     let recent = rows
         .iter()
         .rev()
@@ -128,7 +128,7 @@ pub async fn fleet(repo: &dyn Repository, q: &FleetQuery) -> Result<FleetView, A
     };
     Ok(FleetView {
         recent,
-        versions: total,
+        versions: rows.len(),
         yields: yields(&rows),
         rms: histogram(&worst, RMS_BINS),
         matches,

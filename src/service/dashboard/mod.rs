@@ -13,14 +13,16 @@ pub mod version;
 
 use crate::calib::coefficients::CoefficientSet;
 use crate::http::ApiError;
-use crate::store::Version;
+use crate::store::{HistoryFilter, HistoryRow, Repository, Version};
 
 /// Uploads listed on the fleet page.
 pub const RECENT_UPLOADS: i64 = 20;
 /// Devices listed for a serial-number search.
 pub const SEARCH_RESULTS: usize = 50;
 /// The most recent points of a control chart (per station, and of the other stations).
-pub const CONTROL_POINTS: i64 = 500;
+pub const CONTROL_POINTS: i64 = 200;
+/// The most recent versions of a period that the fleet page's yield and histogram count.
+pub const FLEET_ROWS: i64 = 5_000;
 
 /// The coefficient set of a stored version.
 pub fn coefficient_set(v: &Version) -> Result<CoefficientSet, ApiError> {
@@ -38,4 +40,18 @@ pub fn no_device(serial: &str) -> ApiError {
 
 pub fn no_version(serial: &str, version: i64) -> ApiError {
     ApiError::NotFound(format!("device {serial:?} has no version {version}"))
+}
+
+/// The last `limit` rows matching `filter`, oldest first.
+pub(crate) async fn last_rows(
+    repo: &dyn Repository,
+    mut filter: HistoryFilter,
+    limit: i64,
+) -> Result<Vec<HistoryRow>, ApiError> {
+    filter.limit = 1;
+    filter.offset = 0;
+    let (_, total) = repo.history(&filter).await?;
+    filter.limit = limit;
+    filter.offset = (total - limit).max(0);
+    Ok(repo.history(&filter).await?.0)
 }

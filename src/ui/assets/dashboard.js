@@ -60,6 +60,8 @@
     };
     el.uplot = new uPlot(opts, columns, el);
   }
+  // Exposed for the browser test that draws a 50,000-point chart.
+  window.gyrocalDraw = draw;
   function drawAll() {
     document.querySelectorAll("[data-chart]").forEach(draw);
   }

@@ -83,7 +83,7 @@ pub async fn page(
                 label for="model" { "Model" }
                 input #model name="model" value=[c.model.as_deref()] maxlength="128";
                 label for="baseline" { "Baseline points" }
-                input #baseline type="number" name="baseline" min="5" max="500" value=(c.baseline);
+                input #baseline type="number" name="baseline" min="5" max="200" value=(c.baseline);
                 label for="window" { "Recent window" }
                 input #window type="number" name="window" min="5" max="200" value=(c.window);
                 button type="submit" { "Show" }
