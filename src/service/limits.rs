@@ -27,7 +27,7 @@ fn parse(stored: &ModelLimits) -> ServiceResult<Limits> {
 
 impl Service {
     /// The limits of a model, if any are set (what judges an upload or refit).
-    pub(super) async fn limits_of(&self, model: Option<&str>) -> ServiceResult<Option<Limits>> {
+    pub(crate) async fn limits_of(&self, model: Option<&str>) -> ServiceResult<Option<Limits>> {
         let Some(model) = model else { return Ok(None) };
         match self.repo.limits(model).await? {
             Some(stored) => Ok(Some(parse(&stored)?)),

@@ -6,6 +6,7 @@
 //! ([`ServiceError`]), which each front end maps once.
 
 pub mod cache;
+pub mod dashboard;
 pub mod devices;
 pub mod documents;
 pub mod error;
