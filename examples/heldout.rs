@@ -5,8 +5,10 @@
 //!  [--joins continuous|independent|mixed] [--verbose]`
 //!
 //! Prints, per class, the median and worst ratio of held-out stage-2 RMS to the held-out noise
-//! floor over the axes of its devices, the mean segment count and the cross-validation figure
-//! against the held-out one; then the same over all devices.
+//! floor over the axes of its devices, the same for its expectation over the held-out noise
+//! (`AxisOutcome::expected_rms_dps`), the mean segment count, and the fit's predicted held-out
+//! figure (`cv_rms_stage2_dps`) against the held-out one and against its expectation; then the
+//! same over all devices.
 
 use gyrocal::calib::heldout::{self, Trial};
 use gyrocal::calib::settings::{FitSettings, Joins};
@@ -46,22 +48,24 @@ fn main() {
         for t in &trials {
             for (axis, a) in t.axes.iter() {
                 println!(
-                    "{:15} seed {:2} {axis} rates {:3} ratio {:.3} segments {:2} cv/held-out {:.3} jump/floor {:.2}",
+                    "{:15} seed {:2} {axis} rates {:3} ratio {:.3} expected {:.3} segments {:2} cv/held-out {:.3} cv/expected {:.3} jump/floor {:.2}",
                     t.class.name(),
                     t.device_seed,
                     t.rates,
                     a.ratio,
+                    a.expected_rms_dps / a.held_out_floor_dps,
                     a.segments,
                     a.cv_rms_dps.unwrap_or(f64::NAN) / a.held_out_rms_dps,
+                    a.cv_rms_dps.unwrap_or(f64::NAN) / a.expected_rms_dps,
                     a.max_jump_dps / a.held_out_floor_dps,
                 );
             }
         }
     }
     println!(
-        "| class | devices | median ratio | worst ratio | mean segments | cv / held-out (min..max) |"
+        "| class | devices | median ratio | worst ratio | expected median | expected worst | mean segments | cv / held-out (min..max) | cv / expected (min..max) |"
     );
-    println!("|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     let row = |name: &str, trials: Vec<&Trial>| {
         let outcomes: Vec<_> = trials
             .iter()
@@ -75,17 +79,34 @@ fn main() {
             .iter()
             .map(|a| a.cv_rms_dps.unwrap_or(f64::NAN) / a.held_out_rms_dps)
             .collect();
-        let (cv_lo, cv_hi) = cv.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &c| {
-            (lo.min(c), hi.max(c))
-        });
+        let span = |values: &[f64]| {
+            values.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &c| {
+                (lo.min(c), hi.max(c))
+            })
+        };
+        let (cv_lo, cv_hi) = span(&cv);
+        let cv_expected: Vec<f64> = outcomes
+            .iter()
+            .map(|a| a.cv_rms_dps.unwrap_or(f64::NAN) / a.expected_rms_dps)
+            .collect();
+        let (cve_lo, cve_hi) = span(&cv_expected);
+        let mut expected: Vec<f64> = outcomes
+            .iter()
+            .map(|a| a.expected_rms_dps / a.held_out_floor_dps)
+            .collect();
+        let expected_worst = expected.iter().cloned().fold(0.0, f64::max);
         println!(
-            "| {name} | {} | {:.3} | {:.3} | {:.1} | {:.2}..{:.2} |",
+            "| {name} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} | {:.2}..{:.2} | {:.2}..{:.2} |",
             trials.len(),
             heldout::median(&mut ratios),
             worst,
+            heldout::median(&mut expected),
+            expected_worst,
             segments,
             cv_lo,
-            cv_hi
+            cv_hi,
+            cve_lo,
+            cve_hi
         );
     };
     for class in DeviceClass::ALL {

@@ -63,6 +63,28 @@ fn with_the_papers_linear_range_stage_2_stays_near_the_noise_floor() {
     assert!(median <= MEDIAN_TARGET, "median {median}");
 }
 
+/// The fit's predicted held-out RMS (`cv_rms_stage2_dps`, Mallows' C_p) against what the held-out
+/// RMS is in expectation over the held-out session's noise (computable here, the devices being
+/// simulated). The prediction is a sum of squares over the fitted session's `n` steps, so it
+/// scatters about its target by about `1 / sqrt(2 n)` of the noise's share: 11% at the smallest
+/// sessions (41 rates), and the worst of 96 axes at about 2.5 of those widths. Measured 0.75 to
+/// 1.20, median 0.99; the bounds 0.7 and 1.3 allow that spread (selection makes C_p a little
+/// optimistic where the chosen curve misses a feature of the device), and the median within 5%
+/// catches a biased estimate (the former five-fold figure: median 0.93, up to 2.79).
+#[test]
+fn the_predicted_held_out_figure_tracks_its_expectation_on_every_axis() {
+    let trials = trials(&FitSettings::default());
+    let mut over: Vec<f64> = trials
+        .iter()
+        .flat_map(|t| t.axes.iter().map(|(_, a)| a.cv_rms_dps.unwrap() / a.expected_rms_dps))
+        .collect();
+    for (i, r) in over.iter().enumerate() {
+        assert!((0.7..=1.3).contains(r), "axis {i}: predicted / expected {r}");
+    }
+    let median = heldout::median(&mut over);
+    assert!((median - 1.0).abs() <= 0.05, "median {median}");
+}
+
 /// `gyrocal simulate --class`, `fit` and `evaluate` end to end: the Table 2 curve read literally
 /// jumps at the ends of the range the paper leaves uncovered, and the fit reports those jumps.
 #[test]

@@ -89,8 +89,7 @@ pub fn fit_with(
                 Stage2Error::OutOfBudget(out) => FitError::OutOfBudget(out),
             },
         )?;
-        let cv = stage2::cross_validate(&points[axis], breaks(axis), settings.joins, budget)?
-            .map(|errors| metrics::rms(errors.into_iter()));
+        let cv = Some(stage2::predicted_held_out_rms(&points[axis], &fit));
         Ok::<_, FitError>((fit, cv))
     };
     let [x, y, z] = match threads {

@@ -26,7 +26,12 @@ pub struct AxisOutcome {
     pub ratio: f64,
     pub held_out_rms_dps: f64,
     pub held_out_floor_dps: f64,
-    /// The fit's own cross-validated stage-2 RMS, deg/s.
+    /// What the held-out RMS is in expectation over the held-out session's noise, deg/s:
+    /// `sqrt(floor^2 + mean(d^2))`, `d` the corrected noise-free output's error at each step
+    /// (known here because the device is simulated). The held-out RMS scatters about it by the
+    /// held-out session's own noise, about `1 / sqrt(2 n)` of the floor's share for `n` steps.
+    pub expected_rms_dps: f64,
+    /// The fit's own estimate of the held-out stage-2 RMS (`cv_rms_stage2_dps`), deg/s.
     pub cv_rms_dps: Option<f64>,
     pub segments: usize,
     pub max_jump_dps: f64,
@@ -49,10 +54,21 @@ pub fn session_steps(scenario: &Scenario, seed: u64) -> Vec<Step> {
 /// Fits `scenario` on its session of seed [`FIT_SEED`] and judges it on [`HELD_OUT_SEED`].
 pub fn trial(scenario: &Scenario, settings: &FitSettings) -> Result<Trial, FitError> {
     let fitted = fit(&session_steps(scenario, FIT_SEED), settings)?.coefficients;
-    let held_out = metrics::evaluate(
-        &fitted.correction(),
-        &session_steps(scenario, HELD_OUT_SEED),
-    );
+    let correction = fitted.correction();
+    let held_out = metrics::evaluate(&correction, &session_steps(scenario, HELD_OUT_SEED));
+    let expected_bias_squares = AxisMap::from_fn(|axis| {
+        let rates = &scenario.plan.rates_dps;
+        let squares: f64 = rates
+            .iter()
+            .map(|&rate| {
+                let mut w = [0.0; 3];
+                w[axis.index()] = rate;
+                let out = correction.apply(scenario.device.true_output(w))[axis.index()];
+                (out - rate).powi(2)
+            })
+            .sum();
+        squares / rates.len() as f64
+    });
     let axes = AxisMap::from_fn(|axis| {
         let judged = &held_out.axes[axis];
         let own = &fitted.metrics.axes[axis];
@@ -60,6 +76,7 @@ pub fn trial(scenario: &Scenario, settings: &FitSettings) -> Result<Trial, FitEr
             ratio: judged.rms_stage2_dps / judged.noise_floor_dps,
             held_out_rms_dps: judged.rms_stage2_dps,
             held_out_floor_dps: judged.noise_floor_dps,
+            expected_rms_dps: (judged.noise_floor_dps.powi(2) + expected_bias_squares[axis]).sqrt(),
             cv_rms_dps: own.cv_rms_stage2_dps,
             segments: own.segments,
             max_jump_dps: own.max_jump_dps,

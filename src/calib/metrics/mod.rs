@@ -6,7 +6,6 @@ mod evaluate;
 mod scale_factor;
 
 pub use evaluate::evaluate;
-pub(crate) use evaluate::rms;
 
 use super::axis::Axis;
 use super::axis_map::AxisMap;
@@ -75,9 +74,11 @@ pub struct Stage1Metrics {
 pub struct AxisFitMetrics {
     #[serde(flatten)]
     pub errors: AxisErrors,
-    /// Cross-validated stage-2 RMS, deg/s: each step (but the two outermost) corrected by a
-    /// stage-2 curve selected and fitted without it, in five folds over the steps (leave one out
-    /// with fixed breakpoints). It stands for a held-out session at the same rates.
+    /// Predicted held-out stage-2 RMS, deg/s: what a second session at the same rates, with
+    /// fresh noise, should show with these coefficients, estimated from this session alone
+    /// (Mallows' C_p: the fit's residual sum of squares plus twice its parameters times the mean
+    /// variance of a step mean; `docs/stage2.md`). The name is kept from the cross-validation it
+    /// replaced.
     pub cv_rms_stage2_dps: Option<f64>,
     /// `M[a][a]`.
     pub scale_factor: f64,

@@ -204,60 +204,28 @@ pub fn jumps(segments: &[Segment]) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Folds of the cross-validation with automatic breakpoints.
-pub const CV_FOLDS: usize = 5;
-
-/// Cross-validation of the whole fit, model selection included: the steps are dealt into
-/// [`CV_FOLDS`] folds by their order along `x` (step `i` into fold `i mod K`, so every fold
-/// spans the range), and each fold's steps are corrected by a curve selected and fitted, as
-/// [`fit`] would, on the other folds alone. The two outermost steps stay in every training set:
-/// the held-out sessions this figure stands for are taken at the same rates, inside the
-/// calibrated range, and a fold without an end step would judge an extrapolation instead. With
-/// fixed breakpoints there is nothing to select and each step is left out on its own.
+/// The stage-2 RMS that a second session at the same rates, with fresh noise, should show for
+/// this fit: Mallows' `C_p`, i.e. Efron's covariance penalty with the fit's parameters as its
+/// degrees of freedom.
 ///
-/// Returns each judged step's stage-2 error, `None` when some fold cannot be fitted (too few
-/// steps left for a segment).
-pub fn cross_validate(
-    points: &[Point],
-    breaks: Breaks<'_>,
-    joins: Joins,
-    budget: &Budget,
-) -> Result<Option<Vec<f64>>, OutOfBudget> {
-    let n = points.len();
-    let folds = match breaks {
-        Breaks::Fixed(_) => n,
-        Breaks::Auto { .. } => CV_FOLDS.min(n),
-    };
-    let judged = |i: usize| i > 0 && i + 1 < n;
-    let mut train = Vec::with_capacity(n);
-    let mut errors = Vec::with_capacity(n);
-    for fold in 0..folds {
-        budget.check()?;
-        train.clear();
-        train.extend(
-            (0..n)
-                .filter(|&i| i % folds != fold || !judged(i))
-                .map(|i| points[i]),
-        );
-        if train.len() == n {
-            continue;
-        }
-        let segments = match fit(&train, breaks, joins, budget) {
-            Ok(f) => f.segments,
-            Err(Stage2Error::OutOfBudget(out)) => return Err(out),
-            Err(Stage2Error::Unfittable(_)) => return Ok(None),
-        };
-        for p in (0..n)
-            .filter(|&i| i % folds == fold && judged(i))
-            .map(|i| &points[i])
-        {
-            let Some(s) = segment::find(&segments, p.x) else {
-                return Ok(None);
-            };
-            errors.push(p.x - s.error_at(p.x) - p.rate_dps);
-        }
-    }
-    Ok(Some(errors))
+/// A fresh session's step `i` misses the fitted curve by its own noise (variance `var_i`) plus
+/// the curve's error there; the fitted session's residual is smaller, because the curve has
+/// followed that session's noise by `cov(fitted_i, error_i)`. In expectation the held-out sum of
+/// squares is the fitted one plus `2 sum cov(fitted_i, error_i)`, and for a least-squares curve
+/// of `p` parameters that sum is `p` times the mean variance of a step mean (the trace of the hat
+/// matrix). `p` is the count the criterion charges (values, breakpoints, jumps and the search
+/// for them), so the selection's own freedom is paid for too.
+pub fn predicted_held_out_rms(points: &[Point], fit: &AxisFit) -> f64 {
+    let n = points.len() as f64;
+    let residual_squares: f64 = points
+        .iter()
+        .map(|p| {
+            let model = segment::find(&fit.segments, p.x).map_or(f64::NAN, |s| s.error_at(p.x));
+            (p.error - model).powi(2)
+        })
+        .sum();
+    let mean_variance = points.iter().map(|p| p.variance).sum::<f64>() / n;
+    ((residual_squares + 2.0 * fit.parameters * mean_variance) / n).sqrt()
 }
 
 fn fit_on_knots(points: &[Point], knots: &[f64], joins: Joins) -> Result<Vec<Segment>, String> {
@@ -551,21 +519,6 @@ mod tests {
     }
 
     #[test]
-    fn cross_validated_error_of_the_right_model_is_close_to_the_noise() {
-        let sigma = 0.0045;
-        let p = points(curve, sigma, 3);
-        let errors = cross_validate(&p, AUTO, Joins::Continuous, &NO_LIMIT)
-            .unwrap()
-            .unwrap();
-        let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
-        // A held-out step carries its own noise plus the fit's error at that point: about
-        // sigma * sqrt(1 + p/n) = 1.08 sigma for p = 10, n = 61; the outermost steps extrapolate
-        // and count more. Between 0.7 and 1.6 sigma covers the sampling spread of an RMS of 61
-        // values (about 10%) with room for the extrapolated ends.
-        assert!(rms > 0.7 * sigma && rms < 1.6 * sigma, "{rms} vs {sigma}");
-    }
-
-    #[test]
     fn independent_segments_jump_and_continuous_ones_do_not() {
         let sigma = 0.0045;
         let p = points(curve, sigma, 11);
@@ -602,10 +555,6 @@ mod tests {
             assert_eq!(
                 super::fit(&p, AUTO, joins, &cancelled),
                 Err(Stage2Error::OutOfBudget(OutOfBudget::Cancelled))
-            );
-            assert_eq!(
-                cross_validate(&p, AUTO, joins, &cancelled),
-                Err(OutOfBudget::Cancelled)
             );
         }
     }
