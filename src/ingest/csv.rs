@@ -23,7 +23,10 @@ use memchr::{memchr, memchr2, memrchr};
 use std::io::Read;
 
 /// Bytes read from the source at a time.
-const CHUNK: usize = 256 * 1024;
+const CHUNK: usize = 1024 * 1024;
+/// Smallest region of rows split between two threads: below it, starting a thread costs more
+/// than the half it would parse (some 20-50 us against ~150 us for 64 KiB).
+const PARALLEL_MIN: usize = 128 * 1024;
 /// A line may be at most this long; past it the input is not a session and buffering it whole
 /// would let one line take unbounded memory.
 pub const MAX_LINE: usize = 1 << 20;
@@ -218,7 +221,7 @@ fn next_line(s: &[u8], p: usize) -> usize {
 
 /// Where the parser delivers each accepted row: the step accumulators of a session, or a
 /// consumer of the individual samples.
-trait RowSink {
+trait RowSink: Sized {
     /// One data row: `values` indexed by `RATE`, `GX`, `GY`, `GZ`, `TIME`, `TEMPERATURE` (the last
     /// two meaningful when the layout has them).
     fn accept(
@@ -228,6 +231,17 @@ trait RowSink {
         values: &[f64; 6],
         layout: &Layout,
     ) -> Result<(), IngestError>;
+
+    /// Reads the rows of `s` from `p` into `parser`'s sink, with the result of reading them one
+    /// after the other in file order.
+    fn rows_of(
+        parser: &mut Parser<Self>,
+        s: &[u8],
+        p: usize,
+        layout: &Layout,
+    ) -> Result<(), IngestError> {
+        parser.rows(s, p, layout)
+    }
 }
 
 /// Pools rows into per-step accumulators.
@@ -270,6 +284,104 @@ impl RowSink for StepSink {
         if layout.has_temperature {
             accumulator.push_temperature(values[TEMPERATURE]);
         }
+        Ok(())
+    }
+
+    fn rows_of(
+        parser: &mut Parser<Self>,
+        s: &[u8],
+        p: usize,
+        layout: &Layout,
+    ) -> Result<(), IngestError> {
+        if s.len() - p < PARALLEL_MIN || !parallel() {
+            return parser.rows(s, p, layout);
+        }
+        StepSink::rows_in_halves(parser, s, p, layout)
+    }
+}
+
+/// Whether a second core is there to parse on.
+fn parallel() -> bool {
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get())) > 1
+}
+
+impl StepSink {
+    /// Reads `s[p..]` in two halves on two threads, with exactly the accumulators of one pass.
+    ///
+    /// A step's accumulator is a running (Welford) update, so its bits depend on the order of its
+    /// rows; pooling two partial accumulators would change the means in the last bit. So no step
+    /// is split: the later half is read on its own from a line end near the middle, and the
+    /// step it starts in (its first entry) is thrown away and read instead by this parser, up to
+    /// the line where the later half's second step begins. Every other step of the later half is
+    /// new to this one and was read from its first row in file order, so it is moved over as it
+    /// is. When that does not hold (the straddling step appears again further on, a step of the
+    /// later half was already seen here, or the later half has an error), the rest is read
+    /// here, in order: the result of one pass, at the time of one pass.
+    fn rows_in_halves(
+        parser: &mut Parser<StepSink>,
+        s: &[u8],
+        p: usize,
+        layout: &Layout,
+    ) -> Result<(), IngestError> {
+        let middle = p + (s.len() - p) / 2;
+        let split = next_line(s, middle);
+        if split >= s.len() {
+            return parser.rows(s, p, layout);
+        }
+        let mut later = Parser::new(StepSink::default());
+        later.line = parser.line + memchr::memchr_iter(b'\n', &s[p..split]).count() as u64;
+        later.header_line = parser.header_line;
+        let split_line = later.line + 1;
+        let (earlier, later_result) = std::thread::scope(|scope| {
+            let handle = scope.spawn(|| later.rows(&s[split..], 0, layout));
+            let earlier = parser.rows(&s[..split], p, layout);
+            let later = handle
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            (earlier, later)
+        });
+        earlier?;
+        if later_result.is_err() {
+            return parser.rows(&s[split..], 0, layout);
+        }
+        let rows_after = later.rows;
+        let end_line = later.line;
+        let mut entries = later.sink.table.into_entries().into_iter();
+        let Some(straddling) = entries.next() else {
+            return parser.rows(&s[split..], 0, layout);
+        };
+        let rest: Vec<_> = entries.collect();
+        // This parser reads on to the line where the later half's second step begins: those
+        // lines hold the straddling step's rows (and perhaps comments), read here in order.
+        let boundary = match rest.first() {
+            None => s.len(),
+            Some(second) => {
+                let mut q = split;
+                for _ in split_line..second.first_line {
+                    q = next_line(s, q);
+                }
+                q
+            }
+        };
+        let rows_before = parser.rows;
+        parser.rows(&s[..boundary], split, layout)?;
+        let exact = straddling.accumulator.count() == parser.rows - rows_before
+            && rest
+                .iter()
+                .all(|e| !parser.sink.table.contains(e.axis, e.rate_dps));
+        if !exact {
+            // The straddling step appears again further on, or a later step was seen before:
+            // the rest is read here, in order.
+            return parser.rows(&s[..], boundary, layout);
+        }
+        for entry in rest {
+            parser.sink.table.insert_new(entry)?;
+        }
+        // The cached slot is the straddling step's; the next row follows the later half's last.
+        parser.sink.last_rate_bits = f64::NAN.to_bits();
+        parser.rows += rows_after - straddling.accumulator.count();
+        parser.line = end_line;
         Ok(())
     }
 }
@@ -348,7 +460,7 @@ impl<S: RowSink> Parser<S> {
                 None => return Ok(()),
             },
         };
-        let result = self.rows(region, p, &layout);
+        let result = S::rows_of(self, region, p, &layout);
         self.layout = Some(layout);
         result
     }

@@ -56,6 +56,19 @@ impl StepTable {
         Ok(slot)
     }
 
+    /// Whether the step `(axis, rate_dps)` has a slot.
+    pub fn contains(&self, axis: Axis, rate_dps: f64) -> bool {
+        self.index.contains_key(&(axis, rate_key(rate_dps)))
+    }
+
+    /// Adds a step read elsewhere, which this table must not hold yet, after its steps.
+    pub fn insert_new(&mut self, entry: StepEntry) -> Result<(), IngestError> {
+        let slot = self.slot(entry.axis, entry.rate_dps, entry.first_line)?;
+        debug_assert_eq!(self.entries[slot].accumulator.count(), 0);
+        self.entries[slot] = entry;
+        Ok(())
+    }
+
     #[inline]
     pub fn accumulator(&mut self, slot: usize) -> &mut StepAccumulator {
         &mut self.entries[slot].accumulator
