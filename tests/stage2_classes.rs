@@ -76,10 +76,17 @@ fn the_predicted_held_out_figure_tracks_its_expectation_on_every_axis() {
     let trials = trials(&FitSettings::default());
     let mut over: Vec<f64> = trials
         .iter()
-        .flat_map(|t| t.axes.iter().map(|(_, a)| a.cv_rms_dps.unwrap() / a.expected_rms_dps))
+        .flat_map(|t| {
+            t.axes
+                .iter()
+                .map(|(_, a)| a.cv_rms_dps.unwrap() / a.expected_rms_dps)
+        })
         .collect();
     for (i, r) in over.iter().enumerate() {
-        assert!((0.7..=1.3).contains(r), "axis {i}: predicted / expected {r}");
+        assert!(
+            (0.7..=1.3).contains(r),
+            "axis {i}: predicted / expected {r}"
+        );
     }
     let median = heldout::median(&mut over);
     assert!((median - 1.0).abs() <= 0.05, "median {median}");

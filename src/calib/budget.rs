@@ -1,7 +1,7 @@
 //! A cooperative bound on the work of one fit.
 //!
 //! The fit is pure computation on a blocking thread: nothing can stop it from outside. It checks
-//! its [`Budget`] between units of work (a row of the breakpoint table, a cross-validation fold)
+//! its [`Budget`] between units of work (a row of the breakpoint table, a round of the jump search)
 //! and stops with [`OutOfBudget`] once the deadline has passed or the owner has cancelled it, so
 //! the thread really ends and its fit-pool slot is free again. A check reads the clock, some
 //! 20-30 ns; the units it separates cost microseconds or more.

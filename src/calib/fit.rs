@@ -79,7 +79,7 @@ pub fn fit_with(
             max_segments: settings.max_segments,
         },
     };
-    // The three axes' selections and cross-validations are independent: with
+    // The three axes' selections are independent: with
     // `AxisThreads::Parallel` one thread each (two spawned, the third on this one), every one
     // checking the same budget.
     let per_axis = |axis: Axis| {

@@ -23,7 +23,7 @@ use memchr::{memchr, memchr2, memrchr};
 use std::io::Read;
 
 /// Bytes read from the source at a time.
-const CHUNK: usize = 1024 * 1024;
+const CHUNK: usize = 512 * 1024;
 /// Smallest region of rows split between two threads: below it, starting a thread costs more
 /// than the half it would parse (some 20-50 us against ~150 us for 64 KiB).
 const PARALLEL_MIN: usize = 128 * 1024;
@@ -1114,11 +1114,80 @@ mod tests {
         assert_eq!(collected.table.into_entries()[0].accumulator, expected);
     }
 
+    /// The entries of one sequential pass over `text`, which ends with a newline.
+    fn one_pass(text: &str) -> (Vec<(Axis, u64, u64, StepAccumulator)>, u64) {
+        let s = text.as_bytes();
+        let mut parser = Parser::new(StepSink::default());
+        let mut p = 0;
+        let layout = parser.header(s, &mut p).unwrap().unwrap();
+        parser.rows(s, p, &layout).unwrap();
+        let rows = parser.rows;
+        (entries_of(parser.sink.table), rows)
+    }
+
+    fn entries_of(table: StepTable) -> Vec<(Axis, u64, u64, StepAccumulator)> {
+        table
+            .into_entries()
+            .into_iter()
+            .map(|e| (e.axis, e.rate_dps.to_bits(), e.first_line, e.accumulator))
+            .collect()
+    }
+
+    #[test]
+    fn rows_read_in_two_halves_give_one_passs_accumulators_bit_for_bit() {
+        // 60 steps of 300 rows (~560 KB, past PARALLEL_MIN), values with many digits so that a
+        // different summation order would show in the last bits.
+        let step_rows = |text: &mut String, axis: &str, rate: i32, rows: usize| {
+            for i in 0..rows {
+                let v = (rate as f64) * 1.000_37 + (i as f64 * 0.618_034).sin() * 0.123_456_789;
+                text.push_str(&format!("{axis},{rate},{v},{},{}\n", v * 0.001, -v * 0.002));
+            }
+        };
+        let header = "axis,rate_dps,gx,gy,gz\n";
+        let plain = |extra: &dyn Fn(&mut String, usize)| {
+            let mut text = String::from(header);
+            for (k, rate) in (-30..30).enumerate() {
+                step_rows(&mut text, ["x", "y", "z"][k % 3], rate * 10, 300);
+                extra(&mut text, k);
+            }
+            text
+        };
+        let cases = [
+            ("steps one after the other", plain(&|_, _| {})),
+            // The first step comes back at the end: pooled with its first rows, in order.
+            (
+                "a step repeated in the later half",
+                plain(&|t, k| {
+                    if k == 59 {
+                        step_rows(t, "x", -300, 7)
+                    }
+                }),
+            ),
+            // Comments inside every step's run, and in the one that straddles the middle.
+            (
+                "comments between rows",
+                plain(&|t, k| {
+                    if k % 2 == 0 {
+                        t.push_str("# note\n\n")
+                    }
+                }),
+            ),
+        ];
+        for (name, text) in cases {
+            assert!(text.len() > 2 * PARALLEL_MIN, "{name}: {}", text.len());
+            let (want, want_rows) = one_pass(&text);
+            let collected = collect(&text).unwrap();
+            assert_eq!(collected.rows, want_rows, "{name}");
+            assert_eq!(entries_of(collected.table), want, "{name}");
+        }
+    }
+
     #[test]
     fn a_long_line_grows_the_buffer_up_to_the_limit() {
         let wide = format!(
             "axis,rate_dps,gx,gy,gz,{}\nx,1,1,2,3,\n",
-            "c,".repeat(CHUNK)
+            // Longer than a chunk, shorter than the limit.
+            "c,".repeat(CHUNK / 2 + 16)
         );
         assert_eq!(collect(&wide).unwrap().rows, 1);
         let huge = format!("axis,rate_dps,gx,gy,gz\n{}", "x".repeat(MAX_LINE + 10));

@@ -4,7 +4,7 @@
 //! between two knots it interpolates linearly (beyond the outer knots the outer piece extends).
 //! Each point touches only the two knots around it, so the normal equations are tridiagonal and
 //! symmetric positive definite; a tridiagonal Cholesky factorisation solves them in O(n), which
-//! is what lets cross-validation refit hundreds of times per session. The hat basis is well
+//! is what lets the breakpoint search refit hundreds of times per session. The hat basis is well
 //! conditioned (it is the degree-1 B-spline basis), so forming normal equations costs no
 //! meaningful precision here, unlike for the stage-1 design.
 
