@@ -373,7 +373,7 @@ impl StepSink {
         if !exact {
             // The straddling step appears again further on, or a later step was seen before:
             // the rest is read here, in order.
-            return parser.rows(&s[..], boundary, layout);
+            return parser.rows(s, boundary, layout);
         }
         for entry in rest {
             parser.sink.table.insert_new(entry)?;
