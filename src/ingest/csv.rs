@@ -23,7 +23,10 @@ use memchr::{memchr, memchr2, memrchr};
 use std::io::Read;
 
 /// Bytes read from the source at a time.
-const CHUNK: usize = 256 * 1024;
+const CHUNK: usize = 512 * 1024;
+/// Smallest region of rows split between two threads: below it, starting a thread costs more
+/// than the half it would parse (some 20-50 us against ~150 us for 64 KiB).
+const PARALLEL_MIN: usize = 128 * 1024;
 /// A line may be at most this long; past it the input is not a session and buffering it whole
 /// would let one line take unbounded memory.
 pub const MAX_LINE: usize = 1 << 20;
@@ -218,7 +221,7 @@ fn next_line(s: &[u8], p: usize) -> usize {
 
 /// Where the parser delivers each accepted row: the step accumulators of a session, or a
 /// consumer of the individual samples.
-trait RowSink {
+trait RowSink: Sized {
     /// One data row: `values` indexed by `RATE`, `GX`, `GY`, `GZ`, `TIME`, `TEMPERATURE` (the last
     /// two meaningful when the layout has them).
     fn accept(
@@ -228,6 +231,17 @@ trait RowSink {
         values: &[f64; 6],
         layout: &Layout,
     ) -> Result<(), IngestError>;
+
+    /// Reads the rows of `s` from `p` into `parser`'s sink, with the result of reading them one
+    /// after the other in file order.
+    fn rows_of(
+        parser: &mut Parser<Self>,
+        s: &[u8],
+        p: usize,
+        layout: &Layout,
+    ) -> Result<(), IngestError> {
+        parser.rows(s, p, layout)
+    }
 }
 
 /// Pools rows into per-step accumulators.
@@ -270,6 +284,104 @@ impl RowSink for StepSink {
         if layout.has_temperature {
             accumulator.push_temperature(values[TEMPERATURE]);
         }
+        Ok(())
+    }
+
+    fn rows_of(
+        parser: &mut Parser<Self>,
+        s: &[u8],
+        p: usize,
+        layout: &Layout,
+    ) -> Result<(), IngestError> {
+        if s.len() - p < PARALLEL_MIN || !parallel() {
+            return parser.rows(s, p, layout);
+        }
+        StepSink::rows_in_halves(parser, s, p, layout)
+    }
+}
+
+/// Whether a second core is there to parse on.
+fn parallel() -> bool {
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get())) > 1
+}
+
+impl StepSink {
+    /// Reads `s[p..]` in two halves on two threads, with exactly the accumulators of one pass.
+    ///
+    /// A step's accumulator is a running (Welford) update, so its bits depend on the order of its
+    /// rows; pooling two partial accumulators would change the means in the last bit. So no step
+    /// is split: the later half is read on its own from a line end near the middle, and the
+    /// step it starts in (its first entry) is thrown away and read instead by this parser, up to
+    /// the line where the later half's second step begins. Every other step of the later half is
+    /// new to this one and was read from its first row in file order, so it is moved over as it
+    /// is. When that does not hold (the straddling step appears again further on, a step of the
+    /// later half was already seen here, or the later half has an error), the rest is read
+    /// here, in order: the result of one pass, at the time of one pass.
+    fn rows_in_halves(
+        parser: &mut Parser<StepSink>,
+        s: &[u8],
+        p: usize,
+        layout: &Layout,
+    ) -> Result<(), IngestError> {
+        let middle = p + (s.len() - p) / 2;
+        let split = next_line(s, middle);
+        if split >= s.len() {
+            return parser.rows(s, p, layout);
+        }
+        let mut later = Parser::new(StepSink::default());
+        later.line = parser.line + memchr::memchr_iter(b'\n', &s[p..split]).count() as u64;
+        later.header_line = parser.header_line;
+        let split_line = later.line + 1;
+        let (earlier, later_result) = std::thread::scope(|scope| {
+            let handle = scope.spawn(|| later.rows(&s[split..], 0, layout));
+            let earlier = parser.rows(&s[..split], p, layout);
+            let later = handle
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            (earlier, later)
+        });
+        earlier?;
+        if later_result.is_err() {
+            return parser.rows(&s[split..], 0, layout);
+        }
+        let rows_after = later.rows;
+        let end_line = later.line;
+        let mut entries = later.sink.table.into_entries().into_iter();
+        let Some(straddling) = entries.next() else {
+            return parser.rows(&s[split..], 0, layout);
+        };
+        let rest: Vec<_> = entries.collect();
+        // This parser reads on to the line where the later half's second step begins: those
+        // lines hold the straddling step's rows (and perhaps comments), read here in order.
+        let boundary = match rest.first() {
+            None => s.len(),
+            Some(second) => {
+                let mut q = split;
+                for _ in split_line..second.first_line {
+                    q = next_line(s, q);
+                }
+                q
+            }
+        };
+        let rows_before = parser.rows;
+        parser.rows(&s[..boundary], split, layout)?;
+        let exact = straddling.accumulator.count() == parser.rows - rows_before
+            && rest
+                .iter()
+                .all(|e| !parser.sink.table.contains(e.axis, e.rate_dps));
+        if !exact {
+            // The straddling step appears again further on, or a later step was seen before:
+            // the rest is read here, in order.
+            return parser.rows(s, boundary, layout);
+        }
+        for entry in rest {
+            parser.sink.table.insert_new(entry)?;
+        }
+        // The cached slot is the straddling step's; the next row follows the later half's last.
+        parser.sink.last_rate_bits = f64::NAN.to_bits();
+        parser.rows += rows_after - straddling.accumulator.count();
+        parser.line = end_line;
         Ok(())
     }
 }
@@ -348,7 +460,7 @@ impl<S: RowSink> Parser<S> {
                 None => return Ok(()),
             },
         };
-        let result = self.rows(region, p, &layout);
+        let result = S::rows_of(self, region, p, &layout);
         self.layout = Some(layout);
         result
     }
@@ -1002,11 +1114,80 @@ mod tests {
         assert_eq!(collected.table.into_entries()[0].accumulator, expected);
     }
 
+    /// The entries of one sequential pass over `text`, which ends with a newline.
+    fn one_pass(text: &str) -> (Vec<(Axis, u64, u64, StepAccumulator)>, u64) {
+        let s = text.as_bytes();
+        let mut parser = Parser::new(StepSink::default());
+        let mut p = 0;
+        let layout = parser.header(s, &mut p).unwrap().unwrap();
+        parser.rows(s, p, &layout).unwrap();
+        let rows = parser.rows;
+        (entries_of(parser.sink.table), rows)
+    }
+
+    fn entries_of(table: StepTable) -> Vec<(Axis, u64, u64, StepAccumulator)> {
+        table
+            .into_entries()
+            .into_iter()
+            .map(|e| (e.axis, e.rate_dps.to_bits(), e.first_line, e.accumulator))
+            .collect()
+    }
+
+    #[test]
+    fn rows_read_in_two_halves_give_one_passs_accumulators_bit_for_bit() {
+        // 60 steps of 300 rows (~560 KB, past PARALLEL_MIN), values with many digits so that a
+        // different summation order would show in the last bits.
+        let step_rows = |text: &mut String, axis: &str, rate: i32, rows: usize| {
+            for i in 0..rows {
+                let v = (rate as f64) * 1.000_37 + (i as f64 * 0.618_034).sin() * 0.123_456_789;
+                text.push_str(&format!("{axis},{rate},{v},{},{}\n", v * 0.001, -v * 0.002));
+            }
+        };
+        let header = "axis,rate_dps,gx,gy,gz\n";
+        let plain = |extra: &dyn Fn(&mut String, usize)| {
+            let mut text = String::from(header);
+            for (k, rate) in (-30..30).enumerate() {
+                step_rows(&mut text, ["x", "y", "z"][k % 3], rate * 10, 300);
+                extra(&mut text, k);
+            }
+            text
+        };
+        let cases = [
+            ("steps one after the other", plain(&|_, _| {})),
+            // The first step comes back at the end: pooled with its first rows, in order.
+            (
+                "a step repeated in the later half",
+                plain(&|t, k| {
+                    if k == 59 {
+                        step_rows(t, "x", -300, 7)
+                    }
+                }),
+            ),
+            // Comments inside every step's run, and in the one that straddles the middle.
+            (
+                "comments between rows",
+                plain(&|t, k| {
+                    if k % 2 == 0 {
+                        t.push_str("# note\n\n")
+                    }
+                }),
+            ),
+        ];
+        for (name, text) in cases {
+            assert!(text.len() > 2 * PARALLEL_MIN, "{name}: {}", text.len());
+            let (want, want_rows) = one_pass(&text);
+            let collected = collect(&text).unwrap();
+            assert_eq!(collected.rows, want_rows, "{name}");
+            assert_eq!(entries_of(collected.table), want, "{name}");
+        }
+    }
+
     #[test]
     fn a_long_line_grows_the_buffer_up_to_the_limit() {
         let wide = format!(
             "axis,rate_dps,gx,gy,gz,{}\nx,1,1,2,3,\n",
-            "c,".repeat(CHUNK)
+            // Longer than a chunk, shorter than the limit.
+            "c,".repeat(CHUNK / 2 + 16)
         );
         assert_eq!(collect(&wide).unwrap().rows, 1);
         let huge = format!("axis,rate_dps,gx,gy,gz\n{}", "x".repeat(MAX_LINE + 10));
