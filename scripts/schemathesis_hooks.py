@@ -101,7 +101,7 @@ def deserialize_csv(ctx, response):
     """GET /sessions/{id}/raw may answer text/csv, whose schema is a string: validate it as one.
 
     (The other media type schemathesis cannot validate, application/octet-stream of the
-    coefficients, is the signed binary form of docs/firmware-format.md; tests/api_signing.rs
+    coefficients, is the signed binary form of docs/firmware-format.md; tests/api/api_signing.rs
     checks its bytes.)
     """
     return response.content.decode("utf-8")

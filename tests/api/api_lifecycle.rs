@@ -1,10 +1,8 @@
 //! The main sequence of the service, over HTTP against a real server and SQLite file.
 
-mod support;
-
+use crate::support::{session_csv, spawn_app, spawn_app_in};
 use gyrocal::auth::Role;
 use gyrocal::calib::simulator::SessionPlan;
-use support::{session_csv, spawn_app, spawn_app_in};
 
 #[tokio::test]
 async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_and_304() {

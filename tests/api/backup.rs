@@ -1,10 +1,8 @@
 //! `gyrocal backup`: a consistent copy of the database while uploads run.
 
-mod support;
-
+use crate::support::{session_csv, spawn_app};
 use sqlx::sqlite::SqliteConnectOptions;
 use sqlx::{ConnectOptions, Connection};
-use support::{session_csv, spawn_app};
 
 fn run_backup(database: &str, out: &std::path::Path) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_gyrocal"))
@@ -24,7 +22,7 @@ async fn open(path: &std::path::Path) -> sqlx::SqliteConnection {
 
 #[tokio::test]
 async fn a_backup_taken_while_uploads_run_is_consistent_and_has_the_versions() {
-    if support::skip_on_postgres(
+    if crate::support::skip_on_postgres(
         "gyrocal backup is SQLite's VACUUM INTO; tests/postgres_backend.rs checks that it names \
          pg_dump for a PostgreSQL URL",
     ) {
@@ -139,15 +137,20 @@ async fn a_backup_taken_while_uploads_run_is_consistent_and_has_the_versions() {
 #[cfg(unix)]
 #[tokio::test]
 async fn a_restored_backup_serves_the_same_signed_sets_and_raw_bytes() {
-    if support::skip_on_postgres("restoring a SQLite backup file; PostgreSQL's is pg_restore") {
+    if crate::support::skip_on_postgres(
+        "restoring a SQLite backup file; PostgreSQL's is pg_restore",
+    ) {
         return;
     }
     use std::os::unix::fs::PermissionsExt;
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::database_in(dir.path());
-    let station = support::client_with(&support::create_token_cli(&database, "station", "st"));
-    let admin = support::client_with(&support::create_token_cli(&database, "admin", "ops"));
-    let mut server = support::Served::start(&database, &[]).await;
+    let database = crate::support::database_in(dir.path());
+    let station = crate::support::client_with(&crate::support::create_token_cli(
+        &database, "station", "st",
+    ));
+    let admin =
+        crate::support::client_with(&crate::support::create_token_cli(&database, "admin", "ops"));
+    let mut server = crate::support::Served::start(&database, &[]).await;
     let upload = |serial: &'static str, body: Vec<u8>| {
         let request = station
             .post(server.api(&format!("/devices/{serial}/sessions")))
@@ -172,7 +175,7 @@ async fn a_restored_backup_serves_the_same_signed_sets_and_raw_bytes() {
         .await
         .unwrap();
     assert_eq!(r.status(), 200);
-    let key = support::signing_key(&server.url("")).await;
+    let key = crate::support::signing_key(&server.url("")).await;
     let mut served = Vec::new();
     for serial in ["RS-1", "RS-2"] {
         let r = admin
@@ -209,7 +212,7 @@ async fn a_restored_backup_serves_the_same_signed_sets_and_raw_bytes() {
     let mode = std::fs::metadata(&key_file).unwrap().permissions().mode();
     assert_eq!(mode & 0o777, 0o600, "{mode:o}");
     // 4. Start the server and check it.
-    let server = support::Served::start(&database, &[]).await;
+    let server = crate::support::Served::start(&database, &[]).await;
     let r = reqwest::get(server.url("/readyz")).await.unwrap();
     assert_eq!(r.status(), 200);
     assert_eq!(
@@ -217,7 +220,7 @@ async fn a_restored_backup_serves_the_same_signed_sets_and_raw_bytes() {
         serde_json::json!({"status": "ok"})
     );
     assert_eq!(
-        support::signing_key(&server.url("")).await,
+        crate::support::signing_key(&server.url("")).await,
         key,
         "the same public key"
     );
@@ -235,7 +238,7 @@ async fn a_restored_backup_serves_the_same_signed_sets_and_raw_bytes() {
             "{serial}: the same signed set, byte for byte"
         );
         let doc: serde_json::Value = serde_json::from_slice(&after).unwrap();
-        let (version, _) = support::verify_fetched(&key, &doc);
+        let (version, _) = crate::support::verify_fetched(&key, &doc);
         assert_eq!(version, 1, "{serial}");
     }
     for (serial, session, body) in &uploaded {

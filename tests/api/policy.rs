@@ -4,14 +4,12 @@
 //! caller, device-token prefixes, file modes, and the small ones (two `Authorization` headers,
 //! Rust type names in messages, non-UTF-8 and bidi controls in labels, a write-locked database).
 
-mod support;
-
+use crate::support::{TestApp, assert_problem, client_with, session_csv, spawn_app};
 use gyrocal::auth::Role;
 use serde_json::{Value, json};
 use std::io::BufRead;
 use std::os::unix::fs::PermissionsExt;
 use std::process::{Command, Stdio};
-use support::{TestApp, assert_problem, client_with, session_csv, spawn_app};
 
 const BIN: &str = env!("CARGO_BIN_EXE_gyrocal");
 
@@ -320,7 +318,7 @@ fn token_cli(database: &str, args: &[&str]) -> std::process::Output {
 #[tokio::test]
 async fn device_tokens_need_a_valid_serial_prefix_or_an_explicit_any_serial() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::test_database(dir.path()).await;
+    let database = crate::support::test_database(dir.path()).await;
     let create = |name: &str, extra: &[&str]| {
         let mut args = vec!["create", "--role", "device", "--name", name];
         args.extend_from_slice(extra);
@@ -389,7 +387,7 @@ async fn the_database_its_wal_the_signing_key_and_a_backup_are_created_0600() {
         0o600,
         "signing key"
     );
-    if support::skip_on_postgres(
+    if crate::support::skip_on_postgres(
         "the rest is about SQLite's files (database, WAL, backup); PostgreSQL keeps its own",
     ) {
         app.stop().await;
@@ -410,7 +408,8 @@ async fn the_database_its_wal_the_signing_key_and_a_backup_are_created_0600() {
 
 #[test]
 fn a_key_file_or_database_open_to_others_is_warned_about_at_start_up() {
-    if support::skip_on_postgres("the SQLite database file's mode; it runs on SQLite alone") {
+    if crate::support::skip_on_postgres("the SQLite database file's mode; it runs on SQLite alone")
+    {
         return;
     }
     let dir = tempfile::TempDir::new().unwrap();
@@ -698,7 +697,7 @@ async fn bidirectional_controls_are_refused_in_labels_and_token_names_and_the_sp
 #[tokio::test]
 async fn with_the_database_write_locked_uploads_get_503_with_retry_after_and_readyz_fails() {
     use sqlx::{ConnectOptions, Connection};
-    if support::skip_on_postgres(
+    if crate::support::skip_on_postgres(
         "SQLite's write lock; the PostgreSQL test below holds LOCK TABLE instead",
     ) {
         return;
@@ -753,7 +752,7 @@ async fn with_the_database_write_locked_uploads_get_503_with_retry_after_and_rea
 #[tokio::test]
 async fn on_postgres_a_table_lock_held_by_another_connection_gets_503_with_retry_after() {
     use sqlx::Connection;
-    if support::test_postgres().is_none() {
+    if crate::support::test_postgres().is_none() {
         eprintln!("skipped: PostgreSQL's LOCK TABLE (GYROCAL_TEST_POSTGRES is not set)");
         return;
     }

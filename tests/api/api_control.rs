@@ -1,12 +1,10 @@
 //! Station control charts over real uploads: a station whose rate table is 0.1% off for its last
 //! 30 devices is flagged, and steady stations are not.
 
-mod support;
-
+use crate::support::spawn_app;
 use gyrocal::auth::Role;
 use gyrocal::calib::simulator::{DeviceModel, SessionPlan, simulate};
 use gyrocal::ingest::{CsvColumns, write_csv};
-use support::spawn_app;
 
 /// A standard normal value per index (Box-Muller over a small LCG): reproducible device spread.
 fn normal(i: u64) -> f64 {

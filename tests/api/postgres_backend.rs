@@ -1,10 +1,8 @@
 //! The PostgreSQL repository directly, on the cluster of `GYROCAL_TEST_POSTGRES`
-//! (`bash scripts/with-postgres.sh cargo test --test postgres_backend`): version numbers under
+//! (`bash scripts/with-postgres.sh cargo test --test api -- postgres_backend::`): version numbers under
 //! concurrent writers of several pools (as several server processes), immutability, a failed
 //! transaction leaving nothing, migrations run by several processes at once, and the CLI.
 //! Without a cluster each test says so and passes without checking anything.
-
-mod support;
 
 use gyrocal::store::{
     AxisRms, NewFit, NewUpload, PostgresRepository, Repository, StoreError, StoredRaw,
@@ -14,12 +12,12 @@ use std::sync::Arc;
 
 /// A fresh database on the test cluster, or `None` (after saying so) without one.
 async fn fresh_database() -> Option<(tempfile::TempDir, String)> {
-    if support::test_postgres().is_none() {
+    if crate::support::test_postgres().is_none() {
         eprintln!("skipped: GYROCAL_TEST_POSTGRES is not set; run under scripts/with-postgres.sh");
         return None;
     }
     let dir = tempfile::TempDir::new().unwrap();
-    let url = support::test_database(dir.path()).await;
+    let url = crate::support::test_database(dir.path()).await;
     Some((dir, url))
 }
 

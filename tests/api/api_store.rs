@@ -2,8 +2,6 @@
 //! tests/postgres_backend.rs has PostgreSQL's), and a caller's idempotency key finds a session
 //! from before access control by its bytes (both backends, by `GYROCAL_TEST_POSTGRES`).
 
-mod support;
-
 use gyrocal::store::{
     AxisRms, CallerKey, NewFit, NewUpload, Repository, SqliteRepository, StoredRaw,
 };
@@ -69,7 +67,7 @@ async fn a_failure_late_in_the_upload_transaction_leaves_no_device_session_or_ve
 #[tokio::test]
 async fn an_upload_from_before_access_control_is_found_by_its_bytes_when_a_key_is_given() {
     let dir = tempfile::TempDir::new().unwrap();
-    let url = support::test_database(dir.path()).await;
+    let url = crate::support::test_database(dir.path()).await;
     let repo = gyrocal::store::connect(&url).await.unwrap();
     let mut legacy = upload(0.25);
     legacy.idempotency_key = Some("k-1".into());

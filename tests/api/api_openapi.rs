@@ -1,8 +1,6 @@
 //! The committed OpenAPI document is the served one; Swagger UI is served.
 
-mod support;
-
-use support::spawn_app;
+use crate::support::spawn_app;
 
 #[tokio::test]
 async fn the_committed_spec_matches_the_served_one() {

@@ -1,8 +1,6 @@
 //! `gyrocal probe`, the container health check, against a real server and against peers that
 //! do not answer as one.
 
-mod support;
-
 use std::io::{Read, Write};
 use std::net::TcpListener;
 use std::process::{Command, Output, Stdio};
@@ -39,7 +37,7 @@ fn stderr(o: &Output) -> String {
 
 #[tokio::test]
 async fn a_ready_server_passes_on_the_address_from_gyrocal_listen() {
-    let app = support::spawn_app().await;
+    let app = crate::support::spawn_app().await;
     let listen = app.addr.to_string();
     let o = probe(&listen, &[]).await;
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
@@ -65,7 +63,7 @@ async fn a_ready_server_passes_on_the_address_from_gyrocal_listen() {
 
 #[tokio::test]
 async fn a_stopped_server_fails_with_exit_code_1_naming_the_url() {
-    let app = support::spawn_app().await;
+    let app = crate::support::spawn_app().await;
     let listen = app.addr.to_string();
     app.stop().await;
     // Nothing listens on the port any more: the connection is refused.

@@ -1,11 +1,9 @@
 //! Access control over HTTP: every route against every kind of caller.
 
-mod support;
-
+use crate::support::{Served, TestApp, assert_problem, client_with, session_csv, spawn_app};
 use gyrocal::auth::Role;
 use reqwest::Method;
 use std::collections::BTreeSet;
-use support::{Served, TestApp, assert_problem, client_with, session_csv, spawn_app};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 enum Who {
@@ -453,7 +451,7 @@ async fn the_spec_declares_bearer_security_and_the_role_of_every_protected_opera
 #[tokio::test]
 async fn a_fresh_server_answers_401_until_a_token_exists() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::test_database(dir.path()).await;
+    let database = crate::support::test_database(dir.path()).await;
     let server = Served::start_in(dir.path(), &database, &[]).await;
     server
         .wait_for_log(|v| {
@@ -480,7 +478,7 @@ async fn a_fresh_server_answers_401_until_a_token_exists() {
     let r = anonymous.get(server.url("/readyz")).send().await.unwrap();
     assert_eq!(r.status(), 200);
 
-    let token = support::create_token_cli(&database, "qa", "first-qa");
+    let token = crate::support::create_token_cli(&database, "qa", "first-qa");
     let qa = client_with(&token);
     let r = qa.get(server.api("/devices")).send().await.unwrap();
     assert_eq!(r.status(), 200);
@@ -503,15 +501,15 @@ async fn a_fresh_server_answers_401_until_a_token_exists() {
 #[tokio::test]
 async fn a_token_revoked_through_the_cli_stops_working_within_the_cache_time() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::test_database(dir.path()).await;
-    let token = support::create_token_cli(&database, "qa", "qa-temp");
+    let database = crate::support::test_database(dir.path()).await;
+    let token = crate::support::create_token_cli(&database, "qa", "qa-temp");
     let server = Served::start_in(dir.path(), &database, &[]).await;
     let qa = client_with(&token);
     // Accepted, and so cached.
     let r = qa.get(server.api("/devices")).send().await.unwrap();
     assert_eq!(r.status(), 200);
 
-    let revoke = support::token_cli(&database, &["revoke", "qa-temp"]);
+    let revoke = crate::support::token_cli(&database, &["revoke", "qa-temp"]);
     let revoked_by = std::time::Instant::now();
     assert!(
         revoke.status.success(),

@@ -3,15 +3,13 @@
 //! the mutations that still make a session are fitted, stored and read back byte for byte. One
 //! server for all cases; the number of cases is bounded (`PROPTEST_CASES` overrides it).
 
-mod support;
-
+use crate::support::{TestApp, client_with, spawn_app};
 use gyrocal::auth::Role;
 use gyrocal::calib::simulator::{DeviceModel, SessionPlan, simulate};
 use gyrocal::ingest::{CsvColumns, write_csv};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};
 use std::io::Write;
-use support::{TestApp, client_with, spawn_app};
 
 /// The upload's documented statuses (its OpenAPI responses).
 const DOCUMENTED: [u16; 7] = [200, 201, 400, 409, 413, 415, 422];

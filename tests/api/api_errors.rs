@@ -1,8 +1,6 @@
 //! Bad requests get the right status and an RFC 9457 problem document, and write nothing.
 
-mod support;
-
-use support::{TestApp, assert_problem, session_csv, spawn_app, spawn_app_in};
+use crate::support::{TestApp, assert_problem, session_csv, spawn_app, spawn_app_in};
 
 async fn problem(r: reqwest::Response) -> (u16, reqwest::header::HeaderMap, serde_json::Value) {
     let status = r.status().as_u16();
@@ -335,7 +333,7 @@ async fn health_and_readiness_answer_ok_as_json() {
 /// compares the file at the path with the one it opened (`store::sqlite`).
 #[tokio::test]
 async fn readiness_fails_when_the_database_file_is_gone() {
-    if support::skip_on_postgres("the SQLite database file moved away under the server") {
+    if crate::support::skip_on_postgres("the SQLite database file moved away under the server") {
         return;
     }
     let app = spawn_app().await;

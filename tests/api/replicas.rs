@@ -4,12 +4,10 @@
 //! of its own, which it stops and starts again. Without GYROCAL_TEST_POSTGRES every test says so
 //! and passes: the feature is PostgreSQL's.
 
-mod support;
-
+use crate::support::{Served, client_with, create_token_cli, session_csv, test_postgres};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use support::{Served, client_with, create_token_cli, session_csv, test_postgres};
 
 fn skipped() -> bool {
     let skip = test_postgres().is_none();
@@ -21,7 +19,7 @@ fn skipped() -> bool {
 
 /// A device token `device-1` that reads every device.
 fn device_token(database: &str) -> String {
-    let out = support::token_cli(
+    let out = crate::support::token_cli(
         database,
         &[
             "create",
@@ -105,7 +103,7 @@ async fn concurrent_uploads_for_one_device_through_two_replicas_number_versions_
         return;
     }
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::test_database(dir.path()).await;
+    let database = crate::support::test_database(dir.path()).await;
     let station = client_with(&create_token_cli(&database, "station", "station-1"));
     let (a, b) = two_replicas(dir.path(), &database).await;
     let (a, b) = (Arc::new(a), Arc::new(b));
@@ -162,7 +160,7 @@ async fn a_set_activated_through_one_replica_is_served_by_the_other_within_a_sec
         return;
     }
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::test_database(dir.path()).await;
+    let database = crate::support::test_database(dir.path()).await;
     let station = client_with(&create_token_cli(&database, "station", "station-1"));
     let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
     let (a, b) = two_replicas(dir.path(), &database).await;
@@ -240,7 +238,7 @@ async fn a_revoked_token_is_refused_by_every_replica_within_the_token_window() {
         return;
     }
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::test_database(dir.path()).await;
+    let database = crate::support::test_database(dir.path()).await;
     let station = client_with(&create_token_cli(&database, "station", "station-1"));
     let device = client_with(&device_token(&database));
     let (a, b) = two_replicas(dir.path(), &database).await;
@@ -249,7 +247,7 @@ async fn a_revoked_token_is_refused_by_every_replica_within_the_token_window() {
     for server in [&a, &b] {
         assert_eq!(fetch(&device, server, "REPL-3", None).await.0, 200);
     }
-    let out = support::token_cli(&database, &["revoke", "device-1"]);
+    let out = crate::support::token_cli(&database, &["revoke", "device-1"]);
     assert!(
         out.status.success(),
         "{}",
@@ -370,7 +368,7 @@ async fn a_replica_killed_mid_upload_loses_nothing_acknowledged_and_leaves_nothi
         return;
     }
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::test_database(dir.path()).await;
+    let database = crate::support::test_database(dir.path()).await;
     let station = client_with(&create_token_cli(&database, "station", "station-1"));
     let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
     let (mut a, b) = two_replicas(dir.path(), &database).await;
@@ -396,7 +394,7 @@ async fn a_replica_killed_mid_upload_loses_nothing_acknowledged_and_leaves_nothi
     drop(acks);
     let mut acked = Vec::new();
     while acked.iter().filter(|(s, _, _)| s != "KILL-AB").count() < 3 {
-        let ack = tokio::time::timeout(support::HANG, acked_rx.recv())
+        let ack = tokio::time::timeout(crate::support::HANG, acked_rx.recv())
             .await
             .expect("uploads hang")
             .expect("the uploaders stopped early");
@@ -413,7 +411,7 @@ async fn a_replica_killed_mid_upload_loses_nothing_acknowledged_and_leaves_nothi
     // B goes on serving the device A shared with it: two more of its uploads after the kill.
     let after_kill = acked.len();
     while acked.len() < after_kill + 2 {
-        let ack = tokio::time::timeout(support::HANG, acked_rx.recv())
+        let ack = tokio::time::timeout(crate::support::HANG, acked_rx.recv())
             .await
             .expect("B's uploads hang after A was killed")
             .expect("B's uploader stopped");
@@ -639,7 +637,7 @@ async fn with_postgresql_stopped_under_load_writes_get_503_and_it_recovers_by_it
                     } else {
                         client.get(&url)
                     };
-                    let r = request.timeout(support::HANG).send().await;
+                    let r = request.timeout(crate::support::HANG).send().await;
                     let finished = Instant::now();
                     let entry = match r {
                         Ok(r) => Seen {

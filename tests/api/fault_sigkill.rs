@@ -2,18 +2,16 @@
 //! upload that got a 201 is there with its version, nothing is half-written. Runs the real
 //! binary as a child process on port 0 with a temp database; tokens come from the CLI.
 
-mod support;
-
+use crate::support::{Served, client_with, session_csv};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
-use support::{Served, client_with, session_csv};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigkill_during_uploads_loses_no_acknowledged_upload_and_leaves_nothing_half_written() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::database_in(dir.path());
-    let station = support::create_token_cli(&database, "station", "station-1");
-    let admin = support::create_token_cli(&database, "admin", "admin-1");
+    let database = crate::support::database_in(dir.path());
+    let station = crate::support::create_token_cli(&database, "station", "station-1");
+    let admin = crate::support::create_token_cli(&database, "admin", "admin-1");
     let mut server = Served::start(&database, &[]).await;
     let base = server.api("");
 
@@ -56,7 +54,7 @@ async fn sigkill_during_uploads_loses_no_acknowledged_upload_and_leaves_nothing_
     // Kill once 8 uploads are acknowledged: the others are in flight.
     let mut acked = Vec::new();
     while acked.len() < 8 {
-        let ack = tokio::time::timeout(support::HANG, acked_rx.recv())
+        let ack = tokio::time::timeout(crate::support::HANG, acked_rx.recv())
             .await
             .expect("uploads hang")
             .expect("the uploaders stopped before 8 acknowledgements");

@@ -2,13 +2,11 @@
 //! service (as any front end makes it, not only the HTTP handlers) is what the real server's
 //! next device fetch serves, with a new ETag.
 
-mod support;
-
+use crate::support::{session_csv, spawn_app};
 use gyrocal::auth::Role;
 use gyrocal::service::{Caller, Serial};
-use support::{session_csv, spawn_app};
 
-async fn fetched(app: &support::TestApp, serial: &str) -> (String, serde_json::Value) {
+async fn fetched(app: &crate::support::TestApp, serial: &str) -> (String, serde_json::Value) {
     let r = app.get(&format!("/devices/{serial}/coefficients")).await;
     assert_eq!(r.status(), 200);
     let etag = r.headers()["etag"].to_str().unwrap().to_string();

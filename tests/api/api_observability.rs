@@ -1,8 +1,6 @@
 //! Request ids and Prometheus metrics.
 
-mod support;
-
-use support::{session_csv, spawn_app};
+use crate::support::{session_csv, spawn_app};
 
 #[tokio::test]
 async fn every_response_carries_a_request_id_and_a_callers_id_is_kept() {

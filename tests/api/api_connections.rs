@@ -1,11 +1,9 @@
 //! What happens on the connection around a request: `Expect: 100-continue`, refused bodies,
 //! graceful shutdown across serving threads. Raw TCP where the client library would hide it.
-mod support;
-
+use crate::support::{TestApp, session_csv_with, spawn_app, spawn_app_in};
 use gyrocal::auth::Role;
 use gyrocal::server::{Server, ServerConfig};
 use std::time::{Duration, Instant};
-use support::{TestApp, session_csv_with, spawn_app, spawn_app_in};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 
@@ -107,7 +105,7 @@ async fn an_unread_body_is_drained_and_the_next_request_on_the_connection_is_ans
 #[tokio::test]
 async fn shutdown_finishes_the_uploads_in_flight_on_every_serving_thread() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::test_database(dir.path()).await;
+    let database = crate::support::test_database(dir.path()).await;
     let mut config = ServerConfig::new("127.0.0.1:0".parse().unwrap(), database.clone());
     config.http_threads = 4;
     config.signing_key = Some(dir.path().join("gyrocal-signing.key"));
@@ -149,7 +147,7 @@ async fn shutdown_finishes_the_uploads_in_flight_on_every_serving_thread() {
     // Shutdown has begun on every serving thread once a new connection is refused: each thread
     // closes its listening socket when it gets the signal. Only then is any body sent, so every
     // upload below really runs through the graceful shutdown.
-    support::wait_until_refused(addr).await;
+    crate::support::wait_until_refused(addr).await;
     for (i, mut stream) in streams.into_iter().enumerate() {
         stream.write_all(&body).await.unwrap();
         let (got, closed) = read_for(&mut stream, Duration::from_secs(60)).await;
@@ -175,7 +173,7 @@ async fn send_chunked_until_closed(
     let (mut read, mut write) = stream.into_split();
     let reader = tokio::spawn(async move {
         let mut out = Vec::new();
-        let _ = tokio::time::timeout(support::HANG, read.read_to_end(&mut out)).await;
+        let _ = tokio::time::timeout(crate::support::HANG, read.read_to_end(&mut out)).await;
         text(out)
     });
     write.write_all(head.as_bytes()).await.unwrap();
@@ -188,7 +186,7 @@ async fn send_chunked_until_closed(
     .concat();
     let mut written = 0;
     while written < body_len {
-        let sent = tokio::time::timeout(support::HANG, write.write_all(&framed))
+        let sent = tokio::time::timeout(crate::support::HANG, write.write_all(&framed))
             .await
             .expect("the server neither reads nor closes");
         if sent.is_err() {
@@ -248,7 +246,7 @@ async fn a_refused_body_past_the_drain_limit_closes_the_connection() {
         .write_all(b"0\r\n\r\nGET /healthz HTTP/1.1\r\nhost: gyrocal\r\nconnection: close\r\n\r\n")
         .await
         .unwrap();
-    let (got, closed) = read_for(&mut stream, support::HANG).await;
+    let (got, closed) = read_for(&mut stream, crate::support::HANG).await;
     assert!(got.starts_with("HTTP/1.1 401"), "{got}");
     assert!(
         got.matches("HTTP/1.1 200").count() == 1,
@@ -277,7 +275,7 @@ async fn a_stalled_drain_gives_up_and_closes_the_connection() {
         .unwrap();
     stream.write_all(&[b'a'; 64 * 1024]).await.unwrap();
     let started = Instant::now();
-    let (got, closed) = read_for(&mut stream, DRAIN_TIME + support::HANG).await;
+    let (got, closed) = read_for(&mut stream, DRAIN_TIME + crate::support::HANG).await;
     assert!(got.starts_with("HTTP/1.1 401"), "{got}");
     let closed = closed.expect("the stalled drain never gave up");
     eprintln!(

@@ -4,10 +4,8 @@
 //! back (with SQL) is a generic 500 problem+json that shows nothing of it, while the log names
 //! the table, the column and the row.
 
-mod support;
-
+use crate::support::{Served, assert_problem, client_with, create_token_cli, session_csv};
 use std::io::Write;
-use support::{Served, assert_problem, client_with, create_token_cli, session_csv};
 
 /// Runs `sql` on the server's database from outside the server, as an operator's `sqlite3` or
 /// `psql` would.
@@ -55,7 +53,7 @@ async fn get(
 #[tokio::test]
 async fn raw_sessions_round_trip_and_corrupt_rows_are_a_logged_500() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::test_database(dir.path()).await;
+    let database = crate::support::test_database(dir.path()).await;
     let station = client_with(&create_token_cli(&database, "station", "line-1"));
     let admin = client_with(&create_token_cli(&database, "admin", "ops"));
     let server = Served::start_in(dir.path(), &database, &[]).await;

@@ -1,12 +1,10 @@
 //! Signed coefficient sets: the JSON fetch and the binary form both verify with the public key
 //! from `/api/v1/signing-key` alone, and one altered byte makes them fail.
 
-mod support;
-
+use crate::support::{TestApp, session_csv, spawn_app, spawn_app_in};
 use gyrocal::calib::coefficients::CoefficientSet;
 use gyrocal::firmware::{self, FirmwareSet};
 use gyrocal::signing::{self, VerifyError};
-use support::{TestApp, session_csv, spawn_app, spawn_app_in};
 
 async fn public_key(app: &TestApp) -> [u8; 32] {
     let doc = app.json("/signing-key").await;

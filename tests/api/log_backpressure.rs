@@ -2,11 +2,9 @@
 //! non-blocking queue (`observability::init_logging`), so a full stdout pipe costs dropped lines,
 //! not requests.
 
-mod support;
-
+use crate::support::{BIN, HANG, database_in};
 use std::io::BufRead;
 use std::time::Duration;
-use support::{BIN, HANG, database_in};
 
 /// Requests to send while nobody reads the server's stdout. Each logs a `response` line of
 /// about 300 bytes, so these write ~1.2 MB, some 18 times a Linux pipe's 64 KiB buffer: with a

@@ -1,8 +1,6 @@
 //! QA queries over real uploads.
 
-mod support;
-
-use support::{session_csv, spawn_app};
+use crate::support::{session_csv, spawn_app};
 
 #[tokio::test]
 async fn the_rms_history_filters_paginates_and_speaks_csv() {

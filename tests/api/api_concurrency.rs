@@ -1,9 +1,7 @@
 //! Version allocation under concurrent uploads.
 
-mod support;
-
+use crate::support::{session_csv, spawn_app};
 use std::collections::BTreeSet;
-use support::{session_csv, spawn_app};
 
 /// Uploads a CSV session; the status and the version the answer names.
 async fn upload_status_and_version(

@@ -4,14 +4,12 @@
 //! newest acknowledged before the fetch. The test stops by itself: every client checks the deadline and every request has a
 //! timeout.
 
-mod support;
-
+use crate::support::{client_with, session_csv, spawn_app};
 use gyrocal::auth::Role;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use support::{client_with, session_csv, spawn_app};
 
 const UPLOADERS: u64 = 32;
 const FETCHERS: u64 = 64;
@@ -34,7 +32,7 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
             .await;
         assert_eq!(r.status(), 201);
     }
-    let key = support::signing_key(&app.url("")).await;
+    let key = crate::support::signing_key(&app.url("")).await;
     // The newest acknowledged version of each device: a fetch that starts after an upload was
     // acknowledged must get that version or a newer one, never a stale set.
     let newest: Arc<Vec<AtomicI64>> = Arc::new((0..DEVICES).map(|_| AtomicI64::new(1)).collect());
@@ -250,7 +248,7 @@ fn check_fetched(
         Some(_) => Ok(version),
         None => {
             // Checked once per version: the signature, as firmware checks it.
-            let (signed, _) = support::verify_fetched(key, &doc);
+            let (signed, _) = crate::support::verify_fetched(key, &doc);
             if i64::from(signed) != version {
                 return Err(format!("{serial}: signed v{signed} for v{version}"));
             }

@@ -17,8 +17,6 @@
 //! depend on thread names, so it counts the same on a server that runs its fits elsewhere.
 #![cfg(target_os = "linux")]
 
-mod support;
-
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -94,7 +92,7 @@ impl Served {
     }
 
     fn client(&self) -> reqwest::Client {
-        support::client_with(&self.token)
+        crate::support::client_with(&self.token)
     }
 
     fn upload_url(&self, serial: &str, query: &str) -> String {
@@ -313,7 +311,7 @@ async fn a_fit_past_the_deadline_is_a_422_and_its_thread_ends() {
     };
     // A first upload opens the database connections and the threads that serving one needs.
     assert_eq!(
-        upload("SLOW-0", support::session_csv(1))
+        upload("SLOW-0", crate::support::session_csv(1))
             .await
             .unwrap()
             .status(),
@@ -341,7 +339,7 @@ async fn a_fit_past_the_deadline_is_a_422_and_its_thread_ends() {
     });
     // The pool is free again: a session that fits is stored.
     assert_eq!(
-        upload("SLOW-2", support::session_csv(2))
+        upload("SLOW-2", crate::support::session_csv(2))
             .await
             .unwrap()
             .status(),
@@ -380,7 +378,7 @@ async fn aborted_uploads_never_run_more_fits_than_the_workers() {
         .client()
         .post(server.upload_url("ABORT-F", ""))
         .header("content-type", "text/csv")
-        .body(support::session_csv(2))
+        .body(crate::support::session_csv(2))
         .send()
         .await
         .unwrap();
@@ -464,7 +462,7 @@ async fn a_gzip_bomb_is_a_413_naming_both_sizes_without_inflating_past_the_limit
 
 /// A 64 MB session (the paper's device, 61 rates x 3 axes, 5,200 samples a step).
 fn session_64mb() -> Vec<u8> {
-    let body = support::session_csv_with(7, 5_200);
+    let body = crate::support::session_csv_with(7, 5_200);
     assert!(
         (60_000_000..67_108_864).contains(&body.len()),
         "{} bytes",

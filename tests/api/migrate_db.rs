@@ -5,8 +5,7 @@
 //! Runs on the cluster of `GYROCAL_TEST_POSTGRES` (scripts/with-postgres.sh); without one it
 //! says so and checks nothing.
 
-mod support;
-
+use crate::support::{client_with, session_csv};
 use gyrocal::auth::Role;
 use gyrocal::server::{Server, ServerConfig};
 use gyrocal::store::{HistoryFilter, Repository};
@@ -15,7 +14,6 @@ use sha2::{Digest, Sha256};
 use sqlx::{Column, Row};
 use std::io::Write;
 use std::path::Path;
-use support::{client_with, session_csv};
 
 /// A server on `database` with its signing key in `dir`, stopped by the returned sender.
 async fn serve(
@@ -214,7 +212,7 @@ fn migrate_db(from: &str, to: &str) -> std::process::Output {
 
 #[tokio::test]
 async fn a_site_moved_from_sqlite_to_postgres_is_the_same_site_row_for_row() {
-    if support::test_postgres().is_none() {
+    if crate::support::test_postgres().is_none() {
         eprintln!("skipped: GYROCAL_TEST_POSTGRES is not set; run under scripts/with-postgres.sh");
         return;
     }
@@ -322,7 +320,7 @@ async fn a_site_moved_from_sqlite_to_postgres_is_the_same_site_row_for_row() {
 
     // The move, by the binary.
     std::fs::create_dir(dir.path().join("pg")).unwrap();
-    let postgres = support::test_database(&dir.path().join("pg")).await;
+    let postgres = crate::support::test_database(&dir.path().join("pg")).await;
     let before_rows = sqlite_rows(&sqlite).await;
     let sqlite_repo = gyrocal::store::connect(&sqlite).await.unwrap();
     let before = through_the_repository(sqlite_repo.as_ref()).await;
@@ -447,7 +445,7 @@ async fn migrate_db_refuses_urls_of_the_wrong_backend_and_a_missing_source() {
 /// column, with nothing written to the target.
 #[tokio::test]
 async fn a_value_in_a_retired_sqlite_column_stops_the_move_before_anything_is_copied() {
-    if support::test_postgres().is_none() {
+    if crate::support::test_postgres().is_none() {
         eprintln!("skipped: GYROCAL_TEST_POSTGRES is not set; run under scripts/with-postgres.sh");
         return;
     }
@@ -483,7 +481,7 @@ async fn a_value_in_a_retired_sqlite_column_stops_the_move_before_anything_is_co
     pool.close().await;
 
     std::fs::create_dir(dir.path().join("pg")).unwrap();
-    let postgres = support::test_database(&dir.path().join("pg")).await;
+    let postgres = crate::support::test_database(&dir.path().join("pg")).await;
     let moved = migrate_db(&sqlite, &postgres);
     assert_eq!(moved.status.code(), Some(2), "{moved:?}");
     let message = String::from_utf8_lossy(&moved.stderr);

@@ -2,16 +2,14 @@
 //! refuses new connections, and the process exits 0.
 #![cfg(unix)]
 
-mod support;
-
-use support::Served;
+use crate::support::Served;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 #[tokio::test]
 async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     let dir = tempfile::TempDir::new().unwrap();
-    let database = support::test_database(dir.path()).await;
-    let token = support::create_token_cli(&database, "station", "shutdown-station");
+    let database = crate::support::test_database(dir.path()).await;
+    let token = crate::support::create_token_cli(&database, "station", "shutdown-station");
     let mut server = Served::start_in(dir.path(), &database, &[]).await;
     let addr = server.addr;
 
@@ -22,7 +20,7 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     // Start an upload and make sure its handler is running before the signal: with
     // `Expect: 100-continue` the server says `100 Continue` when the handler starts reading the
     // body. Then half the body, so the request is in flight.
-    let body = support::session_csv(1);
+    let body = crate::support::session_csv(1);
     let mut conn = tokio::net::TcpStream::connect(addr).await.unwrap();
     let head = format!(
         "POST /api/v1/devices/SHUT-1/sessions HTTP/1.1\r\nHost: {addr}\r\nContent-Type: text/csv\r\n\
@@ -32,7 +30,7 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     );
     conn.write_all(head.as_bytes()).await.unwrap();
     let mut interim = [0u8; 25];
-    tokio::time::timeout(support::HANG, conn.read_exact(&mut interim))
+    tokio::time::timeout(crate::support::HANG, conn.read_exact(&mut interim))
         .await
         .expect("100 Continue")
         .unwrap();
@@ -50,12 +48,12 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
         .wait_for_log(|v| v["message"] == "shutting down")
         .await;
     // New connections are refused once every listening socket is closed.
-    support::wait_until_refused(addr).await;
+    crate::support::wait_until_refused(addr).await;
 
     // The in-flight upload completes.
     conn.write_all(&body[half..]).await.unwrap();
     let mut response = Vec::new();
-    tokio::time::timeout(support::HANG, conn.read_to_end(&mut response))
+    tokio::time::timeout(crate::support::HANG, conn.read_to_end(&mut response))
         .await
         .expect("the response arrives")
         .unwrap();
@@ -91,7 +89,7 @@ async fn sigterm_lets_an_in_flight_upload_finish_and_the_process_exits_0() {
     assert_eq!(unmatched["status"], 404);
 
     // The version is stored: a restarted server serves it.
-    let app = support::spawn_app_in(dir, gyrocal::http::DEFAULT_BODY_LIMIT).await;
+    let app = crate::support::spawn_app_in(dir, gyrocal::http::DEFAULT_BODY_LIMIT).await;
     let doc = app.json("/devices/SHUT-1/coefficients").await;
     assert_eq!(doc["version"], 1);
     app.stop().await;

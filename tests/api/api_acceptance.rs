@@ -1,11 +1,9 @@
 //! Acceptance limits over HTTP: rejected versions are stored with reasons, never active, never
 //! served to a device; QA counts the yield.
 
-mod support;
-
+use crate::support::{TestApp, assert_problem, client_with, session_csv, spawn_app};
 use gyrocal::auth::Role;
 use serde_json::{Value, json};
-use support::{TestApp, assert_problem, client_with, session_csv, spawn_app};
 
 async fn put_limits(app: &TestApp, model: &str, limits: Value) -> reqwest::Response {
     app.client
@@ -201,7 +199,7 @@ async fn limits_are_validated_and_read_back_with_who_set_them() {
 async fn the_binary_form_of_a_rejected_version_is_never_served() {
     let app = spawn_app().await;
     let device = client_with(&app.token(Role::Device, "line-bin", None).await);
-    let key = support::signing_key(&app.url("")).await;
+    let key = crate::support::signing_key(&app.url("")).await;
     let binary = |serial: &str| {
         device
             .get(app.api(&format!("/devices/{serial}/coefficients")))
