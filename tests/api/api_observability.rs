@@ -1,6 +1,8 @@
 //! Request ids and Prometheus metrics.
 
-use crate::support::{session_csv, spawn_app};
+use crate::support::{
+    Served, client_with, create_token_cli, session_csv, spawn_app, test_database,
+};
 
 #[tokio::test]
 async fn every_response_carries_a_request_id_and_a_callers_id_is_kept() {
@@ -47,27 +49,43 @@ fn sample(metrics: &str, name: &str, labels: &[&str]) -> Option<f64> {
         .and_then(|v| v.parse().ok())
 }
 
+/// The counts are this test's alone: metrics are global to a process, and all the integration
+/// tests share one, so this one reads them from a server process of its own.
 #[tokio::test]
 async fn metrics_count_requests_by_route_template_uploads_and_fits() {
-    let app = spawn_app().await;
-    assert_eq!(
-        app.upload_csv("MET-1", session_csv(1), "").await.status(),
-        201
-    );
+    let dir = tempfile::tempdir().unwrap();
+    let database = test_database(dir.path()).await;
+    let admin = client_with(&create_token_cli(&database, "admin", "met-admin"));
+    let app = Served::start_in(dir.path(), &database, &[]).await;
+    let r = admin
+        .post(app.api("/devices/MET-1/sessions"))
+        .header("content-type", "text/csv")
+        .body(session_csv(1))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
     for _ in 0..2 {
-        let r = app.get("/devices/MET-1/coefficients").await;
+        let r = admin
+            .get(app.api("/devices/MET-1/coefficients"))
+            .send()
+            .await
+            .unwrap();
         assert_eq!(r.status(), 200);
     }
     // Refused before the handler: still counted under its route, not as unmatched.
-    let r = app
-        .client
+    let r = reqwest::Client::new()
         .get(app.url("/api/v1/devices/MET-1/coefficients"))
         .bearer_auth("gyc_not-a-token")
         .send()
         .await
         .unwrap();
     assert_eq!(r.status(), 401);
-    let r = app.client.get(app.url("/metrics")).send().await.unwrap();
+    let r = reqwest::Client::new()
+        .get(app.url("/metrics"))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), 200);
     assert!(
         r.headers()["content-type"]
@@ -81,7 +99,6 @@ async fn metrics_count_requests_by_route_template_uploads_and_fits() {
         "method=\"GET\"",
         "status=\"200\"",
     ];
-    // Other tests run in other processes: the counts here are this test's alone.
     assert_eq!(
         sample(&text, "gyrocal_http_requests_total", &fetch),
         Some(2.0),
@@ -128,5 +145,5 @@ async fn metrics_count_requests_by_route_template_uploads_and_fits() {
     );
     assert_eq!(sample(&text, "gyrocal_fits_rejected_total", &[]), Some(0.0));
     assert_eq!(sample(&text, "gyrocal_db_errors_total", &[]), Some(0.0));
-    app.stop().await;
+    drop(app);
 }
