@@ -128,6 +128,16 @@ impl ActiveCache {
         };
         // Under the write lock, which `invalidate` takes too: no invalidation is half done.
         if self.epoch.load(Ordering::Acquire) != ticket.0 {
+            // Not kept; but an older entry must not outlive it either. The epoch counts every
+            // device's invalidations, so the entry held may be this device's previous set, and
+            // `entry` what a write has just committed: leaving it would serve the old set after
+            // the new one was acknowledged.
+            if map
+                .get(serial)
+                .is_some_and(|held| held.generation < entry.generation)
+            {
+                map.remove(serial);
+            }
             return entry;
         }
         match map.get(serial) {
@@ -205,6 +215,20 @@ mod tests {
         assert_eq!(cache.get("A").unwrap().generation, 3);
         cache.invalidate_all();
         assert!(cache.get("A").is_none() && cache.get("B").is_none());
+    }
+
+    #[test]
+    fn a_refused_put_still_drops_the_older_set_it_replaces() {
+        let cache = ActiveCache::default();
+        cache.put("A", entry(1), cache.ticket());
+        let ticket = cache.ticket();
+        // Another device's change (from elsewhere) while A's write is in flight.
+        cache.invalidate_before("B", 4);
+        assert_eq!(cache.put("A", entry(2), ticket).generation, 2);
+        assert!(
+            cache.get("A").is_none(),
+            "generation 1 is not served after 2 was committed"
+        );
     }
 
     #[test]
