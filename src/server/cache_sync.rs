@@ -16,9 +16,7 @@ pub async fn run(mut changes: mpsc::Receiver<Change>, service: Arc<Service>) {
             Change::Active { serial, generation } => cache.invalidate_before(&serial, generation),
             Change::Tokens => tokens.clear(),
             Change::Resync(generations) => {
-                for (serial, generation) in &generations {
-                    cache.invalidate_before(serial, *generation);
-                }
+                cache.resync(&generations);
                 tokens.clear();
                 tracing::info!(
                     devices = generations.len(),

@@ -151,7 +151,7 @@ impl Service {
             uploaded_by: Some(caller.token_id),
             fit: fitted.fit,
         };
-        let ticket = self.cache.ticket();
+        let ticket = self.cache.ticket(serial.as_str());
         match self.repo.insert_upload(upload).await {
             Ok(outcome) => {
                 self.published(&outcome, ticket);
