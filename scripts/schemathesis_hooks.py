@@ -28,10 +28,16 @@ The false positives, each with the problem type it must carry to be dropped:
   inside each segment; `min_samples` above the session's samples per step; more segments than
   steps). The options' types and bounds are in the schema; a body that breaks them is answered
   422 `invalid-body` or 400 `bad-request`, which this hook does not drop.
+* GET /api/v1/qa/summary and /api/v1/qa/rms-history, 400 `bad-request` with "is neither", and
+  only when a `from` or `to` of the request is not a calendar date: the pattern states the
+  shape of a date or an RFC 3339 time (months 01-12, days 01-31, hours 00-23, ...); that a
+  month has 30 days, or February 28 or 29, is not in a regular expression. A rejection of a
+  real date or time still fails the run.
 * PUT /api/v1/models/{model}/limits, 400 `bad-request` with "is larger than max_scale_factor":
   `min_scale_factor <= max_scale_factor` compares two fields, which JSON Schema cannot express.
 """
 
+import datetime
 import json
 import os
 
@@ -52,10 +58,30 @@ SEMANTIC_REJECTIONS = {
     ("POST", "/api/v1/sessions/{id}/fit"): [
         (422, "unfittable-session", None),
     ],
+    ("GET", "/api/v1/qa/summary"): [
+        (400, "bad-request", "is neither"),
+    ],
+    ("GET", "/api/v1/qa/rms-history"): [
+        (400, "bad-request", "is neither"),
+    ],
     ("PUT", "/api/v1/models/{model}/limits"): [
         (400, "bad-request", "is larger than max_scale_factor"),
     ],
 }
+
+
+def _not_a_calendar_date(case):
+    """A `from` or `to` of the query whose first ten characters are not a real date."""
+    query = case.query or {}
+    for name in ("from", "to"):
+        value = query.get(name)
+        if not isinstance(value, str):
+            continue
+        try:
+            datetime.date.fromisoformat(value[:10])
+        except ValueError:
+            return True
+    return False
 
 
 def _problem(response):
@@ -83,6 +109,8 @@ def filter_failure(context, failure, case, response):
         return True
     kind = str(problem.get("type", ""))
     detail = str(problem.get("detail", ""))
+    if case.operation.path.startswith("/api/v1/qa/") and not _not_a_calendar_date(case):
+        return True
     for status, suffix, needle in rules:
         if (
             response.status_code == status
