@@ -2,14 +2,15 @@
 //!
 //! One pool of connections serves reads and writes. Version numbers are allocated without gaps
 //! or duplicates, with any number of server processes on one database: every transaction that
-//! adds a version or changes the active one first locks the device's row (`SELECT ... FOR
-//! UPDATE`; the upload's device upsert takes the same lock), so writes to one device are
+//! adds a version or changes the active one first locks the device's row (`SELECT ... FOR NO
+//! KEY UPDATE`, [`lock_device_in`]), so writes to one device are
 //! serialised by the database, and writes to different devices run in parallel. The
 //! `(serial, version)` primary key refuses a duplicate whatever happens.
 //!
-//! A write waits at most [`WRITE_BUSY_TIMEOUT`] for a lock (`lock_timeout`: another process's
-//! `LOCK TABLE`, a long transaction on the device's row) and at most [`POOL_ACQUIRE_TIMEOUT`]
-//! for a connection; then it fails with [`StoreError::Busy`], which the API answers 503 with
+//! A write waits at most [`DEVICE_QUEUE_TIMEOUT`] for the earlier writes of its device (the
+//! device's row lock), at most [`WRITE_BUSY_TIMEOUT`] for any other lock (`lock_timeout`:
+//! another process's `LOCK TABLE`) and at most [`POOL_ACQUIRE_TIMEOUT`] for a connection; then
+//! it fails with [`StoreError::Busy`], which the API answers 503 with
 //! `Retry-After`, as on SQLite. A connection that breaks or a server that is shutting down or
 //! starting is [`StoreError::Unreachable`], answered the same way.
 //!
@@ -50,6 +51,10 @@ pub const STATEMENT_TIMEOUT: &str = "30s";
 /// release within [`STATEMENT_TIMEOUT`]. Migrations run without a statement timeout: they take
 /// as long as the data they rewrite.
 pub const MIGRATION_LOCK_TIMEOUT: &str = "60s";
+
+/// How long a write waits for the earlier writes of the same device (the device's row lock):
+/// as long as a write waits for SQLite's one writer connection.
+pub const DEVICE_QUEUE_TIMEOUT: Duration = super::sqlite::WRITER_ACQUIRE_TIMEOUT;
 
 /// The tables an upload writes, whose write locks [`Repository::writable`] takes.
 const WRITTEN_TABLES: &str = "devices, sessions, coefficient_sets, active_versions, audit_events";
@@ -125,11 +130,11 @@ impl PostgresRepository {
         judged_model: Option<&str>,
         fit: NewFit,
     ) -> StoreResult<UploadOutcome> {
-        let (device_model,): (Option<String>,) =
-            sqlx::query_as("SELECT model FROM devices WHERE serial = $1 FOR UPDATE")
-                .bind(serial)
-                .fetch_one(&mut **tx)
-                .await?;
+        // The caller has locked the row already (an upload) or not (a refit): either way the
+        // lock is held from here to the commit.
+        let device_model = lock_device_in(tx, serial)
+            .await?
+            .ok_or_else(|| StoreError::from(sqlx::Error::RowNotFound))?;
         if device_model.as_deref() != judged_model {
             return Err(StoreError::ModelConflict {
                 serial: serial.to_string(),
@@ -193,12 +198,40 @@ impl PostgresRepository {
     }
 }
 
-/// Locks the device's row until the transaction ends: the writes of one device (new versions,
-/// activations) happen one after the other, in every process on the database, and the
-/// generations they allocate increase in the order they commit.
-async fn lock_device_in(tx: &mut Transaction<'_, Postgres>, serial: &str) -> StoreResult<()> {
-    sqlx::query("SELECT 1 FROM devices WHERE serial = $1 FOR UPDATE")
-        .bind(serial)
+/// Locks the device's row until the transaction ends and returns the device's model: the
+/// writes of one device (new versions, activations, model changes) happen one after the other,
+/// in every process on the database, and the generations they allocate increase in the order
+/// they commit. `None` if the device has no row.
+///
+/// The wait is the device's queue of writes, so it gets [`DEVICE_QUEUE_TIMEOUT`] (as long as
+/// SQLite's writes wait for its one writer), not the [`WRITE_BUSY_TIMEOUT`] that every other lock
+/// gets: four stations uploading one device at once queue here for each other's commits, and on
+/// a loaded machine that queue outlasted 2 s (the soak's one 503 in a CI run). The timeout is
+/// set for this statement only (`set_config(..., true)` lasts to the transaction's end, so it is
+/// put back at once). `FOR NO KEY UPDATE`, not `FOR UPDATE`: it shuts out the other writers of
+/// the device but not the foreign-key checks (`FOR KEY SHARE`) of sessions being inserted for
+/// it, so an upload stores its raw bytes while an earlier upload of the device holds the lock.
+async fn lock_device_in(
+    tx: &mut Transaction<'_, Postgres>,
+    serial: &str,
+) -> StoreResult<Option<Option<String>>> {
+    set_lock_timeout_in(tx, DEVICE_QUEUE_TIMEOUT).await?;
+    let model: Option<(Option<String>,)> =
+        sqlx::query_as("SELECT model FROM devices WHERE serial = $1 FOR NO KEY UPDATE")
+            .bind(serial)
+            .fetch_optional(&mut **tx)
+            .await?;
+    set_lock_timeout_in(tx, WRITE_BUSY_TIMEOUT).await?;
+    Ok(model.map(|(m,)| m))
+}
+
+/// Sets `lock_timeout` until the transaction ends (or until set again).
+async fn set_lock_timeout_in(
+    tx: &mut Transaction<'_, Postgres>,
+    timeout: Duration,
+) -> StoreResult<()> {
+    sqlx::query("SELECT set_config('lock_timeout', $1, true)")
+        .bind(format!("{}ms", timeout.as_millis()))
         .execute(&mut **tx)
         .await?;
     Ok(())
@@ -379,14 +412,13 @@ impl Repository for PostgresRepository {
     async fn insert_upload(&self, u: NewUpload) -> StoreResult<UploadOutcome> {
         let mut tx = self.pool.begin().await?;
         let now = now_rfc3339();
-        // The upsert locks the device's row (new or not) until the commit. An upload gives a
-        // device its model only if it has none; [`Self::insert_version_in`] then refuses a fit
-        // judged by any other model than the device's.
+        // The device's row, new or not, with no lock on an existing one (`DO NOTHING`): the raw
+        // bytes go in before this upload queues behind the device's other writes, so the lock
+        // is held for the small rows and the commit only. A new device's row is the one wait
+        // here: a second first upload waits for the first's commit (within `lock_timeout`).
         sqlx::query(
             "INSERT INTO devices (serial, model, revision, first_seen) VALUES ($1, $2, $3, $4) \
-             ON CONFLICT (serial) DO UPDATE SET \
-             model = COALESCE(devices.model, excluded.model), \
-             revision = COALESCE(excluded.revision, devices.revision)",
+             ON CONFLICT (serial) DO NOTHING",
         )
         .bind(&u.serial)
         .bind(&u.model)
@@ -438,6 +470,20 @@ impl Repository for PostgresRepository {
             None,
         )
         .await?;
+        // Now the device's lock, until the commit. An upload gives a device its model only if
+        // it has none; [`Self::insert_version_in`] then refuses a fit judged by any other model
+        // than the device's.
+        lock_device_in(&mut tx, &u.serial).await?;
+        sqlx::query(
+            "UPDATE devices SET model = COALESCE(model, $2), revision = COALESCE($3, revision) \
+             WHERE serial = $1 AND ((model IS NULL AND $2::text IS NOT NULL) \
+             OR revision IS DISTINCT FROM COALESCE($3::text, revision))",
+        )
+        .bind(&u.serial)
+        .bind(&u.model)
+        .bind(&u.revision)
+        .execute(&mut *tx)
+        .await?;
         let outcome = Self::insert_version_in(
             &mut tx,
             &u.serial,
@@ -485,11 +531,9 @@ impl Repository for PostgresRepository {
         .bind(&now)
         .execute(&mut *tx)
         .await?;
-        let (before,): (Option<String>,) =
-            sqlx::query_as("SELECT model FROM devices WHERE serial = $1 FOR UPDATE")
-                .bind(serial)
-                .fetch_one(&mut *tx)
-                .await?;
+        let before = lock_device_in(&mut tx, serial)
+            .await?
+            .ok_or_else(|| StoreError::from(sqlx::Error::RowNotFound))?;
         let detail = match &before {
             Some(old) if old == model => None,
             Some(old) => Some(format!("model {old:?} -> {model:?}")),

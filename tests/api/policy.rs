@@ -816,3 +816,60 @@ async fn on_postgres_a_table_lock_held_by_another_connection_gets_503_with_retry
     }
     app.stop().await;
 }
+
+/// On PostgreSQL the writes of one device queue on its row lock. A write of the device held for
+/// 4 s, twice `WRITE_BUSY_TIMEOUT` and under `DEVICE_QUEUE_TIMEOUT` (10 s), delays an upload of
+/// that device but does not refuse it: it is the device's queue, as long as a write waits for
+/// SQLite's one writer, not a lock held from outside. An upload of another device meanwhile is
+/// not held up at all. (With 2 s for this wait, four stations uploading one device at once got
+/// a 503 on a loaded CI machine.)
+#[tokio::test]
+async fn on_postgres_an_upload_queues_behind_a_long_write_of_the_same_device() {
+    use sqlx::Connection;
+    if crate::support::test_postgres().is_none() {
+        eprintln!("skipped: PostgreSQL's device row lock (GYROCAL_TEST_POSTGRES is not set)");
+        return;
+    }
+    let app = spawn_app().await;
+    assert_eq!(
+        app.upload_csv("QUEUE-1", session_csv(1), "").await.status(),
+        201
+    );
+    let mut writer = sqlx::postgres::PgConnection::connect(&app.database)
+        .await
+        .unwrap();
+    sqlx::query("BEGIN").execute(&mut writer).await.unwrap();
+    sqlx::query("SELECT 1 FROM devices WHERE serial = 'QUEUE-1' FOR NO KEY UPDATE")
+        .execute(&mut writer)
+        .await
+        .unwrap();
+    let held = std::time::Duration::from_secs(4);
+    let release = tokio::spawn(async move {
+        tokio::time::sleep(held).await;
+        sqlx::query("COMMIT").execute(&mut writer).await.unwrap();
+        writer.close().await.unwrap();
+    });
+    let started = std::time::Instant::now();
+    let queued = app.upload_csv("QUEUE-1", session_csv(2), "");
+    let other = async {
+        let r = app.upload_csv("QUEUE-2", session_csv(3), "").await;
+        (r.status(), started.elapsed())
+    };
+    let (queued, (other_status, other_took)) = tokio::join!(queued, other);
+    let waited = started.elapsed();
+    release.await.unwrap();
+    assert_eq!(queued.status(), 201, "{}", queued.text().await.unwrap());
+    // It did wait for the lock: it cannot have committed before the lock was let go.
+    assert!(
+        waited >= held,
+        "answered after {waited:?}, before the lock was let go"
+    );
+    assert_eq!(other_status, 201);
+    assert!(
+        other_took < held,
+        "another device's upload waited {other_took:?}"
+    );
+    let versions = app.json("/devices/QUEUE-1/coefficients/versions").await;
+    assert_eq!(versions.as_array().map(Vec::len), Some(2), "{versions}");
+    app.stop().await;
+}
