@@ -32,4 +32,5 @@ pub mod server;
 pub mod service;
 pub mod signing;
 pub mod store;
+pub mod turns;
 pub mod ui;

@@ -118,7 +118,7 @@ fn store_parts(e: &StoreError) -> (StatusCode, &'static str, &'static str) {
         StoreError::Conflict(_) | StoreError::ModelConflict { .. } => {
             (StatusCode::CONFLICT, "conflict", "Conflict")
         }
-        StoreError::Busy(_) | StoreError::Unreachable(_) => (
+        StoreError::Busy(_) | StoreError::DeviceBusy { .. } | StoreError::Unreachable(_) => (
             StatusCode::SERVICE_UNAVAILABLE,
             "database-busy",
             "The database is busy",
@@ -149,6 +149,11 @@ fn store_detail(e: &StoreError) -> String {
         StoreError::Unreachable(_) => {
             format!("the database server is not reachable now; try again in {RETRY_AFTER_SECS} s")
         }
+        StoreError::DeviceBusy { serial, waited } => format!(
+            "other uploads of device {serial} kept it busy for {} s; try again in \
+             {RETRY_AFTER_SECS} s",
+            waited.as_secs()
+        ),
         _ => "an internal error occurred; it has been logged".to_string(),
     }
 }
@@ -297,7 +302,9 @@ impl IntoResponse for ApiError {
                     StoreError::Busy(sqlx::Error::PoolTimedOut) => {
                         tracing::warn!("no database connection within the pool's acquire timeout")
                     }
-                    StoreError::Busy(_) => tracing::warn!(error = %e, "the database is busy"),
+                    StoreError::Busy(_) | StoreError::DeviceBusy { .. } => {
+                        tracing::warn!(error = %e, "the database is busy")
+                    }
                     StoreError::Unreachable(_) => {
                         tracing::warn!(error = %e, "the database server is not reachable")
                     }
@@ -320,7 +327,9 @@ impl IntoResponse for ApiError {
                     .headers_mut()
                     .insert(header::RETRY_AFTER, HeaderValue::from(*retry_after_s));
             }
-            ApiError::Store(StoreError::Busy(_) | StoreError::Unreachable(_)) => {
+            ApiError::Store(
+                StoreError::Busy(_) | StoreError::DeviceBusy { .. } | StoreError::Unreachable(_),
+            ) => {
                 response
                     .headers_mut()
                     .insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECS));

@@ -48,6 +48,8 @@ pub struct Service {
     signing_key: Arc<Keypair>,
     /// Bearer-token lookups, cached briefly.
     tokens: tokens::TokenCache,
+    /// Cache loads, one per device at a time ([`crate::turns`]).
+    loads: crate::turns::Turns,
 }
 
 impl Service {
@@ -68,6 +70,7 @@ impl Service {
             inflated_limit: uploads.inflated_limit(body_limit),
             signing_key,
             tokens: tokens::TokenCache::new(tokens::TOKEN_CACHE_TTL),
+            loads: crate::turns::Turns::default(),
         }
     }
 

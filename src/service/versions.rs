@@ -16,9 +16,31 @@ pub fn no_version(serial: &Serial, version: i64) -> ServiceError {
     ))
 }
 
+/// How long a fetch that missed the cache waits for another fetch's load of the same device:
+/// longer than a load takes when the database answers (a connection within the pool's 2 s
+/// acquire timeout, then one indexed row).
+pub const CACHE_LOAD_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
+
 impl Service {
     /// The active set of `serial`, rendered and signed: from the cache, else loaded and cached.
     pub async fn active_set(&self, serial: &Serial) -> ServiceResult<Arc<CachedActive>> {
+        if let Some(entry) = self.cache.get(serial.as_str()) {
+            return Ok(entry);
+        }
+        // One load of a device at a time: the fetchers that missed with this one find its
+        // result in the cache when their turn comes.
+        let _turn = self
+            .loads
+            .turn(serial.as_str(), CACHE_LOAD_WAIT)
+            .await
+            .map_err(|_| ServiceError::Busy {
+                detail: format!(
+                    "the active set of {} was being read from the database for over {} s",
+                    serial.as_str(),
+                    CACHE_LOAD_WAIT.as_secs()
+                ),
+                retry_after_s: 2,
+            })?;
         if let Some(entry) = self.cache.get(serial.as_str()) {
             return Ok(entry);
         }

@@ -122,6 +122,13 @@ pub enum StoreError {
     /// deadlock), or no connection came free in time: try again later.
     #[error("the database is busy: {0}")]
     Busy(#[source] sqlx::Error),
+    /// Other uploads of the device were being written in this process all the while the upload
+    /// waited for its turn ([`crate::turns`]): try again later.
+    #[error("other uploads of device {serial} kept it busy past {} s", .waited.as_secs())]
+    DeviceBusy {
+        serial: String,
+        waited: std::time::Duration,
+    },
     /// The database server cannot be reached or is not taking connections now (PostgreSQL: the
     /// connection broke, the server is shutting down or starting, or has no connection slot
     /// left). Nothing was committed by the failed statement; try again later.

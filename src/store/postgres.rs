@@ -28,6 +28,7 @@ use super::{
     NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult,
     TokenRecord, UploadOutcome, Version, WRITE_BUSY_TIMEOUT, now_rfc3339,
 };
+use crate::turns::Turns;
 use async_trait::async_trait;
 use sqlx::postgres::{PgConnectOptions, PgConnection, PgPool, PgPoolOptions};
 // Every dynamic SQL string here is assembled from constants of this file only; values are
@@ -61,6 +62,8 @@ const WRITTEN_TABLES: &str = "devices, sessions, coefficient_sets, active_versio
 
 pub struct PostgresRepository {
     pool: PgPool,
+    /// This process's uploads, one of a device at a time (see [`crate::turns`]).
+    uploads: Turns,
 }
 
 impl PostgresRepository {
@@ -99,14 +102,20 @@ impl PostgresRepository {
             .acquire_timeout(POOL_ACQUIRE_TIMEOUT)
             .connect_with(options)
             .await?;
-        Ok(Self { pool })
+        Ok(Self {
+            pool,
+            uploads: Turns::default(),
+        })
     }
 
-    /// Connections per process: twice the cores (as many as SQLite's readers), at least 4.
+    /// Connections per process: twice the cores, at least 10 (sqlx's default). A connection
+    /// mostly waits (for the network, for PostgreSQL's disk, for a device's earlier write), so
+    /// the floor is set by concurrency, not by cores: with 4 on two cores, the soak's 96
+    /// clients got 503s from the 2 s acquire timeout whenever the machine was loaded.
     /// Several replicas add up: keep the sum under the server's `max_connections` (100 by
     /// default).
     pub fn pool_size() -> u32 {
-        std::thread::available_parallelism().map_or(4, |n| (n.get() * 2).max(4)) as u32
+        std::thread::available_parallelism().map_or(10, |n| (n.get() * 2).max(10)) as u32
     }
 
     /// The pool, for the transfer from SQLite ([`super::transfer`]).
@@ -410,6 +419,14 @@ impl Repository for PostgresRepository {
     }
 
     async fn insert_upload(&self, u: NewUpload) -> StoreResult<UploadOutcome> {
+        let _turn = self
+            .uploads
+            .turn(&u.serial, DEVICE_QUEUE_TIMEOUT)
+            .await
+            .map_err(|_| StoreError::DeviceBusy {
+                serial: u.serial.clone(),
+                waited: DEVICE_QUEUE_TIMEOUT,
+            })?;
         let mut tx = self.pool.begin().await?;
         let now = now_rfc3339();
         // The device's row, new or not, with no lock on an existing one (`DO NOTHING`): the raw

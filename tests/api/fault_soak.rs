@@ -135,7 +135,13 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
                             Ok(())
                         }
                     }
-                    Ok(r) => Err(format!("fetch {}", r.status())),
+                    Ok(r) => {
+                        let status = r.status();
+                        Err(format!(
+                            "fetch {status}: {}",
+                            r.text().await.unwrap_or_default()
+                        ))
+                    }
                     Err(e) => Err(format!("fetch: {e}")),
                 };
                 if let Err(e) = got {
