@@ -22,12 +22,14 @@ from gyrocal_client.api.limits import get_limits, put_limits
 from gyrocal_client.api.qa import rms_history, summary
 from gyrocal_client.api.sessions import get_raw, get_session, list_sessions, refit, upload
 from gyrocal_client.api.signing import signing_key
+from gyrocal_client.api.tokens import create_token, list_tokens, revoke_token
 from gyrocal_client.models import (
     FitOptions,
     FitOptionsSegmentationType1,
     FitOptionsSegmentationType1Manual,
     JsonSessionDoc,
     LimitsDoc,
+    NewTokenDocType1,
     Problem,
 )
 
@@ -101,6 +103,19 @@ def main():
         expect("get_limits", get_limits.sync("ST-MODEL", client=client))
         expect("summary", summary.sync(client=client))
         expect("rms_history", rms_history.sync(client=client))
+        # A device token with a serial prefix: the second of the request's three shapes.
+        request = NewTokenDocType1.from_dict(
+            {"role": "device", "name": "st-client-device", "serial_prefix": "ST-"}
+        )
+        created = expect("create_token", create_token.sync(client=client, body=request))
+        if not created.token.startswith("gyc_") or created.serial_prefix != "ST-":
+            sys.exit(f"generated client: create_token gave {created!r}")
+        tokens = expect("list_tokens", list_tokens.sync(client=client), list)
+        if not any(t.name == "st-client-device" for t in tokens):
+            sys.exit("generated client: the new token is not in list_tokens")
+        revoked = expect("revoke_token", revoke_token.sync("st-client-device", client=client))
+        if not isinstance(revoked.revoked_at, str):
+            sys.exit(f"generated client: revoke_token gave {revoked!r}")
     print("generated client: every operation parsed")
 
 

@@ -13,7 +13,7 @@ use std::str::FromStr;
 pub const TOKEN_PREFIX: &str = "gyc_";
 
 /// What a token may do.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Role {
     /// A test station: uploads sessions, reads the sessions it uploaded.
@@ -23,7 +23,7 @@ pub enum Role {
     Device,
     /// Quality assurance: reads everything, writes nothing.
     Qa,
-    /// Activates versions, manages limits (and tokens, with the CLI); may do everything.
+    /// Activates versions, manages limits and tokens; may do everything.
     Admin,
 }
 
@@ -113,8 +113,9 @@ impl SerialScope {
     pub fn prefix(prefix: &str) -> Result<Self, String> {
         if prefix.is_empty() {
             return Err(
-                "--serial-prefix is empty, which would let the token read every device; \
-                 give a prefix such as GYRO- or, for no restriction, --any-serial"
+                "the serial prefix is empty, which would let the token read every device; \
+                 give a prefix such as GYRO- or, for no restriction, --any-serial \
+                 (\"any_serial\": true in the API)"
                     .into(),
             );
         }
@@ -122,7 +123,7 @@ impl SerialScope {
             .map(|_| SerialScope::Prefix(prefix.to_string()))
             .map_err(|rule| {
                 format!(
-                    "--serial-prefix {prefix:?} is not the start of a valid serial number: {rule}"
+                    "the serial prefix {prefix:?} is not the start of a valid serial number: {rule}"
                 )
             })
     }

@@ -18,6 +18,7 @@ pub mod qa;
 pub mod request_id;
 pub mod sessions;
 pub mod signing_key;
+pub mod tokens;
 
 pub use crate::service::documents as types;
 pub use crate::service::inflight;
@@ -85,7 +86,8 @@ impl AppState {
         (name = "qa", description = "Quality assurance queries"),
         (name = "limits", description = "Acceptance limits per device model"),
         (name = "health", description = "Liveness and readiness"),
-        (name = "signing", description = "The public key that verifies signed coefficient sets")
+        (name = "signing", description = "The public key that verifies signed coefficient sets"),
+        (name = "tokens", description = "API tokens: created, listed and revoked by admins")
     )
 )]
 struct ApiDoc;
@@ -99,7 +101,8 @@ fn routers() -> OpenApiRouter<AppState> {
         .merge(control::router())
         .merge(limits::router())
         .merge(health::router())
-        .merge(signing_key::router());
+        .merge(signing_key::router())
+        .merge(tokens::router());
     OpenApiRouter::with_openapi(ApiDoc::openapi()).nest("/api/v1", api)
 }
 

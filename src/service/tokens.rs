@@ -107,6 +107,41 @@ impl Service {
     pub async fn authenticate(&self, token: &str) -> ServiceResult<Option<Arc<Caller>>> {
         self.tokens.lookup(self.repo.as_ref(), token).await
     }
+
+    /// Creates a token for an admin (the API's `POST /tokens`); the text is shown only now.
+    pub async fn create_token(
+        &self,
+        caller: &Caller,
+        request: TokenRequest,
+    ) -> ServiceResult<(String, TokenRecord)> {
+        let created = self.tokens().create(request).await?;
+        tracing::info!(actor = %caller.name, token = %created.1.name, role = %created.1.role,
+            "token created");
+        Ok(created)
+    }
+
+    pub async fn list_tokens(&self) -> ServiceResult<Vec<TokenRecord>> {
+        self.tokens().list().await
+    }
+
+    /// Revokes the token named `name` for an admin. This process stops accepting it at once
+    /// (its lookups are forgotten); other replicas within [`TOKEN_CACHE_TTL`], or at once
+    /// through the change feed on PostgreSQL.
+    ///
+    /// An admin cannot revoke the token it is using: a slip that would lock the last admin out
+    /// (the CLI, run where the database is, still can).
+    pub async fn revoke_token(&self, caller: &Caller, name: &str) -> ServiceResult<TokenRecord> {
+        if caller.name == name {
+            return Err(ServiceError::Store(StoreError::Conflict(format!(
+                "{name:?} is the token this request is signed with; revoke it with another \
+                 admin token, or with `gyrocal token revoke`"
+            ))));
+        }
+        let record = self.tokens().revoke(name).await?;
+        self.tokens.clear();
+        tracing::info!(actor = %caller.name, token = %record.name, "token revoked");
+        Ok(record)
+    }
 }
 
 /// A token to create: its role, its name (the audit actor) and, for a device token, the serial
@@ -130,7 +165,8 @@ impl TokenRequest {
     }
 }
 
-/// Token administration (the CLI's `gyrocal token`, the tests), over any repository.
+/// Token administration (the CLI's `gyrocal token`, the API's `/tokens` through [`Service`],
+/// the tests), over any repository.
 pub struct Tokens<'r> {
     repo: &'r dyn Repository,
 }
@@ -150,7 +186,8 @@ impl<'r> Tokens<'r> {
         check_name(&name).map_err(ServiceError::Invalid)?;
         if serial_prefix.is_some() && role != Role::Device {
             return Err(ServiceError::Invalid(
-                "--serial-prefix applies to device tokens only".into(),
+                "a serial prefix (--serial-prefix, serial_prefix) applies to device tokens only"
+                    .into(),
             ));
         }
         let scope = match serial_prefix.as_deref() {

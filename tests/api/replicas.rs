@@ -240,6 +240,7 @@ async fn a_revoked_token_is_refused_by_every_replica_within_the_token_window() {
     let dir = tempfile::TempDir::new().unwrap();
     let database = crate::support::test_database(dir.path()).await;
     let station = client_with(&create_token_cli(&database, "station", "station-1"));
+    let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
     let device = client_with(&device_token(&database));
     let (a, b) = two_replicas(dir.path(), &database).await;
     upload(&station, &a, "REPL-3", 1).await;
@@ -247,13 +248,18 @@ async fn a_revoked_token_is_refused_by_every_replica_within_the_token_window() {
     for server in [&a, &b] {
         assert_eq!(fetch(&device, server, "REPL-3", None).await.0, 200);
     }
-    let out = crate::support::token_cli(&database, &["revoke", "device-1"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    // Revoked through replica A's API.
+    let r = admin
+        .delete(a.api("/tokens/device-1"))
+        .send()
+        .await
+        .expect("revoke sent");
+    assert_eq!(r.status(), 200);
     let revoked = Instant::now();
+    let doc: serde_json::Value = r.json().await.unwrap();
+    assert!(doc["revoked_at"].is_string(), "{doc}");
+    // A forgot its lookups when it revoked: refused at once.
+    assert_eq!(fetch(&device, &a, "REPL-3", None).await.0, 401);
     // docs/operations.md: a revoked token is refused within TOKEN_CACHE_TTL (2 s) at the most;
     // the change feed makes it milliseconds.
     let window = gyrocal::http::auth::TOKEN_CACHE_TTL;
