@@ -53,13 +53,21 @@ pub struct Marker {
     pub label: String,
 }
 
+/// A shaded span of x (the baseline period of a control chart).
+#[derive(Clone, Debug, Serialize)]
+pub struct Band {
+    pub from: f64,
+    pub to: f64,
+    pub label: String,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct Chart {
     pub id: String,
     pub title: String,
     pub x_label: String,
     pub y_label: String,
-    /// `time`: x values are Unix seconds.
+    /// `time`: x values are Unix seconds, shown as local dates and times.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub x_kind: Option<&'static str>,
     /// The right-hand y axis's label, for series with `right`: errors thousands of times
@@ -70,6 +78,8 @@ pub struct Chart {
     pub series: Vec<Series>,
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub markers: Vec<Marker>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub bands: Vec<Band>,
 }
 
 /// JSON safe inside a `<script>` element: `<` never appears raw, so `</script>` cannot end it.

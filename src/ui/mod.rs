@@ -19,7 +19,7 @@ use std::sync::Arc;
 
 pub use session::{COOKIE, MAX_SESSIONS, SESSION_TTL};
 
-/// The largest form the dashboard accepts (sign-in, activation): 16 KiB.
+/// The largest form the dashboard accepts (sign-in, activation, limits): 16 KiB.
 pub const FORM_LIMIT: usize = 16 * 1024;
 
 /// What the dashboard's handlers reach: the application and the sign-in sessions.
@@ -60,19 +60,20 @@ pub fn router(app: AppState) -> Router<AppState> {
             "/ui/devices/{serial}/versions/{version}/compare",
             get(pages::version::compare),
         )
+        // coefficients.json, coefficients.bin (the static routes above take precedence)
         .route(
-            "/ui/devices/{serial}/versions/{version}/coefficients.json",
-            get(pages::downloads::json),
-        )
-        .route(
-            "/ui/devices/{serial}/versions/{version}/coefficients.bin",
-            get(pages::downloads::binary),
+            "/ui/devices/{serial}/versions/{version}/{file}",
+            get(pages::downloads::coefficients),
         )
         .route(
             "/ui/devices/{serial}/sessions/{id}/raw",
             get(pages::downloads::raw),
         )
         .route("/ui/stations/{station}", get(pages::station::page))
+        .route(
+            "/ui/models/{model}/limits",
+            get(pages::limits::page).post(pages::limits::save),
+        )
         .layer(DefaultBodyLimit::max(FORM_LIMIT))
         .with_state(ui);
     pages

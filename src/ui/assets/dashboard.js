@@ -2,11 +2,31 @@
 // No inline script: the pages' Content-Security-Policy allows scripts from this server only.
 "use strict";
 (function () {
+  // Time axes (x_kind "time", Unix seconds) in the browser's time zone, 24-hour clock and
+  // ISO-ordered dates: the date under the first tick and wherever it changes.
+  var dayOf = uPlot.fmtDate("{YYYY}-{MM}-{DD}");
+  var stamp = uPlot.fmtDate("{YYYY}-{MM}-{DD} {HH}:{mm}:{ss}");
+  function timeTicks(u, splits) {
+    var span = u.scales.x.max - u.scales.x.min;
+    var clock = uPlot.fmtDate(span < 600 ? "{HH}:{mm}:{ss}" : "{HH}:{mm}");
+    var previous = null;
+    return splits.map(function (s) {
+      var d = new Date(s * 1000);
+      var day = dayOf(d);
+      var label = span > 3 * 86400 ? day : day !== previous ? clock(d) + "\n" + day : clock(d);
+      previous = day;
+      return label;
+    });
+  }
+  function timeValue(u, v) {
+    return v == null ? "—" : stamp(new Date(v * 1000));
+  }
   function draw(el) {
     var data = document.querySelector('script[data-for="' + el.id + '"]');
     if (!data) return;
     var c = JSON.parse(data.textContent);
-    var series = [{ label: c.x_label }];
+    var time = c.x_kind === "time";
+    var series = [time ? { label: c.x_label, value: timeValue } : { label: c.x_label }];
     var columns = [c.x];
     c.series.forEach(function (s) {
       var opt = { label: s.label, stroke: s.color, width: s.points ? 0 : 1.5, spanGaps: false,
@@ -21,9 +41,11 @@
       series.push(opt);
       columns.push(s.values);
     });
-    var scales = { x: { time: c.x_kind === "time" }, y: { auto: true } };
+    var scales = { x: { time: time }, y: { auto: true } };
+    var xAxis = { label: c.x_label, stroke: "#222" };
+    if (time) { xAxis.values = timeTicks; xAxis.size = 56; }
     var axes = [
-      { label: c.x_label, stroke: "#222" },
+      xAxis,
       { label: c.y_label, stroke: "#222", size: 80, scale: "y" }
     ];
     if (c.y2_label) {
@@ -32,6 +54,7 @@
         grid: { show: false } });
     }
     var markers = c.markers || [];
+    var bands = c.bands || [];
     var opts = {
       width: Math.max(300, el.clientWidth),
       height: 300,
@@ -40,6 +63,18 @@
       axes: axes,
       legend: { live: true },
       hooks: {
+        // Shaded spans (a control chart's baseline) under the grid and the series.
+        drawClear: [function (u) {
+          var ctx = u.ctx;
+          ctx.save();
+          ctx.fillStyle = "rgba(11, 79, 138, 0.09)";
+          bands.forEach(function (b) {
+            var left = Math.max(u.bbox.left, u.valToPos(b.from, "x", true));
+            var right = Math.min(u.bbox.left + u.bbox.width, u.valToPos(b.to, "x", true));
+            if (right > left) ctx.fillRect(left, u.bbox.top, right - left, u.bbox.height);
+          });
+          ctx.restore();
+        }],
         draw: [function (u) {
           var ctx = u.ctx;
           ctx.save();

@@ -3,9 +3,12 @@
 
 use super::super::chart::{self, Chart, Series};
 use super::super::layout::{self, num};
-use super::super::session::{self, Viewer};
+use super::super::session::Viewer;
 use super::super::{UiState, error_page};
-use super::{device_href, escape_path, serial, station_href, version_href};
+use super::{
+    admin_only, device_href, escape_path, form_from_session, limits_href, serial, station_href,
+    version_href,
+};
 use crate::http::ApiError;
 use crate::service::dashboard::{device::device, no_version};
 use crate::store::Version;
@@ -68,13 +71,14 @@ async fn render(ui: &UiState, viewer: &Viewer, raw: &str, p: Params) -> Result<R
             })
             .collect(),
         markers: vec![],
+        bands: vec![],
     };
     let active = d.active_version;
     let body = html! {
         h1 { "Device " (d.serial) }
         @if let Some(v) = p.activated { p.notice role="status" { "Version " (v) " is now active." } }
         dl.facts {
-            dt { "Model" } dd { (d.model.as_deref().unwrap_or("—")) }
+            dt { "Model" } dd { @if let Some(m) = &d.model { (m) " (" a href=(limits_href(m)) { "acceptance limits" } ")" } @else { "—" } }
             dt { "Revision" } dd { (d.revision.as_deref().unwrap_or("—")) }
             dt { "First seen" } dd { (d.first_seen) }
             dt { "Active version" } dd #active-version { @if let Some(a) = active { "v" (a) } @else { "none" } }
@@ -124,16 +128,7 @@ async fn render(ui: &UiState, viewer: &Viewer, raw: &str, p: Params) -> Result<R
     Ok(layout::page(viewer, &format!("Device {}", d.serial), body))
 }
 
-fn admin_only(viewer: &Viewer) -> Result<(), ApiError> {
-    if viewer.is_admin() {
-        Ok(())
-    } else {
-        Err(ApiError::Forbidden(format!(
-            "activating a version needs the role admin; you are signed in as {} with the role {}",
-            viewer.caller.name, viewer.caller.role
-        )))
-    }
-}
+const ACTIVATING: &str = "activating a version";
 
 /// The confirmation page of an activation.
 pub async fn confirm(
@@ -142,7 +137,7 @@ pub async fn confirm(
     Path((raw, number)): Path<(String, i64)>,
 ) -> Response {
     let result = async {
-        admin_only(&viewer)?;
+        admin_only(&viewer, ACTIVATING)?;
         let serial = serial(&raw)?;
         let view = device(&ui.app.service, serial.as_str()).await?;
         let v = view
@@ -182,12 +177,8 @@ pub async fn activate(
     Form(form): Form<Confirmed>,
 ) -> Response {
     let result = async {
-        if !session::csrf_ok(&viewer, &form.csrf) || !session::same_origin(&headers) {
-            return Err(ApiError::Forbidden(
-                "the form's CSRF token does not match this session; reload the page".into(),
-            ));
-        }
-        admin_only(&viewer)?;
+        form_from_session(&viewer, &headers, &form.csrf)?;
+        admin_only(&viewer, ACTIVATING)?;
         let serial = serial(&raw)?;
         ui.app
             .service

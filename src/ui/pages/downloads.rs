@@ -9,87 +9,113 @@ use axum::extract::{Path, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 
-fn file(content_type: &str, name: String, body: Vec<u8>) -> Response {
-    (
-        [
-            (header::CONTENT_TYPE, content_type.to_string()),
-            (
-                header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{name}\""),
-            ),
-        ],
-        body,
-    )
-        .into_response()
+/// A file to save: its type, its name, its bytes.
+struct File {
+    content_type: String,
+    name: String,
+    body: Vec<u8>,
 }
 
-pub async fn json(
-    State(ui): State<UiState>,
-    _viewer: Viewer,
-    Path((raw, number)): Path<(String, i64)>,
-) -> Response {
-    let result = async {
-        let serial = serial(&raw)?;
-        let body = downloads::json(&ui.app.service, serial.as_str(), number).await?;
-        Ok::<_, ApiError>(file(
-            "application/json",
-            format!("{}-v{number}.json", serial.as_str()),
-            body,
-        ))
-    }
-    .await;
-    result.unwrap_or_else(error_page)
-}
-
-pub async fn binary(
-    State(ui): State<UiState>,
-    _viewer: Viewer,
-    Path((raw, number)): Path<(String, i64)>,
-) -> Response {
-    let result = async {
-        let serial = serial(&raw)?;
-        let body = downloads::signed_binary(
-            &ui.app.service,
-            ui.app.service.signing_key(),
-            serial.as_str(),
-            number,
+impl IntoResponse for File {
+    fn into_response(self) -> Response {
+        (
+            [
+                (header::CONTENT_TYPE, self.content_type),
+                (
+                    header::CONTENT_DISPOSITION,
+                    format!("attachment; filename=\"{}\"", self.name),
+                ),
+            ],
+            self.body,
         )
-        .await?;
-        Ok::<_, ApiError>(file(
-            "application/octet-stream",
-            format!("{}-v{number}.bin", serial.as_str()),
-            body,
-        ))
+            .into_response()
     }
-    .await;
-    result.unwrap_or_else(error_page)
+}
+
+/// The two forms of a version's coefficients, which differ only in where the bytes come from,
+/// their type and their file name.
+#[derive(Clone, Copy)]
+enum Form {
+    Json,
+    SignedBinary,
+}
+
+async fn version_file(ui: &UiState, raw: &str, number: i64, form: Form) -> Result<File, ApiError> {
+    let serial = serial(raw)?;
+    let service = &ui.app.service;
+    let (content_type, ext, body) = match form {
+        Form::Json => (
+            "application/json",
+            "json",
+            downloads::json(service, serial.as_str(), number).await?,
+        ),
+        Form::SignedBinary => (
+            "application/octet-stream",
+            "bin",
+            downloads::signed_binary(service, service.signing_key(), serial.as_str(), number)
+                .await?,
+        ),
+    };
+    Ok(File {
+        content_type: content_type.into(),
+        name: format!("{}-v{number}.{ext}", serial.as_str()),
+        body,
+    })
 }
 
 /// The session as the station sent it (its own gzip, or the plain bytes).
+async fn session_file(ui: &UiState, raw: &str, id: i64) -> Result<File, ApiError> {
+    let serial = serial(raw)?;
+    let session = downloads::raw_session(&ui.app.service, serial.as_str(), id).await?;
+    let ext = if session.content_type == "application/json" {
+        "json"
+    } else {
+        "csv"
+    };
+    let name = format!("{}-session-{id}.{ext}", serial.as_str());
+    Ok(if session.gzip {
+        File {
+            content_type: "application/gzip".into(),
+            name: format!("{name}.gz"),
+            body: session.bytes.to_vec(),
+        }
+    } else {
+        File {
+            content_type: session.content_type.clone(),
+            name,
+            body: session.bytes.to_vec(),
+        }
+    })
+}
+
+fn served(file: Result<File, ApiError>) -> Response {
+    file.map_or_else(error_page, IntoResponse::into_response)
+}
+
+/// `.../versions/{version}/coefficients.json` and `.../coefficients.bin`.
+pub async fn coefficients(
+    State(ui): State<UiState>,
+    _viewer: Viewer,
+    Path((raw, number, file)): Path<(String, i64, String)>,
+) -> Response {
+    let form = match file.as_str() {
+        "coefficients.json" => Form::Json,
+        "coefficients.bin" => Form::SignedBinary,
+        _ => {
+            return error_page(ApiError::NotFound(format!(
+                "a version has no page or file {:?}",
+                file.chars().take(64).collect::<String>()
+            )));
+        }
+    };
+    served(version_file(&ui, &raw, number, form).await)
+}
+
+/// `.../sessions/{id}/raw`
 pub async fn raw(
     State(ui): State<UiState>,
     _viewer: Viewer,
     Path((raw, id)): Path<(String, i64)>,
 ) -> Response {
-    let result = async {
-        let serial = serial(&raw)?;
-        let session = downloads::raw_session(&ui.app.service, serial.as_str(), id).await?;
-        let ext = if session.content_type == "application/json" {
-            "json"
-        } else {
-            "csv"
-        };
-        let name = format!("{}-session-{id}.{ext}", serial.as_str());
-        Ok::<_, ApiError>(if session.gzip {
-            file(
-                "application/gzip",
-                format!("{name}.gz"),
-                session.bytes.to_vec(),
-            )
-        } else {
-            file(&session.content_type, name, session.bytes.to_vec())
-        })
-    }
-    .await;
-    result.unwrap_or_else(error_page)
+    served(session_file(&ui, &raw, id).await)
 }

@@ -5,7 +5,7 @@ use super::super::chart::{self, Chart, Series};
 use super::super::layout::{self, num};
 use super::super::session::Viewer;
 use super::super::{UiState, error_page};
-use super::{device_href, station_href, version_href};
+use super::{device_href, limits_href, station_href, version_href};
 use crate::http::ApiError;
 use crate::service::dashboard::fleet::{FleetQuery, fleet};
 use axum::extract::{Query, State};
@@ -94,6 +94,7 @@ async fn render(ui: &UiState, viewer: &Viewer, p: Params) -> Result<Response, Ap
             "#0b4f8a",
         )],
         markers: vec![],
+        bands: vec![],
     };
     let body = html! {
         h1 { "Fleet" }
@@ -114,7 +115,7 @@ async fn render(ui: &UiState, viewer: &Viewer, p: Params) -> Result<Response, Ap
         div.scroll { table #yield {
             thead { tr { th { "Model" } th { "Station" } th.num { "Versions" } th.num { "Passed" } th.num { "Failed" } th.num { "Yield %" } } }
             tbody { @for y in &view.yields { tr {
-                td { (y.model.as_deref().unwrap_or("—")) }
+                td { @if let Some(m) = &y.model { (m) " (" a href=(limits_href(m)) aria-label={"acceptance limits of " (m)} { "limits" } ")" } @else { "—" } }
                 td { @if let Some(s) = &y.station { a href=(station_href(s)) { (s) } } @else { "—" } }
                 td.num { (y.versions) } td.num { (y.passed) } td.num { (y.failed) } td.num { (format!("{:.1}", y.yield_pct)) }
             } } }

@@ -4,12 +4,15 @@ pub mod certificate;
 pub mod device;
 pub mod downloads;
 pub mod fleet;
+pub mod limits;
 pub mod signin;
 pub mod station;
 pub mod version;
 
+use super::session::{self, Viewer};
 use crate::http::ApiError;
 use crate::http::extract::Serial;
+use axum::http::HeaderMap;
 
 /// A serial number from the path, checked as the API checks it.
 pub fn serial(raw: &str) -> Result<Serial, ApiError> {
@@ -23,6 +26,34 @@ pub fn device_href(serial: &str) -> String {
 
 pub fn version_href(serial: &str, version: i64) -> String {
     format!("{}/versions/{version}", device_href(serial))
+}
+
+/// `/ui/models/{model}/limits`: the model's acceptance limits.
+pub fn limits_href(model: &str) -> String {
+    format!("/ui/models/{}/limits", escape_path(model))
+}
+
+/// A state-changing form must carry the session's CSRF token and come from our own pages.
+pub fn form_from_session(viewer: &Viewer, headers: &HeaderMap, csrf: &str) -> Result<(), ApiError> {
+    if session::csrf_ok(viewer, csrf) && session::same_origin(headers) {
+        Ok(())
+    } else {
+        Err(ApiError::Forbidden(
+            "the form's CSRF token does not match this session; reload the page".into(),
+        ))
+    }
+}
+
+/// Refuses a viewer without the role admin; `what` says what they tried ("activating a version").
+pub fn admin_only(viewer: &Viewer, what: &str) -> Result<(), ApiError> {
+    if viewer.is_admin() {
+        Ok(())
+    } else {
+        Err(ApiError::Forbidden(format!(
+            "{what} needs the role admin; you are signed in as {} with the role {}",
+            viewer.caller.name, viewer.caller.role
+        )))
+    }
 }
 
 pub fn station_href(station: &str) -> String {

@@ -1,13 +1,15 @@
 //! Station control charts: per model, the scale factor, bias and stage-2 RMS of each axis, with
 //! limits, Western Electric flags, and a warning when the station drifts from the others.
 
-use super::super::chart::{self, Chart, Series};
+use super::super::chart::{self, Band, Chart, Series};
 use super::super::layout::{self, num};
 use super::super::session::Viewer;
 use super::super::{UiState, error_page};
-use super::device_href;
+use super::{device_href, limits_href};
 use crate::http::ApiError;
-use crate::service::dashboard::control::{ControlQuery, ControlSeries, control_chart};
+use crate::service::dashboard::control::{
+    ControlChart, ControlQuery, ControlSeries, control_chart,
+};
 use axum::extract::{Path, Query, State};
 use axum::response::Response;
 use maud::html;
@@ -29,7 +31,43 @@ fn title(s: &ControlSeries) -> String {
     format!("Axis {}: {what}", s.axis)
 }
 
-fn series_chart(s: &ControlSeries) -> Chart {
+/// The upload time of each point, Unix seconds (the time of the version first fitted from the
+/// session, stored when the session was uploaded), and the baseline period: the first
+/// `baseline` points.
+struct TimeAxis {
+    x: Vec<f64>,
+    baseline: Option<Band>,
+}
+
+fn time_axis(c: &ControlChart) -> Result<TimeAxis, ApiError> {
+    let x = c
+        .points
+        .iter()
+        .map(|p| {
+            p.created_at
+                .parse::<jiff::Timestamp>()
+                .map(|t| t.as_millisecond() as f64 / 1000.0)
+                .map_err(|e| {
+                    ApiError::Internal(
+                        format!(
+                            "version {} of {} has the creation time {:?}: {e}",
+                            p.version, p.serial, p.created_at
+                        )
+                        .into(),
+                    )
+                })
+        })
+        .collect::<Result<Vec<f64>, _>>()?;
+    let last = c.baseline.min(x.len());
+    let baseline = (last > 0).then(|| Band {
+        from: x[0],
+        to: x[last - 1],
+        label: format!("baseline: the first {last} sessions"),
+    });
+    Ok(TimeAxis { x, baseline })
+}
+
+fn series_chart(s: &ControlSeries, time: &TimeAxis) -> Chart {
     let n = s.values.len();
     let mut series = vec![Series::line("value", &s.values, "#0b4f8a")];
     if let Some(l) = s.limits {
@@ -48,13 +86,14 @@ fn series_chart(s: &ControlSeries) -> Chart {
     Chart {
         id: format!("control-{}-{}", s.metric, s.axis),
         title: title(s),
-        x_label: "session, oldest first".into(),
+        x_label: "upload time (local)".into(),
         y_label: title(s),
-        x_kind: None,
+        x_kind: Some("time"),
         y2_label: None,
-        x: (1..=n).map(|i| i as f64).collect(),
+        x: time.x.clone(),
         series,
         markers: vec![],
+        bands: time.baseline.iter().cloned().collect(),
     }
 }
 
@@ -72,6 +111,7 @@ pub async fn page(
             p.window,
         )?;
         let c = control_chart(&ui.app.service, &q).await?;
+        let time = time_axis(&c)?;
         let drifting: Vec<&ControlSeries> = c
             .series
             .iter()
@@ -79,6 +119,7 @@ pub async fn page(
             .collect();
         let body = html! {
             h1 { "Station " (c.station) " · model " (c.model.as_deref().unwrap_or("none")) }
+            @if let Some(m) = &c.model { p { a href=(limits_href(m)) { "Acceptance limits of model " (m) } } }
             form method="get" action="" aria-label="Chart settings" {
                 label for="model" { "Model" }
                 input #model name="model" value=[c.model.as_deref()] maxlength="128";
@@ -98,8 +139,12 @@ pub async fn page(
                     ". Check the rate table and its encoder."
                 }
             }
-            p { (c.points.len()) " sessions; limits from the first " (c.baseline) ", drift judged on the last " (c.window) "." }
-            div.grid { @for s in &c.series { (chart::render(&series_chart(s))) } }
+            p #chart-summary { (c.points.len()) " sessions"
+                @if let (Some(first), Some(last)) = (c.points.first(), c.points.last()) { ", uploaded " (first.created_at) " to " (last.created_at) }
+                "; limits from the first " (c.baseline)
+                @if let Some(b) = c.points.get(c.baseline.min(c.points.len()).saturating_sub(1)) { " (to " (b.created_at) ", shaded on the charts)" }
+                ", drift judged on the last " (c.window) ". Times are UTC here and local on the charts." }
+            div.grid { @for s in &c.series { (chart::render(&series_chart(s, &time))) } }
             h2 { "Drift against the other stations" }
             div.scroll { table #drift {
                 thead { tr { th { "Series" } th.num { "Recent median" } th.num { "Others' median" } th.num { "z" } th { "Verdict" } th.num { "Flags" } } }
@@ -117,9 +162,9 @@ pub async fn page(
             } }
             h2 { "Flagged sessions" }
             div.scroll { table #flags {
-                thead { tr { th { "Series" } th { "Session" } th { "Device" } th { "Rules" } } }
+                thead { tr { th { "Series" } th { "Point" } th { "Uploaded" } th { "Device" } th { "Rules" } } }
                 tbody { @for s in &c.series { @for f in &s.flags { @let p = &c.points[f.index]; tr {
-                    td { (title(s)) } td { (f.index + 1) }
+                    td { (title(s)) } td { (f.index + 1) } td { (p.created_at) }
                     td { a href=(device_href(&p.serial)) { (p.serial) } " v" (p.version) }
                     td { @for (i, r) in f.rules.iter().enumerate() { @if i > 0 { ", " } (format!("{r:?}")) } }
                 } } } }

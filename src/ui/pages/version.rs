@@ -6,7 +6,7 @@ use super::super::chart::{self, Chart, Marker, Series};
 use super::super::layout::{self, num};
 use super::super::session::Viewer;
 use super::super::{UiState, error_page};
-use super::{device_href, serial, station_href, version_href};
+use super::{device_href, limits_href, serial, station_href, version_href};
 use crate::calib::axis::Axis;
 use crate::http::ApiError;
 use crate::service::dashboard::version::{
@@ -57,6 +57,7 @@ fn error_chart(id: &str, axis: Axis, c: &AxisCurves) -> Chart {
                 .right(),
         ],
         markers: markers(c),
+        bands: vec![],
     }
 }
 
@@ -109,10 +110,13 @@ pub fn coefficients(view: &VersionView) -> Markup {
         } }
         h2 { "Acceptance" }
         @match &view.limits {
-            None => { p { "No acceptance limits are set for " (view.model.as_deref().unwrap_or("this device (no model)")) "." } }
+            None => { p { "No acceptance limits are set for " (view.model.as_deref().unwrap_or("this device (no model)")) "."
+                @if let Some(m) = &view.model { " " a.noprint href=(limits_href(m)) { "Set limits for " (m) } } } }
             Some(l) => {
                 p #verdict {
-                    "Limits of model " (view.model.as_deref().unwrap_or("")) ": "
+                    "Limits of model "
+                    @if let Some(m) = &view.model { a href=(limits_href(m)) { (m) } }
+                    ": "
                     @if view.violations.is_empty() { span.pass { "PASS" } } @else { span.fail { "FAIL" } }
                 }
                 table #limits {
@@ -252,5 +256,6 @@ fn compare_chart(axis: Axis, own: &AxisCurves, held: &AxisCurves) -> Chart {
         x,
         series,
         markers: markers(own),
+        bands: vec![],
     }
 }

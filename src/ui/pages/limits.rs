@@ -1,0 +1,364 @@
+//! A model's acceptance limits: shown to every viewer; an admin sets them with a form (CSRF
+//! token, a confirmation step) that calls [`crate::service::Service::set_limits`], the use case
+//! of `PUT /api/v1/models/{model}/limits`. Nothing is written until the confirmation, and never
+//! when any field is wrong.
+
+use super::super::layout::{self, num};
+use super::super::session::Viewer;
+use super::super::{UiState, error_page};
+use super::{admin_only, form_from_session, limits_href};
+use crate::calib::acceptance::Limits;
+use crate::http::ApiError;
+use crate::service::Label;
+use crate::service::error::ServiceError;
+use crate::service::limits::StoredLimits;
+use axum::Form;
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderMap, StatusCode};
+use axum::response::{IntoResponse, Redirect, Response};
+use maud::{Markup, html};
+use serde::Deserialize;
+
+const SETTING: &str = "setting acceptance limits";
+/// The longest value a field takes (a number needs far fewer characters).
+const FIELD_MAX_CHARS: usize = 32;
+
+/// One limit: its name in the API (and the form), its label, and how to read and write it.
+struct Field {
+    name: &'static str,
+    label: &'static str,
+    hint: &'static str,
+    get: fn(&Limits) -> Option<f64>,
+    set: fn(&mut Limits, Option<f64>),
+}
+
+const FIELDS: [Field; 6] = [
+    Field {
+        name: "max_rms_stage2_dps",
+        label: "Max stage-2 RMS, deg/s",
+        hint: "largest stage-2 RMS error of any axis; 0 or more",
+        get: |l| l.max_rms_stage2_dps,
+        set: |l, v| l.max_rms_stage2_dps = v,
+    },
+    Field {
+        name: "max_abs_bias_dps",
+        label: "Max |bias|, deg/s",
+        hint: "largest absolute bias of any axis; 0 or more",
+        get: |l| l.max_abs_bias_dps,
+        set: |l, v| l.max_abs_bias_dps = v,
+    },
+    Field {
+        name: "min_scale_factor",
+        label: "Min scale factor",
+        hint: "e.g. 0.98; 0 or more, not above the max",
+        get: |l| l.min_scale_factor,
+        set: |l, v| l.min_scale_factor = v,
+    },
+    Field {
+        name: "max_scale_factor",
+        label: "Max scale factor",
+        hint: "e.g. 1.02; 0 or more",
+        get: |l| l.max_scale_factor,
+        set: |l, v| l.max_scale_factor = v,
+    },
+    Field {
+        name: "max_nonlinearity_ppm",
+        label: "Max stage-2 nonlinearity, ppm of full scale",
+        hint: "0 or more",
+        get: |l| l.max_nonlinearity_ppm,
+        set: |l, v| l.max_nonlinearity_ppm = v,
+    },
+    Field {
+        name: "min_reduction_pct",
+        label: "Min reduction of the RMS error by stage 2, %",
+        hint: "may be negative",
+        get: |l| l.min_reduction_pct,
+        set: |l, v| l.min_reduction_pct = v,
+    },
+];
+
+/// A number as the form shows it and reads it back: the shortest text that parses to it.
+fn text(v: Option<f64>) -> String {
+    v.map(|v| v.to_string()).unwrap_or_default()
+}
+
+/// What the form sent, field by field (as typed), and the errors naming their fields.
+struct Entered {
+    values: Vec<(&'static str, String)>,
+    errors: Vec<(&'static str, String)>,
+}
+
+impl Entered {
+    fn value(&self, name: &str) -> &str {
+        self.values
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map_or("", |(_, v)| v.as_str())
+    }
+    fn error(&self, name: &str) -> Option<&str> {
+        self.errors
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, e)| e.as_str())
+    }
+    fn of(limits: Option<&Limits>) -> Self {
+        Entered {
+            values: FIELDS
+                .iter()
+                .map(|f| (f.name, text(limits.and_then(f.get))))
+                .collect(),
+            errors: vec![],
+        }
+    }
+}
+
+/// Reads the form's limit fields: each empty (no limit) or a number. The limits must then pass
+/// [`Limits::validate`], whose message names its field. Fields the form does not have are refused.
+fn parse(form: &[(String, String)]) -> (Entered, Option<Limits>) {
+    let mut entered = Entered {
+        values: vec![],
+        errors: vec![],
+    };
+    for (name, _) in form {
+        if name != "csrf" && name != "confirm" && !FIELDS.iter().any(|f| f.name == name) {
+            entered.errors.push((
+                "",
+                format!(
+                    "the form has no field {:?}",
+                    name.chars().take(64).collect::<String>()
+                ),
+            ));
+        }
+    }
+    let mut limits = Limits::default();
+    for f in &FIELDS {
+        let mut given = form.iter().filter(|(n, _)| n == f.name);
+        let raw = given.next().map_or("", |(_, v)| v.trim());
+        entered
+            .values
+            .push((f.name, raw.chars().take(FIELD_MAX_CHARS).collect()));
+        let problem = if given.next().is_some() {
+            Some("is given twice".to_string())
+        } else if raw.is_empty() {
+            None
+        } else if raw.chars().count() > FIELD_MAX_CHARS {
+            Some(format!("is longer than {FIELD_MAX_CHARS} characters"))
+        } else {
+            match raw.parse::<f64>() {
+                Ok(v) => {
+                    (f.set)(&mut limits, Some(v));
+                    None
+                }
+                Err(_) => Some(format!("{raw:?} is not a number")),
+            }
+        };
+        if let Some(p) = problem {
+            entered
+                .errors
+                .push((f.name, format!("{} ({}) {p}", f.label, f.name)));
+        }
+    }
+    if entered.errors.is_empty()
+        && let Err(reason) = limits.validate()
+    {
+        // The message starts with the name of the limit it is about.
+        let field = FIELDS
+            .iter()
+            .find(|f| reason.starts_with(f.name))
+            .map_or("", |f| f.name);
+        let label = FIELDS
+            .iter()
+            .find(|f| f.name == field)
+            .map_or("The limits", |f| f.label);
+        entered.errors.push((field, format!("{label}: {reason}")));
+    }
+    let ok = entered.errors.is_empty();
+    (entered, ok.then_some(limits))
+}
+
+/// The model's limits now (`None`: none are set, every fit passes).
+async fn current(ui: &UiState, model: &Label) -> Result<Option<StoredLimits>, ApiError> {
+    match ui.app.service.limits(model).await {
+        Ok(stored) => Ok(Some(stored)),
+        Err(ServiceError::NotFound(_)) => Ok(None),
+        Err(e) => Err(e.into()),
+    }
+}
+
+fn limits_table(id: &str, limits: &Limits) -> Markup {
+    html! {
+        table id=(id) {
+            thead { tr { th scope="col" { "Limit" } th scope="col" { "Name in the API" } th.num scope="col" { "Value" } } }
+            tbody { @for f in &FIELDS { tr data-limit=(f.name) {
+                td { (f.label) } td.mono { (f.name) }
+                td.num { @match (f.get)(limits) { Some(v) => { (num(v, 9)) }, None => { span.muted { "none" } } } }
+            } } }
+        }
+    }
+}
+
+fn shown(model: &Label, stored: Option<&StoredLimits>) -> Markup {
+    html! {
+        @match stored {
+            None => { p #no-limits { "No acceptance limits are set for model " (model.as_str()) ": every successful fit passes." } }
+            Some(s) => {
+                (limits_table("current-limits", &s.limits))
+                p #limits-set { "Set " (s.record.updated_at) " by " (s.record.updated_by) "." }
+            }
+        }
+    }
+}
+
+fn form(viewer: &Viewer, model: &Label, entered: &Entered) -> Markup {
+    let described = |f: &Field| {
+        if entered.error(f.name).is_some() {
+            format!("{0}-hint {0}-error", f.name)
+        } else {
+            format!("{}-hint", f.name)
+        }
+    };
+    html! {
+        h2 { "Set the limits" }
+        p { "Each limit applies to every axis; leave a field empty for no limit. Uploads and refits from now on are judged by the new limits; versions already stored keep their verdict." }
+        @if !entered.errors.is_empty() {
+            div #form-errors .error role="alert" {
+                p { strong { "The limits were not saved:" } }
+                ul { @for (field, e) in &entered.errors { li {
+                    @if field.is_empty() { (e) } @else { a href={"#" (field)} { (e) } }
+                } } }
+            }
+        }
+        form.limits method="post" action=(limits_href(model.as_str())) {
+            input type="hidden" name="csrf" value=(viewer.csrf);
+            @for f in &FIELDS {
+                div.field {
+                    label for=(f.name) { (f.label) }
+                    input id=(f.name) name=(f.name) type="text" inputmode="decimal" autocomplete="off"
+                        maxlength=(FIELD_MAX_CHARS) value=(entered.value(f.name))
+                        aria-describedby=(described(f)) aria-invalid=[entered.error(f.name).map(|_| "true")];
+                    span.muted id={(f.name) "-hint"} { (f.hint) }
+                    @if let Some(e) = entered.error(f.name) { span.field-error id={(f.name) "-error"} { (e) } }
+                }
+            }
+            button type="submit" { "Review the new limits" }
+        }
+    }
+}
+
+fn page_body(
+    viewer: &Viewer,
+    model: &Label,
+    stored: Option<&StoredLimits>,
+    entered: Option<Entered>,
+    saved: bool,
+) -> Markup {
+    html! {
+        h1 { "Acceptance limits · model " (model.as_str()) }
+        @if saved { p.notice role="status" { "The new limits are saved and judge every later upload and refit of model " (model.as_str()) "." } }
+        (shown(model, stored))
+        @if viewer.is_admin() {
+            (form(viewer, model, &entered.unwrap_or_else(|| Entered::of(stored.map(|s| &s.limits)))))
+        } @else {
+            p.muted { "Only an admin can change the limits." }
+        }
+    }
+}
+
+#[derive(Deserialize, Default)]
+pub struct Params {
+    saved: Option<u8>,
+}
+
+pub async fn page(
+    State(ui): State<UiState>,
+    viewer: Viewer,
+    Path(raw): Path<String>,
+    Query(p): Query<Params>,
+) -> Response {
+    let result = async {
+        let model = Label::required("model", raw)?;
+        let stored = current(&ui, &model).await?;
+        let body = page_body(&viewer, &model, stored.as_ref(), None, p.saved.is_some());
+        Ok::<_, ApiError>(layout::page(
+            &viewer,
+            &format!("Limits of {}", model.as_str()),
+            body,
+        ))
+    }
+    .await;
+    result.unwrap_or_else(error_page)
+}
+
+fn confirmation(
+    viewer: &Viewer,
+    model: &Label,
+    old: Option<&StoredLimits>,
+    new: &Limits,
+) -> Markup {
+    html! {
+        h1 { "Set these limits for model " (model.as_str()) "?" }
+        p { "Uploads and refits of model " (model.as_str()) " from now on are judged by them; a fit outside any of them is stored as rejected and never served to a device." }
+        table #review {
+            thead { tr { th scope="col" { "Limit" } th.num scope="col" { "Now" } th.num scope="col" { "New" } } }
+            tbody { @for f in &FIELDS {
+                @let (was, will) = (old.and_then(|s| (f.get)(&s.limits)), (f.get)(new));
+                tr data-limit=(f.name) .changed[was != will] {
+                    td { (f.label) }
+                    td.num { @match was { Some(v) => { (num(v, 9)) }, None => { "none" } } }
+                    td.num { @match will { Some(v) => { (num(v, 9)) }, None => { "none" } } }
+                }
+            } }
+        }
+        form method="post" action=(limits_href(model.as_str())) {
+            input type="hidden" name="csrf" value=(viewer.csrf);
+            input type="hidden" name="confirm" value="yes";
+            @for f in &FIELDS { input type="hidden" name=(f.name) value=(text((f.get)(new))); }
+            button type="submit" { "Yes, set these limits for " (model.as_str()) }
+            " "
+            a href=(limits_href(model.as_str())) { "Cancel" }
+        }
+    }
+}
+
+/// The form's post: refused without the session's CSRF token or the role admin; with a wrong
+/// field, the form again with the errors (400); else the confirmation page; once confirmed, the
+/// service sets the limits and the browser is sent to the page, which shows them.
+pub async fn save(
+    State(ui): State<UiState>,
+    viewer: Viewer,
+    headers: HeaderMap,
+    Path(raw): Path<String>,
+    Form(sent): Form<Vec<(String, String)>>,
+) -> Response {
+    let result = async {
+        let csrf = sent
+            .iter()
+            .find(|(n, _)| n == "csrf")
+            .map_or("", |(_, v)| v.as_str());
+        form_from_session(&viewer, &headers, csrf)?;
+        admin_only(&viewer, SETTING)?;
+        let model = Label::required("model", raw)?;
+        let (entered, limits) = parse(&sent);
+        let Some(limits) = limits else {
+            let stored = current(&ui, &model).await?;
+            let body = page_body(&viewer, &model, stored.as_ref(), Some(entered), false);
+            let mut r = layout::page(&viewer, "Limits not saved", body);
+            *r.status_mut() = StatusCode::BAD_REQUEST;
+            return Ok(r);
+        };
+        let confirmed = sent.iter().any(|(n, v)| n == "confirm" && v == "yes");
+        if !confirmed {
+            let stored = current(&ui, &model).await?;
+            let body = confirmation(&viewer, &model, stored.as_ref(), &limits);
+            return Ok(layout::page(&viewer, "Confirm the limits", body));
+        }
+        let href = limits_href(model.as_str());
+        ui.app
+            .service
+            .set_limits(model, limits, &viewer.caller.name)
+            .await?;
+        Ok::<_, ApiError>(Redirect::to(&format!("{href}?saved=1")).into_response())
+    }
+    .await;
+    result.unwrap_or_else(error_page)
+}
