@@ -18,6 +18,7 @@ mod api_openapi;
 mod api_qa;
 mod api_signing;
 mod api_store;
+mod api_ui_limits;
 mod backup;
 mod cli;
 mod cli_probe;

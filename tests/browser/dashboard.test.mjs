@@ -1,7 +1,8 @@
 // End-to-end tests of the QA dashboard in a real browser (Debian's chromium through
 // playwright-core), against the real binary on a free port with a database seeded through the
-// API from `gyrocal simulate`. Run by scripts/browser-tests.sh (GYROCAL_BIN names the binary).
-// Screenshots and the certificate PDF go to target/browser/.
+// API from `gyrocal simulate`. Run by scripts/browser-tests.sh (GYROCAL_BIN names the binary;
+// GYROCAL_BROWSER_DATABASE, when set, a fresh PostgreSQL database to use instead of a SQLite
+// file). Screenshots and the certificate PDF go to target/browser/.
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
 import { spawn, execFileSync } from "node:child_process";
@@ -56,7 +57,8 @@ async function upload(serial, seed, station, model, extra = []) {
 before(async () => {
   mkdirSync(OUT, { recursive: true });
   dir = mkdtempSync(path.join(tmpdir(), "gyrocal-browser-"));
-  db = "sqlite://" + path.join(dir, "gyrocal.db");
+  db = process.env.GYROCAL_BROWSER_DATABASE || "sqlite://" + path.join(dir, "gyrocal.db");
+  console.log("# database: " + db.split(":")[0]);
   tokens.admin = token("admin", "alice-admin");
   tokens.qa = token("qa", "quentin-qa");
   tokens.station = token("station", "station-a");
@@ -99,8 +101,8 @@ after(async () => {
 
 /// A signed-in page that records console errors, page errors and failed requests; `allowed`
 /// lists URL parts whose 4xx answers the test asks for.
-async function signedIn(role, { viewport = { width: 1280, height: 900 } } = {}) {
-  const context = await browser.newContext({ viewport });
+async function signedIn(role, { viewport = { width: 1280, height: 900 }, timezoneId } = {}) {
+  const context = await browser.newContext({ viewport, timezoneId });
   const page = await context.newPage();
   const problems = [];
   page.allowed = [];
@@ -211,8 +213,30 @@ test("tablet width: the fleet and version pages do not scroll sideways", async (
   await page.context().close();
 });
 
-test("station control chart plots what the JSON endpoint gives", async () => {
-  const page = await signedIn("qa");
+/// `t` (Unix seconds) as the dashboard's time axis shows it in `timeZone`: YYYY-MM-DD HH:mm:ss.
+function localStamp(t, timeZone) {
+  const parts = Object.fromEntries(new Intl.DateTimeFormat("en-GB", {
+    timeZone, year: "numeric", month: "2-digit", day: "2-digit", hour: "2-digit",
+    minute: "2-digit", second: "2-digit", hourCycle: "h23",
+  }).formatToParts(new Date(t * 1000)).map((p) => [p.type, p.value]));
+  return `${parts.year}-${parts.month}-${parts.day} ${parts.hour}:${parts.minute}:${parts.second}`;
+}
+
+/// Moves the cursor of chart `id` onto point `index` and gives the legend's values there.
+async function hover(page, id, index) {
+  return page.evaluate(([i, k]) => {
+    const u = document.getElementById(i).uplot;
+    u.setCursor({ left: u.valToPos(u.data[0][k], "x"), top: 10 });
+    return [...document.getElementById(i).querySelectorAll(".u-legend .u-series .u-value")]
+      .map((e) => e.textContent);
+  }, [id, index]);
+}
+
+// The browser's time zone is New York's, so a chart that showed UTC (or point numbers) fails.
+const ZONE = "America/New_York";
+
+test("station control chart plots what the JSON endpoint gives, against upload time", async () => {
+  const page = await signedIn("qa", { timezoneId: ZONE });
   await page.goto(base + "/ui/stations/ST-A");
   const json = await api("GET", "/qa/stations/ST-A/control", tokens.qa);
   assert.equal(json.status, 200);
@@ -222,6 +246,19 @@ test("station control chart plots what the JSON endpoint gives", async () => {
   assert.deepEqual(data[1], sfx.values);
   // The centre line is the baseline mean.
   assert.ok(Math.abs(data[2][0] - sfx.limits.mean) <= 1e-15 * Math.abs(sfx.limits.mean));
+  // x is each point's upload time (the version's creation, in ms), on a uPlot time scale.
+  assert.deepEqual(data[0], json.json.points.map((p) => Date.parse(p.created_at) / 1000));
+  assert.ok(data[0].every((t, i) => i === 0 || t >= data[0][i - 1]), "oldest first");
+  const scale = await page.evaluate(() => document.getElementById("control-scale_factor-x").uplot.scales.x.time);
+  assert.equal(scale, true);
+  // The baseline period (the first 20 points by default, here all 8) is the shaded band.
+  const band = await page.evaluate(() => JSON.parse(
+    document.querySelector('script[data-for="control-scale_factor-x"]').textContent).bands);
+  assert.deepEqual(band.map((b) => [b.from, b.to]), [[data[0][0], data[0][7]]]);
+  // Hover: the legend shows the point's local date and time and its value.
+  const [when, value] = await hover(page, "control-scale_factor-x", 3);
+  assert.equal(when, localStamp(data[0][3], ZONE));
+  assert.equal(value, String(Number(sfx.values[3].toPrecision(7))));
   await page.locator("#drift-status").waitFor();
   await axe(page);
   await shot(page, "station");
@@ -257,27 +294,57 @@ test("version page plots errors whose RMS is the stored metric, and shows pass/f
   await page.context().close();
 });
 
-test("a chart draws 50,000 points", async () => {
-  const page = await signedIn("qa");
-  const n = 50000;
-  const drawn = await page.evaluate((n) => {
-    const x = Array.from({ length: n }, (_, i) => -300 + (600 * i) / (n - 1));
-    const chart = { id: "big", title: "50,000 points", x_label: "rate, deg/s", y_label: "error, deg/s",
-      x, series: [{ label: "error", color: "#0b4f8a", values: x.map((r) => 1e-3 * Math.sin(r / 10)) }] };
+/// Draws a copy of chart `id` of the page with `n` points (its series' values repeated, x[i] =
+/// from + step * i; `from` null: the chart's first x) as dashboard.js draws the page's own
+/// charts. Gives the points drawn, the time from the constructor to the end of the first draw
+/// (uPlot draws in a microtask after it) and the legend at the middle point.
+async function drawLarge(page, id, n, [from, step]) {
+  return page.evaluate(async ([id, n, from, step]) => {
+    const c = JSON.parse(document.querySelector(`script[data-for="${id}"]`).textContent);
+    const start = from ?? c.x[0];
+    const big = { ...c, id: id + "-big", x: Array.from({ length: n }, (_, i) => start + step * i),
+      series: c.series.map((s) => ({ ...s, values: Array.from({ length: n }, (_, i) => s.values[i % s.values.length]) })) };
+    if (big.bands) big.bands = [{ ...big.bands[0], to: big.x[Math.floor(n / 10)] }];
     const div = document.createElement("div");
-    div.id = "big";
+    div.id = big.id;
     const data = document.createElement("script");
     data.type = "application/json";
-    data.dataset.for = "big";
-    data.textContent = JSON.stringify(chart);
+    data.dataset.for = big.id;
+    data.textContent = JSON.stringify(big);
     document.querySelector("main").append(div, data);
     const started = performance.now();
     window.gyrocalDraw(div);
-    return { points: div.uplot.data[1].length, ms: performance.now() - started };
-  }, n);
-  assert.equal(drawn.points, n);
-  console.log(`# 50,000-point chart set up (uPlot constructor) in ${drawn.ms.toFixed(0)} ms`);
+    await new Promise((resolve) => setTimeout(resolve, 0));
+    const ms = performance.now() - started;
+    const u = div.uplot;
+    u.setCursor({ left: u.valToPos(u.data[0][n / 2], "x"), top: 10 });
+    const legend = [...div.querySelectorAll(".u-legend .u-series .u-value")].map((e) => e.textContent);
+    return { columns: u.data.map((col) => col.length), series: u.data.length, ms, legend };
+  }, [id, n, from, step]);
+}
+
+test("the version and control charts draw 50,000 points", async () => {
+  const page = await signedIn("qa", { timezoneId: ZONE });
+  const n = 50000;
+  // The version page's chart as it is (raw on the left scale, stage 1 and 2 and the noise band
+  // on the right one, segment markers), with 50,000 rates.
+  await page.goto(base + `/ui/devices/${SERIAL}/versions/2`);
+  await chartData(page, "error-x");
+  const errors = await drawLarge(page, "error-x", n, [-300, 600 / (n - 1)]);
+  assert.equal(errors.series, 6);
+  assert.ok(errors.columns.every((len) => len === n), JSON.stringify(errors.columns));
+  assert.ok(errors.legend.slice(1).every((v) => v !== "—" && v !== ""), errors.legend.join("|"));
+  console.log(`# 50,000-point error chart set up and drawn in ${errors.ms.toFixed(0)} ms`);
   await shot(page, "chart-50k");
+  // The control chart as it is (time axis, limits, flags, baseline band), a point a minute.
+  await page.goto(base + "/ui/stations/ST-A");
+  await chartData(page, "control-scale_factor-x");
+  const control = await drawLarge(page, "control-scale_factor-x", n, [null, 60]);
+  assert.ok(control.columns.every((len) => len === n), JSON.stringify(control.columns));
+  const mid = (await page.evaluate(() => document.getElementById("control-scale_factor-x-big").uplot.data[0][25000]));
+  assert.equal(control.legend[0], localStamp(mid, ZONE));
+  console.log(`# 50,000-point control chart set up and drawn in ${control.ms.toFixed(0)} ms`);
+  await shot(page, "control-50k");
   clean(page);
   await page.context().close();
 });
@@ -374,6 +441,111 @@ test("an activation without the session's CSRF token is refused", async () => {
     body: "csrf=" + "0".repeat(64),
   })).status, base + `/ui/devices/${SERIAL}/versions/2/activate`);
   assert.equal(status, 403);
+  clean(page);
+  await page.context().close();
+});
+
+// Limits of a model with no versions yet (MG-400), so that the earlier tests' counts hold.
+const LIMITED = "MG-400";
+
+test("an admin sets limits on the limits page; the API returns them and a later upload is judged by them", async () => {
+  const page = await signedIn("admin");
+  // The fleet links each model to its limits.
+  await page.getByRole("link", { name: "acceptance limits of MG-300" }).first().click();
+  await page.waitForURL(base + "/ui/models/MG-300/limits");
+  assert.equal(await page.locator('#current-limits tr[data-limit="max_rms_stage2_dps"] td.num').innerText(), "10");
+  await page.goto(base + `/ui/models/${LIMITED}/limits`);
+  await page.locator("#no-limits").waitFor();
+  await axe(page);
+  await shot(page, "limits-none");
+  const review = () => page.getByRole("button", { name: "Review the new limits" }).click();
+  // A field that is not a number: the form again (400), the error naming the field, nothing
+  // written.
+  page.allowed.push(`/ui/models/${LIMITED}/limits`);
+  await page.getByLabel("Max stage-2 RMS, deg/s").fill("abc");
+  const [bad] = await Promise.all([page.waitForResponse((r) => r.request().method() === "POST"), review()]);
+  assert.equal(bad.status(), 400);
+  const rmsError = await page.locator("#max_rms_stage2_dps-error").innerText();
+  assert.match(rmsError, /max_rms_stage2_dps/);
+  assert.match(rmsError, /"abc" is not a number/);
+  assert.equal(await page.getByLabel("Max stage-2 RMS, deg/s").getAttribute("aria-invalid"), "true");
+  await page.locator("#form-errors").getByRole("link").first().waitFor();
+  await axe(page);
+  await shot(page, "limits-error");
+  // Limits that contradict each other: the error names the minimum.
+  await page.getByLabel("Max stage-2 RMS, deg/s").fill("0.000001");
+  await page.getByLabel("Min scale factor").fill("1.1");
+  await page.getByLabel("Max scale factor").fill("0.9");
+  const [contradiction] = await Promise.all([page.waitForResponse((r) => r.request().method() === "POST"), review()]);
+  assert.equal(contradiction.status(), 400);
+  assert.match(await page.locator("#min_scale_factor-error").innerText(), /min_scale_factor 1.1 is larger than max_scale_factor 0.9/);
+  assert.equal(await page.locator("#max_rms_stage2_dps-error").count(), 0);
+  assert.equal((await api("GET", `/models/${LIMITED}/limits`, tokens.qa)).status, 404, "nothing written");
+  // Right ones: the confirmation shows them; nothing is written before it is confirmed.
+  await page.getByLabel("Min scale factor").fill("0.9");
+  await page.getByLabel("Max scale factor").fill("1.1");
+  await review();
+  await page.getByRole("heading", { name: `Set these limits for model ${LIMITED}?` }).waitFor();
+  assert.equal(await page.locator('#review tr[data-limit="max_rms_stage2_dps"] td').nth(2).innerText(), "0.000001");
+  assert.equal((await api("GET", `/models/${LIMITED}/limits`, tokens.qa)).status, 404, "nothing written before the confirmation");
+  await axe(page);
+  await shot(page, "limits-confirm");
+  await page.getByRole("button", { name: `Yes, set these limits for ${LIMITED}` }).click();
+  await page.waitForURL(/saved=1/);
+  assert.equal(await page.locator('#current-limits tr[data-limit="max_rms_stage2_dps"] td.num').innerText(), "0.000001");
+  assert.match(await page.locator("#limits-set").innerText(), /by alice-admin/);
+  await axe(page);
+  await shot(page, "limits-saved");
+  // The API returns what the page set.
+  const got = await api("GET", `/models/${LIMITED}/limits`, tokens.qa);
+  assert.equal(got.status, 200);
+  assert.deepEqual(got.json.limits, { max_rms_stage2_dps: 1e-6, max_abs_bias_dps: null,
+    min_scale_factor: 0.9, max_scale_factor: 1.1, max_nonlinearity_ppm: null, min_reduction_pct: null });
+  assert.equal(got.json.updated_by, "alice-admin");
+  // A later upload of the model is judged by them: MG-400 has no other limits, and a simulated
+  // session's stage-2 RMS (about 0.009 deg/s) is far above 1e-6 while its scale factors are
+  // within 0.9..1.1.
+  const judged = await upload("GYRO-L0", 70, "ST-C", LIMITED);
+  assert.equal(judged.acceptance.passed, false);
+  assert.equal(judged.status, "rejected");
+  assert.ok(judged.acceptance.reasons.length > 0);
+  assert.ok(judged.acceptance.reasons.every((r) => r.includes("(max_rms_stage2_dps)")), judged.acceptance.reasons.join("|"));
+  clean(page);
+  await page.context().close();
+});
+
+test("a qa session sees the limits but no form, and its forged post is refused", async () => {
+  const page = await signedIn("qa");
+  await page.goto(base + `/ui/models/${LIMITED}/limits`);
+  assert.equal(await page.locator('#current-limits tr[data-limit="max_rms_stage2_dps"] td.num').innerText(), "0.000001");
+  assert.equal(await page.locator("form.limits").count(), 0);
+  assert.equal(await page.getByRole("button", { name: /Review|set these limits/ }).count(), 0);
+  assert.equal(await page.getByRole("textbox", { name: /scale factor/ }).count(), 0);
+  await axe(page);
+  await shot(page, "limits-qa");
+  // A post with the session's own CSRF token, confirmed, is refused for the role (403).
+  const csrf = await page.locator('input[name="csrf"]').first().inputValue();
+  page.allowed.push(`/ui/models/${LIMITED}/limits`);
+  const post = (body) => page.evaluate(async ([u, b]) => (await fetch(u, {
+    method: "POST", headers: { "content-type": "application/x-www-form-urlencoded" }, body: b,
+  })).status, [base + `/ui/models/${LIMITED}/limits`, body]);
+  assert.equal(await post(`csrf=${csrf}&confirm=yes&max_rms_stage2_dps=5`), 403);
+  const after = await api("GET", `/models/${LIMITED}/limits`, tokens.qa);
+  assert.equal(after.json.limits.max_rms_stage2_dps, 1e-6);
+  clean(page);
+  await page.context().close();
+});
+
+test("a limits post without the session's CSRF token is refused, even for an admin", async () => {
+  const page = await signedIn("admin");
+  await page.goto(base + `/ui/models/${LIMITED}/limits`);
+  page.allowed.push(`/ui/models/${LIMITED}/limits`);
+  const status = await page.evaluate(async (u) => (await fetch(u, {
+    method: "POST", headers: { "content-type": "application/x-www-form-urlencoded" },
+    body: "csrf=" + "0".repeat(64) + "&confirm=yes&max_rms_stage2_dps=5",
+  })).status, base + `/ui/models/${LIMITED}/limits`);
+  assert.equal(status, 403);
+  assert.equal((await api("GET", `/models/${LIMITED}/limits`, tokens.qa)).json.limits.max_rms_stage2_dps, 1e-6);
   clean(page);
   await page.context().close();
 });

@@ -8,7 +8,7 @@
   var stamp = uPlot.fmtDate("{YYYY}-{MM}-{DD} {HH}:{mm}:{ss}");
   function timeTicks(u, splits) {
     var span = u.scales.x.max - u.scales.x.min;
-    var clock = uPlot.fmtDate(span < 600 ? "{HH}:{mm}:{ss}" : "{HH}:{mm}");
+    var clock = uPlot.fmtDate(span < 60 ? "{HH}:{mm}:{ss}.{fff}" : span < 600 ? "{HH}:{mm}:{ss}" : "{HH}:{mm}");
     var previous = null;
     return splits.map(function (s) {
       var d = new Date(s * 1000);
@@ -21,6 +21,18 @@
   function timeValue(u, v) {
     return v == null ? "—" : stamp(new Date(v * 1000));
   }
+  // Values under the cursor to 7 significant digits: uPlot's default (3 decimals) shows a
+  // scale factor of 1.000123 as "1" and a stage-2 error of 2e-5 deg/s as "0".
+  // Y ticks with as many decimals as their step needs: uPlot's default (3 decimals) labels
+  // every tick of a scale factor 1.022201..1.022206 "1.022".
+  function numberTicks(u, splits, axis, space, step) {
+    var d = 0;
+    while (d < 12 && Math.abs(Math.round(step * Math.pow(10, d)) - step * Math.pow(10, d)) > 1e-6 * step * Math.pow(10, d)) d++;
+    return splits.map(function (v) { return v == null ? "" : v.toFixed(d); });
+  }
+  function seriesValue(u, v) {
+    return v == null ? "—" : String(Number(v.toPrecision(7)));
+  }
   function draw(el) {
     var data = document.querySelector('script[data-for="' + el.id + '"]');
     if (!data) return;
@@ -30,7 +42,7 @@
     var columns = [c.x];
     c.series.forEach(function (s) {
       var opt = { label: s.label, stroke: s.color, width: s.points ? 0 : 1.5, spanGaps: false,
-        scale: s.right ? "y2" : "y" };
+        scale: s.right ? "y2" : "y", value: seriesValue };
       if (s.dashed) opt.dash = [6, 4];
       if (s.points) {
         opt.paths = function () { return null; };
@@ -43,15 +55,15 @@
     });
     var scales = { x: { time: time }, y: { auto: true } };
     var xAxis = { label: c.x_label, stroke: "#222" };
-    if (time) { xAxis.values = timeTicks; xAxis.size = 56; }
+    if (time) { xAxis.values = timeTicks; xAxis.size = 56; xAxis.space = 100; }
     var axes = [
       xAxis,
-      { label: c.y_label, stroke: "#222", size: 80, scale: "y" }
+      { label: c.y_label, stroke: "#222", size: 80, scale: "y", values: numberTicks }
     ];
     if (c.y2_label) {
       scales.y2 = { auto: true };
       axes.push({ label: c.y2_label, stroke: "#222", size: 80, scale: "y2", side: 1,
-        grid: { show: false } });
+        grid: { show: false }, values: numberTicks });
     }
     var markers = c.markers || [];
     var bands = c.bands || [];

@@ -3,7 +3,7 @@
 //! of `PUT /api/v1/models/{model}/limits`. Nothing is written until the confirmation, and never
 //! when any field is wrong.
 
-use super::super::layout::{self, num};
+use super::super::layout;
 use super::super::session::Viewer;
 use super::super::{UiState, error_page};
 use super::{admin_only, form_from_session, limits_href};
@@ -77,7 +77,8 @@ const FIELDS: [Field; 6] = [
     },
 ];
 
-/// A number as the form shows it and reads it back: the shortest text that parses to it.
+/// A number as the page shows it and the form reads it back: the shortest text that parses to
+/// it, never with an exponent (1e-6 is 0.000001).
 fn text(v: Option<f64>) -> String {
     v.map(|v| v.to_string()).unwrap_or_default()
 }
@@ -191,7 +192,7 @@ fn limits_table(id: &str, limits: &Limits) -> Markup {
             thead { tr { th scope="col" { "Limit" } th scope="col" { "Name in the API" } th.num scope="col" { "Value" } } }
             tbody { @for f in &FIELDS { tr data-limit=(f.name) {
                 td { (f.label) } td.mono { (f.name) }
-                td.num { @match (f.get)(limits) { Some(v) => { (num(v, 9)) }, None => { span.muted { "none" } } } }
+                td.num { @match (f.get)(limits) { Some(v) => { (v) }, None => { span.muted { "none" } } } }
             } } }
         }
     }
@@ -304,8 +305,8 @@ fn confirmation(
                 @let (was, will) = (old.and_then(|s| (f.get)(&s.limits)), (f.get)(new));
                 tr data-limit=(f.name) .changed[was != will] {
                     td { (f.label) }
-                    td.num { @match was { Some(v) => { (num(v, 9)) }, None => { "none" } } }
-                    td.num { @match will { Some(v) => { (num(v, 9)) }, None => { "none" } } }
+                    td.num { @match was { Some(v) => { (v) }, None => { "none" } } }
+                    td.num { @match will { Some(v) => { (v) }, None => { "none" } } }
                 }
             } }
         }
