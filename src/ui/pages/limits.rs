@@ -32,49 +32,46 @@ struct Field {
     set: fn(&mut Limits, Option<f64>),
 }
 
+/// A [`Field`] of the [`Limits`] member `$name`.
+macro_rules! field {
+    ($name:ident, $label:literal, $hint:literal) => {
+        Field {
+            name: stringify!($name),
+            label: $label,
+            hint: $hint,
+            get: |l| l.$name,
+            set: |l, v| l.$name = v,
+        }
+    };
+}
+
 const FIELDS: [Field; 6] = [
-    Field {
-        name: "max_rms_stage2_dps",
-        label: "Max stage-2 RMS, deg/s",
-        hint: "largest stage-2 RMS error of any axis; 0 or more",
-        get: |l| l.max_rms_stage2_dps,
-        set: |l, v| l.max_rms_stage2_dps = v,
-    },
-    Field {
-        name: "max_abs_bias_dps",
-        label: "Max |bias|, deg/s",
-        hint: "largest absolute bias of any axis; 0 or more",
-        get: |l| l.max_abs_bias_dps,
-        set: |l, v| l.max_abs_bias_dps = v,
-    },
-    Field {
-        name: "min_scale_factor",
-        label: "Min scale factor",
-        hint: "e.g. 0.98; 0 or more, not above the max",
-        get: |l| l.min_scale_factor,
-        set: |l, v| l.min_scale_factor = v,
-    },
-    Field {
-        name: "max_scale_factor",
-        label: "Max scale factor",
-        hint: "e.g. 1.02; 0 or more",
-        get: |l| l.max_scale_factor,
-        set: |l, v| l.max_scale_factor = v,
-    },
-    Field {
-        name: "max_nonlinearity_ppm",
-        label: "Max stage-2 nonlinearity, ppm of full scale",
-        hint: "0 or more",
-        get: |l| l.max_nonlinearity_ppm,
-        set: |l, v| l.max_nonlinearity_ppm = v,
-    },
-    Field {
-        name: "min_reduction_pct",
-        label: "Min reduction of the RMS error by stage 2, %",
-        hint: "may be negative",
-        get: |l| l.min_reduction_pct,
-        set: |l, v| l.min_reduction_pct = v,
-    },
+    field!(
+        max_rms_stage2_dps,
+        "Max stage-2 RMS, deg/s",
+        "largest stage-2 RMS error of any axis; 0 or more"
+    ),
+    field!(
+        max_abs_bias_dps,
+        "Max |bias|, deg/s",
+        "largest absolute bias of any axis; 0 or more"
+    ),
+    field!(
+        min_scale_factor,
+        "Min scale factor",
+        "e.g. 0.98; 0 or more, not above the max"
+    ),
+    field!(max_scale_factor, "Max scale factor", "e.g. 1.02; 0 or more"),
+    field!(
+        max_nonlinearity_ppm,
+        "Max stage-2 nonlinearity, ppm of full scale",
+        "0 or more"
+    ),
+    field!(
+        min_reduction_pct,
+        "Min reduction of the RMS error by stage 2, %",
+        "may be negative"
+    ),
 ];
 
 /// A number as the page shows it and the form reads it back: the shortest text that parses to
