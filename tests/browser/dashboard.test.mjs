@@ -290,6 +290,20 @@ test("version page plots errors whose RMS is the stored metric, and shows pass/f
   const json = await page.evaluate(async (u) => (await fetch(u)).json(),
     base + `/ui/devices/${SERIAL}/versions/2/coefficients.json`);
   assert.equal(json.version, 2);
+  const head = (u) => page.evaluate(async (u) => {
+    const r = await fetch(u);
+    return { status: r.status, type: r.headers.get("content-type"),
+      disposition: r.headers.get("content-disposition"), bytes: (await r.arrayBuffer()).byteLength };
+  }, base + u);
+  const signed = await head(`/ui/devices/${SERIAL}/versions/2/coefficients.bin`);
+  assert.deepEqual([signed.status, signed.type, signed.disposition],
+    [200, "application/octet-stream", `attachment; filename="${SERIAL}-v2.bin"`]);
+  assert.ok(signed.bytes > 0);
+  const raw = await head(`/ui/devices/${SERIAL}/sessions/${v.session_id}/raw`);
+  assert.deepEqual([raw.status, raw.disposition],
+    [200, `attachment; filename="${SERIAL}-session-${v.session_id}.csv"`]);
+  page.allowed.push("/versions/2/coefficients.txt");
+  assert.equal((await head(`/ui/devices/${SERIAL}/versions/2/coefficients.txt`)).status, 404);
   clean(page);
   await page.context().close();
 });
