@@ -160,15 +160,11 @@ fn parse(form: &[(String, String)]) -> (Entered, Option<Limits>) {
         && let Err(reason) = limits.validate()
     {
         // The message starts with the name of the limit it is about.
-        let field = FIELDS
-            .iter()
-            .find(|f| reason.starts_with(f.name))
-            .map_or("", |f| f.name);
-        let label = FIELDS
-            .iter()
-            .find(|f| f.name == field)
-            .map_or("The limits", |f| f.label);
-        entered.errors.push((field, format!("{label}: {reason}")));
+        let field = FIELDS.iter().find(|f| reason.starts_with(f.name));
+        entered.errors.push((
+            field.map_or("", |f| f.name),
+            format!("{}: {reason}", field.map_or("The limits", |f| f.label)),
+        ));
     }
     let ok = entered.errors.is_empty();
     (entered, ok.then_some(limits))
