@@ -19,6 +19,7 @@ mod api_qa;
 mod api_signing;
 mod api_store;
 mod api_tokens;
+mod api_ui_limits;
 mod backup;
 mod cli;
 mod cli_probe;
