@@ -60,6 +60,8 @@ async fn world() -> World {
     let device = app.token(Role::Device, "line-a", Some("DEV-A")).await;
     let device_other = app.token(Role::Device, "line-b", Some("OTHER-")).await;
     let qa = app.token(Role::Qa, "qa-1", None).await;
+    // Revoked by the admin's DELETE /tokens/{name} case, after every denied attempt at it.
+    app.token(Role::Station, "to-revoke", None).await;
     let revoked = app.token(Role::Admin, "old-admin", None).await;
     gyrocal::store::Repository::revoke_token(&*app.repo, "old-admin")
         .await
@@ -298,6 +300,27 @@ fn cases(w: &World) -> Vec<Case> {
             Body::Json(r#"{"model": "M9"}"#),
             &[Admin],
         ),
+        c(
+            Method::GET,
+            "/api/v1/tokens",
+            "/api/v1/tokens".into(),
+            Body::None,
+            &[Admin],
+        ),
+        c(
+            Method::POST,
+            "/api/v1/tokens",
+            "/api/v1/tokens".into(),
+            Body::Json(r#"{"role": "admin", "name": "made-in-the-matrix"}"#),
+            &[Admin],
+        ),
+        c(
+            Method::DELETE,
+            "/api/v1/tokens/{name}",
+            "/api/v1/tokens/to-revoke".into(),
+            Body::None,
+            &[Admin],
+        ),
     ]
 }
 
@@ -321,6 +344,7 @@ async fn snapshot(app: &TestApp) -> Vec<serde_json::Value> {
     let mut out = vec![
         app.json("/devices").await,
         app.json("/models/M0/limits").await,
+        app.json("/tokens").await,
     ];
     for serial in ["DEV-A1", "DEV-A2"] {
         out.push(app.json(&format!("/devices/{serial}/audit")).await);
