@@ -53,32 +53,6 @@ function done(summary, latency, requests)
         summary.errors.status))
 end
 LUA
-cat > "$WORK/upload.lua" <<'LUA'
-local counter = 0
-local threads = {}
-function setup(thread)
-    thread:set("tid", #threads)
-    table.insert(threads, thread)
-end
-function init(args)
-    local f = assert(io.open(args[1], "rb"))
-    wrk.method = "POST"
-    wrk.body = f:read("*a")
-    f:close()
-    wrk.headers["Content-Type"] = "text/csv"
-    wrk.headers["Authorization"] = "Bearer " .. args[2]
-    prefix = args[3]
-end
--- A new device for every request: the same bytes for another device are a real upload + fit.
-function request()
-    counter = counter + 1
-    return wrk.format(nil, "/api/v1/devices/" .. prefix .. "-" .. tid .. "-" .. counter .. "/sessions")
-end
-function done(summary, latency, requests)
-    io.write(string.format("%.1f %d\n", summary.requests / (summary.duration / 1e6),
-        summary.errors.status))
-end
-LUA
 median() { sort -n | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }'; }
 
 # serve PORT DATABASE: one replica, its log to a file, the shared signing key.
@@ -124,9 +98,9 @@ bench() {
         f=$(wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" -s "$WORK/fetch.lua" \
             -H "Authorization: Bearer $device" \
             "http://127.0.0.1:$FRONT/api/v1/devices/BENCH-0/coefficients" | tail -n 1)
-        u=$(wrk -t2 -c4 -d"${DURATION}s" -s "$WORK/upload.lua" "http://127.0.0.1:$FRONT" \
+        u=$(wrk -t2 -c4 -d"${DURATION}s" -s scripts/wrk/upload.lua "http://127.0.0.1:$FRONT" \
             -- "$WORK/session.csv" "$station" "UP$round" | tail -n 1)
-        echo "$name round $round: fetch $f | upload $u   (per second, then non-2xx)"
+        echo "$name round $round: fetch $f | upload $u   (per second, non-2xx; uploads: then requests)"
         echo "$f" >> "$WORK/$name-fetch.txt"
         echo "$u" >> "$WORK/$name-upload.txt"
     done

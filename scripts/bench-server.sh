@@ -101,32 +101,7 @@ done
 awk 'NR == FNR { n[FNR] = $1; next } { r = $1 / n[FNR]; printf "round %d: gyrocal / nginx = %.0f%%\n", FNR, 100 * r }' \
     "$WORK/nginx.txt" "$WORK/gyrocal.txt"
 
-cat > "$WORK/upload.lua" <<'LUA'
-local counter = 0
-local threads = {}
-function setup(thread)
-    thread:set("tid", #threads)
-    table.insert(threads, thread)
-end
-function init(args)
-    local f = assert(io.open(args[1], "rb"))
-    wrk.method = "POST"
-    wrk.body = f:read("*a")
-    f:close()
-    wrk.headers["Content-Type"] = "text/csv"
-    wrk.headers["Authorization"] = "Bearer " .. args[2]
-end
--- A new device for every request: the same bytes for another device are a real upload + fit.
-function request()
-    counter = counter + 1
-    return wrk.format(nil, "/api/v1/devices/UP-" .. tid .. "-" .. counter .. "/sessions")
-end
-function done(summary, latency, requests)
-    io.write(string.format("uploads + fits: %.1f/s, non-2xx: %d\n",
-        summary.requests / (summary.duration / 1e6), summary.errors.status))
-end
-LUA
 echo
-echo "== gyrocal, POST standard session (ingest + fit + store), 4 connections"
-wrk -t2 -c4 -d"${DURATION}s" --latency -s "$WORK/upload.lua" \
+echo "== gyrocal, POST standard session (ingest + fit + store), 4 connections (last line: uploads + fits a second, non-2xx, requests)"
+wrk -t2 -c4 -d"${DURATION}s" --latency -s scripts/wrk/upload.lua \
     "http://127.0.0.1:$APP_PORT" -- "$WORK/session.csv" "$STATION"

@@ -41,31 +41,6 @@ RUST_LOG=warn $BIN serve --listen 127.0.0.1:$APP_PORT --database "sqlite://$WORK
 APP_PID=$!
 for _ in $(seq 50); do curl -sf http://127.0.0.1:$APP_PORT/readyz >/dev/null && break; sleep 0.1; done
 
-cat > "$WORK/upload.lua" <<'LUA'
-local counter = 0
-local threads = {}
-function setup(thread)
-    thread:set("tid", #threads)
-    table.insert(threads, thread)
-end
-function init(args)
-    local f = assert(io.open(args[1], "rb"))
-    wrk.method = "POST"
-    wrk.body = f:read("*a")
-    f:close()
-    wrk.headers["Content-Type"] = "text/csv"
-    wrk.headers["Authorization"] = "Bearer " .. args[2]
-    round = args[3]
-end
--- A new device for every request: the same bytes for another device are a real upload + fit.
-function request()
-    counter = counter + 1
-    return wrk.format(nil, "/api/v1/devices/UP-" .. round .. "-" .. tid .. "-" .. counter .. "/sessions")
-end
-function done(summary, latency, requests)
-    io.write(string.format("%.1f %d %d\n", summary.requests / (summary.duration / 1e6), summary.errors.status, summary.requests))
-end
-LUA
 : > "$WORK/rates.txt"
 : > "$WORK/cpu.txt"
 TICK=$(getconf CLK_TCK)
@@ -73,8 +48,8 @@ TICK=$(getconf CLK_TCK)
 server_cpu() { awk -v t="$TICK" '{ print ($14 + $15) / t }' "/proc/$APP_PID/stat"; }
 for round in $(seq "$ROUNDS"); do
     before=$(server_cpu)
-    r=$(wrk -t2 -c4 -d"${DURATION}s" -s "$WORK/upload.lua" "http://127.0.0.1:$APP_PORT" \
-        -- "$WORK/session.csv" "$STATION" "$round" | tail -n 1)
+    r=$(wrk -t2 -c4 -d"${DURATION}s" -s scripts/wrk/upload.lua "http://127.0.0.1:$APP_PORT" \
+        -- "$WORK/session.csv" "$STATION" "UP-$round" | tail -n 1)
     cpu_ms=$(python3 -c "print(f'{($(server_cpu) - $before) * 1000 / $(echo "$r" | cut -d' ' -f3):.2f}')")
     echo "round $round: uploads + fits $(echo "$r" | cut -d' ' -f1)/s, non-2xx $(echo "$r" | cut -d' ' -f2), server CPU $cpu_ms ms an upload; load $(cut -d' ' -f1 /proc/loadavg)"
     echo "$r" | cut -d' ' -f1 >> "$WORK/rates.txt"
