@@ -19,6 +19,7 @@ pub mod qa;
 pub mod refit;
 pub mod sessions;
 pub mod tokens;
+pub mod ui_sessions;
 pub mod upload;
 pub mod values;
 pub mod versions;

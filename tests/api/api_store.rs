@@ -97,3 +97,55 @@ async fn an_upload_from_before_access_control_is_found_by_its_bytes_when_a_key_i
     );
     repo.close().await;
 }
+
+/// Dashboard sessions as stored (both backends): an expired one is not found and is dropped by
+/// the next sign-in, the count is bounded (those nearest to expiry go first), and a sign-out
+/// removes one.
+#[tokio::test]
+async fn ui_sessions_expire_are_bounded_and_end_at_sign_out() {
+    use gyrocal::store::NewUiSession;
+    let dir = tempfile::TempDir::new().unwrap();
+    let url = crate::support::test_database(dir.path()).await;
+    let repo = gyrocal::store::connect(&url).await.unwrap();
+    let token = gyrocal::service::tokens::Tokens::new(&*repo)
+        .create_for(gyrocal::auth::Role::Qa, "qa-1", None)
+        .await
+        .unwrap()
+        .0;
+    let token_sha256 = gyrocal::auth::token_hash(&token);
+    let session = |id: &str, expires_at: &str| NewUiSession {
+        id_sha256: id.to_string(),
+        token_sha256: token_sha256.clone(),
+        csrf: format!("csrf-{id}"),
+        created_at: gyrocal::store::now_rfc3339(),
+        expires_at: expires_at.to_string(),
+    };
+    let keep = 2;
+    repo.insert_ui_session(session("expired", "2000-01-01T00:00:00.000Z"), keep)
+        .await
+        .unwrap();
+    assert_eq!(repo.ui_session("expired").await.unwrap(), None);
+    repo.insert_ui_session(session("a", "2999-01-01T00:00:00.000Z"), keep)
+        .await
+        .unwrap();
+    repo.insert_ui_session(session("b", "2999-06-01T00:00:00.000Z"), keep)
+        .await
+        .unwrap();
+    let b = repo.ui_session("b").await.unwrap().expect("b stored");
+    assert_eq!(b.csrf, "csrf-b");
+    assert_eq!(b.token_sha256, token_sha256);
+    // A third with room for two: "a", nearest to expiry, goes.
+    repo.insert_ui_session(session("c", "2999-12-01T00:00:00.000Z"), keep)
+        .await
+        .unwrap();
+    assert_eq!(repo.ui_session("a").await.unwrap(), None);
+    assert!(repo.ui_session("b").await.unwrap().is_some());
+    assert!(repo.ui_session("c").await.unwrap().is_some());
+    repo.delete_ui_session("c").await.unwrap();
+    assert_eq!(repo.ui_session("c").await.unwrap(), None);
+    // A session must name a token that exists.
+    let mut orphan = session("d", "2999-12-01T00:00:00.000Z");
+    orphan.token_sha256 = "0".repeat(64);
+    assert!(repo.insert_ui_session(orphan, keep).await.is_err());
+    repo.close().await;
+}

@@ -776,3 +776,63 @@ async fn with_postgresql_stopped_under_load_writes_get_503_and_it_recovers_by_it
         started.elapsed().as_millis()
     );
 }
+
+/// Dashboard sessions are in the database: a browser signed in through replica A is signed in
+/// on B (the same cookie opens B's pages and B's forms take the session's CSRF token), and
+/// signing out through B ends the session on A too.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dashboard_session_made_on_one_replica_is_known_to_the_other() {
+    if skipped() {
+        return;
+    }
+    let dir = tempfile::TempDir::new().unwrap();
+    let database = crate::support::test_database(dir.path()).await;
+    let qa = create_token_cli(&database, "qa", "qa-1");
+    let (a, b) = two_replicas(dir.path(), &database).await;
+    let browser = reqwest::Client::builder()
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+        .unwrap();
+    let r = browser
+        .post(a.url("/ui/login"))
+        .header("content-type", "application/x-www-form-urlencoded")
+        .body(format!("token={qa}"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 303, "signed in through A");
+    let cookie = r.headers()["set-cookie"]
+        .to_str()
+        .unwrap()
+        .split(';')
+        .next()
+        .unwrap()
+        .to_string();
+    let page = |server: &Served| {
+        browser
+            .get(server.url("/ui/"))
+            .header("cookie", cookie.clone())
+            .send()
+    };
+    for server in [&a, &b] {
+        let r = page(server).await.unwrap();
+        assert_eq!(r.status(), 200, "{} knows the session", server.addr);
+    }
+    let html = page(&b).await.unwrap().text().await.unwrap();
+    let at = html.find(r#"name="csrf" value=""#).expect("a CSRF field") + 19;
+    let csrf = &html[at..at + 64];
+    let r = browser
+        .post(b.url("/ui/logout"))
+        .header("cookie", cookie.clone())
+        .header("content-type", "application/x-www-form-urlencoded")
+        .body(format!("csrf={csrf}"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 303, "signed out through B");
+    for server in [&a, &b] {
+        let r = page(server).await.unwrap();
+        assert_eq!(r.status(), 303, "{} still opens the page", server.addr);
+        assert_eq!(r.headers()["location"], "/ui/login");
+    }
+}

@@ -3,7 +3,7 @@
 use super::super::UiState;
 use super::super::layout;
 use super::super::session::{self, Viewer, cookie};
-use crate::auth::Role;
+use crate::service::ui_sessions::Refused;
 use axum::Form;
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
@@ -51,32 +51,25 @@ pub async fn sign_in(
         );
     }
     let token = form.token.trim();
-    let caller = match ui.app.service.authenticate(token).await {
-        Ok(c) => c,
+    let signed_in = match ui.app.service.sign_in(token).await {
+        Ok(Ok(signed_in)) => signed_in,
+        Ok(Err(Refused::Unknown)) => {
+            return render(
+                StatusCode::UNAUTHORIZED,
+                Some("That token is unknown or revoked."),
+            );
+        }
+        Ok(Err(Refused::Role(role))) => {
+            return render(
+                StatusCode::FORBIDDEN,
+                Some(&format!(
+                    "A {role} token cannot sign in to the dashboard; use a qa or admin token."
+                )),
+            );
+        }
         Err(e) => return super::super::error_page(e.into()),
     };
-    let Some(caller) = caller else {
-        return render(
-            StatusCode::UNAUTHORIZED,
-            Some("That token is unknown or revoked."),
-        );
-    };
-    if !matches!(caller.role, Role::Qa | Role::Admin) {
-        return render(
-            StatusCode::FORBIDDEN,
-            Some(&format!(
-                "A {} token cannot sign in to the dashboard; use a qa or admin token.",
-                caller.role
-            )),
-        );
-    }
-    let Some((id, _csrf)) = ui.sessions.create(token) else {
-        return render(
-            StatusCode::SERVICE_UNAVAILABLE,
-            Some("No session could be made (no random source)."),
-        );
-    };
-    tracing::info!(actor = %caller.name, "dashboard sign-in");
+    let id = signed_in.id;
     (
         [(header::SET_COOKIE, cookie(Some(&id), &headers))],
         Redirect::to("/ui/"),
@@ -100,8 +93,10 @@ pub async fn sign_out(
             "the form's CSRF token does not match this session".into(),
         ));
     }
-    if let Some(id) = session::session_id(&headers) {
-        ui.sessions.remove(&id);
+    if let Some(id) = session::session_id(&headers)
+        && let Err(e) = ui.app.service.sign_out(&id).await
+    {
+        return super::super::error_page(e.into());
     }
     (
         [(header::SET_COOKIE, cookie(None, &headers))],
