@@ -19,7 +19,6 @@ pub mod qa;
 pub mod refit;
 pub mod sessions;
 pub mod tokens;
-pub mod ui_sessions;
 pub mod upload;
 pub mod values;
 pub mod versions;

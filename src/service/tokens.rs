@@ -59,15 +59,7 @@ impl TokenCache {
         repo: &dyn Repository,
         token: &str,
     ) -> ServiceResult<Option<Arc<Caller>>> {
-        self.lookup_digest(repo, token_digest(token)).await
-    }
-
-    /// The caller holding the token whose SHA-256 is `digest`.
-    async fn lookup_digest(
-        &self,
-        repo: &dyn Repository,
-        digest: [u8; 32],
-    ) -> ServiceResult<Option<Arc<Caller>>> {
+        let digest = token_digest(token);
         let cached = self
             .map
             .read()
@@ -114,21 +106,6 @@ impl Service {
     /// The caller holding the bearer token `token` (`None`: unknown or revoked).
     pub async fn authenticate(&self, token: &str) -> ServiceResult<Option<Arc<Caller>>> {
         self.tokens.lookup(self.repo.as_ref(), token).await
-    }
-
-    /// The caller holding the token whose SHA-256 (hex, as stored) is `token_sha256`: for a
-    /// dashboard session, which keeps the token's hash, never the token. `None` for a hash
-    /// that is not one.
-    pub async fn authenticate_hash(
-        &self,
-        token_sha256: &str,
-    ) -> ServiceResult<Option<Arc<Caller>>> {
-        let Some(digest) =
-            crate::hex::decode(token_sha256).and_then(|d| <[u8; 32]>::try_from(d).ok())
-        else {
-            return Ok(None);
-        };
-        self.tokens.lookup_digest(self.repo.as_ref(), digest).await
     }
 
     /// Creates a token for an admin (the API's `POST /tokens`); the text is shown only now.

@@ -25,9 +25,8 @@ use super::rows::{
 };
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
-    NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository, SessionMeta,
-    StoreError, StoreResult, TokenRecord, UiSession, UploadOutcome, Version, WRITE_BUSY_TIMEOUT,
-    now_rfc3339,
+    NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult,
+    TokenRecord, UploadOutcome, Version, WRITE_BUSY_TIMEOUT, now_rfc3339,
 };
 use crate::turns::Turns;
 use async_trait::async_trait;
@@ -795,59 +794,6 @@ impl Repository for PostgresRepository {
         .bind(&l.updated_by)
         .execute(&self.pool)
         .await?;
-        Ok(())
-    }
-
-    async fn insert_ui_session(&self, s: NewUiSession, keep: i64) -> StoreResult<()> {
-        let mut tx = self.pool.begin().await?;
-        sqlx::query("DELETE FROM ui_sessions WHERE expires_at <= $1")
-            .bind(&s.created_at)
-            .execute(&mut *tx)
-            .await?;
-        // Room for this one: the sessions past the newest `keep - 1` go, nearest expiry first.
-        sqlx::query(
-            "DELETE FROM ui_sessions WHERE id_sha256 IN (SELECT id_sha256 FROM ui_sessions \
-             ORDER BY expires_at DESC OFFSET $1)",
-        )
-        .bind((keep - 1).max(0))
-        .execute(&mut *tx)
-        .await?;
-        sqlx::query(
-            "INSERT INTO ui_sessions (id_sha256, token_sha256, csrf, created_at, expires_at) \
-             VALUES ($1, $2, $3, $4, $5)",
-        )
-        .bind(&s.id_sha256)
-        .bind(&s.token_sha256)
-        .bind(&s.csrf)
-        .bind(&s.created_at)
-        .bind(&s.expires_at)
-        .execute(&mut *tx)
-        .await?;
-        tx.commit().await?;
-        Ok(())
-    }
-
-    async fn ui_session(&self, id_sha256: &str) -> StoreResult<Option<UiSession>> {
-        let row: Option<(String, String, String)> = sqlx::query_as(
-            "SELECT token_sha256, csrf, expires_at FROM ui_sessions \
-             WHERE id_sha256 = $1 AND expires_at > $2",
-        )
-        .bind(id_sha256)
-        .bind(now_rfc3339())
-        .fetch_optional(&self.pool)
-        .await?;
-        Ok(row.map(|(token_sha256, csrf, expires_at)| UiSession {
-            token_sha256,
-            csrf,
-            expires_at,
-        }))
-    }
-
-    async fn delete_ui_session(&self, id_sha256: &str) -> StoreResult<()> {
-        sqlx::query("DELETE FROM ui_sessions WHERE id_sha256 = $1")
-            .bind(id_sha256)
-            .execute(&self.pool)
-            .await?;
         Ok(())
     }
 

@@ -1,13 +1,12 @@
-//! Dashboard sign-in: a token is given once, on the sign-in form; the session (its id's hash,
-//! CSRF token, the token's hash, expiry) is kept in the database by the service
-//! ([`crate::service::ui_sessions`]), so every replica knows it, and the browser keeps the random
-//! id in a cookie that is `HttpOnly`, `SameSite=Strict`, `Path=/ui` and `Secure` when the
-//! request came over TLS (as a TLS-terminating proxy says with `X-Forwarded-Proto: https`).
+//! Dashboard sign-in: a token is given once, on the sign-in form; the server keeps the session
+//! (caller, CSRF token, expiry) in memory and the browser a random id in a cookie that is
+//! `HttpOnly`, `SameSite=Strict`, `Path=/ui` and `Secure` when the request came over TLS (as a
+//! TLS-terminating proxy says with `X-Forwarded-Proto: https`).
 //!
 //! Only `qa` and `admin` tokens may sign in. A session lasts [`SESSION_TTL`] and ends at sign-out;
 //! the token behind it is looked up again on every page (through the token cache), so revoking
 //! it ends the session within the cache's TTL. At most [`MAX_SESSIONS`] sessions are kept: the
-//! ones closest to expiry are dropped for a new one.
+//! one closest to expiry is dropped for a new one.
 
 use super::UiState;
 use crate::auth::Role;
@@ -15,11 +14,23 @@ use crate::http::auth::Caller;
 use axum::extract::FromRequestParts;
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, HeaderValue, header};
-use std::sync::Arc;
-
-pub use crate::service::ui_sessions::{MAX_SESSIONS, SESSION_TTL};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 pub const COOKIE: &str = "gyrocal_session";
+/// How long a dashboard session lasts after sign-in.
+pub const SESSION_TTL: Duration = Duration::from_secs(8 * 3600);
+/// Sessions kept at once.
+pub const MAX_SESSIONS: usize = 10_000;
+
+#[derive(Clone)]
+struct Entry {
+    /// The token that signed in, kept only as a secret to look it up again (never shown).
+    token: String,
+    csrf: String,
+    expires: Instant,
+}
 
 /// The signed-in user of a page.
 #[derive(Clone, Debug)]
@@ -31,6 +42,57 @@ pub struct Viewer {
 impl Viewer {
     pub fn is_admin(&self) -> bool {
         self.caller.role == Role::Admin
+    }
+}
+
+#[derive(Default)]
+pub struct Sessions {
+    map: Mutex<HashMap<String, Entry>>,
+}
+
+fn random_hex() -> Option<String> {
+    let mut bytes = [0u8; 32];
+    getrandom::fill(&mut bytes).ok()?;
+    Some(crate::hex::encode(&bytes))
+}
+
+impl Sessions {
+    /// A new session for `token`: its id and CSRF token (`None`: no OS random source).
+    pub fn create(&self, token: &str) -> Option<(String, String)> {
+        let id = random_hex()?;
+        let csrf = random_hex()?;
+        let now = Instant::now();
+        if let Ok(mut map) = self.map.lock() {
+            map.retain(|_, e| e.expires > now);
+            if map.len() >= MAX_SESSIONS
+                && let Some(oldest) = map
+                    .iter()
+                    .min_by_key(|(_, e)| e.expires)
+                    .map(|(k, _)| k.clone())
+            {
+                map.remove(&oldest);
+            }
+            map.insert(
+                id.clone(),
+                Entry {
+                    token: token.to_string(),
+                    csrf: csrf.clone(),
+                    expires: now + SESSION_TTL,
+                },
+            );
+        }
+        Some((id, csrf))
+    }
+
+    fn get(&self, id: &str) -> Option<Entry> {
+        let map = self.map.lock().ok()?;
+        map.get(id).filter(|e| e.expires > Instant::now()).cloned()
+    }
+
+    pub fn remove(&self, id: &str) {
+        if let Ok(mut map) = self.map.lock() {
+            map.remove(id);
+        }
     }
 }
 
@@ -80,16 +142,21 @@ impl FromRequestParts<UiState> for Viewer {
 
     async fn from_request_parts(parts: &mut Parts, ui: &UiState) -> Result<Self, Self::Rejection> {
         let id = session_id(&parts.headers).ok_or(NotSignedIn::SignIn)?;
-        let viewer = ui
+        let entry = ui.sessions.get(&id).ok_or(NotSignedIn::SignIn)?;
+        let caller = ui
             .app
             .service
-            .signed_in(&id)
+            .authenticate(&entry.token)
             .await
             .map_err(|e| NotSignedIn::Failed(e.into()))?
-            .ok_or(NotSignedIn::SignIn)?;
+            .filter(|c| matches!(c.role, Role::Qa | Role::Admin));
+        let Some(caller) = caller else {
+            ui.sessions.remove(&id);
+            return Err(NotSignedIn::SignIn);
+        };
         Ok(Viewer {
-            caller: viewer.caller,
-            csrf: viewer.csrf,
+            caller,
+            csrf: entry.csrf,
         })
     }
 }

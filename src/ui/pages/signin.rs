@@ -3,7 +3,7 @@
 use super::super::UiState;
 use super::super::layout;
 use super::super::session::{self, Viewer, cookie};
-use crate::service::ui_sessions::Refused;
+use crate::auth::Role;
 use axum::Form;
 use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode, header};
@@ -51,25 +51,32 @@ pub async fn sign_in(
         );
     }
     let token = form.token.trim();
-    let signed_in = match ui.app.service.sign_in(token).await {
-        Ok(Ok(signed_in)) => signed_in,
-        Ok(Err(Refused::Unknown)) => {
-            return render(
-                StatusCode::UNAUTHORIZED,
-                Some("That token is unknown or revoked."),
-            );
-        }
-        Ok(Err(Refused::Role(role))) => {
-            return render(
-                StatusCode::FORBIDDEN,
-                Some(&format!(
-                    "A {role} token cannot sign in to the dashboard; use a qa or admin token."
-                )),
-            );
-        }
+    let caller = match ui.app.service.authenticate(token).await {
+        Ok(c) => c,
         Err(e) => return super::super::error_page(e.into()),
     };
-    let id = signed_in.id;
+    let Some(caller) = caller else {
+        return render(
+            StatusCode::UNAUTHORIZED,
+            Some("That token is unknown or revoked."),
+        );
+    };
+    if !matches!(caller.role, Role::Qa | Role::Admin) {
+        return render(
+            StatusCode::FORBIDDEN,
+            Some(&format!(
+                "A {} token cannot sign in to the dashboard; use a qa or admin token.",
+                caller.role
+            )),
+        );
+    }
+    let Some((id, _csrf)) = ui.sessions.create(token) else {
+        return render(
+            StatusCode::SERVICE_UNAVAILABLE,
+            Some("No session could be made (no random source)."),
+        );
+    };
+    tracing::info!(actor = %caller.name, "dashboard sign-in");
     (
         [(header::SET_COOKIE, cookie(Some(&id), &headers))],
         Redirect::to("/ui/"),
@@ -93,10 +100,8 @@ pub async fn sign_out(
             "the form's CSRF token does not match this session".into(),
         ));
     }
-    if let Some(id) = session::session_id(&headers)
-        && let Err(e) = ui.app.service.sign_out(&id).await
-    {
-        return super::super::error_page(e.into());
+    if let Some(id) = session::session_id(&headers) {
+        ui.sessions.remove(&id);
     }
     (
         [(header::SET_COOKIE, cookie(None, &headers))],
