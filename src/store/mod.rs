@@ -569,33 +569,26 @@ pub trait Repository: Send + Sync + 'static {
 
 /// Now as RFC 3339 UTC with milliseconds, e.g. `2026-12-12T15:17:16.123Z`.
 pub fn now_rfc3339() -> String {
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap_or_default();
-    let secs = now.as_secs() as i64;
-    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
-    // Civil from days (H. Hinnant).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{:03}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60,
-        now.subsec_millis()
-    )
+    rfc3339(jiff::Timestamp::now())
+}
+
+/// `at` as RFC 3339 UTC with milliseconds: the one form every stored time has, so that times
+/// compare bytewise.
+pub fn rfc3339(at: jiff::Timestamp) -> String {
+    at.strftime("%Y-%m-%dT%H:%M:%S%.3fZ").to_string()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stored_times_are_rfc3339_utc_with_milliseconds() {
+        assert_eq!(rfc3339(jiff::Timestamp::UNIX_EPOCH), "1970-01-01T00:00:00.000Z");
+        let at = jiff::Timestamp::from_millisecond(1_000_000_000_123).unwrap();
+        assert_eq!(rfc3339(at), "2001-09-09T01:46:40.123Z");
+        assert_eq!(now_rfc3339().len(), "2001-09-09T01:46:40.123Z".len());
+    }
 
     #[test]
     fn the_backend_is_named_by_the_scheme() {
