@@ -27,7 +27,9 @@ impl StepAccumulator {
     #[inline]
     pub fn push(&mut self, raw: [f64; 3]) {
         self.count += 1;
-        let inv_n = 1.0 / self.count as f64;
+        // Through i64: one conversion instruction where u64 takes six, the same value (a count
+        // is far below 2^53).
+        let inv_n = 1.0 / self.count as i64 as f64;
         let d0 = raw[0] - self.mean[0];
         let d1 = raw[1] - self.mean[1];
         let d2 = raw[2] - self.mean[2];

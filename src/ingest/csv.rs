@@ -293,39 +293,73 @@ impl RowSink for StepSink {
         p: usize,
         layout: &Layout,
     ) -> Result<(), IngestError> {
-        if s.len() - p < PARALLEL_MIN || !parallel() {
-            return parser.rows(s, p, layout);
-        }
-        StepSink::rows_in_halves(parser, s, p, layout)
+        StepSink::rows_in_parts(parser, s, p, layout, cores())
     }
 }
 
-/// Whether a second core is there to parse on.
-fn parallel() -> bool {
+/// The cores there are to parse on.
+fn cores() -> usize {
     static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get())) > 1
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// Where the first line from `from` on starts whose first two fields (axis and rate, in the
+/// standard layouts) differ as text from those of the line at `from`: in a session as written,
+/// the start of the next step, so that a split there cuts no step. Any line that does not
+/// start with two fields, or a region with no such line, ends the search; the split stays
+/// exact wherever it falls, this only makes the common case cheap.
+fn next_step_start(s: &[u8], from: usize) -> usize {
+    let key_len = |at: usize| {
+        let first = memchr2(b',', b'\n', &s[at..])? + at;
+        if s[first] != b',' {
+            return None;
+        }
+        let second = memchr2(b',', b'\n', &s[first + 1..])? + first + 1;
+        (s[second] == b',').then_some(second + 1 - at)
+    };
+    let Some(len) = key_len(from) else {
+        return from;
+    };
+    let key = &s[from..from + len];
+    let mut q = next_line(s, from);
+    while q < s.len() && s[q..].starts_with(key) {
+        q = next_line(s, q);
+    }
+    q
 }
 
 impl StepSink {
-    /// Reads `s[p..]` in two halves on two threads, with exactly the accumulators of one pass.
+    /// Reads `s[p..]` in `parts` pieces on as many threads, with exactly the accumulators of one
+    /// pass: split in two (the earlier piece gets `parts / 2` of the parts and is itself split
+    /// the same way, as is the later one), each split exact by the rules below.
     ///
     /// A step's accumulator is a running (Welford) update, so its bits depend on the order of its
     /// rows; pooling two partial accumulators would change the means in the last bit. So no step
-    /// is split: the later half is read on its own from a line end near the middle, and the
-    /// step it starts in (its first entry) is thrown away and read instead by this parser, up to
-    /// the line where the later half's second step begins. Every other step of the later half is
-    /// new to this one and was read from its first row in file order, so it is moved over as it
-    /// is. When that does not hold (the straddling step appears again further on, a step of the
-    /// later half was already seen here, or the later half has an error), the rest is read
-    /// here, in order: the result of one pass, at the time of one pass.
-    fn rows_in_halves(
+    /// is split. The later piece starts where a new step begins near the middle (as the text of
+    /// the rows says, [`next_step_start`]) and is read on its own. A step of it that this parser
+    /// has not seen was read from its first row in file order, so it is moved over as it is.
+    /// If its first step is one this parser has seen (the split fell inside a step after all),
+    /// that entry is thrown away and read instead by this parser, up to the line where the later
+    /// piece's second step begins. When that does not hold (that step appears again further
+    /// on, another step of the later piece was already seen here, or the later piece has an
+    /// error), the rest is read here, in order: the result of one pass, at the time of one pass.
+    fn rows_in_parts(
         parser: &mut Parser<StepSink>,
         s: &[u8],
         p: usize,
         layout: &Layout,
+        parts: usize,
     ) -> Result<(), IngestError> {
-        let middle = p + (s.len() - p) / 2;
-        let split = next_line(s, middle);
+        if parts < 2 || s.len() - p < PARALLEL_MIN {
+            return parser.rows(s, p, layout);
+        }
+        let earlier_parts = parts / 2;
+        let later_parts = parts - earlier_parts;
+        let middle = next_line(s, p + (s.len() - p) / parts * earlier_parts);
+        let split = match layout.shape {
+            Shape::Standard(_) if middle < s.len() => next_step_start(s, middle),
+            _ => middle,
+        };
         if split >= s.len() {
             return parser.rows(s, p, layout);
         }
@@ -334,8 +368,9 @@ impl StepSink {
         later.header_line = parser.header_line;
         let split_line = later.line + 1;
         let (earlier, later_result) = std::thread::scope(|scope| {
-            let handle = scope.spawn(|| later.rows(&s[split..], 0, layout));
-            let earlier = parser.rows(&s[..split], p, layout);
+            let handle = scope
+                .spawn(|| StepSink::rows_in_parts(&mut later, &s[split..], 0, layout, later_parts));
+            let earlier = StepSink::rows_in_parts(parser, &s[..split], p, layout, earlier_parts);
             let later = handle
                 .join()
                 .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
@@ -347,40 +382,53 @@ impl StepSink {
         }
         let rows_after = later.rows;
         let end_line = later.line;
-        let mut entries = later.sink.table.into_entries().into_iter();
-        let Some(straddling) = entries.next() else {
+        let mut entries = later.sink.table.into_entries();
+        let Some(first) = entries.first() else {
             return parser.rows(&s[split..], 0, layout);
         };
-        let rest: Vec<_> = entries.collect();
-        // This parser reads on to the line where the later half's second step begins: those
-        // lines hold the straddling step's rows (and perhaps comments), read here in order.
-        let boundary = match rest.first() {
-            None => s.len(),
-            Some(second) => {
-                let mut q = split;
-                for _ in split_line..second.first_line {
-                    q = next_line(s, q);
+        let mut rows_moved = rows_after;
+        if parser.sink.table.contains(first.axis, first.rate_dps) {
+            // The split fell inside a step: this parser reads on to the line where the later
+            // piece's second step begins (those lines hold the rest of the step, and perhaps
+            // comments), in order.
+            let straddling = entries.remove(0);
+            let boundary = match entries.first() {
+                None => s.len(),
+                Some(second) => {
+                    let mut q = split;
+                    for _ in split_line..second.first_line {
+                        q = next_line(s, q);
+                    }
+                    q
                 }
-                q
+            };
+            let rows_before = parser.rows;
+            parser.rows(&s[..boundary], split, layout)?;
+            if straddling.accumulator.count() != parser.rows - rows_before {
+                // The straddling step appears again further on: the rest is read here.
+                return parser.rows(s, boundary, layout);
             }
-        };
-        let rows_before = parser.rows;
-        parser.rows(&s[..boundary], split, layout)?;
-        let exact = straddling.accumulator.count() == parser.rows - rows_before
-            && rest
+            rows_moved -= straddling.accumulator.count();
+            if entries
                 .iter()
-                .all(|e| !parser.sink.table.contains(e.axis, e.rate_dps));
-        if !exact {
-            // The straddling step appears again further on, or a later step was seen before:
-            // the rest is read here, in order.
-            return parser.rows(s, boundary, layout);
+                .any(|e| parser.sink.table.contains(e.axis, e.rate_dps))
+            {
+                return parser.rows(s, boundary, layout);
+            }
+        } else if entries
+            .iter()
+            .any(|e| parser.sink.table.contains(e.axis, e.rate_dps))
+        {
+            // A later step was seen before: the rest is read here, in order.
+            return parser.rows(s, split, layout);
         }
-        for entry in rest {
+        for entry in entries {
             parser.sink.table.insert_new(entry)?;
         }
-        // The cached slot is the straddling step's; the next row follows the later half's last.
+        // The cached slot is of a step before the split; the next row follows the later
+        // piece's last.
         parser.sink.last_rate_bits = f64::NAN.to_bits();
-        parser.rows += rows_after - straddling.accumulator.count();
+        parser.rows += rows_moved;
         parser.line = end_line;
         Ok(())
     }
@@ -1172,6 +1220,32 @@ mod tests {
                     }
                 }),
             ),
+            // Each step's rate written two ways: the text changes inside every step, so a
+            // split where it changes falls inside a step, which is then read on by the earlier
+            // parser.
+            ("a rate written two ways", {
+                let mut text = String::from(header);
+                for (k, rate) in (-30..30).enumerate() {
+                    let axis = ["x", "y", "z"][k % 3];
+                    step_rows(&mut text, axis, rate * 10, 150);
+                    let mut more = String::new();
+                    step_rows(&mut more, axis, rate * 10, 150);
+                    let plain_rate = format!("{axis},{},", rate * 10);
+                    let decimal_rate = format!("{axis},{}.0,", rate * 10);
+                    text.push_str(&more.replace(&plain_rate, &decimal_rate));
+                }
+                text
+            }),
+            // Steps that come back in turn: every later step was seen before.
+            ("steps interleaved", {
+                let mut text = String::from(header);
+                for round in 0..20 {
+                    for rate in [-10, 0, 10] {
+                        step_rows(&mut text, "y", rate + round % 2, 150);
+                    }
+                }
+                text
+            }),
         ];
         for (name, text) in cases {
             assert!(text.len() > 2 * PARALLEL_MIN, "{name}: {}", text.len());
@@ -1179,7 +1253,35 @@ mod tests {
             let collected = collect(&text).unwrap();
             assert_eq!(collected.rows, want_rows, "{name}");
             assert_eq!(entries_of(collected.table), want, "{name}");
+            // Split over as many parts as a larger machine would, the whole text one region.
+            for parts in 2..=5 {
+                let (got, got_rows) = in_parts(&text, parts);
+                assert_eq!(got_rows, want_rows, "{name}, {parts} parts");
+                assert_eq!(got, want, "{name}, {parts} parts");
+            }
         }
+    }
+
+    /// The entries of `text`, which ends with a newline, read as one region in `parts` parts.
+    fn in_parts(text: &str, parts: usize) -> (Vec<(Axis, u64, u64, StepAccumulator)>, u64) {
+        let s = text.as_bytes();
+        let mut parser = Parser::new(StepSink::default());
+        let mut p = 0;
+        let layout = parser.header(s, &mut p).unwrap().unwrap();
+        StepSink::rows_in_parts(&mut parser, s, p, &layout, parts).unwrap();
+        assert_eq!(parser.line, text.lines().count() as u64);
+        let rows = parser.rows;
+        (entries_of(parser.sink.table), rows)
+    }
+
+    #[test]
+    fn the_split_looks_for_the_next_step() {
+        let s = b"x,1,5\nx,1,6\nx,1.0,7\ny,1,8\n# c\n";
+        assert_eq!(next_step_start(s, 0), 12);
+        assert_eq!(next_step_start(s, 12), 20);
+        assert_eq!(next_step_start(s, 20), 26);
+        // A line without two fields is not searched from.
+        assert_eq!(next_step_start(s, 26), 26);
     }
 
     #[test]

@@ -54,25 +54,48 @@ pub(crate) fn parse_common(bytes: &[u8]) -> Option<(f64, usize)> {
     let bytes: &[u8; 18] = bytes.first_chunk()?;
     let negative = bytes[0] == b'-';
     let int_start = usize::from(negative | (bytes[0] == b'+'));
-    let (int_scaled, int_digits) = leading_digits(word(bytes, int_start));
+    let (int_bytes, int_digits) = digit_bytes(word(bytes, int_start));
     let point = int_start + int_digits;
     let has_point = bytes[point] == b'.';
     // Without a point, a word of NUL bytes: no fraction digits, and no branch to mispredict.
     let frac_word = if has_point { word(bytes, point + 1) } else { 0 };
-    let (frac_scaled, frac_digits) = leading_digits(frac_word);
+    let (frac_bytes, frac_digits) = digit_bytes(frac_word);
     // Eight digits may be followed by more; no digits is no number.
     if int_digits == 8 || frac_digits == 8 || int_digits + frac_digits == 0 {
         return None;
     }
-    // With the integer part I (n digits) and the fraction F (f digits), the scaled values are
-    // I * 10^(8-n) and F * 10^(8-f), so this is I * 10^8 + F * 10^(8-f): the decimal mantissa
-    // times 10^(8-f), below 10^15 < 2^53 and so exact as an f64, as is 10^8. The one rounding
-    // is the division's, of the exact value (I + F / 10^f).
-    let mantissa = int_scaled * POW10_U64[int_digits] + frac_scaled;
-    let magnitude = mantissa as i64 as f64 / 1e8;
-    let sign = u64::from(negative) << 63;
     let end = point + usize::from(has_point) + frac_digits;
-    Some((f64::from_bits(magnitude.to_bits() | sign), end))
+    let value = from_digits(int_bytes, int_digits, frac_bytes, frac_digits, negative);
+    Some((value, end))
+}
+
+/// The value from the digit values, one per byte, every byte after the digits zero.
+#[inline(always)]
+fn from_digits(
+    int_bytes: u64,
+    int_digits: usize,
+    frac_bytes: u64,
+    frac_digits: usize,
+    negative: bool,
+) -> f64 {
+    let magnitude = if int_digits + frac_digits <= 8 {
+        // The common case (`-306.83882`, `0.02170`): the integer digits I (n of them) and the
+        // fraction digits F (f of them) side by side in one word are one eight-digit number,
+        // I F * 10^(8-n-f), below 10^8 and so exact as an f64, as is 10^(8-n). The one rounding
+        // is the division's, of the exact value (I + F / 10^f). One conversion of eight digits
+        // instead of two.
+        let digits = int_bytes | (frac_bytes << (8 * int_digits));
+        eight_digits(digits) as i64 as f64 / POW10[8 - int_digits]
+    } else {
+        // With the integer part I (n digits) and the fraction F (f digits), the scaled values
+        // are I * 10^(8-n) and F * 10^(8-f), so this is I * 10^8 + F * 10^(8-f): the decimal
+        // mantissa times 10^(8-f), below 10^15 < 2^53 and so exact as an f64, as is 10^8. The
+        // one rounding is the division's, of the exact value (I + F / 10^f).
+        let mantissa = eight_digits(int_bytes) * POW10_U64[int_digits] + eight_digits(frac_bytes);
+        mantissa as i64 as f64 / 1e8
+    };
+    let sign = u64::from(negative) << 63;
+    f64::from_bits(magnitude.to_bits() | sign)
 }
 
 const POW10_U64: [u64; 9] = [
@@ -95,8 +118,16 @@ fn word(bytes: &[u8; 18], at: usize) -> u64 {
 
 /// The count of the ASCII digits at the start of the little-endian `word`, and their value
 /// as the leading digits of an eight-digit number (so `12` gives 12_000_000).
-#[inline(always)]
+#[cfg(test)]
 fn leading_digits(word: u64) -> (u64, usize) {
+    let (digits, count) = digit_bytes(word);
+    (eight_digits(digits), count)
+}
+
+/// The ASCII digits at the start of the little-endian `word` as their values, one per byte,
+/// every byte from the first non-digit on cleared; and their count.
+#[inline(always)]
+fn digit_bytes(word: u64) -> (u64, usize) {
     const ONES: u64 = 0x0101_0101_0101_0101;
     let x = word.wrapping_sub(0x30 * ONES);
     // High bit set in each byte below b'0' (via `x`) or above b'9' (via the addition); borrows
@@ -105,7 +136,7 @@ fn leading_digits(word: u64) -> (u64, usize) {
     let count = (non_digit.trailing_zeros() / 8) as usize;
     // All bits of the bytes before the first non-digit (all 64 when there is none).
     let digits = ((non_digit & non_digit.wrapping_neg()) >> 7).wrapping_sub(1);
-    (eight_digits(x & digits), count)
+    (x & digits, count)
 }
 
 /// The value of eight decimal digits, one per byte, the most significant in the lowest byte.
@@ -326,6 +357,92 @@ mod tests {
             (90000000, 1)
         );
         assert_eq!(leading_digits(0), (0, 0));
+    }
+
+    /// The one-word conversion (at most eight digits in all) and the two-word one (more), on
+    /// the boundary between them and around it, against `str::parse` bit for bit.
+    #[test]
+    fn one_word_and_two_word_conversions_match_std() {
+        let pad = ",0000000000000000000";
+        let cases = [
+            // Eight digits in all, every split of them between the integer and the fraction.
+            "12345678",
+            "1234567.8",
+            "123456.78",
+            "12345.678",
+            "1234.5678",
+            "306.83882",
+            "-306.83882",
+            "+306.83882",
+            "12.345678",
+            "1.2345678",
+            ".12345678",
+            // Nine to fourteen digits: the two-word conversion.
+            "1234567.12",
+            "-1234.56789",
+            "1.1234567",
+            "9999999.9999999",
+            "-0.0000001",
+            // Fewer digits, leading and trailing zeros, signed zeros.
+            "-0.03237",
+            "0.22219",
+            "0000000.0",
+            "-0",
+            "+0",
+            "-0.0",
+            "007",
+            "0.1",
+            "0.3",
+            "5.",
+            ".5",
+            "-.5",
+            "9.999999",
+            "0.0000009",
+        ];
+        for text in cases {
+            let padded = format!("{text}{pad}");
+            let expected = text.parse::<f64>().unwrap();
+            let (value, len) = parse_common(padded.as_bytes())
+                .unwrap_or_else(|| panic!("{text}: not the common shape"));
+            assert_eq!(len, text.len(), "{text}");
+            assert_eq!(value.to_bits(), expected.to_bits(), "{text}");
+            assert_eq!(
+                parse_field(text.as_bytes()).map(f64::to_bits),
+                Ok(expected.to_bits())
+            );
+        }
+        // Not the common shape: exponents stop it early, eight integer or fraction digits may
+        // go on, and the words that std reads as infinities or NaN are no numbers to it.
+        assert_eq!(
+            parse_common(format!("1.5e3{pad}").as_bytes()),
+            Some((1.5, 3))
+        );
+        for text in [
+            "12345678.1",
+            "1.12345678",
+            "inf",
+            "-inf",
+            "nan",
+            "NaN",
+            "infinity",
+            "e5",
+            "-",
+            "+.",
+            "--1",
+        ] {
+            assert_eq!(
+                parse_common(format!("{text}{pad}").as_bytes()),
+                None,
+                "{text}"
+            );
+        }
+        for text in ["nan", "inf", "-infinity", "1e400"] {
+            assert_eq!(
+                parse_field(text.as_bytes()),
+                Err(NumberError::NotFinite),
+                "{text}"
+            );
+        }
     }
 
     #[test]
