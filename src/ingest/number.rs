@@ -365,8 +365,8 @@ mod tests {
     fn one_word_and_two_word_conversions_match_std() {
         let pad = ",0000000000000000000";
         let cases = [
-            // Eight digits in all, every split of them between the integer and the fraction.
-            "12345678",
+            // Eight digits in all, every split of them between the integer and the fraction
+            // that the shape allows (at most seven on either side).
             "1234567.8",
             "123456.78",
             "12345.678",
@@ -376,7 +376,7 @@ mod tests {
             "+306.83882",
             "12.345678",
             "1.2345678",
-            ".12345678",
+            "0.1234567",
             // Nine to fourteen digits: the two-word conversion.
             "1234567.12",
             "-1234.56789",
@@ -418,7 +418,9 @@ mod tests {
             Some((1.5, 3))
         );
         for text in [
+            "12345678",
             "12345678.1",
+            ".12345678",
             "1.12345678",
             "inf",
             "-inf",
