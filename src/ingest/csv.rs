@@ -303,12 +303,13 @@ fn cores() -> usize {
     *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
-/// Where the first line from `from` on starts whose first two fields (axis and rate, in the
-/// standard layouts) differ as text from those of the line at `from`: in a session as written,
-/// the start of the next step, so that a split there cuts no step. Any line that does not
-/// start with two fields, or a region with no such line, ends the search; the split stays
-/// exact wherever it falls, this only makes the common case cheap.
-fn next_step_start(s: &[u8], from: usize) -> usize {
+/// The line start nearest to the line start `at` (after `lo`) where, as the text of the rows
+/// shows, a step begins: the first two fields (axis and rate, in the standard layouts) of the
+/// line there differ from those of the line before. Splitting there cuts no step, so no row is
+/// read twice and the two parts are about equal. A line at `at` that does not start with two
+/// fields ends the search; the split stays exact wherever it falls, this only makes the common
+/// case cheap.
+fn step_start_near(s: &[u8], lo: usize, at: usize) -> usize {
     let key_len = |at: usize| {
         let first = memchr2(b',', b'\n', &s[at..])? + at;
         if s[first] != b',' {
@@ -317,15 +318,27 @@ fn next_step_start(s: &[u8], from: usize) -> usize {
         let second = memchr2(b',', b'\n', &s[first + 1..])? + first + 1;
         (s[second] == b',').then_some(second + 1 - at)
     };
-    let Some(len) = key_len(from) else {
-        return from;
+    let Some(len) = key_len(at) else {
+        return at;
     };
-    let key = &s[from..from + len];
-    let mut q = next_line(s, from);
-    while q < s.len() && s[q..].starts_with(key) {
-        q = next_line(s, q);
+    let key = &s[at..at + len];
+    let mut after = next_line(s, at);
+    while after < s.len() && s[after..].starts_with(key) {
+        after = next_line(s, after);
     }
-    q
+    let mut before = at;
+    while before > lo {
+        let previous = memrchr(b'\n', &s[lo..before - 1]).map_or(lo, |i| lo + i + 1);
+        if !s[previous..].starts_with(key) {
+            break;
+        }
+        before = previous;
+    }
+    if before > lo && at - before <= after - at {
+        before
+    } else {
+        after
+    }
 }
 
 impl StepSink {
@@ -336,7 +349,7 @@ impl StepSink {
     /// A step's accumulator is a running (Welford) update, so its bits depend on the order of its
     /// rows; pooling two partial accumulators would change the means in the last bit. So no step
     /// is split. The later piece starts where a new step begins near the middle (as the text of
-    /// the rows says, [`next_step_start`]) and is read on its own. A step of it that this parser
+    /// the rows says, [`step_start_near`]) and is read on its own. A step of it that this parser
     /// has not seen was read from its first row in file order, so it is moved over as it is.
     /// If its first step is one this parser has seen (the split fell inside a step after all),
     /// that entry is thrown away and read instead by this parser, up to the line where the later
@@ -357,7 +370,7 @@ impl StepSink {
         let later_parts = parts - earlier_parts;
         let middle = next_line(s, p + (s.len() - p) / parts * earlier_parts);
         let split = match layout.shape {
-            Shape::Standard(_) if middle < s.len() => next_step_start(s, middle),
+            Shape::Standard(_) if middle < s.len() => step_start_near(s, p, middle),
             _ => middle,
         };
         if split >= s.len() {
@@ -1275,13 +1288,18 @@ mod tests {
     }
 
     #[test]
-    fn the_split_looks_for_the_next_step() {
-        let s = b"x,1,5\nx,1,6\nx,1.0,7\ny,1,8\n# c\n";
-        assert_eq!(next_step_start(s, 0), 12);
-        assert_eq!(next_step_start(s, 12), 20);
-        assert_eq!(next_step_start(s, 20), 26);
+    fn the_split_looks_for_the_nearest_step_start() {
+        let s = b"x,1,5\nx,1,6\nx,1.0,7\ny,1,8\ny,1,9\ny,1,9\n# c\n";
+        // From inside the first step: back to its start is no split, so on to the next.
+        assert_eq!(step_start_near(s, 0, 6), 12);
+        assert_eq!(step_start_near(s, 0, 12), 12);
+        // The nearer of the two ends of the step `y,1`.
+        assert_eq!(step_start_near(s, 0, 26), 20);
+        assert_eq!(step_start_near(s, 0, 32), 38);
+        // Not searched before `lo`.
+        assert_eq!(step_start_near(s, 26, 32), 38);
         // A line without two fields is not searched from.
-        assert_eq!(next_step_start(s, 26), 26);
+        assert_eq!(step_start_near(s, 0, 38), 38);
     }
 
     #[test]
