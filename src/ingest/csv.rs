@@ -10,7 +10,8 @@
 //! Nothing is allocated per row, no line is validated as UTF-8 (only a field that has to be read
 //! as text and is not ASCII is), a rate field that repeats the previous row's text is not
 //! converted again, and the step map is only consulted when the (axis, rate) of a row differs
-//! from the previous row's.
+//! from the previous row's. Each region is split over the available cores at step boundaries,
+//! with exactly the accumulators of one pass (`StepSink::rows_in_parts`).
 
 use super::Collected;
 use super::decompress::Source;
@@ -24,8 +25,9 @@ use std::io::Read;
 
 /// Bytes read from the source at a time.
 const CHUNK: usize = 512 * 1024;
-/// Smallest region of rows split between two threads: below it, starting a thread costs more
-/// than the half it would parse (some 20-50 us against ~150 us for 64 KiB).
+/// Smallest piece of a region of rows that is split again between two threads: below it,
+/// starting a thread costs more than the half it would parse (some 20-50 us against ~150 us for
+/// 64 KiB).
 const PARALLEL_MIN: usize = 128 * 1024;
 /// A line may be at most this long; past it the input is not a session and buffering it whole
 /// would let one line take unbounded memory.
