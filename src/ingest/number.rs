@@ -83,7 +83,8 @@ fn from_digits(
         // fraction digits F (f of them) side by side in one word are one eight-digit number,
         // I F * 10^(8-n-f), below 10^8 and so exact as an f64, as is 10^(8-n). The one rounding
         // is the division's, of the exact value (I + F / 10^f). One conversion of eight digits
-        // instead of two.
+        // instead of two: with the Welford count's cheaper conversion, 53.0 M -> 51.0 M
+        // instructions for the standard session (callgrind, BENCHMARKS.md, third pass).
         let digits = int_bytes | (frac_bytes << (8 * int_digits));
         eight_digits(digits) as i64 as f64 / POW10[8 - int_digits]
     } else {
