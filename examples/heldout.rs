@@ -2,23 +2,64 @@
 //! session and judged on a second with fresh noise (`gyrocal::calib::heldout`).
 //!
 //! `cargo run --release --example heldout -- [DEVICES_PER_CLASS] [--linear-range DPS]
-//!  [--joins continuous|independent|mixed] [--verbose]`
+//!  [--joins continuous|independent|mixed] [--verbose] [--kfold K]`
 //!
 //! Prints, per class, the median and worst ratio of held-out stage-2 RMS to the held-out noise
 //! floor over the axes of its devices, the same for its expectation over the held-out noise
 //! (`AxisOutcome::expected_rms_dps`), the mean segment count, and the fit's predicted held-out
 //! figure (`cv_rms_stage2_dps`) against the held-out one and against its expectation; then the
 //! same over all devices.
+//!
+//! With `--kfold K`, also a K-fold cross-validation over steps that re-selects the model in
+//! every fold (fold `j`: every K-th step of each axis from the `j`-th, fitted on the others),
+//! against the same figures, to compare the two predictions of the held-out RMS.
 
+use gyrocal::calib::axis_map::AxisMap;
+use gyrocal::calib::fit::fit;
 use gyrocal::calib::heldout::{self, Trial};
+use gyrocal::calib::metrics::evaluate;
 use gyrocal::calib::settings::{FitSettings, Joins};
-use gyrocal::calib::simulator::DeviceClass;
+use gyrocal::calib::simulator::{DeviceClass, Scenario};
+
+/// The K-fold cross-validated stage-2 RMS of the fitted session of `scenario`, per axis: the
+/// model is selected again on every training set, each step predicted by the fit without it.
+fn kfold_rms(scenario: &Scenario, settings: &FitSettings, k: usize) -> AxisMap<f64> {
+    let steps = heldout::session_steps(scenario, heldout::FIT_SEED);
+    // Each step's index among the steps of its axis, in session order (rate ascending).
+    let mut seen = AxisMap::from_fn(|_| 0usize);
+    let index: Vec<usize> = steps
+        .iter()
+        .map(|s| {
+            let i = seen[s.axis];
+            seen[s.axis] += 1;
+            i
+        })
+        .collect();
+    let mut squares = AxisMap::from_fn(|_| 0.0);
+    let mut counts = AxisMap::from_fn(|_| 0usize);
+    for fold in 0..k {
+        let (held, kept): (Vec<_>, Vec<_>) =
+            steps.iter().zip(&index).partition(|(_, i)| **i % k == fold);
+        let kept: Vec<_> = kept.into_iter().map(|(s, _)| s.clone()).collect();
+        let held: Vec<_> = held.into_iter().map(|(s, _)| s.clone()).collect();
+        let fitted = fit(&kept, settings)
+            .unwrap_or_else(|e| panic!("fold {fold}: {e}"))
+            .coefficients;
+        let judged = evaluate(&fitted.correction(), &held);
+        for (axis, errors) in judged.axes.iter() {
+            squares[axis] += errors.rms_stage2_dps.powi(2) * errors.steps as f64;
+            counts[axis] += errors.steps;
+        }
+    }
+    AxisMap::from_fn(|axis| (squares[axis] / counts[axis] as f64).sqrt())
+}
 
 fn main() {
     let mut args = std::env::args().skip(1);
     let mut per_class = 4;
     let mut settings = FitSettings::default();
     let mut verbose = false;
+    let mut kfold = None;
     while let Some(arg) = args.next() {
         match arg.as_str() {
             "--linear-range" => {
@@ -33,6 +74,7 @@ fn main() {
                 }
             }
             "--verbose" => verbose = true,
+            "--kfold" => kfold = Some(args.next().expect("K").parse::<usize>().expect("K")),
             n => per_class = n.parse().expect("DEVICES_PER_CLASS"),
         }
     }
@@ -117,4 +159,51 @@ fn main() {
     }
     row("**all**", trials.iter().collect());
     eprintln!("{} devices in {:.1?}", trials.len(), started.elapsed());
+    if let Some(k) = kfold {
+        compare_kfold(&trials, &settings, per_class, k);
+    }
+}
+
+/// The C_p prediction (`cv_rms_stage2_dps`) and a re-selecting K-fold one, each over the
+/// held-out RMS and over its expectation: the span, the median absolute deviation from 1, and
+/// the axes within 20% of the held-out figure.
+fn compare_kfold(trials: &[Trial], settings: &FitSettings, per_class: u64, k: usize) {
+    let scenarios = heldout::standard_scenarios(per_class);
+    let mut rows: Vec<[f64; 4]> = Vec::new();
+    for (t, scenario) in trials.iter().zip(&scenarios) {
+        let folds = kfold_rms(scenario, settings, k);
+        for (axis, a) in t.axes.iter() {
+            let cp = a.cv_rms_dps.unwrap_or(f64::NAN);
+            rows.push([
+                cp / a.held_out_rms_dps,
+                folds[axis] / a.held_out_rms_dps,
+                cp / a.expected_rms_dps,
+                folds[axis] / a.expected_rms_dps,
+            ]);
+        }
+    }
+    println!();
+    println!(
+        "| estimator / target | min | max | median abs(ratio - 1) | axes within 20% of target |"
+    );
+    println!("|---|---|---|---|---|");
+    let names = [
+        "C_p / held-out",
+        "{k}-fold / held-out",
+        "C_p / expected",
+        "{k}-fold / expected",
+    ];
+    for (c, name) in names.iter().enumerate() {
+        let values: Vec<f64> = rows.iter().map(|r| r[c]).collect();
+        let lo = values.iter().cloned().fold(f64::INFINITY, f64::min);
+        let hi = values.iter().cloned().fold(0.0, f64::max);
+        let mut deviation: Vec<f64> = values.iter().map(|v| (v - 1.0).abs()).collect();
+        let within = values.iter().filter(|v| (**v - 1.0).abs() <= 0.2).count();
+        println!(
+            "| {} | {lo:.2} | {hi:.2} | {:.3} | {within} of {} |",
+            name.replace("{k}", &k.to_string()),
+            heldout::median(&mut deviation),
+            values.len()
+        );
+    }
 }
