@@ -3,7 +3,7 @@
 use super::Service;
 use super::error::{ServiceError, ServiceResult};
 use super::values::{Label, QaTime, Serial};
-use crate::store::{AxisRms, HistoryFilter, HistoryRow};
+use crate::store::{AxisRms, HistoryFilter, HistoryRow, YieldCount};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use utoipa::ToSchema;
@@ -143,29 +143,64 @@ impl Service {
             .await?)
     }
 
-    /// Per model and station: counts, yield, and statistics of the RMS figures per axis.
+    /// The newest `latest` versions matching `query`, oldest first.
+    pub async fn latest_history(
+        &self,
+        query: &QaQuery,
+        latest: i64,
+    ) -> ServiceResult<Vec<HistoryRow>> {
+        Ok(self.repo.latest_history(&filter(query, latest, 0)).await?)
+    }
+
+    /// Per judged model and station: versions, devices, passed and failed, of the newest
+    /// `latest` versions matching `query` (`None`: all of them), counted by the database. The
+    /// yield of [`Service::qa_summary`] and of the dashboard's fleet page.
+    pub async fn qa_yield(
+        &self,
+        query: &QaQuery,
+        latest: Option<i64>,
+    ) -> ServiceResult<Vec<YieldCount>> {
+        Ok(self
+            .repo
+            .yield_counts(&filter(query, latest.unwrap_or(i64::MAX), 0))
+            .await?)
+    }
+
+    /// The worst axis's stage-2 RMS (deg/s) of each of the newest `latest` versions matching
+    /// `query` (`None`: all), in no particular order: the fleet's distribution.
+    pub async fn qa_worst_stage2(
+        &self,
+        query: &QaQuery,
+        latest: Option<i64>,
+    ) -> ServiceResult<Vec<f64>> {
+        Ok(self
+            .repo
+            .worst_stage2(&filter(query, latest.unwrap_or(i64::MAX), 0))
+            .await?)
+    }
+
+    /// Per model and station: counts and yield ([`Service::qa_yield`]), and statistics of the
+    /// RMS figures per axis.
     pub async fn qa_summary(
         &self,
         query: &QaQuery,
         axis: Option<Axis>,
     ) -> ServiceResult<Vec<SummaryGroup>> {
+        let counts = self.qa_yield(query, None).await?;
         let (rows, _) = self.repo.history(&filter(query, i64::MAX, 0)).await?;
-        let mut groups: BTreeMap<(Option<String>, Option<String>), Vec<&HistoryRow>> =
-            BTreeMap::new();
+        let mut groups: BTreeMap<(Option<&str>, Option<&str>), Vec<&HistoryRow>> = BTreeMap::new();
         for row in &rows {
             groups
-                .entry((row.model.clone(), row.station.clone()))
+                .entry((row.model.as_deref(), row.station.as_deref()))
                 .or_default()
                 .push(row);
         }
-        Ok(groups
+        Ok(counts
             .into_iter()
-            .map(|((model, station), rows)| {
-                let devices = rows
-                    .iter()
-                    .map(|r| r.serial.as_str())
-                    .collect::<std::collections::BTreeSet<_>>()
-                    .len();
+            .map(|count| {
+                let rows = groups
+                    .get(&(count.model.as_deref(), count.station.as_deref()))
+                    .map_or(&[][..], Vec::as_slice);
                 let axes = wanted_axes(axis)
                     .map(|(i, name)| {
                         let col = |f: fn(&AxisRms) -> f64| {
@@ -182,15 +217,20 @@ impl Service {
                     })
                     .collect();
                 SummaryGroup {
-                    model,
-                    station,
-                    versions: rows.len(),
-                    devices,
-                    passed: rows.iter().filter(|r| !r.rejected).count(),
-                    failed: rows.iter().filter(|r| r.rejected).count(),
+                    versions: count_of(count.versions),
+                    devices: count_of(count.devices),
+                    passed: count_of(count.passed),
+                    failed: count_of(count.failed),
+                    model: count.model,
+                    station: count.station,
                     axes,
                 }
             })
             .collect())
     }
+}
+
+/// A count from the database, which is never negative.
+fn count_of(n: i64) -> usize {
+    usize::try_from(n).unwrap_or(0)
 }

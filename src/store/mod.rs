@@ -423,6 +423,27 @@ pub struct HistoryRow {
     pub active: bool,
     pub rejected: bool,
     pub rms: [AxisRms; 3],
+    /// Per axis `M[a][a]` of the coefficient set (its `metrics.axes.*.scale_factor`); `None`
+    /// where the stored set does not hold it as a number.
+    pub scale_factor: [Option<f64>; 3],
+    /// Per axis the bias of the coefficient set, deg/s (`metrics.axes.*.bias_dps`); `None` as
+    /// for `scale_factor`.
+    pub bias_dps: [Option<f64>; 3],
+}
+
+/// The versions of one judged model and station in a set of versions, counted by the database.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct YieldCount {
+    /// The model the versions were judged by.
+    pub model: Option<String>,
+    pub station: Option<String>,
+    pub versions: i64,
+    /// Distinct devices.
+    pub devices: i64,
+    /// Within the acceptance limits.
+    pub passed: i64,
+    /// Rejected by the acceptance limits.
+    pub failed: i64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -496,6 +517,9 @@ pub trait Repository: Send + Sync + 'static {
     async fn writable(&self) -> StoreResult<()>;
     async fn list_devices(&self) -> StoreResult<Vec<Device>>;
     async fn device(&self, serial: &str) -> StoreResult<Option<Device>>;
+    /// The first `limit` devices (by serial) whose serial starts with `prefix`, from the
+    /// serial's index.
+    async fn devices_by_prefix(&self, prefix: &str, limit: i64) -> StoreResult<Vec<Device>>;
     /// An earlier upload of this device by this caller with the same idempotency key (found
     /// first), else one with the same SHA-256 by anyone.
     async fn find_upload(
@@ -537,7 +561,20 @@ pub trait Repository: Send + Sync + 'static {
         version: i64,
         actor: &str,
     ) -> StoreResult<Option<ActiveVersion>>;
+    /// The page `filter.limit`, `filter.offset` of the versions matching `filter`, oldest
+    /// first, and how many match in all.
     async fn history(&self, filter: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)>;
+    /// The newest `filter.limit` versions matching `filter` (its offset is not used), oldest
+    /// first: one indexed read, where paging to the end takes a count and a page.
+    async fn latest_history(&self, filter: &HistoryFilter) -> StoreResult<Vec<HistoryRow>>;
+    /// The history row of one version; `None` when it does not exist.
+    async fn history_row(&self, serial: &str, version: i64) -> StoreResult<Option<HistoryRow>>;
+    /// Counts per judged model and station (ordered by both, no model or station first) of the
+    /// newest `filter.limit` versions matching `filter` (`i64::MAX`: all of them).
+    async fn yield_counts(&self, filter: &HistoryFilter) -> StoreResult<Vec<YieldCount>>;
+    /// The largest of the three axes' stage-2 RMS (deg/s) of each of the newest `filter.limit`
+    /// versions matching `filter`, in no particular order.
+    async fn worst_stage2(&self, filter: &HistoryFilter) -> StoreResult<Vec<f64>>;
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>>;
     async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>>;
     /// Sets (replaces) a model's limits.

@@ -18,14 +18,14 @@
 //! extensions); the schema is in `migrations/postgres/`.
 
 use super::rows::{
-    self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HistoryDbRow, LIMITS_SELECT,
-    LimitsRow, PriorRow, RAW_SELECT, RawRow, SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow,
-    VERSION_COLUMNS, VersionRow,
+    self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HISTORY_COLUMNS,
+    HISTORY_FROM, HistoryDbRow, LIMITS_SELECT, LimitsRow, PriorRow, RAW_SELECT, RawRow,
+    SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, VERSION_COLUMNS, VersionRow, YieldDbRow,
 };
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
     NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult,
-    TokenRecord, UploadOutcome, Version, WRITE_BUSY_TIMEOUT, now_rfc3339,
+    TokenRecord, UploadOutcome, Version, WRITE_BUSY_TIMEOUT, YieldCount, now_rfc3339,
 };
 use async_trait::async_trait;
 use sqlx::postgres::{PgConnectOptions, PgConnection, PgPool, PgPoolOptions};
@@ -290,6 +290,11 @@ async fn set_active_in(
     Ok(generation)
 }
 
+/// PostgreSQL's placeholders: `$1`, `$2`, ...
+fn placeholder(n: usize) -> String {
+    format!("${n}")
+}
+
 fn unique_violation(e: &sqlx::Error) -> bool {
     matches!(e, sqlx::Error::Database(d) if d.is_unique_violation())
 }
@@ -343,6 +348,16 @@ impl Repository for PostgresRepository {
             .fetch_optional(&self.pool)
             .await?;
         row.map(Device::try_from).transpose()
+    }
+
+    async fn devices_by_prefix(&self, prefix: &str, limit: i64) -> StoreResult<Vec<Device>> {
+        let end = rows::prefix_end(prefix);
+        let sql = rows::devices_by_prefix_sql(end.is_some(), placeholder);
+        let mut query = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql)).bind(prefix);
+        if let Some(end) = &end {
+            query = query.bind(end);
+        }
+        rows::all(query.bind(limit).fetch_all(&self.pool).await?)
     }
 
     async fn find_upload(
@@ -606,37 +621,75 @@ impl Repository for PostgresRepository {
 
     async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {
         // Each version counts under the model it was judged by, not the device's model now.
-        let filter = "FROM coefficient_sets c \
-             JOIN sessions s ON s.id = c.session_id \
-             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE ($1::text IS NULL OR c.serial = $1) \
-             AND ($2::text IS NULL OR c.judged_model = $2) \
-             AND ($3::text IS NULL OR s.station = $3) \
-             AND ($4::text IS NULL OR c.created_at >= $4) \
-             AND ($5::text IS NULL OR c.created_at < $5)";
-        let sql = format!(
-            "SELECT c.judged_model, s.station, s.operator, {VERSION_COLUMNS} {filter} \
-             ORDER BY c.created_at, c.serial, c.version LIMIT $6 OFFSET $7"
-        );
-        let rows = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
-            .bind(&f.serial)
-            .bind(&f.model)
-            .bind(&f.station)
-            .bind(&f.from)
-            .bind(&f.to)
+        let w = rows::history_where(f, placeholder);
+        let sql = rows::history_page_sql(&w, placeholder);
+        let mut query = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql));
+        for value in &w.values {
+            query = query.bind(value);
+        }
+        let found = query
             .bind(f.limit)
             .bind(f.offset)
             .fetch_all(&self.pool)
             .await?;
-        let (total,): (i64,) = sqlx::query_as(AssertSqlSafe(format!("SELECT COUNT(*) {filter}")))
-            .bind(&f.serial)
-            .bind(&f.model)
-            .bind(&f.station)
-            .bind(&f.from)
-            .bind(&f.to)
-            .fetch_one(&self.pool)
+        let sql = rows::history_count_sql(&w);
+        let mut count = sqlx::query_scalar::<_, i64>(AssertSqlSafe(sql));
+        for value in &w.values {
+            count = count.bind(value);
+        }
+        let total = count.fetch_one(&self.pool).await?;
+        Ok((rows::all(found)?, total))
+    }
+
+    async fn latest_history(&self, f: &HistoryFilter) -> StoreResult<Vec<HistoryRow>> {
+        let w = rows::history_where(f, placeholder);
+        let sql = rows::history_latest_sql(&w, placeholder);
+        let mut query = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql));
+        for value in &w.values {
+            query = query.bind(value);
+        }
+        let mut found: Vec<HistoryRow> =
+            rows::all(query.bind(f.limit).fetch_all(&self.pool).await?)?;
+        found.reverse();
+        Ok(found)
+    }
+
+    async fn history_row(&self, serial: &str, version: i64) -> StoreResult<Option<HistoryRow>> {
+        let sql = format!(
+            "SELECT {HISTORY_COLUMNS} {HISTORY_FROM} WHERE c.serial = $1 AND c.version = $2"
+        );
+        let row = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .bind(version)
+            .fetch_optional(&self.pool)
             .await?;
-        Ok((rows::all(rows)?, total))
+        row.map(HistoryRow::try_from).transpose()
+    }
+
+    async fn yield_counts(&self, f: &HistoryFilter) -> StoreResult<Vec<YieldCount>> {
+        let w = rows::history_where(f, placeholder);
+        let sql = rows::yield_counts_sql(&w, f.limit, placeholder);
+        let mut query = sqlx::query_as::<_, YieldDbRow>(AssertSqlSafe(sql));
+        for value in &w.values {
+            query = query.bind(value);
+        }
+        if f.limit != i64::MAX {
+            query = query.bind(f.limit);
+        }
+        Ok(rows::sorted_counts(query.fetch_all(&self.pool).await?))
+    }
+
+    async fn worst_stage2(&self, f: &HistoryFilter) -> StoreResult<Vec<f64>> {
+        let w = rows::history_where(f, placeholder);
+        let sql = rows::worst_stage2_sql(&w, f.limit, "GREATEST", placeholder);
+        let mut query = sqlx::query_scalar::<_, f64>(AssertSqlSafe(sql));
+        for value in &w.values {
+            query = query.bind(value);
+        }
+        if f.limit != i64::MAX {
+            query = query.bind(f.limit);
+        }
+        Ok(query.fetch_all(&self.pool).await?)
     }
 
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {

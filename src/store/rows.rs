@@ -16,8 +16,9 @@
 
 use super::codec::StoredRaw;
 use super::{
-    AuditEvent, AxisRms, Device, HistoryRow, ModelLimits, NewFit, PriorUpload, RawSession,
-    SessionMeta, StoreError, StoreResult, TokenRecord, UploadOutcome, Version,
+    AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit, PriorUpload,
+    RawSession, SessionMeta, StoreError, StoreResult, TokenRecord, UploadOutcome, Version,
+    YieldCount,
 };
 use serde_json::value::RawValue;
 use sqlx::FromRow;
@@ -389,31 +390,254 @@ impl TryFrom<RawRow> for RawSession {
     }
 }
 
+/// The columns of a history row ([`HistoryDbRow`]): a version with its context, without its
+/// coefficient-set JSON (kilobytes a row, which no history reader needs). `s` is the session.
+pub(super) const HISTORY_COLUMNS: &str = "c.serial, c.version, c.session_id, c.created_at, \
+    c.judged_model, c.station, s.operator, \
+    c.rms_raw_x, c.rms_raw_y, c.rms_raw_z, c.rms_stage1_x, c.rms_stage1_y, c.rms_stage1_z, \
+    c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z, c.reduction_x, c.reduction_y, c.reduction_z, \
+    (c.rejected_reasons IS NOT NULL) AS rejected, (a.version IS NOT NULL) AS active, \
+    c.scale_factor_x, c.scale_factor_y, c.scale_factor_z, c.bias_x, c.bias_y, c.bias_z";
+
+/// The tables a history row is read from ([`HISTORY_COLUMNS`]).
+pub(super) const HISTORY_FROM: &str = "FROM coefficient_sets c \
+    JOIN sessions s ON s.id = c.session_id \
+    LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version";
+
+/// The history's order, oldest first, and newest first.
+pub(super) const HISTORY_ORDER: &str = "ORDER BY c.created_at, c.serial, c.version";
+pub(super) const HISTORY_ORDER_NEWEST: &str =
+    "ORDER BY c.created_at DESC, c.serial DESC, c.version DESC";
+
+/// The conditions of a [`HistoryFilter`] on `coefficient_sets c`, built from constants with a
+/// condition only for each filter set (so the database can answer from the index that fits),
+/// and the values to bind to their placeholders, in order. `placeholder(n)` is the backend's
+/// n-th placeholder (1-based).
+pub(super) struct HistoryWhere {
+    pub sql: String,
+    pub values: Vec<String>,
+}
+
+pub(super) fn history_where(f: &HistoryFilter, placeholder: fn(usize) -> String) -> HistoryWhere {
+    let conditions: [(&str, &Option<String>); 5] = [
+        ("c.serial = ", &f.serial),
+        ("c.judged_model = ", &f.model),
+        ("c.station = ", &f.station),
+        ("c.created_at >= ", &f.from),
+        ("c.created_at < ", &f.to),
+    ];
+    let mut sql = String::new();
+    let mut values = Vec::new();
+    for (condition, value) in conditions {
+        if let Some(value) = value {
+            values.push(value.clone());
+            sql += if values.len() == 1 { "WHERE " } else { " AND " };
+            sql += condition;
+            sql += &placeholder(values.len());
+        }
+    }
+    HistoryWhere { sql, values }
+}
+
+/// The next placeholder after a [`HistoryWhere`]'s values.
+pub(super) fn next_placeholder(w: &HistoryWhere, placeholder: fn(usize) -> String) -> String {
+    placeholder(w.values.len() + 1)
+}
+
+/// The least string greater than every string that starts with `prefix` (bytewise, as both
+/// schemas order serials: UTF-8 bytes order as the code points do), if there is one: the
+/// prefix with its last character that has a successor replaced by it.
+pub(super) fn prefix_end(prefix: &str) -> Option<String> {
+    let mut chars: Vec<char> = prefix.chars().collect();
+    while let Some(last) = chars.pop() {
+        let next = (last as u32 + 1..=char::MAX as u32).find_map(char::from_u32);
+        if let Some(next) = next {
+            chars.push(next);
+            return Some(chars.into_iter().collect());
+        }
+    }
+    None
+}
+
+/// `SELECT` of the devices whose serial starts with a prefix: binds the prefix, the end of its
+/// range if `bounded` ([`prefix_end`]), and a limit.
+pub(super) fn devices_by_prefix_sql(bounded: bool, placeholder: fn(usize) -> String) -> String {
+    let (upper, limit) = if bounded {
+        (
+            format!(" AND d.serial < {}", placeholder(2)),
+            placeholder(3),
+        )
+    } else {
+        (String::new(), placeholder(2))
+    };
+    format!(
+        "{DEVICE_SELECT} WHERE d.serial >= {}{upper} ORDER BY d.serial LIMIT {limit}",
+        placeholder(1)
+    )
+}
+
+/// `SELECT` of a page of the history ([`history_where`]'s values, then limit and offset).
+pub(super) fn history_page_sql(w: &HistoryWhere, placeholder: fn(usize) -> String) -> String {
+    let n = w.values.len();
+    format!(
+        "SELECT {HISTORY_COLUMNS} {HISTORY_FROM} {} {HISTORY_ORDER} LIMIT {} OFFSET {}",
+        w.sql,
+        placeholder(n + 1),
+        placeholder(n + 2)
+    )
+}
+
+/// `SELECT` of how many versions match (no join: every condition is on the version's row).
+pub(super) fn history_count_sql(w: &HistoryWhere) -> String {
+    format!("SELECT COUNT(*) FROM coefficient_sets c {}", w.sql)
+}
+
+/// `SELECT` of the newest versions, newest first (then a limit).
+pub(super) fn history_latest_sql(w: &HistoryWhere, placeholder: fn(usize) -> String) -> String {
+    format!(
+        "SELECT {HISTORY_COLUMNS} {HISTORY_FROM} {} {HISTORY_ORDER_NEWEST} LIMIT {}",
+        w.sql,
+        next_placeholder(w, placeholder)
+    )
+}
+
+/// The versions [`yield_counts_sql`] and [`worst_stage2_sql`] read: all that match (`limit` is
+/// `i64::MAX`: no order needed), else the newest `limit` (a limit follows the values).
+fn newest(w: &HistoryWhere, columns: &str, limit: i64, placeholder: fn(usize) -> String) -> String {
+    if limit == i64::MAX {
+        format!("SELECT {columns} FROM coefficient_sets c {}", w.sql)
+    } else {
+        format!(
+            "SELECT {columns} FROM coefficient_sets c {} {HISTORY_ORDER_NEWEST} LIMIT {}",
+            w.sql,
+            next_placeholder(w, placeholder)
+        )
+    }
+}
+
+/// `SELECT` of the counts per judged model and station ([`YieldDbRow`]); binds a limit after
+/// the values unless `limit` is `i64::MAX`.
+pub(super) fn yield_counts_sql(
+    w: &HistoryWhere,
+    limit: i64,
+    placeholder: fn(usize) -> String,
+) -> String {
+    let versions = newest(
+        w,
+        "c.judged_model, c.station, c.serial, c.rejected_reasons",
+        limit,
+        placeholder,
+    );
+    format!(
+        "SELECT v.judged_model, v.station, COUNT(*) AS versions, \
+         COUNT(DISTINCT v.serial) AS devices, \
+         SUM(CASE WHEN v.rejected_reasons IS NULL THEN 1 ELSE 0 END) AS passed \
+         FROM ({versions}) v GROUP BY v.judged_model, v.station"
+    )
+}
+
+/// `SELECT` of each version's worst stage-2 RMS; `greatest` is the backend's function of the
+/// largest argument (SQLite's `MAX`, PostgreSQL's `GREATEST`). Limit as [`yield_counts_sql`].
+pub(super) fn worst_stage2_sql(
+    w: &HistoryWhere,
+    limit: i64,
+    greatest: &str,
+    placeholder: fn(usize) -> String,
+) -> String {
+    let column = format!("{greatest}(c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z) AS worst");
+    newest(w, &column, limit, placeholder)
+}
+
+/// Sorts counts by model and station, no model or station first (as the services' maps order
+/// `Option`s), whatever order the backend returned them in.
+pub(super) fn sorted_counts(rows: Vec<YieldDbRow>) -> Vec<YieldCount> {
+    let mut counts: Vec<YieldCount> = rows.into_iter().map(YieldCount::from).collect();
+    counts.sort_by(|a, b| (&a.model, &a.station).cmp(&(&b.model, &b.station)));
+    counts
+}
+
 #[derive(FromRow)]
 pub(super) struct HistoryDbRow {
+    serial: String,
+    version: i64,
+    session_id: i64,
+    created_at: String,
     judged_model: Option<String>,
     station: Option<String>,
     operator: Option<String>,
-    #[sqlx(flatten)]
-    v: VersionRow,
+    rms_raw_x: f64,
+    rms_raw_y: f64,
+    rms_raw_z: f64,
+    rms_stage1_x: f64,
+    rms_stage1_y: f64,
+    rms_stage1_z: f64,
+    rms_stage2_x: f64,
+    rms_stage2_y: f64,
+    rms_stage2_z: f64,
+    reduction_x: f64,
+    reduction_y: f64,
+    reduction_z: f64,
+    rejected: bool,
+    active: bool,
+    scale_factor_x: Option<f64>,
+    scale_factor_y: Option<f64>,
+    scale_factor_z: Option<f64>,
+    bias_x: Option<f64>,
+    bias_y: Option<f64>,
+    bias_z: Option<f64>,
 }
 
 impl TryFrom<HistoryDbRow> for HistoryRow {
     type Error = StoreError;
     fn try_from(r: HistoryDbRow) -> StoreResult<Self> {
-        let v = Version::try_from(r.v)?;
+        let key = format!("serial {:?} version {}", r.serial, r.version);
+        let axis = |raw, stage1, stage2, reduction| AxisRms {
+            rms_raw_dps: raw,
+            rms_stage1_dps: stage1,
+            rms_stage2_dps: stage2,
+            reduction_pct: reduction,
+        };
         Ok(HistoryRow {
-            rejected: v.rejected_reasons.is_some(),
-            serial: v.serial,
+            created_at: timestamp("coefficient_sets", "created_at", &key, r.created_at)?,
+            serial: r.serial,
             model: r.judged_model,
             station: r.station,
             operator: r.operator,
-            version: v.version,
-            session_id: v.session_id,
-            created_at: v.created_at,
-            active: v.active,
-            rms: v.rms,
+            version: r.version,
+            session_id: r.session_id,
+            active: r.active,
+            rejected: r.rejected,
+            rms: [
+                axis(r.rms_raw_x, r.rms_stage1_x, r.rms_stage2_x, r.reduction_x),
+                axis(r.rms_raw_y, r.rms_stage1_y, r.rms_stage2_y, r.reduction_y),
+                axis(r.rms_raw_z, r.rms_stage1_z, r.rms_stage2_z, r.reduction_z),
+            ],
+            scale_factor: [r.scale_factor_x, r.scale_factor_y, r.scale_factor_z],
+            bias_dps: [r.bias_x, r.bias_y, r.bias_z],
         })
+    }
+}
+
+/// One model and station of [`super::Repository::yield_counts`].
+#[derive(FromRow)]
+pub(super) struct YieldDbRow {
+    judged_model: Option<String>,
+    station: Option<String>,
+    versions: i64,
+    devices: i64,
+    passed: i64,
+}
+
+impl From<YieldDbRow> for YieldCount {
+    fn from(r: YieldDbRow) -> Self {
+        YieldCount {
+            model: r.judged_model,
+            station: r.station,
+            versions: r.versions,
+            devices: r.devices,
+            passed: r.passed,
+            failed: r.versions - r.passed,
+        }
     }
 }
 
@@ -552,6 +776,31 @@ mod tests {
         assert!(json_text("sessions", "steps_json", &"id 1", "[1, 2".into()).is_err());
         assert!(json_text("sessions", "steps_json", &"id 1", "[1, 2] x".into()).is_err());
         assert!(content_type("sessions", &"id 1", "text/plain".into()).is_err());
+    }
+
+    #[test]
+    fn a_prefix_range_ends_at_the_successor_of_its_last_character() {
+        assert_eq!(prefix_end("SN0099").as_deref(), Some("SN009:"));
+        assert_eq!(prefix_end("a\u{10FFFF}").as_deref(), Some("b"));
+        assert_eq!(prefix_end("\u{D7FF}").as_deref(), Some("\u{E000}"));
+        assert_eq!(prefix_end("\u{10FFFF}"), None);
+        assert_eq!(prefix_end(""), None);
+    }
+
+    #[test]
+    fn history_conditions_are_only_the_filters_set() {
+        let f = HistoryFilter {
+            model: Some("M".into()),
+            to: Some("T".into()),
+            ..HistoryFilter::default()
+        };
+        let w = history_where(&f, |n| format!("${n}"));
+        assert_eq!(w.sql, "WHERE c.judged_model = $1 AND c.created_at < $2");
+        assert_eq!(w.values, ["M", "T"]);
+        assert_eq!(
+            history_where(&HistoryFilter::default(), |n| format!("${n}")).sql,
+            ""
+        );
     }
 
     #[test]

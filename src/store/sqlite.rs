@@ -13,14 +13,14 @@
 //! warned about.
 
 use super::rows::{
-    self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HistoryDbRow, LIMITS_SELECT,
-    LimitsRow, PriorRow, RAW_SELECT, RawRow, SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow,
-    VERSION_COLUMNS, VersionRow,
+    self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HISTORY_COLUMNS,
+    HISTORY_FROM, HistoryDbRow, LIMITS_SELECT, LimitsRow, PriorRow, RAW_SELECT, RawRow,
+    SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, VERSION_COLUMNS, VersionRow, YieldDbRow,
 };
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
     NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult,
-    TokenRecord, UploadOutcome, Version, now_rfc3339,
+    TokenRecord, UploadOutcome, Version, YieldCount, now_rfc3339,
 };
 use async_trait::async_trait;
 use sqlx::sqlite::{
@@ -178,36 +178,51 @@ impl SqliteRepository {
         .fetch_one(&mut **tx)
         .await?;
         let [x, y, z] = fit.rms;
-        sqlx::query(
+        // The session's station and the set's scale factors and biases are kept in columns
+        // for the QA queries, derived here from what is stored.
+        let derived = [
+            ("x", "scale_factor"),
+            ("y", "scale_factor"),
+            ("z", "scale_factor"),
+            ("x", "bias_dps"),
+            ("y", "bias_dps"),
+            ("z", "bias_dps"),
+        ]
+        .map(|(axis, field)| json_number("?6", &format!("$.metrics.axes.{axis}.{field}")))
+        .join(", ");
+        let sql = format!(
             "INSERT INTO coefficient_sets (serial, version, session_id, created_at, created_by, \
              coefficients_json, algorithm_version, rms_raw_x, rms_raw_y, rms_raw_z, \
              rms_stage1_x, rms_stage1_y, rms_stage1_z, rms_stage2_x, rms_stage2_y, rms_stage2_z, \
-             reduction_x, reduction_y, reduction_z, rejected_reasons, judged_model) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-        )
-        .bind(serial)
-        .bind(next)
-        .bind(session_id)
-        .bind(&now)
-        .bind(actor)
-        .bind(&fit.coefficients_json)
-        .bind(&fit.algorithm_version)
-        .bind(x.rms_raw_dps)
-        .bind(y.rms_raw_dps)
-        .bind(z.rms_raw_dps)
-        .bind(x.rms_stage1_dps)
-        .bind(y.rms_stage1_dps)
-        .bind(z.rms_stage1_dps)
-        .bind(x.rms_stage2_dps)
-        .bind(y.rms_stage2_dps)
-        .bind(z.rms_stage2_dps)
-        .bind(x.reduction_pct)
-        .bind(y.reduction_pct)
-        .bind(z.reduction_pct)
-        .bind(fit.rejected_reasons.as_ref().map(|r| rows::reasons_json(r)))
-        .bind(judged_model)
-        .execute(&mut **tx)
-        .await?;
+             reduction_x, reduction_y, reduction_z, rejected_reasons, judged_model, station, \
+             scale_factor_x, scale_factor_y, scale_factor_z, bias_x, bias_y, bias_z) \
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, \
+             ?18, ?19, ?20, ?21, (SELECT station FROM sessions WHERE id = ?3), {derived})"
+        );
+        sqlx::query(AssertSqlSafe(sql))
+            .bind(serial)
+            .bind(next)
+            .bind(session_id)
+            .bind(&now)
+            .bind(actor)
+            .bind(&fit.coefficients_json)
+            .bind(&fit.algorithm_version)
+            .bind(x.rms_raw_dps)
+            .bind(y.rms_raw_dps)
+            .bind(z.rms_raw_dps)
+            .bind(x.rms_stage1_dps)
+            .bind(y.rms_stage1_dps)
+            .bind(z.rms_stage1_dps)
+            .bind(x.rms_stage2_dps)
+            .bind(y.rms_stage2_dps)
+            .bind(z.rms_stage2_dps)
+            .bind(x.reduction_pct)
+            .bind(y.reduction_pct)
+            .bind(z.reduction_pct)
+            .bind(fit.rejected_reasons.as_ref().map(|r| rows::reasons_json(r)))
+            .bind(judged_model)
+            .execute(&mut **tx)
+            .await?;
         audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
         // A rejected version is stored but the device keeps what it had.
         let generation = if fit.rejected_reasons.is_none() {
@@ -332,6 +347,20 @@ async fn set_active_in(
     Ok(generation)
 }
 
+/// SQLite's placeholders are `?`, numbered by their order.
+fn placeholder(_: usize) -> String {
+    "?".into()
+}
+
+/// SQL of the number at `path` of the JSON text bound to `param`, NULL if the text is not JSON
+/// or holds no number there (as migrations/sqlite/20261216000001_history_columns.sql backfills).
+fn json_number(param: &str, path: &str) -> String {
+    format!(
+        "CASE WHEN json_valid({param}) AND json_type({param}, '{path}') IN ('integer', 'real') \
+         THEN json_extract({param}, '{path}') END"
+    )
+}
+
 fn unique_violation(e: &sqlx::Error) -> bool {
     matches!(e, sqlx::Error::Database(d) if d.is_unique_violation())
 }
@@ -367,6 +396,16 @@ impl Repository for SqliteRepository {
             .fetch_optional(&self.reader)
             .await?;
         row.map(Device::try_from).transpose()
+    }
+
+    async fn devices_by_prefix(&self, prefix: &str, limit: i64) -> StoreResult<Vec<Device>> {
+        let end = rows::prefix_end(prefix);
+        let sql = rows::devices_by_prefix_sql(end.is_some(), placeholder);
+        let mut query = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql)).bind(prefix);
+        if let Some(end) = &end {
+            query = query.bind(end);
+        }
+        rows::all(query.bind(limit).fetch_all(&self.reader).await?)
     }
 
     async fn find_upload(
@@ -618,35 +657,74 @@ impl Repository for SqliteRepository {
 
     async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {
         // Each version counts under the model it was judged by, not the device's model now.
-        let filter = "FROM coefficient_sets c \
-             JOIN sessions s ON s.id = c.session_id \
-             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE (?1 IS NULL OR c.serial = ?1) AND (?2 IS NULL OR c.judged_model = ?2) \
-             AND (?3 IS NULL OR s.station = ?3) AND (?4 IS NULL OR c.created_at >= ?4) \
-             AND (?5 IS NULL OR c.created_at < ?5)";
-        let sql = format!(
-            "SELECT c.judged_model, s.station, s.operator, {VERSION_COLUMNS} {filter} \
-             ORDER BY c.created_at, c.serial, c.version LIMIT ?6 OFFSET ?7"
-        );
-        let rows = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
-            .bind(&f.serial)
-            .bind(&f.model)
-            .bind(&f.station)
-            .bind(&f.from)
-            .bind(&f.to)
+        let w = rows::history_where(f, placeholder);
+        let sql = rows::history_page_sql(&w, placeholder);
+        let mut query = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql));
+        for value in &w.values {
+            query = query.bind(value);
+        }
+        let found = query
             .bind(f.limit)
             .bind(f.offset)
             .fetch_all(&self.reader)
             .await?;
-        let (total,): (i64,) = sqlx::query_as(AssertSqlSafe(format!("SELECT COUNT(*) {filter}")))
-            .bind(&f.serial)
-            .bind(&f.model)
-            .bind(&f.station)
-            .bind(&f.from)
-            .bind(&f.to)
-            .fetch_one(&self.reader)
+        let sql = rows::history_count_sql(&w);
+        let mut count = sqlx::query_scalar::<_, i64>(AssertSqlSafe(sql));
+        for value in &w.values {
+            count = count.bind(value);
+        }
+        let total = count.fetch_one(&self.reader).await?;
+        Ok((rows::all(found)?, total))
+    }
+
+    async fn latest_history(&self, f: &HistoryFilter) -> StoreResult<Vec<HistoryRow>> {
+        let w = rows::history_where(f, placeholder);
+        let sql = rows::history_latest_sql(&w, placeholder);
+        let mut query = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql));
+        for value in &w.values {
+            query = query.bind(value);
+        }
+        let mut found: Vec<HistoryRow> =
+            rows::all(query.bind(f.limit).fetch_all(&self.reader).await?)?;
+        found.reverse();
+        Ok(found)
+    }
+
+    async fn history_row(&self, serial: &str, version: i64) -> StoreResult<Option<HistoryRow>> {
+        let sql =
+            format!("SELECT {HISTORY_COLUMNS} {HISTORY_FROM} WHERE c.serial = ? AND c.version = ?");
+        let row = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
+            .bind(serial)
+            .bind(version)
+            .fetch_optional(&self.reader)
             .await?;
-        Ok((rows::all(rows)?, total))
+        row.map(HistoryRow::try_from).transpose()
+    }
+
+    async fn yield_counts(&self, f: &HistoryFilter) -> StoreResult<Vec<YieldCount>> {
+        let w = rows::history_where(f, placeholder);
+        let sql = rows::yield_counts_sql(&w, f.limit, placeholder);
+        let mut query = sqlx::query_as::<_, YieldDbRow>(AssertSqlSafe(sql));
+        for value in &w.values {
+            query = query.bind(value);
+        }
+        if f.limit != i64::MAX {
+            query = query.bind(f.limit);
+        }
+        Ok(rows::sorted_counts(query.fetch_all(&self.reader).await?))
+    }
+
+    async fn worst_stage2(&self, f: &HistoryFilter) -> StoreResult<Vec<f64>> {
+        let w = rows::history_where(f, placeholder);
+        let sql = rows::worst_stage2_sql(&w, f.limit, "MAX", placeholder);
+        let mut query = sqlx::query_scalar::<_, f64>(AssertSqlSafe(sql));
+        for value in &w.values {
+            query = query.bind(value);
+        }
+        if f.limit != i64::MAX {
+            query = query.bind(f.limit);
+        }
+        Ok(query.fetch_all(&self.reader).await?)
     }
 
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {

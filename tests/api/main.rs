@@ -10,6 +10,7 @@ mod api_auth;
 mod api_concurrency;
 mod api_connections;
 mod api_control;
+mod api_dashboard;
 mod api_errors;
 mod api_ingest_fuzz;
 mod api_lifecycle;

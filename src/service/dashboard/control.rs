@@ -5,7 +5,7 @@
 //! One point per session (the version first fitted from it: refits do not add points), the
 //! most recent [`CONTROL_POINTS`] of the station and of the other stations.
 
-use super::{CONTROL_POINTS, coefficient_set, last_rows};
+use super::{CONTROL_POINTS, coefficient_set};
 use crate::calib::axis::Axis;
 use crate::qa::control::{self, ControlLimits, Drift, Rule};
 use crate::service::Service;
@@ -88,7 +88,21 @@ pub struct ControlChart {
 type Figures = [[f64; 3]; 3];
 const METRICS: [&str; 3] = ["scale_factor", "bias_dps", "rms_stage2_dps"];
 
+/// A point's figures: scale factor and bias from the version's columns, or, where a column is
+/// empty (a set that did not hold the number as one), from its coefficient set, whose reading
+/// names what is wrong with it.
 async fn figures(repo: &dyn Repository, row: &HistoryRow) -> Result<Option<Figures>, ServiceError> {
+    let stage2 = [0, 1, 2].map(|i| row.rms[i].rms_stage2_dps);
+    if let (Some(sx), Some(sy), Some(sz), Some(bx), Some(by), Some(bz)) = (
+        row.scale_factor[0],
+        row.scale_factor[1],
+        row.scale_factor[2],
+        row.bias_dps[0],
+        row.bias_dps[1],
+        row.bias_dps[2],
+    ) {
+        return Ok(Some([[sx, sy, sz], [bx, by, bz], stage2]));
+    }
     let Some(v) = repo.version(&row.serial, row.version).await? else {
         return Ok(None);
     };
@@ -97,7 +111,7 @@ async fn figures(repo: &dyn Repository, row: &HistoryRow) -> Result<Option<Figur
     Ok(Some([
         axes.map(|a| set.metrics.axes[a].scale_factor),
         axes.map(|a| set.metrics.axes[a].bias_dps),
-        [0, 1, 2].map(|i| row.rms[i].rms_stage2_dps),
+        stage2,
     ]))
 }
 
@@ -114,15 +128,16 @@ pub async fn control_chart(
     q: &ControlQuery,
 ) -> Result<ControlChart, ServiceError> {
     let repo = service.repository().as_ref();
-    let by_station = |model: Option<String>| HistoryFilter {
+    let by_station = |model: Option<String>, limit: i64| HistoryFilter {
         station: Some(q.station.clone()),
         model,
+        limit,
         ..HistoryFilter::default()
     };
     let model = match &q.model {
         Some(m) => Some(m.clone()),
         None => {
-            last_rows(repo, by_station(None), 1)
+            repo.latest_history(&by_station(None, 1))
                 .await?
                 .pop()
                 .ok_or_else(|| {
@@ -131,7 +146,10 @@ pub async fn control_chart(
                 .model
         }
     };
-    let rows = first_per_session(last_rows(repo, by_station(model.clone()), CONTROL_POINTS).await?);
+    let rows = first_per_session(
+        repo.latest_history(&by_station(model.clone(), CONTROL_POINTS))
+            .await?,
+    );
     let mut points = Vec::with_capacity(rows.len());
     let mut values: Vec<Figures> = Vec::with_capacity(rows.len());
     for row in &rows {
@@ -147,15 +165,13 @@ pub async fn control_chart(
     }
     // The other stations' devices of the model; twice the bound, since the station's own rows
     // are among the model's.
-    let model_rows = last_rows(
-        repo,
-        HistoryFilter {
+    let model_rows = repo
+        .latest_history(&HistoryFilter {
             model: model.clone(),
+            limit: 2 * CONTROL_POINTS,
             ..HistoryFilter::default()
-        },
-        2 * CONTROL_POINTS,
-    )
-    .await?;
+        })
+        .await?;
     let mut others: Vec<Figures> = Vec::new();
     let other_rows: Vec<HistoryRow> = first_per_session(model_rows)
         .into_iter()

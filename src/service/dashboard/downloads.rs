@@ -1,12 +1,11 @@
 //! What a version's downloads hold: its JSON, its signed binary form, its raw session.
 
-use super::{coefficient_set, no_version};
-use crate::firmware::FirmwareSet;
+use super::no_version;
 use crate::service::Service;
+use crate::service::cache::signed_binary as signed_binary_of;
 use crate::service::documents::VersionBody;
 use crate::service::error::ServiceError;
 use crate::service::sessions::RawBytes;
-use crate::signing::Keypair;
 use crate::store::{Repository, Version};
 
 async fn stored(repo: &dyn Repository, serial: &str, number: i64) -> Result<Version, ServiceError> {
@@ -23,20 +22,16 @@ pub async fn json(service: &Service, serial: &str, number: i64) -> Result<Vec<u8
         .map_err(|e| ServiceError::internal("the version document", e))
 }
 
-/// The signed binary form (docs/firmware-format.md) of any version, active or not.
+/// The signed binary form (docs/firmware-format.md) of any version, active or not, signed with
+/// the server's key where the device fetch signs ([`crate::service::cache::signed_binary`]).
 pub async fn signed_binary(
     service: &Service,
-    key: &Keypair,
     serial: &str,
     number: i64,
 ) -> Result<Vec<u8>, ServiceError> {
     let repo = service.repository().as_ref();
     let v = stored(repo, serial, number).await?;
-    let set = coefficient_set(&v)?;
-    let n = u32::try_from(number)
-        .map_err(|_| ServiceError::Invalid(format!("version {number} exceeds u32")))?;
-    key.sign_binary(&FirmwareSet::from_set(serial, n, &set))
-        .map_err(|e| ServiceError::internal("the binary form of a coefficient set", e))
+    signed_binary_of(&v, service.signing_key())
 }
 
 /// The session of the device as uploaded (the client's gzip as sent, else the exact bytes), by

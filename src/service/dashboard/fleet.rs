@@ -1,12 +1,13 @@
 //! The fleet page: recent uploads, yield per model and station over a period, the distribution
 //! of stage-2 RMS, and a serial-number search.
 
-use super::{FLEET_ROWS, RECENT_UPLOADS, SEARCH_RESULTS, last_rows};
+use super::{FLEET_ROWS, RECENT_UPLOADS, SEARCH_RESULTS};
 use crate::service::Service;
 use crate::service::error::ServiceError;
-use crate::store::{Device, HistoryFilter, HistoryRow};
+use crate::service::qa::QaQuery;
+use crate::service::values::QaTime;
+use crate::store::{Device, HistoryRow, YieldCount};
 use serde::Serialize;
-use std::collections::BTreeMap;
 
 /// Bins of the stage-2 RMS histogram.
 pub const RMS_BINS: usize = 24;
@@ -70,68 +71,56 @@ pub fn histogram(values: &[f64], bins: usize) -> RmsHistogram {
     }
 }
 
-pub fn yields(rows: &[HistoryRow]) -> Vec<YieldRow> {
-    // (model, station) -> (passed, failed)
-    type Group<'a> = (Option<&'a str>, Option<&'a str>);
-    let mut groups: BTreeMap<Group, (usize, usize)> = BTreeMap::new();
-    for r in rows {
-        let g = groups
-            .entry((r.model.as_deref(), r.station.as_deref()))
-            .or_default();
-        if r.rejected {
-            g.1 += 1;
-        } else {
-            g.0 += 1;
-        }
-    }
-    groups
-        .into_iter()
-        .map(|((model, station), (passed, failed))| YieldRow {
-            model: model.map(str::to_string),
-            station: station.map(str::to_string),
-            versions: passed + failed,
-            passed,
-            failed,
-            yield_pct: 100.0 * passed as f64 / (passed + failed).max(1) as f64,
+/// The yield rows of the counts per model and station.
+fn yields(counts: &[YieldCount]) -> Vec<YieldRow> {
+    let size = |n: i64| usize::try_from(n).unwrap_or(0);
+    counts
+        .iter()
+        .map(|c| YieldRow {
+            model: c.model.clone(),
+            station: c.station.clone(),
+            versions: size(c.versions),
+            passed: size(c.passed),
+            failed: size(c.failed),
+            yield_pct: 100.0 * c.passed as f64 / c.versions.max(1) as f64,
         })
         .collect()
 }
 
+/// A bound of the period, as the QA API reads one.
+fn bound(name: &str, value: &Option<String>) -> Result<Option<QaTime>, ServiceError> {
+    value.as_deref().map(|v| QaTime::parse(name, v)).transpose()
+}
+
 pub async fn fleet(service: &Service, q: &FleetQuery) -> Result<FleetView, ServiceError> {
     let repo = service.repository().as_ref();
-    let period = HistoryFilter {
-        from: q.from.clone(),
-        to: q.to.clone(),
-        ..HistoryFilter::default()
+    let period = QaQuery {
+        from: bound("from", &q.from)?,
+        to: bound("to", &q.to)?,
+        ..QaQuery::default()
     };
-    let rows = last_rows(repo, period, FLEET_ROWS).await?;
-    let recent = rows
-        .iter()
-        .rev()
-        .take(RECENT_UPLOADS as usize)
-        .cloned()
-        .collect();
-    let worst: Vec<f64> = rows
-        .iter()
-        .map(|r| r.rms.iter().map(|a| a.rms_stage2_dps).fold(0.0, f64::max))
-        .collect();
+    // The yield and the distribution of the period's latest FLEET_ROWS versions, counted by
+    // the QA use case (the same as GET /api/v1/qa/summary).
+    let counts = service.qa_yield(&period, Some(FLEET_ROWS)).await?;
+    let worst = service.qa_worst_stage2(&period, Some(FLEET_ROWS)).await?;
+    let mut recent = service.latest_history(&period, RECENT_UPLOADS).await?;
+    recent.reverse();
     let (matches, exact) = match q.search.as_deref().map(str::trim) {
         Some(s) if !s.is_empty() => {
-            let devices = repo.list_devices().await?;
-            let exact = devices.iter().any(|d| d.serial == s).then(|| s.to_string());
-            let found = devices
-                .into_iter()
-                .filter(|d| d.serial.starts_with(s))
-                .take(SEARCH_RESULTS)
-                .collect();
+            let found = repo.devices_by_prefix(s, SEARCH_RESULTS as i64).await?;
+            // The serial itself sorts first of those it is a prefix of.
+            let exact = found
+                .first()
+                .filter(|d| d.serial == s)
+                .map(|d| d.serial.clone());
             (Some(found), exact)
         }
         _ => (None, None),
     };
     Ok(FleetView {
         recent,
-        versions: rows.len(),
-        yields: yields(&rows),
+        versions: usize::try_from(counts.iter().map(|c| c.versions).sum::<i64>()).unwrap_or(0),
+        yields: yields(&counts),
         rms: histogram(&worst, RMS_BINS),
         matches,
         exact,

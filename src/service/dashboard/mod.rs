@@ -12,7 +12,7 @@ pub mod version;
 
 use crate::calib::coefficients::CoefficientSet;
 use crate::service::error::ServiceError;
-use crate::store::{HistoryFilter, HistoryRow, Repository, StoreError, Version};
+use crate::store::Version;
 
 /// Uploads listed on the fleet page.
 pub const RECENT_UPLOADS: i64 = 20;
@@ -20,20 +20,13 @@ pub const RECENT_UPLOADS: i64 = 20;
 pub const SEARCH_RESULTS: usize = 50;
 /// The most recent points of a control chart (per station, and of the other stations).
 pub const CONTROL_POINTS: i64 = 200;
-/// The most recent versions of a period that the fleet page's yield and histogram count.
+/// The most recent versions of a period that the fleet page's yield and histogram count (counted
+/// by the database, from an index).
 pub const FLEET_ROWS: i64 = 5_000;
 
 /// The coefficient set of a stored version.
 pub fn coefficient_set(v: &Version) -> Result<CoefficientSet, ServiceError> {
-    serde_json::from_str(&v.coefficients_json).map_err(|e| {
-        StoreError::Corrupt {
-            table: "coefficient_sets",
-            column: "coefficients_json",
-            key: format!("serial {:?} version {}", v.serial, v.version),
-            reason: format!("not a coefficient set: {e}"),
-        }
-        .into()
-    })
+    crate::service::cache::stored_set(v)
 }
 
 pub fn no_device(serial: &str) -> ServiceError {
@@ -42,18 +35,4 @@ pub fn no_device(serial: &str) -> ServiceError {
 
 pub fn no_version(serial: &str, version: i64) -> ServiceError {
     ServiceError::NotFound(format!("device {serial:?} has no version {version}"))
-}
-
-/// The last `limit` rows matching `filter`, oldest first.
-pub(crate) async fn last_rows(
-    repo: &dyn Repository,
-    mut filter: HistoryFilter,
-    limit: i64,
-) -> Result<Vec<HistoryRow>, ServiceError> {
-    filter.limit = 1;
-    filter.offset = 0;
-    let (_, total) = repo.history(&filter).await?;
-    filter.limit = limit;
-    filter.offset = (total - limit).max(0);
-    Ok(repo.history(&filter).await?.0)
 }

@@ -9,7 +9,7 @@ use crate::calib::metrics::{self, SessionMetrics};
 use crate::calib::steps::Step;
 use crate::service::Service;
 use crate::service::error::ServiceError;
-use crate::store::{HistoryFilter, Repository, SessionMeta, StoreError, Version};
+use crate::store::{Repository, SessionMeta, StoreError, Version};
 use serde::Serialize;
 
 /// One axis's error-against-rate curves: the steps exciting it, by rate.
@@ -135,17 +135,10 @@ pub async fn version(
         .ok_or_else(|| no_version(serial, number))?;
     let set = coefficient_set(&version)?;
     // The model the version was judged by is in its history row.
-    let (rows, _) = repo
-        .history(&HistoryFilter {
-            serial: Some(serial.to_string()),
-            limit: i64::MAX,
-            ..HistoryFilter::default()
-        })
-        .await?;
-    let model = rows
-        .iter()
-        .find(|r| r.version == number)
-        .and_then(|r| r.model.clone())
+    let model = repo
+        .history_row(serial, number)
+        .await?
+        .and_then(|r| r.model)
         .or(device.model);
     let limits = service.limits_of(model.as_deref()).await?;
     let violations = limits

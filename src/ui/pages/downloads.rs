@@ -48,13 +48,7 @@ pub async fn binary(
 ) -> Response {
     let result = async {
         let serial = serial(&raw)?;
-        let body = downloads::signed_binary(
-            &ui.app.service,
-            ui.app.service.signing_key(),
-            serial.as_str(),
-            number,
-        )
-        .await?;
+        let body = downloads::signed_binary(&ui.app.service, serial.as_str(), number).await?;
         Ok::<_, ApiError>(file(
             "application/octet-stream",
             format!("{}-v{number}.bin", serial.as_str()),
