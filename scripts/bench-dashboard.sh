@@ -4,6 +4,9 @@
 # binary, signs in, and times each page N times with curl (the compare page judges a version on
 # its own session: the seed gives each device one): the median time to the first byte on
 # 127.0.0.1, which is the server's time to render plus a loopback round trip.
+# The database is a new SQLite file, or the empty database that BENCH_DATABASE names (e.g. on
+# PostgreSQL: bash scripts/with-postgres.sh bash -c
+#   'BENCH_DATABASE=$GYROCAL_TEST_POSTGRES bash scripts/bench-dashboard.sh 10000 21').
 #   bash scripts/bench-dashboard.sh [DEVICES=10000] [N=21]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -12,7 +15,7 @@ N="${2:-21}"
 DIR="$(mktemp -d)"
 trap 'kill "$SERVER" 2>/dev/null || true; rm -rf "$DIR"' EXIT
 cargo build --release --locked --quiet --example seed_dashboard --bin gyrocal
-DB="sqlite://$DIR/bench.db"
+DB="${BENCH_DATABASE:-sqlite://$DIR/bench.db}"
 /usr/bin/time -f "seed: %e s, %M KiB" ./target/release/examples/seed_dashboard "$DB" "$DEVICES" 5
 TOKEN="$(./target/release/gyrocal token create --database "$DB" --role admin --name bench | tail -1)"
 ./target/release/gyrocal serve --database "$DB" --listen 127.0.0.1:18650 \
