@@ -18,6 +18,7 @@ pub mod metrics;
 pub mod qa;
 pub mod refit;
 pub mod sessions;
+pub mod signin;
 pub mod tokens;
 pub mod upload;
 pub mod values;

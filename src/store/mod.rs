@@ -497,6 +497,25 @@ pub struct ModelLimits {
     pub updated_by: String,
 }
 
+/// A dashboard sign-in session to store.
+#[derive(Clone, Debug)]
+pub struct NewUiSession {
+    /// SHA-256 (hex) of the session's id, which only the browser's cookie holds.
+    pub id_sha256: String,
+    /// The token that signed in.
+    pub token_id: i64,
+    pub csrf: String,
+    /// RFC 3339 UTC as [`now_rfc3339`] writes it.
+    pub expires_at: String,
+}
+
+/// A stored dashboard session: its CSRF token and the token behind it (revoked or not).
+#[derive(Clone, Debug, PartialEq)]
+pub struct UiSession {
+    pub csrf: String,
+    pub token: TokenRecord,
+}
+
 /// A token to store.
 #[derive(Clone, Debug)]
 pub struct NewToken {
@@ -587,6 +606,18 @@ pub trait Repository: Send + Sync + 'static {
     /// Revokes the token named `name`; `None` when there is none; revoking twice keeps the
     /// first time.
     async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>>;
+    /// Stores a dashboard session, first dropping the sessions expired at `now` and, if `max`
+    /// or more are left, those closest to expiry, so that at most `max` are kept.
+    async fn insert_ui_session(
+        &self,
+        session: NewUiSession,
+        now: &str,
+        max: i64,
+    ) -> StoreResult<()>;
+    /// The session whose id has this SHA-256, unless it expired by `now`.
+    async fn ui_session(&self, id_sha256: &str, now: &str) -> StoreResult<Option<UiSession>>;
+    /// Ends the session whose id has this SHA-256 (none: nothing to do).
+    async fn delete_ui_session(&self, id_sha256: &str) -> StoreResult<()>;
     /// Closes the connections (SQLite: checkpointing the WAL). Calls after it fail.
     async fn close(&self);
     /// What any process commits to the shared database, for the caches of a server with

@@ -20,12 +20,14 @@
 use super::rows::{
     self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HISTORY_COLUMNS,
     HISTORY_FROM, HistoryDbRow, LIMITS_SELECT, LimitsRow, PriorRow, RAW_SELECT, RawRow,
-    SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, VERSION_COLUMNS, VersionRow, YieldDbRow,
+    SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, UI_SESSION_COLUMNS, UiSessionRow,
+    VERSION_COLUMNS, VersionRow, YieldDbRow,
 };
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
-    NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult,
-    TokenRecord, UploadOutcome, Version, WRITE_BUSY_TIMEOUT, YieldCount, now_rfc3339,
+    NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository, SessionMeta,
+    StoreError, StoreResult, TokenRecord, UiSession, UploadOutcome, Version, WRITE_BUSY_TIMEOUT,
+    YieldCount, now_rfc3339,
 };
 use async_trait::async_trait;
 use sqlx::postgres::{PgConnectOptions, PgConnection, PgPool, PgPoolOptions};
@@ -786,6 +788,65 @@ impl Repository for PostgresRepository {
         .bind(&l.updated_by)
         .execute(&self.pool)
         .await?;
+        Ok(())
+    }
+
+    async fn insert_ui_session(
+        &self,
+        session: NewUiSession,
+        now: &str,
+        max: i64,
+    ) -> StoreResult<()> {
+        let mut tx = self.pool.begin().await?;
+        // One sign-in at a time across replicas, so that the bound holds.
+        sqlx::query("LOCK TABLE ui_sessions IN SHARE ROW EXCLUSIVE MODE")
+            .execute(&mut *tx)
+            .await?;
+        sqlx::query("DELETE FROM ui_sessions WHERE expires_at <= $1")
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        sqlx::query(
+            "DELETE FROM ui_sessions WHERE id_sha256 IN (SELECT id_sha256 FROM ui_sessions \
+             ORDER BY expires_at, id_sha256 \
+             LIMIT GREATEST((SELECT COUNT(*) FROM ui_sessions) - $1 + 1, 0))",
+        )
+        .bind(max)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query(
+            "INSERT INTO ui_sessions (id_sha256, token_id, csrf, expires_at) \
+             VALUES ($1, $2, $3, $4)",
+        )
+        .bind(&session.id_sha256)
+        .bind(session.token_id)
+        .bind(&session.csrf)
+        .bind(&session.expires_at)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn ui_session(&self, id_sha256: &str, now: &str) -> StoreResult<Option<UiSession>> {
+        let sql = format!(
+            "SELECT {UI_SESSION_COLUMNS} FROM ui_sessions s \
+             JOIN api_tokens t ON t.id = s.token_id \
+             WHERE s.id_sha256 = $1 AND s.expires_at > $2"
+        );
+        let row = sqlx::query_as::<_, UiSessionRow>(AssertSqlSafe(sql))
+            .bind(id_sha256)
+            .bind(now)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.map(UiSession::try_from).transpose()
+    }
+
+    async fn delete_ui_session(&self, id_sha256: &str) -> StoreResult<()> {
+        sqlx::query("DELETE FROM ui_sessions WHERE id_sha256 = $1")
+            .bind(id_sha256)
+            .execute(&self.pool)
+            .await?;
         Ok(())
     }
 

@@ -670,6 +670,28 @@ impl TryFrom<TokenRow> for TokenRecord {
     }
 }
 
+/// The columns of a dashboard session with its token ([`UiSessionRow`]; `s` the session, `t`
+/// the token).
+pub(super) const UI_SESSION_COLUMNS: &str =
+    "s.csrf, t.id, t.name, t.role, t.serial_prefix, t.created_at, t.revoked_at";
+
+#[derive(FromRow)]
+pub(super) struct UiSessionRow {
+    csrf: String,
+    #[sqlx(flatten)]
+    token: TokenRow,
+}
+
+impl TryFrom<UiSessionRow> for super::UiSession {
+    type Error = StoreError;
+    fn try_from(r: UiSessionRow) -> StoreResult<Self> {
+        Ok(super::UiSession {
+            csrf: r.csrf,
+            token: r.token.try_into()?,
+        })
+    }
+}
+
 #[derive(FromRow)]
 pub(super) struct AuditRow {
     id: i64,

@@ -15,12 +15,14 @@
 use super::rows::{
     self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HISTORY_COLUMNS,
     HISTORY_FROM, HistoryDbRow, LIMITS_SELECT, LimitsRow, PriorRow, RAW_SELECT, RawRow,
-    SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, VERSION_COLUMNS, VersionRow, YieldDbRow,
+    SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, UI_SESSION_COLUMNS, UiSessionRow,
+    VERSION_COLUMNS, VersionRow, YieldDbRow,
 };
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
-    NewToken, NewUpload, PriorUpload, RawSession, Repository, SessionMeta, StoreError, StoreResult,
-    TokenRecord, UploadOutcome, Version, YieldCount, now_rfc3339,
+    NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository, SessionMeta,
+    StoreError, StoreResult, TokenRecord, UiSession, UploadOutcome, Version, YieldCount,
+    now_rfc3339,
 };
 use async_trait::async_trait;
 use sqlx::sqlite::{
@@ -821,6 +823,61 @@ impl Repository for SqliteRepository {
         .bind(&l.updated_by)
         .execute(&self.writer)
         .await?;
+        Ok(())
+    }
+
+    async fn insert_ui_session(
+        &self,
+        session: NewUiSession,
+        now: &str,
+        max: i64,
+    ) -> StoreResult<()> {
+        let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
+        sqlx::query("DELETE FROM ui_sessions WHERE expires_at <= ?")
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        sqlx::query(
+            "DELETE FROM ui_sessions WHERE id_sha256 IN (SELECT id_sha256 FROM ui_sessions \
+             ORDER BY expires_at, id_sha256 \
+             LIMIT MAX((SELECT COUNT(*) FROM ui_sessions) - ? + 1, 0))",
+        )
+        .bind(max)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query(
+            "INSERT INTO ui_sessions (id_sha256, token_id, csrf, expires_at) \
+             VALUES (?, ?, ?, ?)",
+        )
+        .bind(&session.id_sha256)
+        .bind(session.token_id)
+        .bind(&session.csrf)
+        .bind(&session.expires_at)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn ui_session(&self, id_sha256: &str, now: &str) -> StoreResult<Option<UiSession>> {
+        let sql = format!(
+            "SELECT {UI_SESSION_COLUMNS} FROM ui_sessions s \
+             JOIN api_tokens t ON t.id = s.token_id \
+             WHERE s.id_sha256 = ? AND s.expires_at > ?"
+        );
+        let row = sqlx::query_as::<_, UiSessionRow>(AssertSqlSafe(sql))
+            .bind(id_sha256)
+            .bind(now)
+            .fetch_optional(&self.reader)
+            .await?;
+        row.map(UiSession::try_from).transpose()
+    }
+
+    async fn delete_ui_session(&self, id_sha256: &str) -> StoreResult<()> {
+        sqlx::query("DELETE FROM ui_sessions WHERE id_sha256 = ?")
+            .bind(id_sha256)
+            .execute(&self.writer)
+            .await?;
         Ok(())
     }
 

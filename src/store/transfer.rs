@@ -44,7 +44,8 @@ struct Table {
 
 use Kind::{Bool, Bytes, Int, Real, Text};
 
-/// Every table of the schema, parents before children (the foreign keys hold at every insert).
+/// Every table of the schema, parents before children (the foreign keys hold at every insert),
+/// but `ui_sessions`: dashboard sign-ins are not moved (users sign in again).
 const TABLES: &[Table] = &[
     Table {
         name: "devices",

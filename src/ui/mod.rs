@@ -15,26 +15,22 @@ use axum::Router;
 use axum::extract::DefaultBodyLimit;
 use axum::response::Redirect;
 use axum::routing::get;
-use std::sync::Arc;
 
 pub use session::{COOKIE, MAX_SESSIONS, SESSION_TTL};
 
 /// The largest form the dashboard accepts (sign-in, activation): 16 KiB.
 pub const FORM_LIMIT: usize = 16 * 1024;
 
-/// What the dashboard's handlers reach: the application and the sign-in sessions.
+/// What the dashboard's handlers reach: the application (whose service keeps the sign-in
+/// sessions).
 #[derive(Clone)]
 pub struct UiState {
     pub app: AppState,
-    sessions: Arc<session::Sessions>,
 }
 
 /// The dashboard's routes (`/` and `/ui/...`), ready to merge into the application's router.
 pub fn router(app: AppState) -> Router<AppState> {
-    let ui = UiState {
-        app,
-        sessions: Arc::default(),
-    };
+    let ui = UiState { app };
     let pages = Router::new()
         .route("/ui/", get(pages::fleet::page))
         .route(

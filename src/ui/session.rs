@@ -1,12 +1,13 @@
-//! Dashboard sign-in: a token is given once, on the sign-in form; the server keeps the session
-//! (caller, CSRF token, expiry) in memory and the browser a random id in a cookie that is
-//! `HttpOnly`, `SameSite=Strict`, `Path=/ui` and `Secure` when the request came over TLS (as a
+//! Dashboard sign-in: a token is given once, on the sign-in form; the session (caller, CSRF
+//! token, expiry) is kept in the database ([`crate::service::signin`]), so every replica serves a
+//! signed-in browser, and the browser keeps a random id in a cookie that is `HttpOnly`,
+//! `SameSite=Strict`, `Path=/ui` and `Secure` when the request came over TLS (as a
 //! TLS-terminating proxy says with `X-Forwarded-Proto: https`).
 //!
 //! Only `qa` and `admin` tokens may sign in. A session lasts [`SESSION_TTL`] and ends at sign-out;
-//! the token behind it is looked up again on every page (through the token cache), so revoking
-//! it ends the session within the cache's TTL. At most [`MAX_SESSIONS`] sessions are kept: the
-//! one closest to expiry is dropped for a new one.
+//! the token behind it is read again with the session on every page, so revoking it ends the
+//! session at once. At most [`MAX_SESSIONS`] sessions are kept: those closest to expiry are
+//! dropped for a new one.
 
 use super::UiState;
 use crate::auth::Role;
@@ -14,23 +15,11 @@ use crate::http::auth::Caller;
 use axum::extract::FromRequestParts;
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, HeaderValue, header};
-use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::sync::Arc;
+
+pub use crate::service::signin::{MAX_SESSIONS, SESSION_TTL};
 
 pub const COOKIE: &str = "gyrocal_session";
-/// How long a dashboard session lasts after sign-in.
-pub const SESSION_TTL: Duration = Duration::from_secs(8 * 3600);
-/// Sessions kept at once.
-pub const MAX_SESSIONS: usize = 10_000;
-
-#[derive(Clone)]
-struct Entry {
-    /// The token that signed in, kept only as a secret to look it up again (never shown).
-    token: String,
-    csrf: String,
-    expires: Instant,
-}
 
 /// The signed-in user of a page.
 #[derive(Clone, Debug)]
@@ -42,57 +31,6 @@ pub struct Viewer {
 impl Viewer {
     pub fn is_admin(&self) -> bool {
         self.caller.role == Role::Admin
-    }
-}
-
-#[derive(Default)]
-pub struct Sessions {
-    map: Mutex<HashMap<String, Entry>>,
-}
-
-fn random_hex() -> Option<String> {
-    let mut bytes = [0u8; 32];
-    getrandom::fill(&mut bytes).ok()?;
-    Some(crate::hex::encode(&bytes))
-}
-
-impl Sessions {
-    /// A new session for `token`: its id and CSRF token (`None`: no OS random source).
-    pub fn create(&self, token: &str) -> Option<(String, String)> {
-        let id = random_hex()?;
-        let csrf = random_hex()?;
-        let now = Instant::now();
-        if let Ok(mut map) = self.map.lock() {
-            map.retain(|_, e| e.expires > now);
-            if map.len() >= MAX_SESSIONS
-                && let Some(oldest) = map
-                    .iter()
-                    .min_by_key(|(_, e)| e.expires)
-                    .map(|(k, _)| k.clone())
-            {
-                map.remove(&oldest);
-            }
-            map.insert(
-                id.clone(),
-                Entry {
-                    token: token.to_string(),
-                    csrf: csrf.clone(),
-                    expires: now + SESSION_TTL,
-                },
-            );
-        }
-        Some((id, csrf))
-    }
-
-    fn get(&self, id: &str) -> Option<Entry> {
-        let map = self.map.lock().ok()?;
-        map.get(id).filter(|e| e.expires > Instant::now()).cloned()
-    }
-
-    pub fn remove(&self, id: &str) {
-        if let Ok(mut map) = self.map.lock() {
-            map.remove(id);
-        }
     }
 }
 
@@ -142,21 +80,16 @@ impl FromRequestParts<UiState> for Viewer {
 
     async fn from_request_parts(parts: &mut Parts, ui: &UiState) -> Result<Self, Self::Rejection> {
         let id = session_id(&parts.headers).ok_or(NotSignedIn::SignIn)?;
-        let entry = ui.sessions.get(&id).ok_or(NotSignedIn::SignIn)?;
-        let caller = ui
+        let signed_in = ui
             .app
             .service
-            .authenticate(&entry.token)
+            .dashboard_session(&id)
             .await
             .map_err(|e| NotSignedIn::Failed(e.into()))?
-            .filter(|c| matches!(c.role, Role::Qa | Role::Admin));
-        let Some(caller) = caller else {
-            ui.sessions.remove(&id);
-            return Err(NotSignedIn::SignIn);
-        };
+            .ok_or(NotSignedIn::SignIn)?;
         Ok(Viewer {
-            caller,
-            csrf: entry.csrf,
+            caller: signed_in.caller,
+            csrf: signed_in.csrf,
         })
     }
 }

@@ -330,3 +330,65 @@ async fn the_migration_backfills_station_scale_factor_and_bias_of_older_versions
     );
     repo.close().await;
 }
+
+#[tokio::test]
+async fn dashboard_sessions_are_bounded_and_expire_in_the_store() {
+    use gyrocal::store::NewUiSession;
+    let app = spawn_app().await;
+    let admin = app.repo.list_tokens().await.unwrap()[0].clone();
+    let session = |n: u8, expires: &str| NewUiSession {
+        id_sha256: format!("{n:064x}"),
+        token_id: admin.id,
+        csrf: format!("csrf-{n}"),
+        expires_at: expires.to_string(),
+    };
+    let now = "2026-12-16T00:00:00.000Z";
+    let repo = &app.repo;
+    // Kept at most two: the third drops the one closest to expiry.
+    for (n, expires) in [
+        (1, "2026-12-16T03:00:00.000Z"),
+        (2, "2026-12-16T01:00:00.000Z"),
+        (3, "2026-12-16T02:00:00.000Z"),
+    ] {
+        repo.insert_ui_session(session(n, expires), now, 2)
+            .await
+            .unwrap();
+    }
+    let found = |n: u8, at: &'static str| {
+        let repo = repo.clone();
+        async move {
+            repo.ui_session(&format!("{n:064x}"), at)
+                .await
+                .unwrap()
+                .map(|s| s.csrf)
+        }
+    };
+    assert_eq!(found(1, now).await.as_deref(), Some("csrf-1"));
+    assert_eq!(found(2, now).await, None);
+    assert_eq!(found(3, now).await.as_deref(), Some("csrf-3"));
+    // Expired at its expiry (not after it).
+    assert_eq!(found(3, "2026-12-16T02:00:00.000Z").await, None);
+    // A sign-in drops the expired ones first: at 02:30 session 3 has expired, so 1 stays.
+    repo.insert_ui_session(
+        session(4, "2026-12-16T10:00:00.000Z"),
+        "2026-12-16T02:30:00.000Z",
+        2,
+    )
+    .await
+    .unwrap();
+    let at = "2026-12-16T02:30:00.000Z";
+    assert_eq!(found(1, at).await.as_deref(), Some("csrf-1"));
+    assert_eq!(found(4, at).await.as_deref(), Some("csrf-4"));
+    // The session carries its token; sign-out deletes it.
+    let s = repo
+        .ui_session(&format!("{:064x}", 4), at)
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(s.token, admin);
+    repo.delete_ui_session(&format!("{:064x}", 4))
+        .await
+        .unwrap();
+    assert_eq!(found(4, at).await, None);
+    app.stop().await;
+}

@@ -770,3 +770,109 @@ async fn with_postgresql_stopped_under_load_writes_get_503_and_it_recovers_by_it
         started.elapsed().as_millis()
     );
 }
+
+/// A client that does not follow redirects (the dashboard answers "not signed in" with one).
+fn browser() -> reqwest::Client {
+    reqwest::Client::builder()
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+        .unwrap()
+}
+
+/// Signs in on `server` with `token`; the cookie pair (`gyrocal_session=<id>`) it sets.
+async fn sign_in(server: &Served, token: &str) -> String {
+    let r = browser()
+        .post(server.url("/ui/login"))
+        // A token is `gyc_` and hex digits: nothing to percent-encode.
+        .header("content-type", "application/x-www-form-urlencoded")
+        .body(format!("token={token}"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 303, "sign-in on {}", server.addr);
+    let set_cookie = r.headers()["set-cookie"].to_str().unwrap();
+    set_cookie.split(';').next().unwrap().to_string()
+}
+
+/// The status and body of a dashboard page on `server` with `cookie`.
+async fn page(server: &Served, cookie: &str, path: &str) -> (u16, String) {
+    let r = browser()
+        .get(server.url(path))
+        .header("cookie", cookie)
+        .send()
+        .await
+        .unwrap();
+    (r.status().as_u16(), r.text().await.unwrap())
+}
+
+/// The CSRF token of a signed-in page (its sign-out form's hidden field).
+fn csrf_of(body: &str) -> String {
+    let at = body.find(r#"name="csrf" value=""#).expect("a CSRF field") + 19;
+    body[at..at + 64].to_string()
+}
+
+#[tokio::test]
+async fn a_browser_signed_in_through_one_replica_is_signed_in_on_every_replica_until_it_ends() {
+    if skipped() {
+        return;
+    }
+    let dir = tempfile::TempDir::new().unwrap();
+    let database = crate::support::test_database(dir.path()).await;
+    let qa = create_token_cli(&database, "qa", "qa-1");
+    let (a, b) = two_replicas(dir.path(), &database).await;
+
+    let cookie = sign_in(&a, &qa).await;
+    let (status, on_a) = page(&a, &cookie, "/ui/").await;
+    assert_eq!(status, 200);
+    let (status, on_b) = page(&b, &cookie, "/ui/").await;
+    assert_eq!(status, 200, "the other replica knows the session");
+    assert_eq!(
+        csrf_of(&on_a),
+        csrf_of(&on_b),
+        "one session, one CSRF token"
+    );
+    // A made-up session id is no session on either replica.
+    let made_up = format!("gyrocal_session={}", "0".repeat(64));
+    for server in [&a, &b] {
+        assert_eq!(page(server, &made_up, "/ui/").await.0, 303);
+    }
+    // The database holds the id's SHA-256, not the id.
+    let id = cookie.strip_prefix("gyrocal_session=").unwrap();
+    let pool = sqlx::PgPool::connect(&database).await.unwrap();
+    let stored: Vec<String> = sqlx::query_scalar("SELECT id_sha256 FROM ui_sessions")
+        .fetch_all(&pool)
+        .await
+        .unwrap();
+    assert_eq!(stored, [gyrocal::auth::token_hash(id)]);
+
+    // Signed out through B: signed out on A too.
+    let r = browser()
+        .post(b.url("/ui/logout"))
+        .header("cookie", &cookie)
+        .header("content-type", "application/x-www-form-urlencoded")
+        .body(format!("csrf={}", csrf_of(&on_b)))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 303);
+    assert_eq!(page(&a, &cookie, "/ui/").await.0, 303);
+    assert_eq!(page(&b, &cookie, "/ui/").await.0, 303);
+
+    // An expired session is no session (expiry is the database's row, read on every page).
+    let again = sign_in(&b, &qa).await;
+    assert_eq!(page(&a, &again, "/ui/").await.0, 200);
+    sqlx::query("UPDATE ui_sessions SET expires_at = '2000-01-01T00:00:00.000Z'")
+        .execute(&pool)
+        .await
+        .unwrap();
+    assert_eq!(page(&a, &again, "/ui/").await.0, 303);
+
+    // Revoking the token ends its sessions on every replica at once.
+    let third = sign_in(&a, &qa).await;
+    assert_eq!(page(&b, &third, "/ui/").await.0, 200);
+    let out = crate::support::token_cli(&database, &["revoke", "qa-1"]);
+    assert!(out.status.success());
+    assert_eq!(page(&a, &third, "/ui/").await.0, 303);
+    assert_eq!(page(&b, &third, "/ui/").await.0, 303);
+    pool.close().await;
+}

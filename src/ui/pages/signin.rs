@@ -70,11 +70,9 @@ pub async fn sign_in(
             )),
         );
     }
-    let Some((id, _csrf)) = ui.sessions.create(token) else {
-        return render(
-            StatusCode::SERVICE_UNAVAILABLE,
-            Some("No session could be made (no random source)."),
-        );
+    let (id, _csrf) = match ui.app.service.open_dashboard_session(&caller).await {
+        Ok(session) => session,
+        Err(e) => return super::super::error_page(e.into()),
     };
     tracing::info!(actor = %caller.name, "dashboard sign-in");
     (
@@ -100,8 +98,10 @@ pub async fn sign_out(
             "the form's CSRF token does not match this session".into(),
         ));
     }
-    if let Some(id) = session::session_id(&headers) {
-        ui.sessions.remove(&id);
+    if let Some(id) = session::session_id(&headers)
+        && let Err(e) = ui.app.service.close_dashboard_session(&id).await
+    {
+        return super::super::error_page(e.into());
     }
     (
         [(header::SET_COOKIE, cookie(None, &headers))],
