@@ -44,7 +44,8 @@ struct Table {
 
 use Kind::{Bool, Bytes, Int, Real, Text};
 
-/// Every table of the schema, parents before children (the foreign keys hold at every insert).
+/// Every table of the schema, parents before children (the foreign keys hold at every insert),
+/// but `ui_sessions`: dashboard sign-ins are not moved (users sign in again).
 const TABLES: &[Table] = &[
     Table {
         name: "devices",
@@ -134,6 +135,13 @@ const TABLES: &[Table] = &[
             ("reduction_z", Real),
             ("rejected_reasons", Text),
             ("judged_model", Text),
+            ("station", Text),
+            ("scale_factor_x", Real),
+            ("scale_factor_y", Real),
+            ("scale_factor_z", Real),
+            ("bias_x", Real),
+            ("bias_y", Real),
+            ("bias_z", Real),
         ],
         identity: None,
         retired: &[],

@@ -52,8 +52,7 @@ async fn version_file(ui: &UiState, raw: &str, number: i64, form: Form) -> Resul
         Form::SignedBinary => (
             "application/octet-stream",
             "bin",
-            downloads::signed_binary(service, service.signing_key(), serial.as_str(), number)
-                .await?,
+            downloads::signed_binary(service, serial.as_str(), number).await?,
         ),
     };
     Ok(File {
