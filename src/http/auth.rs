@@ -122,6 +122,11 @@ pub static RULES: std::sync::LazyLock<Vec<Rule>> = std::sync::LazyLock::new(|| {
         ),
         r(Method::GET, "/api/v1/models/{model}/limits", Roles(QA)),
         r(Method::PUT, "/api/v1/models/{model}/limits", Roles(ADMIN)),
+        r(
+            Method::GET,
+            "/api/v1/models/{model}/limits/history",
+            Roles(QA),
+        ),
         r(Method::GET, "/api/v1/tokens", Roles(ADMIN)),
         r(Method::POST, "/api/v1/tokens", Roles(ADMIN)),
         r(Method::DELETE, "/api/v1/tokens/{name}", Roles(ADMIN)),

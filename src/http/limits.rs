@@ -16,7 +16,9 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 pub fn router() -> OpenApiRouter<AppState> {
-    OpenApiRouter::new().routes(routes!(get_limits, put_limits))
+    OpenApiRouter::new()
+        .routes(routes!(get_limits, put_limits))
+        .routes(routes!(limits_history))
 }
 
 /// Acceptance limits; each optional, each applied to every axis. A fit outside any of them is
@@ -129,4 +131,21 @@ pub async fn put_limits(
         .set_limits(model, Limits::from(body), &caller.name)
         .await?;
     Ok(Json(doc(stored)))
+}
+
+/// Every change of a model's acceptance limits, newest first (the first is in force): who set
+/// which limits when. At most 1,000; empty if none were ever set.
+#[utoipa::path(get, path = "/models/{model}/limits/history", tag = "limits",
+    params(("model" = String, Path, min_length = 1, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$", description = "Device model or part number: 1 to 128 characters, no control or bidirectional control characters")),
+    responses(
+        (status = 200, description = "The changes, newest first", body = Vec<ModelLimitsDoc>),
+        (status = 400, description = "Invalid model name", body = Problem, content_type = "application/problem+json")
+    ))]
+pub async fn limits_history(
+    State(app): State<AppState>,
+    AppPath(raw): AppPath<String>,
+) -> Result<Json<Vec<ModelLimitsDoc>>, ApiError> {
+    let model = Label::required("model", raw)?;
+    let changes = app.service.limits_history(&model).await?;
+    Ok(Json(changes.into_iter().map(doc).collect()))
 }

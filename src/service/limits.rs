@@ -7,6 +7,9 @@ use super::values::Label;
 use crate::calib::acceptance::Limits;
 use crate::store::{ModelLimits, StoreError, now_rfc3339};
 
+/// The most changes of a model's limits one request returns (newest first).
+pub const LIMITS_CHANGES_SHOWN: i64 = 1000;
+
 /// A model's limits with who set them when.
 pub struct StoredLimits {
     pub record: ModelLimits,
@@ -44,6 +47,22 @@ impl Service {
         })?;
         let limits = parse(&record)?;
         Ok(StoredLimits { record, limits })
+    }
+
+    /// The changes of a model's limits, newest first (the first is the one in force), at most
+    /// [`LIMITS_CHANGES_SHOWN`]; empty if none were ever set.
+    pub async fn limits_history(&self, model: &Label) -> ServiceResult<Vec<StoredLimits>> {
+        let changes = self
+            .repo
+            .limits_changes(model.as_str(), LIMITS_CHANGES_SHOWN)
+            .await?;
+        changes
+            .into_iter()
+            .map(|record| {
+                let limits = parse(&record)?;
+                Ok(StoredLimits { record, limits })
+            })
+            .collect()
     }
 
     /// Sets (replaces) a model's limits; later uploads and refits are judged by them.

@@ -603,8 +603,11 @@ pub trait Repository: Send + Sync + 'static {
     async fn worst_stage2(&self, filter: &HistoryFilter) -> StoreResult<Vec<f64>>;
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>>;
     async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>>;
-    /// Sets (replaces) a model's limits.
+    /// Sets (replaces) a model's limits and keeps the change (`model_limits_changes`), in one
+    /// transaction.
     async fn set_limits(&self, limits: ModelLimits) -> StoreResult<()>;
+    /// The changes of a model's limits, newest first, at most `limit`.
+    async fn limits_changes(&self, model: &str, limit: i64) -> StoreResult<Vec<ModelLimits>>;
     /// Stores a token; a name already taken is a conflict.
     async fn insert_token(&self, token: NewToken) -> StoreResult<TokenRecord>;
     /// The token with this hash, revoked or not.

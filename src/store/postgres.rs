@@ -20,9 +20,9 @@
 
 use super::rows::{
     self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HISTORY_COLUMNS,
-    HISTORY_FROM, HistoryDbRow, LIMITS_SELECT, LimitsRow, PriorRow, RAW_SELECT, RawRow,
-    SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, UI_SESSION_COLUMNS, UiSessionRow,
-    VERSION_COLUMNS, VersionRow, YieldDbRow,
+    HISTORY_FROM, HistoryDbRow, LIMITS_CHANGES_SELECT, LIMITS_SELECT, LimitsRow, PriorRow,
+    RAW_SELECT, RawRow, SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, UI_SESSION_COLUMNS,
+    UiSessionRow, VERSION_COLUMNS, VersionRow, YieldDbRow,
 };
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
@@ -837,6 +837,7 @@ impl Repository for PostgresRepository {
     }
 
     async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {
+        let mut tx = self.pool.begin().await?;
         sqlx::query(
             "INSERT INTO model_limits (model, limits_json, updated_at, updated_by) \
              VALUES ($1, $2, $3, $4) ON CONFLICT (model) DO UPDATE SET \
@@ -847,9 +848,30 @@ impl Repository for PostgresRepository {
         .bind(&l.limits_json)
         .bind(&l.updated_at)
         .bind(&l.updated_by)
-        .execute(&self.pool)
+        .execute(&mut *tx)
         .await?;
+        sqlx::query(
+            "INSERT INTO model_limits_changes (model, limits_json, updated_at, updated_by) \
+             VALUES ($1, $2, $3, $4)",
+        )
+        .bind(&l.model)
+        .bind(&l.limits_json)
+        .bind(&l.updated_at)
+        .bind(&l.updated_by)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
         Ok(())
+    }
+
+    async fn limits_changes(&self, model: &str, limit: i64) -> StoreResult<Vec<ModelLimits>> {
+        let sql = format!("{LIMITS_CHANGES_SELECT} WHERE model = $1 ORDER BY id DESC LIMIT $2");
+        let rows = sqlx::query_as::<_, LimitsRow>(AssertSqlSafe(sql))
+            .bind(model)
+            .bind(limit)
+            .fetch_all(&self.pool)
+            .await?;
+        rows::all(rows)
     }
 
     async fn insert_ui_session(

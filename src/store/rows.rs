@@ -49,6 +49,8 @@ pub(super) const AUDIT_SELECT: &str =
 
 pub(super) const LIMITS_SELECT: &str =
     "SELECT model, limits_json, updated_at, updated_by FROM model_limits";
+pub(super) const LIMITS_CHANGES_SELECT: &str =
+    "SELECT model, limits_json, updated_at, updated_by FROM model_limits_changes";
 
 /// The content types a session is stored with (the upload's `Content-Type` essence).
 const CONTENT_TYPES: [&str; 2] = ["text/csv", "application/json"];

@@ -14,9 +14,9 @@
 
 use super::rows::{
     self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HISTORY_COLUMNS,
-    HISTORY_FROM, HistoryDbRow, LIMITS_SELECT, LimitsRow, PriorRow, RAW_SELECT, RawRow,
-    SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, UI_SESSION_COLUMNS, UiSessionRow,
-    VERSION_COLUMNS, VersionRow, YieldDbRow,
+    HISTORY_FROM, HistoryDbRow, LIMITS_CHANGES_SELECT, LIMITS_SELECT, LimitsRow, PriorRow,
+    RAW_SELECT, RawRow, SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, UI_SESSION_COLUMNS,
+    UiSessionRow, VERSION_COLUMNS, VersionRow, YieldDbRow,
 };
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
@@ -811,6 +811,7 @@ impl Repository for SqliteRepository {
     }
 
     async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {
+        let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
         sqlx::query(
             "INSERT INTO model_limits (model, limits_json, updated_at, updated_by) \
              VALUES (?, ?, ?, ?) ON CONFLICT (model) DO UPDATE SET \
@@ -821,9 +822,30 @@ impl Repository for SqliteRepository {
         .bind(&l.limits_json)
         .bind(&l.updated_at)
         .bind(&l.updated_by)
-        .execute(&self.writer)
+        .execute(&mut *tx)
         .await?;
+        sqlx::query(
+            "INSERT INTO model_limits_changes (model, limits_json, updated_at, updated_by) \
+             VALUES (?, ?, ?, ?)",
+        )
+        .bind(&l.model)
+        .bind(&l.limits_json)
+        .bind(&l.updated_at)
+        .bind(&l.updated_by)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
         Ok(())
+    }
+
+    async fn limits_changes(&self, model: &str, limit: i64) -> StoreResult<Vec<ModelLimits>> {
+        let sql = format!("{LIMITS_CHANGES_SELECT} WHERE model = ? ORDER BY id DESC LIMIT ?");
+        let rows = sqlx::query_as::<_, LimitsRow>(AssertSqlSafe(sql))
+            .bind(model)
+            .bind(limit)
+            .fetch_all(&self.reader)
+            .await?;
+        rows::all(rows)
     }
 
     async fn insert_ui_session(

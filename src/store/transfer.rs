@@ -87,6 +87,19 @@ const TABLES: &[Table] = &[
         batch: 1000,
     },
     Table {
+        name: "model_limits_changes",
+        columns: &[
+            ("id", Int),
+            ("model", Text),
+            ("limits_json", Text),
+            ("updated_at", Text),
+            ("updated_by", Text),
+        ],
+        identity: Some("id"),
+        retired: &[],
+        batch: 1000,
+    },
+    Table {
         name: "sessions",
         columns: &[
             ("id", Int),

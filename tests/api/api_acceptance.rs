@@ -271,3 +271,109 @@ async fn the_binary_form_of_a_rejected_version_is_never_served() {
     assert_problem(404, &headers, &body);
     app.stop().await;
 }
+
+/// Every change of a model's limits is kept with who set it when, newest first; QA reads them,
+/// a station does not; a refused change leaves no trace; another model's are apart.
+#[tokio::test]
+async fn every_change_of_a_models_limits_is_kept_with_who_set_it_when() {
+    let app = spawn_app().await;
+    assert_eq!(app.json("/models/MG-1/limits/history").await, json!([]));
+    assert_eq!(
+        put_limits(&app, "MG-1", json!({"max_rms_stage2_dps": 0.5}))
+            .await
+            .status(),
+        200
+    );
+    let second_admin = app.client_as(Role::Admin, "admin-2").await;
+    let r = second_admin
+        .put(app.api("/models/MG-1/limits"))
+        .json(&json!({"max_rms_stage2_dps": 0.2, "min_scale_factor": 0.9}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    // Refused (min above max): not kept.
+    let refused = put_limits(
+        &app,
+        "MG-1",
+        json!({"min_scale_factor": 1.1, "max_scale_factor": 0.9}),
+    )
+    .await;
+    assert_eq!(refused.status(), 400);
+    assert_eq!(
+        put_limits(&app, "MG-2", json!({"max_abs_bias_dps": 1.0}))
+            .await
+            .status(),
+        200
+    );
+    let qa = app.client_as(Role::Qa, "qa-1").await;
+    let history: Value = qa
+        .get(app.api("/models/MG-1/limits/history"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let changes = history.as_array().unwrap();
+    assert_eq!(changes.len(), 2, "{history}");
+    assert_eq!(changes[0]["updated_by"], "admin-2");
+    assert_eq!(changes[0]["limits"]["max_rms_stage2_dps"], 0.2);
+    assert_eq!(changes[0]["limits"]["min_scale_factor"], 0.9);
+    assert_eq!(changes[1]["updated_by"], "test-admin");
+    assert_eq!(changes[1]["limits"]["max_rms_stage2_dps"], 0.5);
+    assert!(changes[1]["limits"]["min_scale_factor"].is_null());
+    assert!(changes[0]["updated_at"].as_str() >= changes[1]["updated_at"].as_str());
+    // The newest is the one in force.
+    let current = app.json("/models/MG-1/limits").await;
+    assert_eq!(current["limits"], changes[0]["limits"]);
+    assert_eq!(current["updated_at"], changes[0]["updated_at"]);
+    let station = app.client_as(Role::Station, "st-1").await;
+    let denied = station
+        .get(app.api("/models/MG-1/limits/history"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(denied.status(), 403);
+    app.stop().await;
+}
+
+/// The migration that starts the change log records the limits in force before it, so the log
+/// of a model with limits is never empty (both backends).
+#[tokio::test]
+async fn the_change_log_starts_with_the_limits_in_force_before_it() {
+    use crate::support::{test_database, test_postgres};
+    let dir = tempfile::TempDir::new().unwrap();
+    let url = test_database(dir.path()).await;
+    let row = "INSERT INTO model_limits (model, limits_json, updated_at, updated_by) VALUES \
+               ('MG-OLD', '{\"max_rms_stage2_dps\":0.3}', '2026-12-01T00:00:00.000Z', 'ops-alice')";
+    if test_postgres().is_some() {
+        let pool = sqlx::PgPool::connect(&url).await.unwrap();
+        sqlx::migrate!("./migrations/postgres")
+            .run_to(20261216000002, &pool)
+            .await
+            .unwrap();
+        sqlx::raw_sql(row).execute(&pool).await.unwrap();
+        pool.close().await;
+    } else {
+        let options = url
+            .parse::<sqlx::sqlite::SqliteConnectOptions>()
+            .unwrap()
+            .create_if_missing(true);
+        let pool = sqlx::SqlitePool::connect_with(options).await.unwrap();
+        sqlx::migrate!("./migrations/sqlite")
+            .run_to(20261216000002, &pool)
+            .await
+            .unwrap();
+        sqlx::raw_sql(row).execute(&pool).await.unwrap();
+        pool.close().await;
+    }
+    // Opening the store applies the rest.
+    let repo = gyrocal::store::connect(&url).await.unwrap();
+    let changes = repo.limits_changes("MG-OLD", 10).await.unwrap();
+    assert_eq!(changes.len(), 1);
+    assert_eq!(changes[0].updated_by, "ops-alice");
+    assert_eq!(changes[0].updated_at, "2026-12-01T00:00:00.000Z");
+    assert_eq!(changes[0].limits_json, r#"{"max_rms_stage2_dps":0.3}"#);
+    repo.close().await;
+}

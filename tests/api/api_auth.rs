@@ -287,6 +287,13 @@ fn cases(w: &World) -> Vec<Case> {
             READERS,
         ),
         c(
+            Method::GET,
+            "/api/v1/models/{model}/limits/history",
+            "/api/v1/models/M0/limits/history".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
             Method::PUT,
             "/api/v1/models/{model}/limits",
             "/api/v1/models/M0/limits".into(),

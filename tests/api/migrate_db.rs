@@ -102,6 +102,7 @@ const TABLES: &[(&str, &str)] = &[
     ("devices", "serial"),
     ("api_tokens", "id"),
     ("model_limits", "model"),
+    ("model_limits_changes", "id"),
     ("sessions", "id"),
     ("coefficient_sets", "serial, version"),
     ("active_versions", "serial"),

@@ -508,6 +508,12 @@ test("an admin sets limits on the limits page; the API returns them and a later 
   await page.waitForURL(/saved=1/);
   assert.equal(await page.locator('#current-limits tr[data-limit="max_rms_stage2_dps"] td.num').innerText(), "0.000001");
   assert.match(await page.locator("#limits-set").innerText(), /by alice-admin/);
+  // The change is in the model's change log, newest first, as the API's history has it.
+  assert.equal(await page.locator("#limits-changes tbody tr").count(), 1);
+  assert.match(await page.locator("#limits-changes tbody tr").first().innerText(), /alice-admin/);
+  const history = await api("GET", `/models/${LIMITED}/limits/history`, tokens.qa);
+  assert.equal(history.status, 200);
+  assert.equal(history.json.length, 1);
   await axe(page);
   await shot(page, "limits-saved");
   // The API returns what the page set.

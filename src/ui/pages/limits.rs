@@ -203,6 +203,27 @@ fn shown(model: &Label, stored: Option<&StoredLimits>) -> Markup {
     }
 }
 
+/// Every change of the model's limits, newest first (what `GET .../limits/history` returns):
+/// who set which limits when, one row a change, an empty cell for no limit.
+fn changes_table(changes: &[StoredLimits]) -> Markup {
+    html! {
+        @if !changes.is_empty() {
+            h2 { "Changes" }
+            div.scroll { table #limits-changes {
+                caption { "Every change of these limits, newest first (the first is in force)" }
+                thead { tr {
+                    th scope="col" { "Set at (UTC)" } th scope="col" { "By" }
+                    @for f in &FIELDS { th.num scope="col" { (f.label) } }
+                } }
+                tbody { @for c in changes { tr {
+                    td.mono { (c.record.updated_at) } td { (c.record.updated_by) }
+                    @for f in &FIELDS { td.num { (text((f.get)(&c.limits))) } }
+                } } }
+            } }
+        }
+    }
+}
+
 fn form(viewer: &Viewer, model: &Label, entered: &Entered) -> Markup {
     let described = |f: &Field| {
         if entered.error(f.name).is_some() {
@@ -272,7 +293,11 @@ pub async fn page(
     let result = async {
         let model = Label::required("model", raw)?;
         let stored = current(&ui, &model).await?;
-        let body = page_body(&viewer, &model, stored.as_ref(), None, p.saved.is_some());
+        let changes = ui.app.service.limits_history(&model).await?;
+        let body = html! {
+            (page_body(&viewer, &model, stored.as_ref(), None, p.saved.is_some()))
+            (changes_table(&changes))
+        };
         Ok::<_, ApiError>(layout::page(
             &viewer,
             &format!("Limits of {}", model.as_str()),
