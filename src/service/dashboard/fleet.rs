@@ -1,7 +1,7 @@
 //! The fleet page: recent uploads, yield per model and station over a period, the distribution
 //! of stage-2 RMS, and a serial-number search.
 
-use super::{FLEET_ROWS, RECENT_UPLOADS, SEARCH_RESULTS};
+use super::{FLEET_DISTRIBUTION_ROWS, RECENT_UPLOADS, SEARCH_RESULTS};
 use crate::service::Service;
 use crate::service::error::ServiceError;
 use crate::service::qa::QaQuery;
@@ -43,8 +43,10 @@ pub struct RmsHistogram {
 
 pub struct FleetView {
     pub recent: Vec<HistoryRow>,
-    /// Versions counted: the period's latest, at most [`FLEET_ROWS`].
+    /// Versions of the period, every one counted in the yield.
     pub versions: usize,
+    /// Versions in the histogram: the period's latest, at most [`FLEET_DISTRIBUTION_ROWS`].
+    pub distributed: usize,
     pub yields: Vec<YieldRow>,
     pub rms: RmsHistogram,
     /// Devices whose serial starts with the search (at most [`SEARCH_RESULTS`]).
@@ -99,10 +101,12 @@ pub async fn fleet(service: &Service, q: &FleetQuery) -> Result<FleetView, Servi
         to: bound("to", &q.to)?,
         ..QaQuery::default()
     };
-    // The yield and the distribution of the period's latest FLEET_ROWS versions, counted by
-    // the QA use case (the same as GET /api/v1/qa/summary).
-    let counts = service.qa_yield(&period, Some(FLEET_ROWS)).await?;
-    let worst = service.qa_worst_stage2(&period, Some(FLEET_ROWS)).await?;
+    // The yield of every version of the period, counted by the QA use case (the same as GET
+    // /api/v1/qa/summary), and the distribution of its latest FLEET_DISTRIBUTION_ROWS.
+    let counts = service.qa_yield(&period, None).await?;
+    let worst = service
+        .qa_worst_stage2(&period, Some(FLEET_DISTRIBUTION_ROWS))
+        .await?;
     let mut recent = service.latest_history(&period, RECENT_UPLOADS).await?;
     recent.reverse();
     let (matches, exact) = match q.search.as_deref().map(str::trim) {
@@ -121,6 +125,7 @@ pub async fn fleet(service: &Service, q: &FleetQuery) -> Result<FleetView, Servi
         recent,
         versions: usize::try_from(counts.iter().map(|c| c.versions).sum::<i64>()).unwrap_or(0),
         yields: yields(&counts),
+        distributed: worst.len(),
         rms: histogram(&worst, RMS_BINS),
         matches,
         exact,

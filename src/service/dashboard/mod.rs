@@ -20,9 +20,10 @@ pub const RECENT_UPLOADS: i64 = 20;
 pub const SEARCH_RESULTS: usize = 50;
 /// The most recent points of a control chart (per station, and of the other stations).
 pub const CONTROL_POINTS: i64 = 200;
-/// The most recent versions of a period that the fleet page's yield and histogram count (counted
-/// by the database, from an index).
-pub const FLEET_ROWS: i64 = 5_000;
+/// The most recent versions of a period whose worst stage-2 RMS the fleet page's histogram
+/// draws (read by the database from an index; 8 bytes each in memory). The yield counts every
+/// version of the period.
+pub const FLEET_DISTRIBUTION_ROWS: i64 = 100_000;
 
 /// The coefficient set of a stored version.
 pub fn coefficient_set(v: &Version) -> Result<CoefficientSet, ServiceError> {

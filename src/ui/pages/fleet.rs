@@ -110,7 +110,8 @@ async fn render(ui: &UiState, viewer: &Viewer, p: Params) -> Result<Response, Ap
             @if matches.is_empty() { p { "No device has a serial number starting with that." } }
             ul { @for d in matches { li { a href=(device_href(&d.serial)) { (d.serial) } " " span.muted { (d.model.as_deref().unwrap_or("no model")) } } } }
         }
-        p { "Yield and distribution over the " (view.versions) " latest versions of the period (at most " (crate::service::dashboard::FLEET_ROWS) ")." }
+        p { "Yield over all " (view.versions) " versions of the period; distribution over "
+            @if view.distributed < view.versions { "its latest " (view.distributed) " (at most " (crate::service::dashboard::FLEET_DISTRIBUTION_ROWS) ")." } @else { "all of them." } }
         h2 { "Yield per model and station" }
         div.scroll { table #yield {
             thead { tr { th { "Model" } th { "Station" } th.num { "Versions" } th.num { "Passed" } th.num { "Failed" } th.num { "Yield %" } } }
