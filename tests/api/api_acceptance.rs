@@ -342,32 +342,13 @@ async fn every_change_of_a_models_limits_is_kept_with_who_set_it_when() {
 /// of a model with limits is never empty (both backends).
 #[tokio::test]
 async fn the_change_log_starts_with_the_limits_in_force_before_it() {
-    use crate::support::{test_database, test_postgres};
+    use crate::support::test_database;
     let dir = tempfile::TempDir::new().unwrap();
     let url = test_database(dir.path()).await;
     let row = "INSERT INTO model_limits (model, limits_json, updated_at, updated_by) VALUES \
                ('MG-OLD', '{\"max_rms_stage2_dps\":0.3}', '2026-12-01T00:00:00.000Z', 'ops-alice')";
-    if test_postgres().is_some() {
-        let pool = sqlx::PgPool::connect(&url).await.unwrap();
-        sqlx::migrate!("./migrations/postgres")
-            .run_to(20261216000002, &pool)
-            .await
-            .unwrap();
-        sqlx::raw_sql(row).execute(&pool).await.unwrap();
-        pool.close().await;
-    } else {
-        let options = url
-            .parse::<sqlx::sqlite::SqliteConnectOptions>()
-            .unwrap()
-            .create_if_missing(true);
-        let pool = sqlx::SqlitePool::connect_with(options).await.unwrap();
-        sqlx::migrate!("./migrations/sqlite")
-            .run_to(20261216000002, &pool)
-            .await
-            .unwrap();
-        sqlx::raw_sql(row).execute(&pool).await.unwrap();
-        pool.close().await;
-    }
+    crate::support::database_before(&url, 20261216000002, 20261216000002, |_| row.to_string())
+        .await;
     // Opening the store applies the rest.
     let repo = gyrocal::store::connect(&url).await.unwrap();
     let changes = repo.limits_changes("MG-OLD", 10).await.unwrap();

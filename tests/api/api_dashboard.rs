@@ -3,7 +3,7 @@
 //! fleet view built on it, the serial-prefix search, and the columns of each version that the
 //! control charts read (filled on insert, and backfilled by the migration for older rows).
 
-use crate::support::{TestApp, session_csv, spawn_app, test_database, test_postgres};
+use crate::support::{TestApp, session_csv, spawn_app, test_database};
 use gyrocal::service::dashboard::fleet::{FleetQuery, fleet};
 use gyrocal::store::{HistoryFilter, YieldCount};
 use serde_json::{Value, json};
@@ -280,33 +280,14 @@ async fn the_migration_backfills_station_scale_factor_and_bias_of_older_versions
             "0".repeat(64)
         )
     };
-    if test_postgres().is_some() {
-        let pool = sqlx::PgPool::connect(&url).await.unwrap();
-        sqlx::migrate!("./migrations/postgres")
-            .run_to(20261215000002, &pool)
-            .await
-            .unwrap();
-        sqlx::raw_sql(sqlx::AssertSqlSafe(rows("'\\x1f8b'::bytea")))
-            .execute(&pool)
-            .await
-            .unwrap();
-        pool.close().await;
-    } else {
-        let options = url
-            .parse::<sqlx::sqlite::SqliteConnectOptions>()
-            .unwrap()
-            .create_if_missing(true);
-        let pool = sqlx::SqlitePool::connect_with(options).await.unwrap();
-        sqlx::migrate!("./migrations/sqlite")
-            .run_to(20261215000001, &pool)
-            .await
-            .unwrap();
-        sqlx::raw_sql(sqlx::AssertSqlSafe(rows("X'1f8b'")))
-            .execute(&pool)
-            .await
-            .unwrap();
-        pool.close().await;
-    }
+    crate::support::database_before(&url, 20261215000001, 20261215000002, |on_postgres| {
+        rows(if on_postgres {
+            "'\\x1f8b'::bytea"
+        } else {
+            "X'1f8b'"
+        })
+    })
+    .await;
     // Opening the store applies the rest.
     let repo = gyrocal::store::connect(&url).await.unwrap();
     let first = repo.history_row("OLD-1", 1).await.unwrap().unwrap();

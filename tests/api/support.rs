@@ -190,6 +190,45 @@ pub fn skip_on_postgres(reason: &str) -> bool {
     skip
 }
 
+/// The database at `url` (from [`test_database`]) with the migrations applied up to and with
+/// `sqlite_version` (SQLite) or `postgres_version` (PostgreSQL), then the statements that
+/// `rows(on_postgres)` gives run on it: a schema and its rows as they were before a later
+/// migration, which opening the store then applies.
+pub async fn database_before(
+    url: &str,
+    sqlite_version: i64,
+    postgres_version: i64,
+    rows: impl Fn(bool) -> String,
+) {
+    if test_postgres().is_some() {
+        let pool = sqlx::PgPool::connect(url).await.unwrap();
+        sqlx::migrate!("./migrations/postgres")
+            .run_to(postgres_version, &pool)
+            .await
+            .unwrap();
+        sqlx::raw_sql(sqlx::AssertSqlSafe(rows(true)))
+            .execute(&pool)
+            .await
+            .unwrap();
+        pool.close().await;
+    } else {
+        let options = url
+            .parse::<sqlx::sqlite::SqliteConnectOptions>()
+            .unwrap()
+            .create_if_missing(true);
+        let pool = sqlx::SqlitePool::connect_with(options).await.unwrap();
+        sqlx::migrate!("./migrations/sqlite")
+            .run_to(sqlite_version, &pool)
+            .await
+            .unwrap();
+        sqlx::raw_sql(sqlx::AssertSqlSafe(rows(false)))
+            .execute(&pool)
+            .await
+            .unwrap();
+        pool.close().await;
+    }
+}
+
 /// The database of an app in `dir`: its SQLite file, or on PostgreSQL a fresh database
 /// `test_<random>` of its own, created on the cluster; the name is kept in `dir`, so an app
 /// started again in the same directory finds its data, as with SQLite.
