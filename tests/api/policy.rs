@@ -688,9 +688,9 @@ async fn bidirectional_controls_are_refused_in_labels_and_token_names_and_the_sp
             }
         }
     }
-    // Upload: 4; QA history and summary: 2 each; the limits path: 2; a station's control
-    // charts: 2.
-    assert_eq!(seen, 12);
+    // Upload: 4; QA history and summary: 2 each; the limits path: 2, and its history: 1; a
+    // station's control charts: 2.
+    assert_eq!(seen, 13);
     app.stop().await;
 }
 
