@@ -131,21 +131,18 @@ impl PostgresRepository {
     }
 
     /// Inserts the next version of `serial` for `session_id`, judged by `judged_model`, makes it
-    /// active, audits both. The device's model must be `judged_model`: read under the device's
-    /// row lock, so no model change commits between the check and the version.
+    /// active, audits both. The caller holds the device's row lock ([`lock_device_in`]) and
+    /// gives the device's model as read under it, so no model change commits between the check
+    /// and the version; the model must be `judged_model`.
     async fn insert_version_in(
         tx: &mut Transaction<'_, Postgres>,
         serial: &str,
+        device_model: Option<String>,
         session_id: i64,
         actor: &str,
         judged_model: Option<&str>,
         fit: NewFit,
     ) -> StoreResult<UploadOutcome> {
-        // The caller has locked the row already (an upload) or not (a refit): either way the
-        // lock is held from here to the commit.
-        let device_model = lock_device_in(tx, serial)
-            .await?
-            .ok_or_else(|| StoreError::from(sqlx::Error::RowNotFound))?;
         if device_model.as_deref() != judged_model {
             return Err(StoreError::ModelConflict {
                 serial: serial.to_string(),
@@ -505,9 +502,12 @@ impl Repository for PostgresRepository {
         )
         .await?;
         // Now the device's lock, until the commit. An upload gives a device its model only if
-        // it has none; [`Self::insert_version_in`] then refuses a fit judged by any other model
-        // than the device's.
-        lock_device_in(&mut tx, &u.serial).await?;
+        // it has none (the model after the update below); [`Self::insert_version_in`] then
+        // refuses a fit judged by any other model than the device's.
+        let device_model = lock_device_in(&mut tx, &u.serial)
+            .await?
+            .ok_or_else(|| StoreError::from(sqlx::Error::RowNotFound))?
+            .or_else(|| u.model.clone());
         sqlx::query(
             "UPDATE devices SET model = COALESCE(model, $2), revision = COALESCE($3, revision) \
              WHERE serial = $1 AND ((model IS NULL AND $2::text IS NOT NULL) \
@@ -521,6 +521,7 @@ impl Repository for PostgresRepository {
         let outcome = Self::insert_version_in(
             &mut tx,
             &u.serial,
+            device_model,
             session_id,
             &u.actor,
             u.model.as_deref(),
@@ -546,8 +547,19 @@ impl Repository for PostgresRepository {
         let Some((serial,)) = serial else {
             return Ok(None);
         };
-        let outcome =
-            Self::insert_version_in(&mut tx, &serial, session_id, actor, judged_model, fit).await?;
+        let device_model = lock_device_in(&mut tx, &serial)
+            .await?
+            .ok_or_else(|| StoreError::from(sqlx::Error::RowNotFound))?;
+        let outcome = Self::insert_version_in(
+            &mut tx,
+            &serial,
+            device_model,
+            session_id,
+            actor,
+            judged_model,
+            fit,
+        )
+        .await?;
         tx.commit().await?;
         Ok(Some(outcome))
     }
