@@ -158,15 +158,10 @@ pub(super) fn reasons_json(reasons: &[String]) -> String {
     serde_json::Value::from(reasons).to_string()
 }
 
+/// The twelve RMS columns of a version, per axis (`c.rms_raw_x` ... `c.reduction_z`), in
+/// both [`VersionRow`] and [`HistoryDbRow`].
 #[derive(FromRow)]
-pub(super) struct VersionRow {
-    serial: String,
-    version: i64,
-    session_id: i64,
-    created_at: String,
-    created_by: String,
-    coefficients_json: String,
-    algorithm_version: String,
+pub(super) struct RmsColumns {
     rms_raw_x: f64,
     rms_raw_y: f64,
     rms_raw_z: f64,
@@ -179,6 +174,35 @@ pub(super) struct VersionRow {
     reduction_x: f64,
     reduction_y: f64,
     reduction_z: f64,
+}
+
+impl RmsColumns {
+    fn axes(&self) -> [AxisRms; 3] {
+        let axis = |raw, stage1, stage2, reduction| AxisRms {
+            rms_raw_dps: raw,
+            rms_stage1_dps: stage1,
+            rms_stage2_dps: stage2,
+            reduction_pct: reduction,
+        };
+        [
+            axis(self.rms_raw_x, self.rms_stage1_x, self.rms_stage2_x, self.reduction_x),
+            axis(self.rms_raw_y, self.rms_stage1_y, self.rms_stage2_y, self.reduction_y),
+            axis(self.rms_raw_z, self.rms_stage1_z, self.rms_stage2_z, self.reduction_z),
+        ]
+    }
+}
+
+#[derive(FromRow)]
+pub(super) struct VersionRow {
+    serial: String,
+    version: i64,
+    session_id: i64,
+    created_at: String,
+    created_by: String,
+    coefficients_json: String,
+    algorithm_version: String,
+    #[sqlx(flatten)]
+    rms: RmsColumns,
     rejected_reasons: Option<String>,
     active: bool,
 }
@@ -188,12 +212,6 @@ impl TryFrom<VersionRow> for Version {
     fn try_from(r: VersionRow) -> StoreResult<Self> {
         const TABLE: &str = "coefficient_sets";
         let key = format!("serial {:?} version {}", r.serial, r.version);
-        let axis = |raw, stage1, stage2, reduction| AxisRms {
-            rms_raw_dps: raw,
-            rms_stage1_dps: stage1,
-            rms_stage2_dps: stage2,
-            reduction_pct: reduction,
-        };
         let rejected_reasons = match r.rejected_reasons {
             None => None,
             Some(json) => Some(serde_json::from_str::<Vec<String>>(&json).map_err(|e| {
@@ -208,11 +226,7 @@ impl TryFrom<VersionRow> for Version {
         Ok(Version {
             created_at: timestamp(TABLE, "created_at", &key, r.created_at)?,
             coefficients_json: json_text(TABLE, "coefficients_json", &key, r.coefficients_json)?,
-            rms: [
-                axis(r.rms_raw_x, r.rms_stage1_x, r.rms_stage2_x, r.reduction_x),
-                axis(r.rms_raw_y, r.rms_stage1_y, r.rms_stage2_y, r.reduction_y),
-                axis(r.rms_raw_z, r.rms_stage1_z, r.rms_stage2_z, r.reduction_z),
-            ],
+            rms: r.rms.axes(),
             rejected_reasons,
             serial: r.serial,
             version: r.version,
@@ -567,18 +581,8 @@ pub(super) struct HistoryDbRow {
     judged_model: Option<String>,
     station: Option<String>,
     operator: Option<String>,
-    rms_raw_x: f64,
-    rms_raw_y: f64,
-    rms_raw_z: f64,
-    rms_stage1_x: f64,
-    rms_stage1_y: f64,
-    rms_stage1_z: f64,
-    rms_stage2_x: f64,
-    rms_stage2_y: f64,
-    rms_stage2_z: f64,
-    reduction_x: f64,
-    reduction_y: f64,
-    reduction_z: f64,
+    #[sqlx(flatten)]
+    rms: RmsColumns,
     rejected: bool,
     active: bool,
     scale_factor_x: Option<f64>,
@@ -593,12 +597,6 @@ impl TryFrom<HistoryDbRow> for HistoryRow {
     type Error = StoreError;
     fn try_from(r: HistoryDbRow) -> StoreResult<Self> {
         let key = format!("serial {:?} version {}", r.serial, r.version);
-        let axis = |raw, stage1, stage2, reduction| AxisRms {
-            rms_raw_dps: raw,
-            rms_stage1_dps: stage1,
-            rms_stage2_dps: stage2,
-            reduction_pct: reduction,
-        };
         Ok(HistoryRow {
             created_at: timestamp("coefficient_sets", "created_at", &key, r.created_at)?,
             serial: r.serial,
@@ -609,11 +607,7 @@ impl TryFrom<HistoryDbRow> for HistoryRow {
             session_id: r.session_id,
             active: r.active,
             rejected: r.rejected,
-            rms: [
-                axis(r.rms_raw_x, r.rms_stage1_x, r.rms_stage2_x, r.reduction_x),
-                axis(r.rms_raw_y, r.rms_stage1_y, r.rms_stage2_y, r.reduction_y),
-                axis(r.rms_raw_z, r.rms_stage1_z, r.rms_stage2_z, r.reduction_z),
-            ],
+            rms: r.rms.axes(),
             scale_factor: [r.scale_factor_x, r.scale_factor_y, r.scale_factor_z],
             bias_dps: [r.bias_x, r.bias_y, r.bias_z],
         })
