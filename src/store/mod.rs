@@ -7,6 +7,7 @@ pub mod changes;
 pub mod codec;
 pub mod postgres;
 mod rows;
+mod sql;
 pub mod sqlite;
 pub mod transfer;
 

@@ -14,16 +14,14 @@
 //! `Retry-After`, as on SQLite. A connection that breaks or a server that is shutting down or
 //! starting is [`StoreError::Unreachable`], answered the same way.
 //!
-//! The methods are in the order of [`super::sqlite`], and the rows are both backends'
-//! ([`super::rows`]), so a change to one backend ports to the other line by line. The SQL is portable PostgreSQL (no
-//! extensions); the schema is in `migrations/postgres/`.
+//! The methods are in the order of [`super::sqlite`], and the statements that are the same on
+//! both backends are both backends' ([`super::sql`], with the rows of [`super::rows`]): what
+//! is here is what PostgreSQL does its own way (the device's row lock, `lock_timeout`, the
+//! upserts of an upload and a model change, the casts of `find_upload`). The SQL is portable
+//! PostgreSQL (no extensions); the schema is in `migrations/postgres/`.
 
-use super::rows::{
-    self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HISTORY_COLUMNS,
-    HISTORY_FROM, HistoryDbRow, LIMITS_CHANGES_SELECT, LIMITS_SELECT, LimitsRow, PriorRow,
-    RAW_SELECT, RawRow, SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, UI_SESSION_COLUMNS,
-    UiSessionRow, VERSION_COLUMNS, VersionRow, YieldDbRow,
-};
+use super::rows::{self, PriorRow, VERSION_COLUMNS};
+use super::sql::{self, NewVersionRow};
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
     NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository, SessionMeta,
@@ -33,9 +31,9 @@ use super::{
 use crate::turns::Turns;
 use async_trait::async_trait;
 use sqlx::postgres::{PgConnectOptions, PgConnection, PgPool, PgPoolOptions};
-// Every dynamic SQL string here is assembled from constants of this file only; values are
-// always bound, never formatted in.
-use sqlx::{AssertSqlSafe, Connection, PgExecutor, Postgres, Transaction};
+// Every dynamic SQL string here is assembled from constants of this file and of [`super::sql`]
+// and [`super::rows`] only; values are always bound, never formatted in.
+use sqlx::{AssertSqlSafe, Connection, Postgres, Transaction};
 use std::str::FromStr;
 use std::time::Duration;
 
@@ -151,44 +149,21 @@ impl PostgresRepository {
             });
         }
         let now = now_rfc3339();
-        let (next,): (i64,) = sqlx::query_as(
-            "SELECT COALESCE(MAX(version), 0) + 1 FROM coefficient_sets WHERE serial = $1",
-        )
-        .bind(serial)
-        .fetch_one(&mut **tx)
-        .await?;
-        let [x, y, z] = fit.rms;
-        sqlx::query(
-            "INSERT INTO coefficient_sets (serial, version, session_id, created_at, created_by, \
-             coefficients_json, algorithm_version, rms_raw_x, rms_raw_y, rms_raw_z, \
-             rms_stage1_x, rms_stage1_y, rms_stage1_z, rms_stage2_x, rms_stage2_y, rms_stage2_z, \
-             reduction_x, reduction_y, reduction_z, rejected_reasons, judged_model) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, \
-             $18, $19, $20, $21)",
-        )
-        .bind(serial)
-        .bind(next)
-        .bind(session_id)
-        .bind(&now)
-        .bind(actor)
-        .bind(&fit.coefficients_json)
-        .bind(&fit.algorithm_version)
-        .bind(x.rms_raw_dps)
-        .bind(y.rms_raw_dps)
-        .bind(z.rms_raw_dps)
-        .bind(x.rms_stage1_dps)
-        .bind(y.rms_stage1_dps)
-        .bind(z.rms_stage1_dps)
-        .bind(x.rms_stage2_dps)
-        .bind(y.rms_stage2_dps)
-        .bind(z.rms_stage2_dps)
-        .bind(x.reduction_pct)
-        .bind(y.reduction_pct)
-        .bind(z.reduction_pct)
-        .bind(fit.rejected_reasons.as_ref().map(|r| rows::reasons_json(r)))
-        .bind(judged_model)
-        .execute(&mut **tx)
-        .await?;
+        let (next,) = sql::next_version(serial)
+            .query_as()
+            .fetch_one(&mut **tx)
+            .await?;
+        let row = NewVersionRow {
+            serial,
+            version: next,
+            session_id,
+            created_at: &now,
+            created_by: actor,
+            judged_model,
+            fit: &fit,
+        };
+        // The station, scale factors and biases: the trigger `coefficient_sets_derived`.
+        sql::insert_version(&row, "", "").execute(&mut **tx).await?;
         audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
         // A rejected version is stored but the device keeps what it had.
         let generation = if fit.rejected_reasons.is_none() {
@@ -245,26 +220,6 @@ async fn set_lock_timeout_in(
     Ok(())
 }
 
-/// One version of `serial`, read through `executor`: the pool, or the connection of a
-/// transaction.
-async fn version_of<'e>(
-    executor: impl PgExecutor<'e>,
-    serial: &str,
-    version: i64,
-) -> StoreResult<Option<Version>> {
-    let sql = format!(
-        "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
-         LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-         WHERE c.serial = $1 AND c.version = $2"
-    );
-    let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
-        .bind(serial)
-        .bind(version)
-        .fetch_optional(executor)
-        .await?;
-    row.map(Version::try_from).transpose()
-}
-
 async fn audit_in(
     tx: &mut Transaction<'_, Postgres>,
     at: &str,
@@ -274,33 +229,10 @@ async fn audit_in(
     session_id: Option<i64>,
     version: Option<i64>,
 ) -> StoreResult<i64> {
-    audit_detail_in(tx, at, actor, action, serial, session_id, version, None).await
-}
-
-#[allow(clippy::too_many_arguments)]
-async fn audit_detail_in(
-    tx: &mut Transaction<'_, Postgres>,
-    at: &str,
-    actor: &str,
-    action: &str,
-    serial: &str,
-    session_id: Option<i64>,
-    version: Option<i64>,
-    detail: Option<&str>,
-) -> StoreResult<i64> {
-    let (id,): (i64,) = sqlx::query_as(
-        "INSERT INTO audit_events (at, actor, action, serial, session_id, version, detail) \
-         VALUES ($1, $2, $3, $4, $5, $6, $7) RETURNING id",
-    )
-    .bind(at)
-    .bind(actor)
-    .bind(action)
-    .bind(serial)
-    .bind(session_id)
-    .bind(version)
-    .bind(detail)
-    .fetch_one(&mut **tx)
-    .await?;
+    let (id,) = sql::insert_audit(at, actor, action, serial, session_id, version, None)
+        .query_as()
+        .fetch_one(&mut **tx)
+        .await?;
     Ok(id)
 }
 
@@ -314,26 +246,10 @@ async fn set_active_in(
     now: &str,
 ) -> StoreResult<i64> {
     let generation = audit_in(tx, now, actor, "activate", serial, None, Some(version)).await?;
-    sqlx::query(
-        "INSERT INTO active_versions (serial, version, activated_at, activated_by, generation) \
-         VALUES ($1, $2, $3, $4, $5) \
-         ON CONFLICT (serial) DO UPDATE SET version = excluded.version, \
-         activated_at = excluded.activated_at, activated_by = excluded.activated_by, \
-         generation = excluded.generation",
-    )
-    .bind(serial)
-    .bind(version)
-    .bind(now)
-    .bind(actor)
-    .bind(generation)
-    .execute(&mut **tx)
-    .await?;
+    sql::upsert_active(serial, version, now, actor, generation)
+        .execute(&mut **tx)
+        .await?;
     Ok(generation)
-}
-
-/// PostgreSQL's placeholders: `$1`, `$2`, ...
-fn placeholder(n: usize) -> String {
-    format!("${n}")
 }
 
 fn unique_violation(e: &sqlx::Error) -> bool {
@@ -375,30 +291,15 @@ impl Repository for PostgresRepository {
     }
 
     async fn list_devices(&self) -> StoreResult<Vec<Device>> {
-        let sql = format!("{DEVICE_SELECT} ORDER BY d.serial");
-        let rows = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
-            .fetch_all(&self.pool)
-            .await?;
-        rows::all(rows)
+        sql::devices().all(&self.pool).await
     }
 
     async fn device(&self, serial: &str) -> StoreResult<Option<Device>> {
-        let sql = format!("{DEVICE_SELECT} WHERE d.serial = $1");
-        let row = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(Device::try_from).transpose()
+        sql::device(serial).optional(&self.pool).await
     }
 
     async fn devices_by_prefix(&self, prefix: &str, limit: i64) -> StoreResult<Vec<Device>> {
-        let end = rows::prefix_end(prefix);
-        let sql = rows::devices_by_prefix_sql(end.is_some(), placeholder);
-        let mut query = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql)).bind(prefix);
-        if let Some(end) = &end {
-            query = query.bind(end);
-        }
-        rows::all(query.bind(limit).fetch_all(&self.pool).await?)
+        sql::devices_by_prefix(prefix, limit).all(&self.pool).await
     }
 
     async fn find_upload(
@@ -457,31 +358,10 @@ impl Repository for PostgresRepository {
         .bind(&now)
         .execute(&mut *tx)
         .await?;
-        let (codec, client_gzip, raw) = u.raw.columns();
-        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
-            "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
-             client_gzip, raw_codec, sha256, size_bytes, row_count, steps_json, settings_json, \
-             scoped_idempotency_key, uploaded_by) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15) \
-             RETURNING id",
-        )
-        .bind(&u.serial)
-        .bind(&u.station)
-        .bind(&u.operator)
-        .bind(&now)
-        .bind(&u.content_type)
-        .bind(raw)
-        .bind(client_gzip)
-        .bind(codec)
-        .bind(&u.sha256)
-        .bind(u.size_bytes)
-        .bind(u.row_count)
-        .bind(&u.steps_json)
-        .bind(&u.settings_json)
-        .bind(&u.idempotency_key)
-        .bind(u.uploaded_by)
-        .fetch_one(&mut *tx)
-        .await;
+        let inserted = sql::insert_session(&u, &now)
+            .query_as()
+            .fetch_one(&mut *tx)
+            .await;
         let (session_id,) = match inserted {
             Ok(id) => id,
             Err(e) if unique_violation(&e) => {
@@ -540,8 +420,8 @@ impl Repository for PostgresRepository {
         fit: NewFit,
     ) -> StoreResult<Option<UploadOutcome>> {
         let mut tx = self.pool.begin().await?;
-        let serial: Option<(String,)> = sqlx::query_as("SELECT serial FROM sessions WHERE id = $1")
-            .bind(session_id)
+        let serial = sql::session_serial(session_id)
+            .query_as()
             .fetch_optional(&mut *tx)
             .await?;
         let Some((serial,)) = serial else {
@@ -591,82 +471,37 @@ impl Repository for PostgresRepository {
                 .bind(model)
                 .execute(&mut *tx)
                 .await?;
-            audit_detail_in(
-                &mut tx,
-                &now,
-                actor,
-                "model",
-                serial,
-                None,
-                None,
-                Some(detail),
-            )
-            .await?;
+            sql::insert_audit(&now, actor, "model", serial, None, None, Some(detail))
+                .execute(&mut *tx)
+                .await?;
         }
-        let sql = format!("{DEVICE_SELECT} WHERE d.serial = $1");
-        let device = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_one(&mut *tx)
-            .await?;
+        let device = sql::device(serial).query_as().fetch_one(&mut *tx).await?;
         tx.commit().await?;
         device.try_into()
     }
 
     async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>> {
-        let sql = format!("{SESSION_SELECT} WHERE serial = $1 ORDER BY id");
-        let rows = sqlx::query_as::<_, SessionRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_all(&self.pool)
-            .await?;
-        rows::all(rows)
+        sql::sessions_of(serial).all(&self.pool).await
     }
 
     async fn session(&self, id: i64) -> StoreResult<Option<SessionMeta>> {
-        let sql = format!("{SESSION_SELECT} WHERE id = $1");
-        let row = sqlx::query_as::<_, SessionRow>(AssertSqlSafe(sql))
-            .bind(id)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(SessionMeta::try_from).transpose()
+        sql::session(id).optional(&self.pool).await
     }
 
     async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>> {
-        let sql = format!("{RAW_SELECT} WHERE id = $1");
-        let row = sqlx::query_as::<_, RawRow>(AssertSqlSafe(sql))
-            .bind(id)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(RawSession::try_from).transpose()
+        sql::raw_session(id).optional(&self.pool).await
     }
 
     async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>> {
-        let sql = format!(
-            "SELECT {VERSION_COLUMNS}, a.generation AS generation FROM active_versions a \
-             JOIN coefficient_sets c ON c.serial = a.serial AND c.version = a.version \
-             WHERE a.serial = $1"
-        );
-        let row = sqlx::query_as::<_, ActiveRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(ActiveVersion::try_from).transpose()
+        sql::active_version(serial).optional(&self.pool).await
     }
 
     async fn versions(&self, serial: &str) -> StoreResult<Vec<Version>> {
-        let sql = format!(
-            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
-             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE c.serial = $1 ORDER BY c.version"
-        );
-        let rows = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_all(&self.pool)
-            .await?;
-        rows::all(rows)
+        sql::versions(serial).all(&self.pool).await
     }
 
     async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>> {
-        version_of(&self.pool, serial, version).await
+        sql::version(serial, version).optional(&self.pool).await
     }
 
     async fn activate(
@@ -677,7 +512,9 @@ impl Repository for PostgresRepository {
     ) -> StoreResult<Option<ActiveVersion>> {
         let mut tx = self.pool.begin().await?;
         lock_device_in(&mut tx, serial).await?;
-        let Some(mut existing) = version_of(&mut *tx, serial, version).await? else {
+        let Some(mut existing): Option<Version> =
+            sql::version(serial, version).optional(&mut *tx).await?
+        else {
             return Ok(None);
         };
         if let Some(reasons) = &existing.rejected_reasons {
@@ -696,99 +533,50 @@ impl Repository for PostgresRepository {
 
     async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {
         // Each version counts under the model it was judged by, not the device's model now.
-        let w = rows::history_where(f, placeholder);
-        let sql = rows::history_page_sql(&w, placeholder);
-        let mut query = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql));
-        for value in &w.values {
-            query = query.bind(value);
-        }
-        let found = query
-            .bind(f.limit)
-            .bind(f.offset)
-            .fetch_all(&self.pool)
+        let found = sql::history_page(f).all(&self.pool).await?;
+        let (total,) = sql::history_count(f)
+            .query_as()
+            .fetch_one(&self.pool)
             .await?;
-        let sql = rows::history_count_sql(&w);
-        let mut count = sqlx::query_scalar::<_, i64>(AssertSqlSafe(sql));
-        for value in &w.values {
-            count = count.bind(value);
-        }
-        let total = count.fetch_one(&self.pool).await?;
-        Ok((rows::all(found)?, total))
+        Ok((found, total))
     }
 
     async fn latest_history(&self, f: &HistoryFilter) -> StoreResult<Vec<HistoryRow>> {
-        let w = rows::history_where(f, placeholder);
-        let sql = rows::history_latest_sql(&w, placeholder);
-        let mut query = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql));
-        for value in &w.values {
-            query = query.bind(value);
-        }
-        let mut found: Vec<HistoryRow> =
-            rows::all(query.bind(f.limit).fetch_all(&self.pool).await?)?;
+        let mut found: Vec<HistoryRow> = sql::latest_history(f).all(&self.pool).await?;
         found.reverse();
         Ok(found)
     }
 
     async fn history_row(&self, serial: &str, version: i64) -> StoreResult<Option<HistoryRow>> {
-        let sql = format!(
-            "SELECT {HISTORY_COLUMNS} {HISTORY_FROM} WHERE c.serial = $1 AND c.version = $2"
-        );
-        let row = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .bind(version)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(HistoryRow::try_from).transpose()
+        sql::history_row(serial, version).optional(&self.pool).await
     }
 
     async fn yield_counts(&self, f: &HistoryFilter) -> StoreResult<Vec<YieldCount>> {
-        let w = rows::history_where(f, placeholder);
-        let sql = rows::yield_counts_sql(&w, f.limit, placeholder);
-        let mut query = sqlx::query_as::<_, YieldDbRow>(AssertSqlSafe(sql));
-        for value in &w.values {
-            query = query.bind(value);
-        }
-        if f.limit != i64::MAX {
-            query = query.bind(f.limit);
-        }
-        Ok(rows::sorted_counts(query.fetch_all(&self.pool).await?))
+        let rows = sql::yield_counts(f)
+            .query_as()
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows::sorted_counts(rows))
     }
 
     async fn worst_stage2(&self, f: &HistoryFilter) -> StoreResult<Vec<f64>> {
-        let w = rows::history_where(f, placeholder);
-        let sql = rows::worst_stage2_sql(&w, f.limit, "GREATEST", placeholder);
-        let mut query = sqlx::query_scalar::<_, f64>(AssertSqlSafe(sql));
-        for value in &w.values {
-            query = query.bind(value);
-        }
-        if f.limit != i64::MAX {
-            query = query.bind(f.limit);
-        }
-        Ok(query.fetch_all(&self.pool).await?)
+        let rows = sql::worst_stage2(f, "GREATEST")
+            .query_as()
+            .fetch_all(&self.pool)
+            .await?;
+        Ok(rows.into_iter().map(|(worst,)| worst).collect())
     }
 
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {
-        let sql = format!("{AUDIT_SELECT} WHERE serial = $1 ORDER BY id");
-        let rows = sqlx::query_as::<_, AuditRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_all(&self.pool)
-            .await?;
-        rows::all(rows)
+        sql::audit(serial).all(&self.pool).await
     }
 
     async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
         let now = now_rfc3339();
-        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
-            "INSERT INTO api_tokens (name, role, serial_prefix, token_sha256, created_at) \
-             VALUES ($1, $2, $3, $4, $5) RETURNING id",
-        )
-        .bind(&t.name)
-        .bind(t.role.as_str())
-        .bind(&t.serial_prefix)
-        .bind(&t.token_sha256)
-        .bind(&now)
-        .fetch_one(&self.pool)
-        .await;
+        let inserted = sql::insert_token(&t, &now)
+            .query_as()
+            .fetch_one(&self.pool)
+            .await;
         let (id,) = match inserted {
             Ok(id) => id,
             Err(e) if unique_violation(&e) => {
@@ -810,80 +598,33 @@ impl Repository for PostgresRepository {
     }
 
     async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>> {
-        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens WHERE token_sha256 = $1");
-        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
-            .bind(token_sha256)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(TokenRecord::try_from).transpose()
+        sql::token_by_hash(token_sha256).optional(&self.pool).await
     }
 
     async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>> {
-        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens ORDER BY id");
-        let rows = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
-            .fetch_all(&self.pool)
-            .await?;
-        rows.into_iter().map(TokenRecord::try_from).collect()
+        sql::tokens().all(&self.pool).await
     }
 
     async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>> {
-        let sql = format!(
-            "UPDATE api_tokens SET revoked_at = COALESCE(revoked_at, $1) WHERE name = $2 \
-             RETURNING {TOKEN_COLUMNS}"
-        );
-        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
-            .bind(now_rfc3339())
-            .bind(name)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(TokenRecord::try_from).transpose()
+        sql::revoke_token(name, &now_rfc3339())
+            .optional(&self.pool)
+            .await
     }
 
     async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>> {
-        let sql = format!("{LIMITS_SELECT} WHERE model = $1");
-        let row = sqlx::query_as::<_, LimitsRow>(AssertSqlSafe(sql))
-            .bind(model)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(ModelLimits::try_from).transpose()
+        sql::limits(model).optional(&self.pool).await
     }
 
     async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {
         let mut tx = self.pool.begin().await?;
-        sqlx::query(
-            "INSERT INTO model_limits (model, limits_json, updated_at, updated_by) \
-             VALUES ($1, $2, $3, $4) ON CONFLICT (model) DO UPDATE SET \
-             limits_json = excluded.limits_json, updated_at = excluded.updated_at, \
-             updated_by = excluded.updated_by",
-        )
-        .bind(&l.model)
-        .bind(&l.limits_json)
-        .bind(&l.updated_at)
-        .bind(&l.updated_by)
-        .execute(&mut *tx)
-        .await?;
-        sqlx::query(
-            "INSERT INTO model_limits_changes (model, limits_json, updated_at, updated_by) \
-             VALUES ($1, $2, $3, $4)",
-        )
-        .bind(&l.model)
-        .bind(&l.limits_json)
-        .bind(&l.updated_at)
-        .bind(&l.updated_by)
-        .execute(&mut *tx)
-        .await?;
+        sql::upsert_limits(&l).execute(&mut *tx).await?;
+        sql::insert_limits_change(&l).execute(&mut *tx).await?;
         tx.commit().await?;
         Ok(())
     }
 
     async fn limits_changes(&self, model: &str, limit: i64) -> StoreResult<Vec<ModelLimits>> {
-        let sql = format!("{LIMITS_CHANGES_SELECT} WHERE model = $1 ORDER BY id DESC LIMIT $2");
-        let rows = sqlx::query_as::<_, LimitsRow>(AssertSqlSafe(sql))
-            .bind(model)
-            .bind(limit)
-            .fetch_all(&self.pool)
-            .await?;
-        rows::all(rows)
+        sql::limits_changes(model, limit).all(&self.pool).await
     }
 
     async fn insert_ui_session(
@@ -897,52 +638,23 @@ impl Repository for PostgresRepository {
         sqlx::query("LOCK TABLE ui_sessions IN SHARE ROW EXCLUSIVE MODE")
             .execute(&mut *tx)
             .await?;
-        sqlx::query("DELETE FROM ui_sessions WHERE expires_at <= $1")
-            .bind(now)
+        sql::delete_expired_ui_sessions(now)
             .execute(&mut *tx)
             .await?;
-        sqlx::query(
-            "DELETE FROM ui_sessions WHERE id_sha256 IN (SELECT id_sha256 FROM ui_sessions \
-             ORDER BY expires_at, id_sha256 \
-             LIMIT GREATEST((SELECT COUNT(*) FROM ui_sessions) - $1 + 1, 0))",
-        )
-        .bind(max)
-        .execute(&mut *tx)
-        .await?;
-        sqlx::query(
-            "INSERT INTO ui_sessions (id_sha256, token_id, csrf, expires_at) \
-             VALUES ($1, $2, $3, $4)",
-        )
-        .bind(&session.id_sha256)
-        .bind(session.token_id)
-        .bind(&session.csrf)
-        .bind(&session.expires_at)
-        .execute(&mut *tx)
-        .await?;
+        sql::trim_ui_sessions(max, "GREATEST")
+            .execute(&mut *tx)
+            .await?;
+        sql::insert_ui_session(&session).execute(&mut *tx).await?;
         tx.commit().await?;
         Ok(())
     }
 
     async fn ui_session(&self, id_sha256: &str, now: &str) -> StoreResult<Option<UiSession>> {
-        let sql = format!(
-            "SELECT {UI_SESSION_COLUMNS} FROM ui_sessions s \
-             JOIN api_tokens t ON t.id = s.token_id \
-             WHERE s.id_sha256 = $1 AND s.expires_at > $2"
-        );
-        let row = sqlx::query_as::<_, UiSessionRow>(AssertSqlSafe(sql))
-            .bind(id_sha256)
-            .bind(now)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(UiSession::try_from).transpose()
+        sql::ui_session(id_sha256, now).optional(&self.pool).await
     }
 
     async fn delete_ui_session(&self, id_sha256: &str) -> StoreResult<()> {
-        sqlx::query("DELETE FROM ui_sessions WHERE id_sha256 = $1")
-            .bind(id_sha256)
-            .execute(&self.pool)
-            .await?;
-        Ok(())
+        sql::delete_ui_session(id_sha256).execute(&self.pool).await
     }
 
     async fn close(&self) {

@@ -1,6 +1,7 @@
 //! The rows both backends read, and their one conversion each into the store's records. The
-//! backends keep only their SQL; the column lists here are portable (no placeholders), so
-//! [`super::sqlite`] and [`super::postgres`] select the same columns into the same rows.
+//! column lists and the history's SQL here are portable (placeholders `$1`, `$2`, ... as in
+//! [`super::sql`]), so [`super::sqlite`] and [`super::postgres`] select the same columns into
+//! the same rows.
 //!
 //! A conversion checks what the database's types cannot: a known role or content type, a
 //! SHA-256 of 64 lowercase hex digits, JSON that parses, an RFC 3339 timestamp. A row that fails
@@ -185,9 +186,24 @@ impl RmsColumns {
             reduction_pct: reduction,
         };
         [
-            axis(self.rms_raw_x, self.rms_stage1_x, self.rms_stage2_x, self.reduction_x),
-            axis(self.rms_raw_y, self.rms_stage1_y, self.rms_stage2_y, self.reduction_y),
-            axis(self.rms_raw_z, self.rms_stage1_z, self.rms_stage2_z, self.reduction_z),
+            axis(
+                self.rms_raw_x,
+                self.rms_stage1_x,
+                self.rms_stage2_x,
+                self.reduction_x,
+            ),
+            axis(
+                self.rms_raw_y,
+                self.rms_stage1_y,
+                self.rms_stage2_y,
+                self.reduction_y,
+            ),
+            axis(
+                self.rms_raw_z,
+                self.rms_stage1_z,
+                self.rms_stage2_z,
+                self.reduction_z,
+            ),
         ]
     }
 }
@@ -427,14 +443,13 @@ pub(super) const HISTORY_ORDER_NEWEST: &str =
 
 /// The conditions of a [`HistoryFilter`] on `coefficient_sets c`, built from constants with a
 /// condition only for each filter set (so the database can answer from the index that fits),
-/// and the values to bind to their placeholders, in order. `placeholder(n)` is the backend's
-/// n-th placeholder (1-based).
+/// and the values to bind to their placeholders (`$1`, `$2`, ...), in order.
 pub(super) struct HistoryWhere {
     pub sql: String,
     pub values: Vec<String>,
 }
 
-pub(super) fn history_where(f: &HistoryFilter, placeholder: fn(usize) -> String) -> HistoryWhere {
+pub(super) fn history_where(f: &HistoryFilter) -> HistoryWhere {
     let conditions: [(&str, &Option<String>); 5] = [
         ("c.serial = ", &f.serial),
         ("c.judged_model = ", &f.model),
@@ -455,8 +470,13 @@ pub(super) fn history_where(f: &HistoryFilter, placeholder: fn(usize) -> String)
     HistoryWhere { sql, values }
 }
 
+/// The `n`-th placeholder (1-based).
+fn placeholder(n: usize) -> String {
+    format!("${n}")
+}
+
 /// The next placeholder after a [`HistoryWhere`]'s values.
-pub(super) fn next_placeholder(w: &HistoryWhere, placeholder: fn(usize) -> String) -> String {
+fn next_placeholder(w: &HistoryWhere) -> String {
     placeholder(w.values.len() + 1)
 }
 
@@ -477,7 +497,7 @@ pub(super) fn prefix_end(prefix: &str) -> Option<String> {
 
 /// `SELECT` of the devices whose serial starts with a prefix: binds the prefix, the end of its
 /// range if `bounded` ([`prefix_end`]), and a limit.
-pub(super) fn devices_by_prefix_sql(bounded: bool, placeholder: fn(usize) -> String) -> String {
+pub(super) fn devices_by_prefix_sql(bounded: bool) -> String {
     let (upper, limit) = if bounded {
         (
             format!(" AND d.serial < {}", placeholder(2)),
@@ -493,7 +513,7 @@ pub(super) fn devices_by_prefix_sql(bounded: bool, placeholder: fn(usize) -> Str
 }
 
 /// `SELECT` of a page of the history ([`history_where`]'s values, then limit and offset).
-pub(super) fn history_page_sql(w: &HistoryWhere, placeholder: fn(usize) -> String) -> String {
+pub(super) fn history_page_sql(w: &HistoryWhere) -> String {
     let n = w.values.len();
     format!(
         "SELECT {HISTORY_COLUMNS} {HISTORY_FROM} {} {HISTORY_ORDER} LIMIT {} OFFSET {}",
@@ -509,40 +529,35 @@ pub(super) fn history_count_sql(w: &HistoryWhere) -> String {
 }
 
 /// `SELECT` of the newest versions, newest first (then a limit).
-pub(super) fn history_latest_sql(w: &HistoryWhere, placeholder: fn(usize) -> String) -> String {
+pub(super) fn history_latest_sql(w: &HistoryWhere) -> String {
     format!(
         "SELECT {HISTORY_COLUMNS} {HISTORY_FROM} {} {HISTORY_ORDER_NEWEST} LIMIT {}",
         w.sql,
-        next_placeholder(w, placeholder)
+        next_placeholder(w)
     )
 }
 
 /// The versions [`yield_counts_sql`] and [`worst_stage2_sql`] read: all that match (`limit` is
 /// `i64::MAX`: no order needed), else the newest `limit` (a limit follows the values).
-fn newest(w: &HistoryWhere, columns: &str, limit: i64, placeholder: fn(usize) -> String) -> String {
+fn newest(w: &HistoryWhere, columns: &str, limit: i64) -> String {
     if limit == i64::MAX {
         format!("SELECT {columns} FROM coefficient_sets c {}", w.sql)
     } else {
         format!(
             "SELECT {columns} FROM coefficient_sets c {} {HISTORY_ORDER_NEWEST} LIMIT {}",
             w.sql,
-            next_placeholder(w, placeholder)
+            next_placeholder(w)
         )
     }
 }
 
 /// `SELECT` of the counts per judged model and station ([`YieldDbRow`]); binds a limit after
 /// the values unless `limit` is `i64::MAX`.
-pub(super) fn yield_counts_sql(
-    w: &HistoryWhere,
-    limit: i64,
-    placeholder: fn(usize) -> String,
-) -> String {
+pub(super) fn yield_counts_sql(w: &HistoryWhere, limit: i64) -> String {
     let versions = newest(
         w,
         "c.judged_model, c.station, c.serial, c.rejected_reasons",
         limit,
-        placeholder,
     );
     format!(
         "SELECT v.judged_model, v.station, COUNT(*) AS versions, \
@@ -554,14 +569,9 @@ pub(super) fn yield_counts_sql(
 
 /// `SELECT` of each version's worst stage-2 RMS; `greatest` is the backend's function of the
 /// largest argument (SQLite's `MAX`, PostgreSQL's `GREATEST`). Limit as [`yield_counts_sql`].
-pub(super) fn worst_stage2_sql(
-    w: &HistoryWhere,
-    limit: i64,
-    greatest: &str,
-    placeholder: fn(usize) -> String,
-) -> String {
+pub(super) fn worst_stage2_sql(w: &HistoryWhere, limit: i64, greatest: &str) -> String {
     let column = format!("{greatest}(c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z) AS worst");
-    newest(w, &column, limit, placeholder)
+    newest(w, &column, limit)
 }
 
 /// Sorts counts by model and station, no model or station first (as the services' maps order
@@ -812,13 +822,10 @@ mod tests {
             to: Some("T".into()),
             ..HistoryFilter::default()
         };
-        let w = history_where(&f, |n| format!("${n}"));
+        let w = history_where(&f);
         assert_eq!(w.sql, "WHERE c.judged_model = $1 AND c.created_at < $2");
         assert_eq!(w.values, ["M", "T"]);
-        assert_eq!(
-            history_where(&HistoryFilter::default(), |n| format!("${n}")).sql,
-            ""
-        );
+        assert_eq!(history_where(&HistoryFilter::default()).sql, "");
     }
 
     #[test]

@@ -12,12 +12,8 @@
 //! files the database file's mode); an existing one readable or writable by group or others is
 //! warned about.
 
-use super::rows::{
-    self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HISTORY_COLUMNS,
-    HISTORY_FROM, HistoryDbRow, LIMITS_CHANGES_SELECT, LIMITS_SELECT, LimitsRow, PriorRow,
-    RAW_SELECT, RawRow, SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, UI_SESSION_COLUMNS,
-    UiSessionRow, VERSION_COLUMNS, VersionRow, YieldDbRow,
-};
+use super::rows::{self, PriorRow, VERSION_COLUMNS};
+use super::sql::{self, NewVersionRow};
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
     NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository, SessionMeta,
@@ -28,9 +24,10 @@ use async_trait::async_trait;
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
-// Every dynamic SQL string here is assembled from constants of this file only; values are
-// always bound, never formatted in.
-use sqlx::{AssertSqlSafe, Sqlite, SqliteExecutor, Transaction};
+// Every dynamic SQL string here is assembled from constants of this file and of [`super::sql`]
+// and [`super::rows`] only; values are always bound, never formatted in. Placeholders are
+// `$1`, `$2`, ... as in [`super::sql`].
+use sqlx::{AssertSqlSafe, Sqlite, Transaction};
 use std::path::Path;
 use std::str::FromStr;
 use std::time::Duration;
@@ -161,7 +158,7 @@ impl SqliteRepository {
         fit: NewFit,
     ) -> StoreResult<UploadOutcome> {
         let (device_model,): (Option<String>,) =
-            sqlx::query_as("SELECT model FROM devices WHERE serial = ?")
+            sqlx::query_as("SELECT model FROM devices WHERE serial = $1")
                 .bind(serial)
                 .fetch_one(&mut **tx)
                 .await?;
@@ -173,15 +170,13 @@ impl SqliteRepository {
             });
         }
         let now = now_rfc3339();
-        let (next,): (i64,) = sqlx::query_as(
-            "SELECT COALESCE(MAX(version), 0) + 1 FROM coefficient_sets WHERE serial = ?",
-        )
-        .bind(serial)
-        .fetch_one(&mut **tx)
-        .await?;
-        let [x, y, z] = fit.rms;
+        let (next,) = sql::next_version(serial)
+            .query_as()
+            .fetch_one(&mut **tx)
+            .await?;
         // The session's station and the set's scale factors and biases are kept in columns
-        // for the QA queries, derived here from what is stored.
+        // for the QA queries, derived here from what is stored (PostgreSQL's trigger derives
+        // them there): the station from the session `$3`, the rest from the JSON `$6`.
         let derived = [
             ("x", "scale_factor"),
             ("y", "scale_factor"),
@@ -190,41 +185,24 @@ impl SqliteRepository {
             ("y", "bias_dps"),
             ("z", "bias_dps"),
         ]
-        .map(|(axis, field)| json_number("?6", &format!("$.metrics.axes.{axis}.{field}")))
+        .map(|(axis, field)| json_number("$6", &format!("$.metrics.axes.{axis}.{field}")))
         .join(", ");
-        let sql = format!(
-            "INSERT INTO coefficient_sets (serial, version, session_id, created_at, created_by, \
-             coefficients_json, algorithm_version, rms_raw_x, rms_raw_y, rms_raw_z, \
-             rms_stage1_x, rms_stage1_y, rms_stage1_z, rms_stage2_x, rms_stage2_y, rms_stage2_z, \
-             reduction_x, reduction_y, reduction_z, rejected_reasons, judged_model, station, \
-             scale_factor_x, scale_factor_y, scale_factor_z, bias_x, bias_y, bias_z) \
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, \
-             ?18, ?19, ?20, ?21, (SELECT station FROM sessions WHERE id = ?3), {derived})"
-        );
-        sqlx::query(AssertSqlSafe(sql))
-            .bind(serial)
-            .bind(next)
-            .bind(session_id)
-            .bind(&now)
-            .bind(actor)
-            .bind(&fit.coefficients_json)
-            .bind(&fit.algorithm_version)
-            .bind(x.rms_raw_dps)
-            .bind(y.rms_raw_dps)
-            .bind(z.rms_raw_dps)
-            .bind(x.rms_stage1_dps)
-            .bind(y.rms_stage1_dps)
-            .bind(z.rms_stage1_dps)
-            .bind(x.rms_stage2_dps)
-            .bind(y.rms_stage2_dps)
-            .bind(z.rms_stage2_dps)
-            .bind(x.reduction_pct)
-            .bind(y.reduction_pct)
-            .bind(z.reduction_pct)
-            .bind(fit.rejected_reasons.as_ref().map(|r| rows::reasons_json(r)))
-            .bind(judged_model)
-            .execute(&mut **tx)
-            .await?;
+        let row = NewVersionRow {
+            serial,
+            version: next,
+            session_id,
+            created_at: &now,
+            created_by: actor,
+            judged_model,
+            fit: &fit,
+        };
+        sql::insert_version(
+            &row,
+            ", station, scale_factor_x, scale_factor_y, scale_factor_z, bias_x, bias_y, bias_z",
+            &format!(", (SELECT station FROM sessions WHERE id = $3), {derived}"),
+        )
+        .execute(&mut **tx)
+        .await?;
         audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
         // A rejected version is stored but the device keeps what it had.
         let generation = if fit.rejected_reasons.is_none() {
@@ -242,25 +220,6 @@ impl SqliteRepository {
     }
 }
 
-/// One version of `serial`, read through `executor`: a pool, or the connection of a transaction.
-async fn version_of<'e>(
-    executor: impl SqliteExecutor<'e>,
-    serial: &str,
-    version: i64,
-) -> StoreResult<Option<Version>> {
-    let sql = format!(
-        "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
-         LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-         WHERE c.serial = ? AND c.version = ?"
-    );
-    let row = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
-        .bind(serial)
-        .bind(version)
-        .fetch_optional(executor)
-        .await?;
-    row.map(Version::try_from).transpose()
-}
-
 async fn audit_in(
     tx: &mut Transaction<'_, Sqlite>,
     at: &str,
@@ -270,33 +229,10 @@ async fn audit_in(
     session_id: Option<i64>,
     version: Option<i64>,
 ) -> StoreResult<i64> {
-    audit_detail_in(tx, at, actor, action, serial, session_id, version, None).await
-}
-
-#[allow(clippy::too_many_arguments)]
-async fn audit_detail_in(
-    tx: &mut Transaction<'_, Sqlite>,
-    at: &str,
-    actor: &str,
-    action: &str,
-    serial: &str,
-    session_id: Option<i64>,
-    version: Option<i64>,
-    detail: Option<&str>,
-) -> StoreResult<i64> {
-    let (id,): (i64,) = sqlx::query_as(
-        "INSERT INTO audit_events (at, actor, action, serial, session_id, version, detail) \
-         VALUES (?, ?, ?, ?, ?, ?, ?) RETURNING id",
-    )
-    .bind(at)
-    .bind(actor)
-    .bind(action)
-    .bind(serial)
-    .bind(session_id)
-    .bind(version)
-    .bind(detail)
-    .fetch_one(&mut **tx)
-    .await?;
+    let (id,) = sql::insert_audit(at, actor, action, serial, session_id, version, None)
+        .query_as()
+        .fetch_one(&mut **tx)
+        .await?;
     Ok(id)
 }
 
@@ -332,26 +268,10 @@ async fn set_active_in(
     now: &str,
 ) -> StoreResult<i64> {
     let generation = audit_in(tx, now, actor, "activate", serial, None, Some(version)).await?;
-    sqlx::query(
-        "INSERT INTO active_versions (serial, version, activated_at, activated_by, generation) \
-         VALUES (?, ?, ?, ?, ?) \
-         ON CONFLICT (serial) DO UPDATE SET version = excluded.version, \
-         activated_at = excluded.activated_at, activated_by = excluded.activated_by, \
-         generation = excluded.generation",
-    )
-    .bind(serial)
-    .bind(version)
-    .bind(now)
-    .bind(actor)
-    .bind(generation)
-    .execute(&mut **tx)
-    .await?;
+    sql::upsert_active(serial, version, now, actor, generation)
+        .execute(&mut **tx)
+        .await?;
     Ok(generation)
-}
-
-/// SQLite's placeholders are `?`, numbered by their order.
-fn placeholder(_: usize) -> String {
-    "?".into()
 }
 
 /// SQL of the number at `path` of the JSON text bound to `param`, NULL if the text is not JSON
@@ -384,30 +304,17 @@ impl Repository for SqliteRepository {
     }
 
     async fn list_devices(&self) -> StoreResult<Vec<Device>> {
-        let sql = format!("{DEVICE_SELECT} ORDER BY d.serial");
-        let rows = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
-            .fetch_all(&self.reader)
-            .await?;
-        rows::all(rows)
+        sql::devices().all(&self.reader).await
     }
 
     async fn device(&self, serial: &str) -> StoreResult<Option<Device>> {
-        let sql = format!("{DEVICE_SELECT} WHERE d.serial = ?");
-        let row = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_optional(&self.reader)
-            .await?;
-        row.map(Device::try_from).transpose()
+        sql::device(serial).optional(&self.reader).await
     }
 
     async fn devices_by_prefix(&self, prefix: &str, limit: i64) -> StoreResult<Vec<Device>> {
-        let end = rows::prefix_end(prefix);
-        let sql = rows::devices_by_prefix_sql(end.is_some(), placeholder);
-        let mut query = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql)).bind(prefix);
-        if let Some(end) = &end {
-            query = query.bind(end);
-        }
-        rows::all(query.bind(limit).fetch_all(&self.reader).await?)
+        sql::devices_by_prefix(prefix, limit)
+            .all(&self.reader)
+            .await
     }
 
     async fn find_upload(
@@ -420,12 +327,12 @@ impl Repository for SqliteRepository {
         // first fitted from it (a refit adds later ones).
         let sql = format!(
             "SELECT {VERSION_COLUMNS}, s.sha256 AS session_sha256, \
-             (?3 IS NOT NULL AND s.uploaded_by = ?3 AND s.scoped_idempotency_key = ?4) AS by_key \
+             ($3 IS NOT NULL AND s.uploaded_by = $3 AND s.scoped_idempotency_key = $4) AS by_key \
              FROM sessions s \
              JOIN coefficient_sets c ON c.session_id = s.id \
              LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE s.serial = ?1 AND (s.sha256 = ?2 \
-                OR (?3 IS NOT NULL AND s.uploaded_by = ?3 AND s.scoped_idempotency_key = ?4)) \
+             WHERE s.serial = $1 AND (s.sha256 = $2 \
+                OR ($3 IS NOT NULL AND s.uploaded_by = $3 AND s.scoped_idempotency_key = $4)) \
              ORDER BY by_key DESC, c.version LIMIT 1"
         );
         let row = sqlx::query_as::<_, PriorRow>(AssertSqlSafe(sql))
@@ -444,7 +351,7 @@ impl Repository for SqliteRepository {
         // An upload gives a device its model only if it has none; [`Self::insert_version_in`]
         // then refuses a fit judged by any other model than the device's.
         sqlx::query(
-            "INSERT INTO devices (serial, model, revision, first_seen) VALUES (?, ?, ?, ?) \
+            "INSERT INTO devices (serial, model, revision, first_seen) VALUES ($1, $2, $3, $4) \
              ON CONFLICT (serial) DO UPDATE SET \
              model = COALESCE(devices.model, excluded.model), \
              revision = COALESCE(excluded.revision, devices.revision)",
@@ -455,30 +362,10 @@ impl Repository for SqliteRepository {
         .bind(&now)
         .execute(&mut *tx)
         .await?;
-        let (codec, client_gzip, raw) = u.raw.columns();
-        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
-            "INSERT INTO sessions (serial, station, operator, uploaded_at, content_type, raw, \
-             client_gzip, raw_codec, sha256, size_bytes, row_count, steps_json, settings_json, \
-             scoped_idempotency_key, uploaded_by) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) \
-             RETURNING id",
-        )
-        .bind(&u.serial)
-        .bind(&u.station)
-        .bind(&u.operator)
-        .bind(&now)
-        .bind(&u.content_type)
-        .bind(raw)
-        .bind(client_gzip)
-        .bind(codec)
-        .bind(&u.sha256)
-        .bind(u.size_bytes)
-        .bind(u.row_count)
-        .bind(&u.steps_json)
-        .bind(&u.settings_json)
-        .bind(&u.idempotency_key)
-        .bind(u.uploaded_by)
-        .fetch_one(&mut *tx)
-        .await;
+        let inserted = sql::insert_session(&u, &now)
+            .query_as()
+            .fetch_one(&mut *tx)
+            .await;
         let (session_id,) = match inserted {
             Ok(id) => id,
             Err(e) if unique_violation(&e) => {
@@ -519,8 +406,8 @@ impl Repository for SqliteRepository {
         fit: NewFit,
     ) -> StoreResult<Option<UploadOutcome>> {
         let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
-        let serial: Option<(String,)> = sqlx::query_as("SELECT serial FROM sessions WHERE id = ?")
-            .bind(session_id)
+        let serial = sql::session_serial(session_id)
+            .query_as()
             .fetch_optional(&mut *tx)
             .await?;
         let Some((serial,)) = serial else {
@@ -536,7 +423,7 @@ impl Repository for SqliteRepository {
         let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
         let now = now_rfc3339();
         let before: Option<(Option<String>,)> =
-            sqlx::query_as("SELECT model FROM devices WHERE serial = ?")
+            sqlx::query_as("SELECT model FROM devices WHERE serial = $1")
                 .bind(serial)
                 .fetch_optional(&mut *tx)
                 .await?;
@@ -547,7 +434,7 @@ impl Repository for SqliteRepository {
         };
         if let Some(detail) = &detail {
             sqlx::query(
-                "INSERT INTO devices (serial, model, first_seen) VALUES (?, ?, ?) \
+                "INSERT INTO devices (serial, model, first_seen) VALUES ($1, $2, $3) \
                  ON CONFLICT (serial) DO UPDATE SET model = excluded.model",
             )
             .bind(serial)
@@ -555,82 +442,37 @@ impl Repository for SqliteRepository {
             .bind(&now)
             .execute(&mut *tx)
             .await?;
-            audit_detail_in(
-                &mut tx,
-                &now,
-                actor,
-                "model",
-                serial,
-                None,
-                None,
-                Some(detail),
-            )
-            .await?;
+            sql::insert_audit(&now, actor, "model", serial, None, None, Some(detail))
+                .execute(&mut *tx)
+                .await?;
         }
-        let sql = format!("{DEVICE_SELECT} WHERE d.serial = ?");
-        let device = sqlx::query_as::<_, DeviceRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_one(&mut *tx)
-            .await?;
+        let device = sql::device(serial).query_as().fetch_one(&mut *tx).await?;
         tx.commit().await?;
         device.try_into()
     }
 
     async fn list_sessions(&self, serial: &str) -> StoreResult<Vec<SessionMeta>> {
-        let sql = format!("{SESSION_SELECT} WHERE serial = ? ORDER BY id");
-        let rows = sqlx::query_as::<_, SessionRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_all(&self.reader)
-            .await?;
-        rows::all(rows)
+        sql::sessions_of(serial).all(&self.reader).await
     }
 
     async fn session(&self, id: i64) -> StoreResult<Option<SessionMeta>> {
-        let sql = format!("{SESSION_SELECT} WHERE id = ?");
-        let row = sqlx::query_as::<_, SessionRow>(AssertSqlSafe(sql))
-            .bind(id)
-            .fetch_optional(&self.reader)
-            .await?;
-        row.map(SessionMeta::try_from).transpose()
+        sql::session(id).optional(&self.reader).await
     }
 
     async fn raw_session(&self, id: i64) -> StoreResult<Option<RawSession>> {
-        let sql = format!("{RAW_SELECT} WHERE id = ?");
-        let row = sqlx::query_as::<_, RawRow>(AssertSqlSafe(sql))
-            .bind(id)
-            .fetch_optional(&self.reader)
-            .await?;
-        row.map(RawSession::try_from).transpose()
+        sql::raw_session(id).optional(&self.reader).await
     }
 
     async fn active_version(&self, serial: &str) -> StoreResult<Option<ActiveVersion>> {
-        let sql = format!(
-            "SELECT {VERSION_COLUMNS}, a.generation AS generation FROM active_versions a \
-             JOIN coefficient_sets c ON c.serial = a.serial AND c.version = a.version \
-             WHERE a.serial = ?"
-        );
-        let row = sqlx::query_as::<_, ActiveRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_optional(&self.reader)
-            .await?;
-        row.map(ActiveVersion::try_from).transpose()
+        sql::active_version(serial).optional(&self.reader).await
     }
 
     async fn versions(&self, serial: &str) -> StoreResult<Vec<Version>> {
-        let sql = format!(
-            "SELECT {VERSION_COLUMNS} FROM coefficient_sets c \
-             LEFT JOIN active_versions a ON a.serial = c.serial AND a.version = c.version \
-             WHERE c.serial = ? ORDER BY c.version"
-        );
-        let rows = sqlx::query_as::<_, VersionRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_all(&self.reader)
-            .await?;
-        rows::all(rows)
+        sql::versions(serial).all(&self.reader).await
     }
 
     async fn version(&self, serial: &str, version: i64) -> StoreResult<Option<Version>> {
-        version_of(&self.reader, serial, version).await
+        sql::version(serial, version).optional(&self.reader).await
     }
 
     async fn activate(
@@ -640,7 +482,9 @@ impl Repository for SqliteRepository {
         actor: &str,
     ) -> StoreResult<Option<ActiveVersion>> {
         let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
-        let Some(mut existing) = version_of(&mut *tx, serial, version).await? else {
+        let Some(mut existing): Option<Version> =
+            sql::version(serial, version).optional(&mut *tx).await?
+        else {
             return Ok(None);
         };
         if let Some(reasons) = &existing.rejected_reasons {
@@ -659,98 +503,52 @@ impl Repository for SqliteRepository {
 
     async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {
         // Each version counts under the model it was judged by, not the device's model now.
-        let w = rows::history_where(f, placeholder);
-        let sql = rows::history_page_sql(&w, placeholder);
-        let mut query = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql));
-        for value in &w.values {
-            query = query.bind(value);
-        }
-        let found = query
-            .bind(f.limit)
-            .bind(f.offset)
-            .fetch_all(&self.reader)
+        let found = sql::history_page(f).all(&self.reader).await?;
+        let (total,) = sql::history_count(f)
+            .query_as()
+            .fetch_one(&self.reader)
             .await?;
-        let sql = rows::history_count_sql(&w);
-        let mut count = sqlx::query_scalar::<_, i64>(AssertSqlSafe(sql));
-        for value in &w.values {
-            count = count.bind(value);
-        }
-        let total = count.fetch_one(&self.reader).await?;
-        Ok((rows::all(found)?, total))
+        Ok((found, total))
     }
 
     async fn latest_history(&self, f: &HistoryFilter) -> StoreResult<Vec<HistoryRow>> {
-        let w = rows::history_where(f, placeholder);
-        let sql = rows::history_latest_sql(&w, placeholder);
-        let mut query = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql));
-        for value in &w.values {
-            query = query.bind(value);
-        }
-        let mut found: Vec<HistoryRow> =
-            rows::all(query.bind(f.limit).fetch_all(&self.reader).await?)?;
+        let mut found: Vec<HistoryRow> = sql::latest_history(f).all(&self.reader).await?;
         found.reverse();
         Ok(found)
     }
 
     async fn history_row(&self, serial: &str, version: i64) -> StoreResult<Option<HistoryRow>> {
-        let sql =
-            format!("SELECT {HISTORY_COLUMNS} {HISTORY_FROM} WHERE c.serial = ? AND c.version = ?");
-        let row = sqlx::query_as::<_, HistoryDbRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .bind(version)
-            .fetch_optional(&self.reader)
-            .await?;
-        row.map(HistoryRow::try_from).transpose()
+        sql::history_row(serial, version)
+            .optional(&self.reader)
+            .await
     }
 
     async fn yield_counts(&self, f: &HistoryFilter) -> StoreResult<Vec<YieldCount>> {
-        let w = rows::history_where(f, placeholder);
-        let sql = rows::yield_counts_sql(&w, f.limit, placeholder);
-        let mut query = sqlx::query_as::<_, YieldDbRow>(AssertSqlSafe(sql));
-        for value in &w.values {
-            query = query.bind(value);
-        }
-        if f.limit != i64::MAX {
-            query = query.bind(f.limit);
-        }
-        Ok(rows::sorted_counts(query.fetch_all(&self.reader).await?))
+        let rows = sql::yield_counts(f)
+            .query_as()
+            .fetch_all(&self.reader)
+            .await?;
+        Ok(rows::sorted_counts(rows))
     }
 
     async fn worst_stage2(&self, f: &HistoryFilter) -> StoreResult<Vec<f64>> {
-        let w = rows::history_where(f, placeholder);
-        let sql = rows::worst_stage2_sql(&w, f.limit, "MAX", placeholder);
-        let mut query = sqlx::query_scalar::<_, f64>(AssertSqlSafe(sql));
-        for value in &w.values {
-            query = query.bind(value);
-        }
-        if f.limit != i64::MAX {
-            query = query.bind(f.limit);
-        }
-        Ok(query.fetch_all(&self.reader).await?)
+        let rows = sql::worst_stage2(f, "MAX")
+            .query_as()
+            .fetch_all(&self.reader)
+            .await?;
+        Ok(rows.into_iter().map(|(worst,)| worst).collect())
     }
 
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>> {
-        let sql = format!("{AUDIT_SELECT} WHERE serial = ? ORDER BY id");
-        let rows = sqlx::query_as::<_, AuditRow>(AssertSqlSafe(sql))
-            .bind(serial)
-            .fetch_all(&self.reader)
-            .await?;
-        rows::all(rows)
+        sql::audit(serial).all(&self.reader).await
     }
 
     async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
         let now = now_rfc3339();
-        let inserted: Result<(i64,), sqlx::Error> = sqlx::query_as(
-            "INSERT INTO api_tokens (name, role, serial_prefix, token_sha256, created_at) \
-             VALUES (?, ?, ?, ?, ?) RETURNING id",
-        )
-        .bind(&t.name)
-        .bind(t.role.as_str())
-        .bind(&t.serial_prefix)
-        .bind(&t.token_sha256)
-        .bind(&now)
-        .fetch_one(&self.writer)
-        .await;
+        let inserted = sql::insert_token(&t, &now)
+            .query_as()
+            .fetch_one(&self.writer)
+            .await;
         let (id,) = match inserted {
             Ok(id) => id,
             Err(e) if unique_violation(&e) => {
@@ -772,80 +570,35 @@ impl Repository for SqliteRepository {
     }
 
     async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>> {
-        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens WHERE token_sha256 = ?");
-        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
-            .bind(token_sha256)
-            .fetch_optional(&self.reader)
-            .await?;
-        row.map(TokenRecord::try_from).transpose()
+        sql::token_by_hash(token_sha256)
+            .optional(&self.reader)
+            .await
     }
 
     async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>> {
-        let sql = format!("SELECT {TOKEN_COLUMNS} FROM api_tokens ORDER BY id");
-        let rows = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
-            .fetch_all(&self.reader)
-            .await?;
-        rows.into_iter().map(TokenRecord::try_from).collect()
+        sql::tokens().all(&self.reader).await
     }
 
     async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>> {
-        let sql = format!(
-            "UPDATE api_tokens SET revoked_at = COALESCE(revoked_at, ?) WHERE name = ? \
-             RETURNING {TOKEN_COLUMNS}"
-        );
-        let row = sqlx::query_as::<_, TokenRow>(AssertSqlSafe(sql))
-            .bind(now_rfc3339())
-            .bind(name)
-            .fetch_optional(&self.writer)
-            .await?;
-        row.map(TokenRecord::try_from).transpose()
+        sql::revoke_token(name, &now_rfc3339())
+            .optional(&self.writer)
+            .await
     }
 
     async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>> {
-        let sql = format!("{LIMITS_SELECT} WHERE model = ?");
-        let row = sqlx::query_as::<_, LimitsRow>(AssertSqlSafe(sql))
-            .bind(model)
-            .fetch_optional(&self.reader)
-            .await?;
-        row.map(ModelLimits::try_from).transpose()
+        sql::limits(model).optional(&self.reader).await
     }
 
     async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {
         let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
-        sqlx::query(
-            "INSERT INTO model_limits (model, limits_json, updated_at, updated_by) \
-             VALUES (?, ?, ?, ?) ON CONFLICT (model) DO UPDATE SET \
-             limits_json = excluded.limits_json, updated_at = excluded.updated_at, \
-             updated_by = excluded.updated_by",
-        )
-        .bind(&l.model)
-        .bind(&l.limits_json)
-        .bind(&l.updated_at)
-        .bind(&l.updated_by)
-        .execute(&mut *tx)
-        .await?;
-        sqlx::query(
-            "INSERT INTO model_limits_changes (model, limits_json, updated_at, updated_by) \
-             VALUES (?, ?, ?, ?)",
-        )
-        .bind(&l.model)
-        .bind(&l.limits_json)
-        .bind(&l.updated_at)
-        .bind(&l.updated_by)
-        .execute(&mut *tx)
-        .await?;
+        sql::upsert_limits(&l).execute(&mut *tx).await?;
+        sql::insert_limits_change(&l).execute(&mut *tx).await?;
         tx.commit().await?;
         Ok(())
     }
 
     async fn limits_changes(&self, model: &str, limit: i64) -> StoreResult<Vec<ModelLimits>> {
-        let sql = format!("{LIMITS_CHANGES_SELECT} WHERE model = ? ORDER BY id DESC LIMIT ?");
-        let rows = sqlx::query_as::<_, LimitsRow>(AssertSqlSafe(sql))
-            .bind(model)
-            .bind(limit)
-            .fetch_all(&self.reader)
-            .await?;
-        rows::all(rows)
+        sql::limits_changes(model, limit).all(&self.reader).await
     }
 
     async fn insert_ui_session(
@@ -855,52 +608,23 @@ impl Repository for SqliteRepository {
         max: i64,
     ) -> StoreResult<()> {
         let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
-        sqlx::query("DELETE FROM ui_sessions WHERE expires_at <= ?")
-            .bind(now)
+        sql::delete_expired_ui_sessions(now)
             .execute(&mut *tx)
             .await?;
-        sqlx::query(
-            "DELETE FROM ui_sessions WHERE id_sha256 IN (SELECT id_sha256 FROM ui_sessions \
-             ORDER BY expires_at, id_sha256 \
-             LIMIT MAX((SELECT COUNT(*) FROM ui_sessions) - ? + 1, 0))",
-        )
-        .bind(max)
-        .execute(&mut *tx)
-        .await?;
-        sqlx::query(
-            "INSERT INTO ui_sessions (id_sha256, token_id, csrf, expires_at) \
-             VALUES (?, ?, ?, ?)",
-        )
-        .bind(&session.id_sha256)
-        .bind(session.token_id)
-        .bind(&session.csrf)
-        .bind(&session.expires_at)
-        .execute(&mut *tx)
-        .await?;
+        sql::trim_ui_sessions(max, "MAX").execute(&mut *tx).await?;
+        sql::insert_ui_session(&session).execute(&mut *tx).await?;
         tx.commit().await?;
         Ok(())
     }
 
     async fn ui_session(&self, id_sha256: &str, now: &str) -> StoreResult<Option<UiSession>> {
-        let sql = format!(
-            "SELECT {UI_SESSION_COLUMNS} FROM ui_sessions s \
-             JOIN api_tokens t ON t.id = s.token_id \
-             WHERE s.id_sha256 = ? AND s.expires_at > ?"
-        );
-        let row = sqlx::query_as::<_, UiSessionRow>(AssertSqlSafe(sql))
-            .bind(id_sha256)
-            .bind(now)
-            .fetch_optional(&self.reader)
-            .await?;
-        row.map(UiSession::try_from).transpose()
+        sql::ui_session(id_sha256, now).optional(&self.reader).await
     }
 
     async fn delete_ui_session(&self, id_sha256: &str) -> StoreResult<()> {
-        sqlx::query("DELETE FROM ui_sessions WHERE id_sha256 = ?")
-            .bind(id_sha256)
+        sql::delete_ui_session(id_sha256)
             .execute(&self.writer)
-            .await?;
-        Ok(())
+            .await
     }
 
     async fn close(&self) {
