@@ -252,10 +252,6 @@ async fn set_active_in(
     Ok(generation)
 }
 
-fn unique_violation(e: &sqlx::Error) -> bool {
-    matches!(e, sqlx::Error::Database(d) if d.is_unique_violation())
-}
-
 #[async_trait]
 impl Repository for PostgresRepository {
     async fn ping(&self) -> StoreResult<()> {
@@ -358,19 +354,11 @@ impl Repository for PostgresRepository {
         .bind(&now)
         .execute(&mut *tx)
         .await?;
-        let inserted = sql::insert_session(&u, &now)
-            .query_as()
-            .fetch_one(&mut *tx)
-            .await;
-        let (session_id,) = match inserted {
-            Ok(id) => id,
-            Err(e) if unique_violation(&e) => {
-                return Err(StoreError::Conflict(
-                    "a session with these bytes or this idempotency key exists".into(),
-                ));
-            }
-            Err(e) => return Err(e.into()),
-        };
+        let session_id = sql::insert_session(&u, &now)
+            .insert_id(&mut *tx, || {
+                "a session with these bytes or this idempotency key exists".into()
+            })
+            .await?;
         audit_in(
             &mut tx,
             &now,
@@ -573,28 +561,12 @@ impl Repository for PostgresRepository {
 
     async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
         let now = now_rfc3339();
-        let inserted = sql::insert_token(&t, &now)
-            .query_as()
-            .fetch_one(&self.pool)
-            .await;
-        let (id,) = match inserted {
-            Ok(id) => id,
-            Err(e) if unique_violation(&e) => {
-                return Err(StoreError::Conflict(format!(
-                    "a token named {:?} exists already",
-                    t.name
-                )));
-            }
-            Err(e) => return Err(e.into()),
-        };
-        Ok(TokenRecord {
-            id,
-            name: t.name,
-            role: t.role,
-            serial_prefix: t.serial_prefix,
-            created_at: now,
-            revoked_at: None,
-        })
+        let id = sql::insert_token(&t, &now)
+            .insert_id(&self.pool, || {
+                format!("a token named {:?} exists already", t.name)
+            })
+            .await?;
+        Ok(rows::written_token(t, id, now))
     }
 
     async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>> {

@@ -17,9 +17,9 @@
 
 use super::codec::StoredRaw;
 use super::{
-    AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit, PriorUpload,
-    RawSession, SessionMeta, StoreError, StoreResult, TokenRecord, UploadOutcome, Version,
-    YieldCount,
+    AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit, NewToken,
+    PriorUpload, RawSession, SessionMeta, StoreError, StoreResult, TokenRecord, UploadOutcome,
+    Version, YieldCount,
 };
 use serde_json::value::RawValue;
 use sqlx::FromRow;
@@ -274,6 +274,18 @@ pub(super) fn written_version(
         coefficients_json: fit.coefficients_json,
         rms: fit.rms,
         rejected_reasons: fit.rejected_reasons,
+    }
+}
+
+/// The token an insert has just stored with `id`, as written.
+pub(super) fn written_token(t: NewToken, id: i64, created_at: String) -> TokenRecord {
+    TokenRecord {
+        id,
+        name: t.name,
+        role: t.role,
+        serial_prefix: t.serial_prefix,
+        created_at,
+        revoked_at: None,
     }
 }
 

@@ -232,6 +232,29 @@ impl<'a, R> Statement<'a, R> {
     }
 }
 
+impl Statement<'_, (i64,)> {
+    /// Runs an insert `... RETURNING id` and returns the id; a row that breaks a unique
+    /// constraint is [`StoreError::Conflict`] with `conflict`'s message.
+    pub async fn insert_id<'c, DB, E>(
+        self,
+        executor: E,
+        conflict: impl FnOnce() -> String,
+    ) -> Result<i64, StoreError>
+    where
+        DB: Backend,
+        E: 'c + Executor<'c, Database = DB>,
+        (i64,): for<'r> FromRow<'r, DB::Row>,
+    {
+        match self.query_as().fetch_one(executor).await {
+            Ok((id,)) => Ok(id),
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
+                Err(StoreError::Conflict(conflict()))
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+}
+
 // The devices.
 
 pub(super) fn devices() -> Statement<'static, DeviceRow> {
