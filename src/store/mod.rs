@@ -10,6 +10,7 @@ mod rows;
 mod sql;
 pub mod sqlite;
 pub mod transfer;
+mod writes;
 
 use async_trait::async_trait;
 use serde::Serialize;

@@ -21,7 +21,8 @@
 //! PostgreSQL (no extensions); the schema is in `migrations/postgres/`.
 
 use super::rows::{self, PriorRow, VERSION_COLUMNS};
-use super::sql::{self, NewVersionRow};
+use super::sql;
+use super::writes::{self, Derived, audit_in};
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
     NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository, SessionMeta,
@@ -148,36 +149,9 @@ impl PostgresRepository {
                 request: judged_model.map(str::to_string),
             });
         }
-        let now = now_rfc3339();
-        let (next,) = sql::next_version(serial)
-            .query_as()
-            .fetch_one(&mut **tx)
-            .await?;
-        let row = NewVersionRow {
-            serial,
-            version: next,
-            session_id,
-            created_at: &now,
-            created_by: actor,
-            judged_model,
-            fit: &fit,
-        };
         // The station, scale factors and biases: the trigger `coefficient_sets_derived`.
-        sql::insert_version(&row, "", "").execute(&mut **tx).await?;
-        audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
-        // A rejected version is stored but the device keeps what it had.
-        let generation = if fit.rejected_reasons.is_none() {
-            set_active_in(tx, serial, next, actor, &now).await?
-        } else {
-            0
-        };
-        // The version as just written: nothing to read back.
-        let version = rows::written_version(serial, next, session_id, now, actor, fit);
-        Ok(UploadOutcome {
-            session_id,
-            version,
-            generation,
-        })
+        let derived = Derived::NONE;
+        writes::insert_version_in(tx, serial, session_id, actor, judged_model, fit, derived).await
     }
 }
 
@@ -218,38 +192,6 @@ async fn set_lock_timeout_in(
         .execute(&mut **tx)
         .await?;
     Ok(())
-}
-
-async fn audit_in(
-    tx: &mut Transaction<'_, Postgres>,
-    at: &str,
-    actor: &str,
-    action: &str,
-    serial: &str,
-    session_id: Option<i64>,
-    version: Option<i64>,
-) -> StoreResult<i64> {
-    let (id,) = sql::insert_audit(at, actor, action, serial, session_id, version, None)
-        .query_as()
-        .fetch_one(&mut **tx)
-        .await?;
-    Ok(id)
-}
-
-/// Makes `version` active and returns the new generation (the id of its audit event). The
-/// caller holds the device's lock ([`lock_device_in`]).
-async fn set_active_in(
-    tx: &mut Transaction<'_, Postgres>,
-    serial: &str,
-    version: i64,
-    actor: &str,
-    now: &str,
-) -> StoreResult<i64> {
-    let generation = audit_in(tx, now, actor, "activate", serial, None, Some(version)).await?;
-    sql::upsert_active(serial, version, now, actor, generation)
-        .execute(&mut **tx)
-        .await?;
-    Ok(generation)
 }
 
 #[async_trait]
@@ -500,23 +442,11 @@ impl Repository for PostgresRepository {
     ) -> StoreResult<Option<ActiveVersion>> {
         let mut tx = self.pool.begin().await?;
         lock_device_in(&mut tx, serial).await?;
-        let Some(mut existing): Option<Version> =
-            sql::version(serial, version).optional(&mut *tx).await?
-        else {
-            return Ok(None);
-        };
-        if let Some(reasons) = &existing.rejected_reasons {
-            return Err(rows::rejected_conflict(serial, version, reasons));
+        let activated = writes::activate_in(&mut tx, serial, version, actor).await?;
+        if activated.is_some() {
+            tx.commit().await?;
         }
-        let now = now_rfc3339();
-        let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
-        tx.commit().await?;
-        // The row just read, now the active one: nothing else about it changed.
-        existing.active = true;
-        Ok(Some(ActiveVersion {
-            version: existing,
-            generation,
-        }))
+        Ok(activated)
     }
 
     async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {

@@ -13,7 +13,8 @@
 //! warned about.
 
 use super::rows::{self, PriorRow, VERSION_COLUMNS};
-use super::sql::{self, NewVersionRow};
+use super::sql;
+use super::writes::{self, Derived, audit_in};
 use super::{
     ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
     NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository, SessionMeta,
@@ -169,14 +170,9 @@ impl SqliteRepository {
                 request: judged_model.map(str::to_string),
             });
         }
-        let now = now_rfc3339();
-        let (next,) = sql::next_version(serial)
-            .query_as()
-            .fetch_one(&mut **tx)
-            .await?;
         // The session's station and the set's scale factors and biases are kept in columns
-        // for the QA queries, derived here from what is stored (PostgreSQL's trigger derives
-        // them there): the station from the session `$3`, the rest from the JSON `$6`.
+        // for the QA queries, derived in the insert from what is stored (PostgreSQL's trigger
+        // derives them there): the station from the session `$3`, the rest from the JSON `$6`.
         let derived = [
             ("x", "scale_factor"),
             ("y", "scale_factor"),
@@ -187,53 +183,13 @@ impl SqliteRepository {
         ]
         .map(|(axis, field)| json_number("$6", &format!("$.metrics.axes.{axis}.{field}")))
         .join(", ");
-        let row = NewVersionRow {
-            serial,
-            version: next,
-            session_id,
-            created_at: &now,
-            created_by: actor,
-            judged_model,
-            fit: &fit,
+        let derived = Derived {
+            columns: ", station, scale_factor_x, scale_factor_y, scale_factor_z, \
+                      bias_x, bias_y, bias_z",
+            values: &format!(", (SELECT station FROM sessions WHERE id = $3), {derived}"),
         };
-        sql::insert_version(
-            &row,
-            ", station, scale_factor_x, scale_factor_y, scale_factor_z, bias_x, bias_y, bias_z",
-            &format!(", (SELECT station FROM sessions WHERE id = $3), {derived}"),
-        )
-        .execute(&mut **tx)
-        .await?;
-        audit_in(tx, &now, actor, "fit", serial, Some(session_id), Some(next)).await?;
-        // A rejected version is stored but the device keeps what it had.
-        let generation = if fit.rejected_reasons.is_none() {
-            set_active_in(tx, serial, next, actor, &now).await?
-        } else {
-            0
-        };
-        // The version as just written: nothing to read back.
-        let version = rows::written_version(serial, next, session_id, now, actor, fit);
-        Ok(UploadOutcome {
-            session_id,
-            version,
-            generation,
-        })
+        writes::insert_version_in(tx, serial, session_id, actor, judged_model, fit, derived).await
     }
-}
-
-async fn audit_in(
-    tx: &mut Transaction<'_, Sqlite>,
-    at: &str,
-    actor: &str,
-    action: &str,
-    serial: &str,
-    session_id: Option<i64>,
-    version: Option<i64>,
-) -> StoreResult<i64> {
-    let (id,) = sql::insert_audit(at, actor, action, serial, session_id, version, None)
-        .query_as()
-        .fetch_one(&mut **tx)
-        .await?;
-    Ok(id)
 }
 
 /// Before SQLite opens `path`: creates the file mode 0600 if it does not exist (SQLite would
@@ -257,21 +213,6 @@ fn prepare_file(path: &Path) -> StoreResult<()> {
         // A missing directory and the like: SQLite reports it in its words when it opens.
         Err(_) => Ok(()),
     }
-}
-
-/// Makes `version` active and returns the new generation (the id of its audit event).
-async fn set_active_in(
-    tx: &mut Transaction<'_, Sqlite>,
-    serial: &str,
-    version: i64,
-    actor: &str,
-    now: &str,
-) -> StoreResult<i64> {
-    let generation = audit_in(tx, now, actor, "activate", serial, None, Some(version)).await?;
-    sql::upsert_active(serial, version, now, actor, generation)
-        .execute(&mut **tx)
-        .await?;
-    Ok(generation)
 }
 
 /// SQL of the number at `path` of the JSON text bound to `param`, NULL if the text is not JSON
@@ -470,23 +411,11 @@ impl Repository for SqliteRepository {
         actor: &str,
     ) -> StoreResult<Option<ActiveVersion>> {
         let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
-        let Some(mut existing): Option<Version> =
-            sql::version(serial, version).optional(&mut *tx).await?
-        else {
-            return Ok(None);
-        };
-        if let Some(reasons) = &existing.rejected_reasons {
-            return Err(rows::rejected_conflict(serial, version, reasons));
+        let activated = writes::activate_in(&mut tx, serial, version, actor).await?;
+        if activated.is_some() {
+            tx.commit().await?;
         }
-        let now = now_rfc3339();
-        let generation = set_active_in(&mut tx, serial, version, actor, &now).await?;
-        tx.commit().await?;
-        // The row just read, now the active one: nothing else about it changed.
-        existing.active = true;
-        Ok(Some(ActiveVersion {
-            version: existing,
-            generation,
-        }))
+        Ok(activated)
     }
 
     async fn history(&self, f: &HistoryFilter) -> StoreResult<(Vec<HistoryRow>, i64)> {
