@@ -51,8 +51,8 @@ pub struct ServeArgs {
     /// it the request gets 422. Also the longest wait for a free fit worker (then 503).
     #[arg(long, env = "GYROCAL_FIT_DEADLINE", default_value = "30s", value_parser = humantime::parse_duration)]
     pub fit_deadline: Duration,
-    /// Largest inflated size of a gzip session, bytes (413 past it) [default: 2 x the body
-    /// limit].
+    /// Largest inflated size of a gzip or zstd session, bytes (413 past it) [default: 2 x the
+    /// body limit].
     #[arg(long, env = "GYROCAL_INFLATED_LIMIT")]
     pub inflated_limit: Option<u64>,
     /// Budget of request-body bytes being received or fitted at once, bytes.

@@ -2,9 +2,10 @@
 //! table, the raw bytes, refits.
 //!
 //! Error statuses: a body that is not a readable session (CSV/JSON errors, with line and
-//! column; bad gzip; empty) is 400; a session that parses but cannot be fitted is 422 with the
-//! engine's message, and so is one whose reading and fit run past the fit deadline; a body over
-//! the limit, or a gzip body that inflates past the inflated-size limit, 413; a body that arrives
+//! column; bad gzip or zstd, a zstd frame that needs a dictionary or a window over 8 MiB; empty)
+//! is 400; a session that parses but cannot be fitted is 422 with the engine's message, and so
+//! is one whose reading and fit run past the fit deadline; a body over the limit, or a gzip or
+//! zstd body that inflates past the inflated-size limit, 413; a body that arrives
 //! too slowly 408; a missing or unsupported content type or content encoding 415; no room in the
 //! budget of bodies in flight or no free fit worker 503 with `Retry-After`.
 
@@ -12,6 +13,7 @@ use super::AppState;
 use super::auth::Caller;
 use super::error::{ApiError, Problem};
 use super::extract::{AppBody, AppJson, AppPath, AppQuery, SessionPath, domain_words, serial};
+use super::negotiate::accepts_coding;
 use super::types::{AxesRms, VersionStatus, stored_json};
 use crate::calib::axis_map::AxisMap;
 use crate::calib::settings::{Joins, Segmentation};
@@ -30,7 +32,7 @@ use utoipa::{IntoParams, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use crate::service::fit::GZIP_MAGIC;
+use crate::ingest::{GZIP_MAGIC, ZSTD_MAGIC};
 
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
@@ -438,8 +440,14 @@ fn check_encoding(headers: &HeaderMap, body: &[u8]) -> Result<(), ApiError> {
         "gzip" => Err(ApiError::InvalidSession(
             "Content-Encoding is gzip but the body does not start with the gzip magic bytes".into(),
         )),
+        "zstd" if body.is_empty() || body.starts_with(&ZSTD_MAGIC) => Ok(()),
+        "zstd" => Err(ApiError::InvalidSession(
+            "Content-Encoding is zstd but the body does not start with a zstd frame's magic \
+             bytes (28 b5 2f fd; a skippable frame first is not accepted)"
+                .into(),
+        )),
         other => Err(ApiError::UnsupportedMediaType(format!(
-            "Content-Encoding {other:?} is not supported: use gzip or none"
+            "Content-Encoding {other:?} is not supported: use gzip, zstd or none"
         ))),
     }
 }
@@ -470,7 +478,7 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<IdempotencyKey>, ApiErr
         ("Idempotency-Key" = Option<String>, Header, max_length = 200, pattern = "^[\\x21-\\x7E]([\\x20-\\x7E]{0,198}[\\x21-\\x7E])?$", description = "1 to 200 visible ASCII characters, scoped to the token and the device: the same key with the same body returns the first result (200); with another body, 422 and nothing stored"),
         UploadQuery
     ),
-    request_body(description = "The session, CSV or JSON (docs/session-format.md); optionally gzip (`Content-Encoding: gzip`). Each step, an axis and a rate, needs at least `min_samples` samples (100 by default); each axis at least 3 distinct rates.",
+    request_body(description = "The session, CSV or JSON (docs/session-format.md); optionally compressed with `Content-Encoding: gzip` or `zstd` (RFC 8878: a zstd frame of a regular level, window up to 8 MiB, no dictionary), stored as sent. Each step, an axis and a rate, needs at least `min_samples` samples (100 by default); each axis at least 3 distinct rates.",
         content(
             (CsvSessionDoc = "text/csv"),
             (JsonSessionDoc = "application/json")
@@ -480,10 +488,10 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<IdempotencyKey>, ApiErr
             headers(("Location" = String, description = "The new version"))),
         (status = 200, description = "These bytes or this idempotency key were seen before: the existing result", body = UploadResult,
             headers(("Location" = String, description = "The existing version"))),
-        (status = 400, description = "Invalid serial, parameter or session (CSV/JSON errors name line and column)", body = Problem, content_type = "application/problem+json"),
+        (status = 400, description = "Invalid serial, parameter or session (CSV/JSON errors name line and column), or a gzip or zstd body that does not decode (corrupt, truncated, a zstd frame that needs a dictionary or a window over 8 MiB); nothing stored", body = Problem, content_type = "application/problem+json"),
         (status = 408, description = "The body arrived too slowly: a pause longer than the body idle timeout, or an average rate under the minimum (docs/operations.md); the connection is closed", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "`model` differs from the device's model (both named), or a conflicting upload", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body larger than the limit, or a gzip body that inflates past the inflated-size limit (the detail names both sizes)", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body larger than the limit, or a gzip or zstd body that inflates past the inflated-size limit (the detail names both sizes)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Missing or unsupported content type or encoding", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "The session parses but cannot be fitted (`unfittable-session`), reading and fitting it ran past the server's fit deadline (a retry takes as long again), or this token used the Idempotency-Key for this device with another body (`idempotency-key-reused`; nothing stored)", body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "Busy: no room in the budget of bodies in flight, or no free fit worker, within the server's waits (`busy`); or the database is locked by another connection (`database-busy`)", body = Problem, content_type = "application/problem+json",
@@ -640,11 +648,16 @@ pub async fn get_session(
 
 /// Get the session exactly as uploaded.
 ///
-/// A gzip upload comes back as the same gzip bytes with `Content-Encoding: gzip`.
+/// A gzip or zstd upload comes back as the same bytes with `Content-Encoding: gzip` or `zstd`
+/// when `Accept-Encoding` takes that coding (or is absent, RFC 9110); else as the session's
+/// decoded bytes.
 #[utoipa::path(get, path = "/sessions/{id}/raw", tag = "sessions",
-    params(("id" = i64, Path, description = "Session id")),
+    params(
+        ("id" = i64, Path, description = "Session id"),
+        ("Accept-Encoding" = Option<String>, Header, description = "The content codings the client takes (RFC 9110): a session uploaded as gzip or zstd is sent as uploaded when its coding is named with q > 0 or `*` is, or when the header is absent; otherwise decoded")
+    ),
     responses(
-        (status = 200, description = "The original bytes", content(
+        (status = 200, description = "The original bytes; `Content-Encoding: gzip` or `zstd` for a body uploaded so, when accepted", content(
             (CsvSessionDoc = "text/csv"),
             (Object = "application/json")
         )),
@@ -656,15 +669,27 @@ pub async fn get_session(
 pub async fn get_raw(
     State(app): State<AppState>,
     AppPath(SessionPath { id }): AppPath<SessionPath>,
+    headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    let raw = app.service.raw_session(id).await?;
+    let raw = app
+        .service
+        .raw_session(id, |coding| accepts_coding(&headers, coding.as_str()))
+        .await?;
     let content_type = HeaderValue::from_str(&raw.content_type)
         .unwrap_or(HeaderValue::from_static("application/octet-stream"));
-    let mut response = ([(header::CONTENT_TYPE, content_type)], raw.bytes).into_response();
-    if raw.gzip {
-        response
-            .headers_mut()
-            .insert(header::CONTENT_ENCODING, HeaderValue::from_static("gzip"));
+    let mut response = (
+        [
+            (header::CONTENT_TYPE, content_type),
+            (header::VARY, HeaderValue::from_static("accept-encoding")),
+        ],
+        raw.bytes,
+    )
+        .into_response();
+    if let Some(coding) = raw.coding {
+        response.headers_mut().insert(
+            header::CONTENT_ENCODING,
+            HeaderValue::from_static(coding.as_str()),
+        );
     }
     Ok(response)
 }

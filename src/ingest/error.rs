@@ -25,6 +25,9 @@ pub enum IngestError {
     #[error("invalid gzip data: {0}")]
     Gzip(#[source] std::io::Error),
 
+    #[error("invalid zstd data: {0}")]
+    Zstd(#[source] std::io::Error),
+
     #[error("empty input: no header row and no data")]
     Empty,
 
@@ -143,9 +146,13 @@ impl IngestError {
             | TooManySteps { line, .. }
             | Json { line, .. } => Some(*line),
             TooFewSamples { first_line, .. } => Some(*first_line),
-            Io(_) | Consumer(_) | Gzip(_) | Empty | TooFewRates { .. } | AxisNotExcited { .. } => {
-                None
-            }
+            Io(_)
+            | Consumer(_)
+            | Gzip(_)
+            | Zstd(_)
+            | Empty
+            | TooFewRates { .. }
+            | AxisNotExcited { .. } => None,
         }
     }
 

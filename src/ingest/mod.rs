@@ -50,7 +50,9 @@ mod number;
 mod table;
 mod write;
 
-pub use decompress::{Bounded, BoundedError};
+pub use decompress::{
+    Bounded, BoundedError, GZIP_MAGIC, ZSTD_MAGIC, ZSTD_WINDOW_LOG_MAX, zstd_decoder,
+};
 pub use error::IngestError;
 pub use json::FORMAT as JSON_FORMAT;
 pub use table::MAX_STEPS;

@@ -9,12 +9,10 @@ use crate::calib::budget::Budget;
 use crate::calib::coefficients::CoefficientSet;
 use crate::calib::error::FitError;
 use crate::calib::fit::fit_within;
-use crate::ingest::{Bounded, BoundedError, IngestError, SessionFormat, read_session};
+use crate::ingest::{Bounded, BoundedError, IngestError, SessionFormat, ZSTD_MAGIC, read_session};
 use crate::store::codec::CompressError;
 use crate::store::{AxisRms, NewFit, StoredRaw};
 use bytes::Bytes;
-
-pub const GZIP_MAGIC: [u8; 2] = [0x1f, 0x8b];
 
 /// What a fit job produced.
 pub struct Fitted {
@@ -25,7 +23,7 @@ pub struct Fitted {
     pub rows: u64,
 }
 
-/// The bounds of one job: the pool's budget, and the inflated-size limit of a gzip body.
+/// The bounds of one job: the pool's budget, and the inflated-size limit of a gzip or zstd body.
 pub struct JobBounds<'b> {
     pub budget: &'b Budget,
     pub inflated_limit: u64,
@@ -50,9 +48,9 @@ pub fn ingest_and_fit(
     bounds: JobBounds<'_>,
 ) -> ServiceResult<Fitted> {
     let reader = Bounded::new(body, bounds.inflated_limit, bounds.budget.clone())
-        .map_err(|e| session_error(e, body.len()))?;
+        .map_err(|e| session_error(e, body))?;
     let parsed =
-        read_session(reader, format, &params.ingest).map_err(|e| session_error(e, body.len()))?;
+        read_session(reader, format, &params.ingest).map_err(|e| session_error(e, body))?;
     let started = std::time::Instant::now();
     let fitted = fit_within(&parsed.steps, &params.settings, bounds.budget);
     super::metrics::record_fit(started.elapsed(), fitted.is_ok());
@@ -102,13 +100,18 @@ pub fn ingest_and_fit(
 }
 
 /// An ingest error as the caller sees it: a bound that a [`Bounded`] reader hit, or an invalid
-/// session. `compressed` is the size of the body as sent.
-fn session_error(error: IngestError, compressed: usize) -> ServiceError {
+/// session. `body` is the body as sent.
+fn session_error(error: IngestError, body: &[u8]) -> ServiceError {
     match BoundedError::of(&error) {
         Some(BoundedError::InflatedTooLarge { limit }) => ServiceError::SessionTooLarge(format!(
-            "the gzip body of {compressed} bytes inflates to more than {limit} bytes, the \
-             server's limit on an inflated session (--inflated-limit; by default {} x the body \
-             limit)",
+            "the {} body of {} bytes inflates to more than {limit} bytes, the server's limit on \
+             an inflated session (--inflated-limit; by default {} x the body limit)",
+            if body.starts_with(&ZSTD_MAGIC) {
+                "zstd"
+            } else {
+                "gzip"
+            },
+            body.len(),
             super::inflight::INFLATE_FACTOR
         )),
         Some(BoundedError::OutOfBudget(out)) => out_of_budget(*out),
@@ -117,8 +120,9 @@ fn session_error(error: IngestError, compressed: usize) -> ServiceError {
     }
 }
 
-/// The raw bytes to store (`store::codec`): the client's gzip untouched, else the zstd of the
-/// exact bytes, compressed within the job's budget.
+/// The raw bytes to store (`store::codec`): the client's gzip or zstd untouched (the parse has
+/// just read it to its end, so it decodes), else the zstd of the exact bytes, compressed within
+/// the job's budget.
 pub fn keep_raw(body: Bytes, budget: &Budget) -> ServiceResult<StoredRaw> {
     StoredRaw::compress(body, || budget.check()).map_err(|e| match e {
         CompressError::Stopped(out) => out_of_budget(out),

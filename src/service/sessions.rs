@@ -4,6 +4,7 @@ use super::Service;
 use super::error::{ServiceError, ServiceResult};
 use super::values::Serial;
 use crate::store::SessionMeta;
+use crate::store::codec::ClientCoding;
 use bytes::Bytes;
 
 pub fn no_session(id: i64) -> ServiceError {
@@ -15,8 +16,9 @@ pub struct RawBytes {
     /// `text/csv` or `application/json`.
     pub content_type: String,
     pub bytes: Bytes,
-    /// The bytes are the client's own gzip of the session (else they are the session itself).
-    pub gzip: bool,
+    /// The coding of the bytes when they are the client's own gzip or zstd of the session as
+    /// sent; `None`: they are the session itself.
+    pub coding: Option<ClientCoding>,
 }
 
 impl Service {
@@ -29,19 +31,26 @@ impl Service {
         self.repo.session(id).await?.ok_or_else(|| no_session(id))
     }
 
-    /// The session's bytes as uploaded: a client's gzip as it was sent, else the exact bytes,
-    /// decompressed from their stored form on the fit pool.
-    pub async fn raw_session(&self, id: i64) -> ServiceResult<RawBytes> {
+    /// The session's bytes as uploaded: a client's gzip or zstd as it was sent when `accepted`
+    /// takes its coding, else the exact bytes, decompressed from their stored form on the fit
+    /// pool.
+    pub async fn raw_session(
+        &self,
+        id: i64,
+        accepted: impl Fn(ClientCoding) -> bool,
+    ) -> ServiceResult<RawBytes> {
         let raw = self
             .repo
             .raw_session(id)
             .await?
             .ok_or_else(|| no_session(id))?;
-        if let Some(gzip) = raw.stored.client_gzip() {
+        if let Some((coding, sent)) = raw.stored.client_encoded()
+            && accepted(coding)
+        {
             return Ok(RawBytes {
-                content_type: raw.content_type,
-                bytes: Bytes::copy_from_slice(gzip),
-                gzip: true,
+                content_type: raw.content_type.clone(),
+                bytes: Bytes::copy_from_slice(sent),
+                coding: Some(coding),
             });
         }
         let limit = self.inflated_limit;
@@ -53,7 +62,7 @@ impl Service {
         Ok(RawBytes {
             content_type,
             bytes: Bytes::from(bytes),
-            gzip: false,
+            coding: None,
         })
     }
 }

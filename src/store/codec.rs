@@ -1,11 +1,13 @@
 //! How a session's raw bytes are stored: compressed, and always giving back the exact bytes the
 //! client sent.
 //!
-//! - A client's own gzip body is kept as sent (`client_gzip`, codec `gzip`): a download returns
-//!   those very bytes with `Content-Encoding: gzip`.
-//! - A plain body is compressed with zstd at [`ZSTD_LEVEL`] (codec `zstd`). zstd's level 1 takes
-//!   about half the CPU time of gzip's fastest level (miniz_oxide), which was half of an upload's
-//!   CPU time, and its frames are some 16% smaller (BENCHMARKS.md, "Uploads against the fit
+//! - A client's own gzip or zstd body is kept as sent (`client_gzip` true, codec `gzip` or
+//!   `zstd`; the column's name is older than zstd bodies and means "the client's own encoding"):
+//!   a download returns those very bytes with its `Content-Encoding` when the client accepts it.
+//! - A plain body is compressed with zstd at [`ZSTD_LEVEL`] with a hash table of
+//!   2^[`ZSTD_HASH_LOG`] entries (codec `zstd`, server-compressed). zstd's level 1 takes about
+//!   half the CPU time of gzip's fastest level (miniz_oxide), which was half of an upload's CPU
+//!   time, and its frames are some 16% smaller (BENCHMARKS.md, "Uploads against the fit
 //!   ceiling").
 //! - Rows written before the codec column existed hold gzip (codec `gzip`, not `client_gzip`),
 //!   and read as ever.
@@ -19,11 +21,14 @@ use std::io::{Read, Write};
 /// zstd's compression level for stored sessions: its fastest regular level. Higher levels cost
 /// several times the CPU for a few percent smaller rows.
 pub const ZSTD_LEVEL: i32 = 1;
+/// The log2 of the entries of zstd's match-finder hash table, 2^11 x 4 bytes = 8 KiB, which
+/// stays in a core's L1 cache, for level 1's 2^13 (32 KiB) for inputs over 256 KiB. On the
+/// standard session (3.03 MB of CSV) it took 23% less CPU time at a 0.7% smaller frame
+/// (`examples/codec_cost.rs`; BENCHMARKS.md): the noise digits of a session leave few long
+/// matches for a larger table to find.
+pub const ZSTD_HASH_LOG: u32 = 11;
 
-/// The first bytes of a gzip member (RFC 1952).
-pub const GZIP_MAGIC: [u8; 2] = [0x1f, 0x8b];
-/// The first bytes of a zstd frame (RFC 8878), little-endian 0xFD2FB528.
-pub const ZSTD_MAGIC: [u8; 4] = [0x28, 0xb5, 0x2f, 0xfd];
+pub use crate::ingest::{GZIP_MAGIC, ZSTD_MAGIC};
 
 /// A plain body up to this size is compressed in one call (at zstd's level 1, a few
 /// milliseconds); a larger one in pieces of [`PIECE`], with the caller's check between them.
@@ -36,10 +41,29 @@ const PIECE: usize = 1 << 20;
 pub enum StoredRaw {
     /// The client's own gzip body, exactly as sent.
     ClientGzip(Vec<u8>),
+    /// The client's own zstd body, exactly as sent.
+    ClientZstd(Vec<u8>),
     /// Our gzip of the exact bytes sent (rows from before zstd).
     Gzip(Vec<u8>),
     /// Our zstd of the exact bytes sent.
     Zstd(Vec<u8>),
+}
+
+/// The content coding (RFC 9110) of a client's own compressed body.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ClientCoding {
+    Gzip,
+    Zstd,
+}
+
+impl ClientCoding {
+    /// The coding's name in `Content-Encoding` and `Accept-Encoding`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ClientCoding::Gzip => "gzip",
+            ClientCoding::Zstd => "zstd",
+        }
+    }
 }
 
 /// Why [`StoredRaw::compress`] stopped.
@@ -62,8 +86,8 @@ pub enum DecodeError {
 }
 
 impl StoredRaw {
-    /// What to store for an upload's `body`: a gzip body as it is (without a copy when nothing
-    /// else holds the buffer), else the zstd of the exact bytes. `between_pieces` runs before
+    /// What to store for an upload's `body`: a gzip or zstd body as it is (without a copy when
+    /// nothing else holds the buffer), else the zstd of the exact bytes. `between_pieces` runs before
     /// compressing, and before every [`PIECE`] of a body larger than [`ONE_SHOT`], so a caller
     /// bounded in time can stop it.
     pub fn compress<E>(
@@ -73,15 +97,21 @@ impl StoredRaw {
         if body.starts_with(&GZIP_MAGIC) {
             return Ok(StoredRaw::ClientGzip(Vec::from(body)));
         }
+        if body.starts_with(&ZSTD_MAGIC) {
+            return Ok(StoredRaw::ClientZstd(Vec::from(body)));
+        }
         between_pieces().map_err(CompressError::Stopped)?;
         if body.len() <= ONE_SHOT {
             // One frame in one call: zstd reads the body where it is. Its streaming encoder
             // copies every piece into its window and matches across pieces by the slower
             // external-dictionary path, which cost a third more CPU for a 3 MB session.
-            return Ok(StoredRaw::Zstd(zstd::bulk::compress(&body, ZSTD_LEVEL)?));
+            let mut compressor = zstd::bulk::Compressor::new(ZSTD_LEVEL)?;
+            compressor.set_parameter(zstd::zstd_safe::CParameter::HashLog(ZSTD_HASH_LOG))?;
+            return Ok(StoredRaw::Zstd(compressor.compress(&body)?));
         }
         let mut encoder =
             zstd::stream::write::Encoder::new(Vec::with_capacity(body.len() / 3 + 64), ZSTD_LEVEL)?;
+        encoder.set_parameter(zstd::zstd_safe::CParameter::HashLog(ZSTD_HASH_LOG))?;
         // The frame header carries the size, as the one-shot frame's does.
         encoder.set_pledged_src_size(Some(body.len() as u64))?;
         encoder.include_contentsize(true)?;
@@ -98,6 +128,7 @@ impl StoredRaw {
     pub fn columns(&self) -> (&'static str, bool, &[u8]) {
         match self {
             StoredRaw::ClientGzip(b) => ("gzip", true, b),
+            StoredRaw::ClientZstd(b) => ("zstd", true, b),
             StoredRaw::Gzip(b) => ("gzip", false, b),
             StoredRaw::Zstd(b) => ("zstd", false, b),
         }
@@ -110,16 +141,12 @@ impl StoredRaw {
             ("gzip", true) => StoredRaw::ClientGzip(raw),
             ("gzip", false) => StoredRaw::Gzip(raw),
             ("zstd", false) => StoredRaw::Zstd(raw),
-            ("zstd", true) => {
-                return Err(
-                    "a client's gzip body (client_gzip) is stored as gzip, not zstd".into(),
-                );
-            }
+            ("zstd", true) => StoredRaw::ClientZstd(raw),
             (other, _) => return Err(format!("unknown codec {other:?}; expected gzip or zstd")),
         };
         let (magic, name): (&[u8], _) = match stored {
             StoredRaw::ClientGzip(_) | StoredRaw::Gzip(_) => (&GZIP_MAGIC, "gzip"),
-            StoredRaw::Zstd(_) => (&ZSTD_MAGIC, "zstd"),
+            StoredRaw::ClientZstd(_) | StoredRaw::Zstd(_) => (&ZSTD_MAGIC, "zstd"),
         };
         if !stored.bytes().starts_with(magic) {
             return Err(format!(
@@ -132,15 +159,21 @@ impl StoredRaw {
     /// The bytes as stored.
     pub fn bytes(&self) -> &[u8] {
         match self {
-            StoredRaw::ClientGzip(b) | StoredRaw::Gzip(b) | StoredRaw::Zstd(b) => b,
+            StoredRaw::ClientGzip(b)
+            | StoredRaw::ClientZstd(b)
+            | StoredRaw::Gzip(b)
+            | StoredRaw::Zstd(b) => b,
         }
     }
 
-    /// Stored bytes the session readers take as they are (plain or gzip: `ingest` inflates gzip
-    /// itself, within its own bound), or the session inflated here, at most `limit` bytes.
+    /// Stored bytes the session readers take as they are (a client's gzip or zstd: `ingest`
+    /// inflates them itself, within its own bounds, as on upload), or the session inflated
+    /// here, at most `limit` bytes.
     pub fn readable(&self, limit: u64) -> Result<std::borrow::Cow<'_, [u8]>, DecodeError> {
         match self {
-            StoredRaw::ClientGzip(b) | StoredRaw::Gzip(b) => Ok(std::borrow::Cow::Borrowed(b)),
+            StoredRaw::ClientGzip(b) | StoredRaw::ClientZstd(b) | StoredRaw::Gzip(b) => {
+                Ok(std::borrow::Cow::Borrowed(b))
+            }
             StoredRaw::Zstd(_) => self.original(limit).map(std::borrow::Cow::Owned),
         }
     }
@@ -152,9 +185,9 @@ impl StoredRaw {
             StoredRaw::ClientGzip(_) | StoredRaw::Gzip(_) => {
                 Box::new(flate2::read::MultiGzDecoder::new(bytes))
             }
-            StoredRaw::Zstd(_) => Box::new(
-                zstd::stream::read::Decoder::with_buffer(bytes).map_err(DecodeError::Corrupt)?,
-            ),
+            StoredRaw::ClientZstd(_) | StoredRaw::Zstd(_) => {
+                Box::new(crate::ingest::zstd_decoder(bytes).map_err(DecodeError::Corrupt)?)
+            }
         };
         let mut out = Vec::with_capacity(bytes.len().saturating_mul(3));
         reader
@@ -167,11 +200,12 @@ impl StoredRaw {
         Ok(out)
     }
 
-    /// The client's own gzip body, to send back as it is; `None` for a body the server
-    /// compressed, which is inflated first.
-    pub fn client_gzip(&self) -> Option<&[u8]> {
+    /// The client's own gzip or zstd body and its coding, to send back as it is; `None` for a
+    /// body the server compressed, which is inflated first.
+    pub fn client_encoded(&self) -> Option<(ClientCoding, &[u8])> {
         match self {
-            StoredRaw::ClientGzip(b) => Some(b),
+            StoredRaw::ClientGzip(b) => Some((ClientCoding::Gzip, b)),
+            StoredRaw::ClientZstd(b) => Some((ClientCoding::Zstd, b)),
             _ => None,
         }
     }
@@ -219,12 +253,34 @@ mod tests {
         let session = b"t_s,axis,rate_dps,gx,gy,gz\n0,x,1,1,0,0\n".repeat(100);
         let sent = gzip(&session);
         let stored = StoredRaw::compress(Bytes::from(sent.clone()), never).unwrap();
-        assert_eq!(stored.client_gzip(), Some(&sent[..]));
+        assert_eq!(
+            stored.client_encoded(),
+            Some((ClientCoding::Gzip, &sent[..]))
+        );
         assert_eq!(stored.columns(), ("gzip", true, &sent[..]));
         assert_eq!(stored.readable(1 << 20).unwrap().as_ref(), &sent[..]);
         let old = StoredRaw::from_columns("gzip", false, gzip(&session)).unwrap();
-        assert_eq!(old.client_gzip(), None);
+        assert_eq!(old.client_encoded(), None);
         assert_eq!(old.original(1 << 20).unwrap(), session);
+    }
+
+    #[test]
+    fn a_client_zstd_is_kept_as_sent_and_reads_back() {
+        let session = b"t_s,axis,rate_dps,gx,gy,gz\n0,x,1,1,0,0\n".repeat(100);
+        let sent = zstd::bulk::compress(&session, 19).unwrap();
+        let stored = StoredRaw::compress(Bytes::from(sent.clone()), never).unwrap();
+        assert_eq!(
+            stored.client_encoded(),
+            Some((ClientCoding::Zstd, &sent[..]))
+        );
+        assert_eq!(stored.columns(), ("zstd", true, &sent[..]));
+        assert_eq!(stored.readable(1 << 20).unwrap().as_ref(), &sent[..]);
+        let read = StoredRaw::from_columns("zstd", true, sent).unwrap();
+        assert_eq!(read.original(1 << 20).unwrap(), session);
+        assert!(matches!(
+            read.original(session.len() as u64 - 1),
+            Err(DecodeError::TooLarge { .. })
+        ));
     }
 
     #[test]
@@ -235,7 +291,8 @@ mod tests {
         assert!(e.contains("magic"), "{e}");
         let e = StoredRaw::from_columns("brotli", false, frame.clone()).unwrap_err();
         assert!(e.contains("unknown codec \"brotli\""), "{e}");
-        assert!(StoredRaw::from_columns("zstd", true, frame).is_err());
+        let e = StoredRaw::from_columns("zstd", true, b"a,b\n".to_vec()).unwrap_err();
+        assert!(e.contains("magic"), "{e}");
     }
 
     #[test]

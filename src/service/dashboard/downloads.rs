@@ -34,8 +34,8 @@ pub async fn signed_binary(
     signed_binary_of(&v, service.signing_key())
 }
 
-/// The session of the device as uploaded (the client's gzip as sent, else the exact bytes), by
-/// the same use case as `GET /sessions/{id}/raw`.
+/// The session of the device as uploaded (the client's gzip or zstd as sent, else the exact
+/// bytes), by the same use case as `GET /sessions/{id}/raw`: a file download takes either coding.
 pub async fn raw_session(
     service: &Service,
     serial: &str,
@@ -51,5 +51,5 @@ pub async fn raw_session(
             "device {serial:?} has no session {id}"
         )));
     }
-    service.raw_session(id).await
+    service.raw_session(id, |_| true).await
 }

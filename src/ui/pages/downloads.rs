@@ -5,6 +5,7 @@ use super::super::{UiState, error_page};
 use super::serial;
 use crate::http::ApiError;
 use crate::service::dashboard::downloads;
+use crate::store::codec::ClientCoding;
 use axum::extract::{Path, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
@@ -62,7 +63,7 @@ async fn version_file(ui: &UiState, raw: &str, number: i64, form: Form) -> Resul
     })
 }
 
-/// The session as the station sent it (its own gzip, or the plain bytes).
+/// The session as the station sent it (its own gzip or zstd, or the plain bytes).
 async fn session_file(ui: &UiState, raw: &str, id: i64) -> Result<File, ApiError> {
     let serial = serial(raw)?;
     let session = downloads::raw_session(&ui.app.service, serial.as_str(), id).await?;
@@ -72,18 +73,15 @@ async fn session_file(ui: &UiState, raw: &str, id: i64) -> Result<File, ApiError
         "csv"
     };
     let name = format!("{}-session-{id}.{ext}", serial.as_str());
-    Ok(if session.gzip {
-        File {
-            content_type: "application/gzip".into(),
-            name: format!("{name}.gz"),
-            body: session.bytes.to_vec(),
-        }
-    } else {
-        File {
-            content_type: session.content_type.clone(),
-            name,
-            body: session.bytes.to_vec(),
-        }
+    let (content_type, name) = match session.coding {
+        Some(ClientCoding::Gzip) => ("application/gzip".into(), format!("{name}.gz")),
+        Some(ClientCoding::Zstd) => ("application/zstd".into(), format!("{name}.zst")),
+        None => (session.content_type.clone(), name),
+    };
+    Ok(File {
+        content_type,
+        name,
+        body: session.bytes.to_vec(),
     })
 }
 
