@@ -43,3 +43,4 @@ mod shutdown;
 mod stage2_classes;
 mod store_corrupt;
 mod upload_limits;
+mod upload_zstd;
