@@ -4,13 +4,17 @@
 # on the standard session (hyperfine median); the upload rate is the median of ROUNDS wrk runs of
 # DURATION_S seconds, 4 connections, the standard session to a new device per request (a real
 # ingest + fit + store + sign, never a duplicate), on a fresh SQLite file.
-# Needs: hyperfine, wrk. Usage: scripts/bench-upload.sh [DURATION_S=10] [ROUNDS=3] [BIN]
-# (BIN: a gyrocal binary to measure instead of building this tree's release binary).
+# The session is sent three ways (MODES, default "plain gzip zstd"): plain, gzip-encoded
+# (`gzip -6`, Content-Encoding: gzip) and zstd-encoded (`zstd -3`, Content-Encoding: zstd), each
+# file encoded once beforehand so the client does no compression while measured.
+# Needs: hyperfine, wrk, gzip, zstd. Usage: scripts/bench-upload.sh [DURATION_S=10] [ROUNDS=3]
+# [BIN] (BIN: a gyrocal binary to measure instead of building this tree's release binary).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DURATION=${1:-10}
 ROUNDS=${2:-3}
 BIN=${3:-}
+MODES=${MODES:-plain gzip zstd}
 APP_PORT=18090
 WORK=$(mktemp -d)
 APP_PID=""
@@ -25,7 +29,9 @@ if [ -z "$BIN" ]; then
 fi
 CORES=$(nproc)
 $BIN simulate --seed 1 > "$WORK/session.csv"
-echo "standard session: $(($(wc -l < "$WORK/session.csv") - 1)) rows, $(wc -c < "$WORK/session.csv") bytes; $CORES cores; load $(cut -d' ' -f1-3 /proc/loadavg)"
+gzip -6 -c "$WORK/session.csv" > "$WORK/session.csv.gz"
+zstd -q -3 -c "$WORK/session.csv" > "$WORK/session.csv.zst"
+echo "standard session: $(($(wc -l < "$WORK/session.csv") - 1)) rows, $(wc -c < "$WORK/session.csv") bytes (gzip -6 $(wc -c < "$WORK/session.csv.gz"), zstd -3 $(wc -c < "$WORK/session.csv.zst")); $CORES cores; load $(cut -d' ' -f1-3 /proc/loadavg)"
 
 hyperfine -N -w 3 -r 30 --export-json "$WORK/fit.json" "$BIN fit --format json $WORK/session.csv" >/dev/null
 read -r FIT_S FIT_CPU_S < <(python3 -c "
@@ -41,22 +47,31 @@ RUST_LOG=warn $BIN serve --listen 127.0.0.1:$APP_PORT --database "sqlite://$WORK
 APP_PID=$!
 for _ in $(seq 50); do curl -sf http://127.0.0.1:$APP_PORT/readyz >/dev/null && break; sleep 0.1; done
 
-: > "$WORK/rates.txt"
-: > "$WORK/cpu.txt"
 TICK=$(getconf CLK_TCK)
 # The server's CPU time (user + sys), seconds: less disturbed by other load than wall time.
 server_cpu() { awk -v t="$TICK" '{ print ($14 + $15) / t }' "/proc/$APP_PID/stat"; }
-for round in $(seq "$ROUNDS"); do
-    before=$(server_cpu)
-    r=$(wrk -t2 -c4 -d"${DURATION}s" -s scripts/wrk/upload.lua "http://127.0.0.1:$APP_PORT" \
-        -- "$WORK/session.csv" "$STATION" "UP-$round" | tail -n 1)
-    cpu_ms=$(python3 -c "print(f'{($(server_cpu) - $before) * 1000 / $(echo "$r" | cut -d' ' -f3):.2f}')")
-    echo "round $round: uploads + fits $(echo "$r" | cut -d' ' -f1)/s, non-2xx $(echo "$r" | cut -d' ' -f2), server CPU $cpu_ms ms an upload; load $(cut -d' ' -f1 /proc/loadavg)"
-    echo "$r" | cut -d' ' -f1 >> "$WORK/rates.txt"
-    echo "$cpu_ms" >> "$WORK/cpu.txt"
+median() { sort -n "$1" | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }'; }
+for mode in $MODES; do
+    case $mode in
+        plain) body=$WORK/session.csv; coding="" ;;
+        gzip) body=$WORK/session.csv.gz; coding=gzip ;;
+        zstd) body=$WORK/session.csv.zst; coding=zstd ;;
+        *) echo "unknown mode $mode: plain, gzip or zstd" >&2; exit 2 ;;
+    esac
+    : > "$WORK/rates.txt"
+    : > "$WORK/cpu.txt"
+    for round in $(seq "$ROUNDS"); do
+        before=$(server_cpu)
+        r=$(wrk -t2 -c4 -d"${DURATION}s" -s scripts/wrk/upload.lua "http://127.0.0.1:$APP_PORT" \
+            -- "$body" "$STATION" "UP-$mode-$round" "$coding" | tail -n 1)
+        cpu_ms=$(python3 -c "print(f'{($(server_cpu) - $before) * 1000 / max(1, $(echo "$r" | cut -d' ' -f3)):.2f}')")
+        echo "$mode round $round: uploads + fits $(echo "$r" | cut -d' ' -f1)/s, non-2xx $(echo "$r" | cut -d' ' -f2), server CPU $cpu_ms ms an upload; load $(cut -d' ' -f1 /proc/loadavg)"
+        echo "$r" | cut -d' ' -f1 >> "$WORK/rates.txt"
+        echo "$cpu_ms" >> "$WORK/cpu.txt"
+    done
+    MEDIAN=$(median "$WORK/rates.txt")
+    CPU_MEDIAN=$(median "$WORK/cpu.txt")
+    echo "$mode: median uploads + fits $MEDIAN/s; fit ceiling $CEILING/s; ratio $(python3 -c "print(f'{$MEDIAN / $CEILING:.2f}')")"
+    echo "$mode: median server CPU an upload $CPU_MEDIAN ms -> $(python3 -c "print(f'{$CORES * 1000 / $CPU_MEDIAN:.0f}')")/s on $CORES idle cores; ratio to the CPU fit ceiling $(python3 -c "print(f'{$CORES * 1000 / $CPU_MEDIAN / $CPU_CEILING:.2f}')")"
 done
-MEDIAN=$(sort -n "$WORK/rates.txt" | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }')
-CPU_MEDIAN=$(sort -n "$WORK/cpu.txt" | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }')
-echo "median uploads + fits: $MEDIAN/s; fit ceiling $CEILING/s; ratio $(python3 -c "print(f'{$MEDIAN / $CEILING:.2f}')")"
-echo "median server CPU an upload: $CPU_MEDIAN ms -> $(python3 -c "print(f'{$CORES * 1000 / $CPU_MEDIAN:.0f}')")/s on $CORES idle cores; ratio to the CPU fit ceiling $(python3 -c "print(f'{$CORES * 1000 / $CPU_MEDIAN / $CPU_CEILING:.2f}')")"
 echo "database: $(du -k "$WORK"/bench.db* | awk '{ s += $1 } END { print s }') KiB after the runs"

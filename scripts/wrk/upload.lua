@@ -1,7 +1,8 @@
 -- wrk script for the upload benchmarks (scripts/bench-{upload,server,replicas}.sh): POSTs one
 -- session file to a new device for every request, since the same bytes for another device are
 -- a real upload + fit, where the same device would answer 200 for a repeat.
--- Arguments after `--`: the session file, a station token, and a serial prefix (default UP).
+-- Arguments after `--`: the session file, a station token, a serial prefix (default UP), and
+-- the file's content coding if it is pre-encoded (`gzip` or `zstd`; default none: a plain body).
 -- Prints one line: requests per second, non-2xx answers, requests.
 local counter = 0
 local threads = {}
@@ -17,6 +18,9 @@ function init(args)
     wrk.headers["Content-Type"] = "text/csv"
     wrk.headers["Authorization"] = "Bearer " .. args[2]
     prefix = args[3] or "UP"
+    if args[4] and args[4] ~= "" then
+        wrk.headers["Content-Encoding"] = args[4]
+    end
 end
 function request()
     counter = counter + 1

@@ -10,7 +10,7 @@ pub struct ApplyArgs {
     /// Coefficient set, as written by `gyrocal fit --format json`.
     #[arg(long, value_name = "C.json")]
     pub coefficients: String,
-    /// Session CSV (plain or gzip-compressed), or `-` for stdin.
+    /// Session CSV (plain, gzip- or zstd-compressed), or `-` for stdin.
     pub file: String,
     /// Decimals written per value (default: the shortest text that reads back exactly).
     #[arg(long)]

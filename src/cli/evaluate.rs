@@ -11,7 +11,7 @@ pub struct EvaluateArgs {
     /// Coefficient set, as written by `gyrocal fit --format json`.
     #[arg(long, value_name = "C.json")]
     pub coefficients: String,
-    /// Session to judge it on (CSV, gzip-compressed CSV, or JSON), or `-` for stdin.
+    /// Session to judge it on (CSV or JSON, plain or gzip- or zstd-compressed), or `-` for stdin.
     pub file: String,
     #[command(flatten)]
     pub session: SessionArgs,

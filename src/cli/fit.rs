@@ -11,7 +11,7 @@ use std::io::Write;
 
 #[derive(Debug, Args)]
 pub struct FitArgs {
-    /// Session file (CSV, gzip-compressed CSV, or JSON), or `-` for stdin.
+    /// Session file (CSV or JSON, plain or gzip- or zstd-compressed), or `-` for stdin.
     pub file: String,
     /// Fit stage 1 only on steps with |rate| <= DPS, as the paper's procedure does.
     #[arg(long, value_name = "DPS")]

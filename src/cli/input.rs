@@ -18,13 +18,13 @@ pub fn open(path: &str) -> Result<Box<dyn Read>, CliError> {
     Ok(Box::new(BufReader::with_capacity(1 << 16, file)))
 }
 
-/// Reads a session, as JSON when the file name says so and as CSV (plain or gzip) otherwise.
+/// Reads a session, as JSON when the file name says so and as CSV (plain, gzip or zstd) otherwise.
 pub fn session(
     path: &str,
     format: Option<SessionFormat>,
     options: &IngestOptions,
 ) -> Result<ParsedSession, CliError> {
-    let format = format.unwrap_or(if path.ends_with(".json") || path.ends_with(".json.gz") {
+    let format = format.unwrap_or(if path.ends_with(".json") || path.ends_with(".json.gz") || path.ends_with(".json.zst") {
         SessionFormat::Json
     } else {
         SessionFormat::Csv
