@@ -24,11 +24,13 @@ pub fn session(
     format: Option<SessionFormat>,
     options: &IngestOptions,
 ) -> Result<ParsedSession, CliError> {
-    let format = format.unwrap_or(if path.ends_with(".json") || path.ends_with(".json.gz") || path.ends_with(".json.zst") {
-        SessionFormat::Json
-    } else {
-        SessionFormat::Csv
-    });
+    let format = format.unwrap_or(
+        if path.ends_with(".json") || path.ends_with(".json.gz") || path.ends_with(".json.zst") {
+            SessionFormat::Json
+        } else {
+            SessionFormat::Csv
+        },
+    );
     ingest::read_session(open(path)?, format, options).map_err(|source| CliError::Ingest {
         path: path.to_string(),
         source,
