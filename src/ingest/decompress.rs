@@ -104,7 +104,7 @@ impl<R: Read> Source<R> {
                 return Err(IngestError::Zstd(io::Error::new(
                     io::ErrorKind::InvalidData,
                     format!(
-                        "the frame was compressed with dictionary {id}, which the server does \
+                        "the frame was compressed with dictionary {id}, which gyrocal does \
                          not have: compress without a dictionary"
                     ),
                 )));
