@@ -18,17 +18,19 @@ pub fn open(path: &str) -> Result<Box<dyn Read>, CliError> {
     Ok(Box::new(BufReader::with_capacity(1 << 16, file)))
 }
 
-/// Reads a session, as JSON when the file name says so and as CSV (plain or gzip) otherwise.
+/// Reads a session, as JSON when the file name says so and as CSV (plain, gzip or zstd) otherwise.
 pub fn session(
     path: &str,
     format: Option<SessionFormat>,
     options: &IngestOptions,
 ) -> Result<ParsedSession, CliError> {
-    let format = format.unwrap_or(if path.ends_with(".json") || path.ends_with(".json.gz") {
-        SessionFormat::Json
-    } else {
-        SessionFormat::Csv
-    });
+    let format = format.unwrap_or(
+        if path.ends_with(".json") || path.ends_with(".json.gz") || path.ends_with(".json.zst") {
+            SessionFormat::Json
+        } else {
+            SessionFormat::Csv
+        },
+    );
     ingest::read_session(open(path)?, format, options).map_err(|source| CliError::Ingest {
         path: path.to_string(),
         source,
