@@ -125,7 +125,11 @@ fn segmentation(arg: &str) -> Result<Segmentation, CliError> {
     }))
 }
 
-pub fn run(args: &FitArgs, mut out: impl Write) -> Result<(), CliError> {
+pub fn run(args: &FitArgs, out: impl Write) -> Result<(), CliError> {
+    // Standard output is line-buffered: the pretty JSON written straight to it took one write
+    // system call a line (280 for a coefficient set, about a millisecond of the whole process,
+    // BENCHMARKS.md). Buffered, it is written at once.
+    let mut out = std::io::BufWriter::with_capacity(1 << 16, out);
     let settings = FitSettings {
         linear_range_dps: args.linear_range,
         segmentation: segmentation(&args.segments)?,
@@ -148,7 +152,8 @@ pub fn run(args: &FitArgs, mut out: impl Write) -> Result<(), CliError> {
         Format::Table => out
             .write_all(report::fit(&fit.coefficients, &session).as_bytes())
             .map_err(CliError::Output),
-    }
+    }?;
+    out.flush().map_err(CliError::Output)
 }
 
 pub fn write_json(mut out: impl Write, value: &impl serde::Serialize) -> Result<(), CliError> {

@@ -299,6 +299,18 @@ impl RowSink for StepSink {
     }
 }
 
+/// Whether the CPU runs the x86-64-v3 copy of the row loop (`Parser::rows_v3`). The standard
+/// library caches the answer, so this costs a load and a test.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn v3_available() -> bool {
+    std::is_x86_feature_detected!("avx2")
+        && std::is_x86_feature_detected!("bmi1")
+        && std::is_x86_feature_detected!("bmi2")
+        && std::is_x86_feature_detected!("lzcnt")
+        && std::is_x86_feature_detected!("popcnt")
+}
+
 /// The cores there are to parse on.
 fn cores() -> usize {
     static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
@@ -545,7 +557,38 @@ impl<S: RowSink> Parser<S> {
         Ok(None)
     }
 
-    fn rows(&mut self, s: &[u8], mut p: usize, layout: &Layout) -> Result<(), IngestError> {
+    /// Reads the rows of `s` from `p`: with the x86-64-v3 instructions (BMI1/BMI2/AVX2) when
+    /// the CPU has them, else with the baseline ones. Both are the same code, so the same
+    /// results bit for bit (Rust never fuses a multiply and an add on its own, so no rounding
+    /// changes); `rows_scalar_and_v3_agree` checks it.
+    fn rows(&mut self, s: &[u8], p: usize, layout: &Layout) -> Result<(), IngestError> {
+        #[cfg(target_arch = "x86_64")]
+        if v3_available() {
+            // SAFETY: `rows_v3` only needs the CPU to have the features it is compiled for,
+            // which `v3_available` has just checked at run time.
+            return unsafe { self.rows_v3(s, p, layout) };
+        }
+        self.rows_scalar(s, p, layout)
+    }
+
+    /// The row loop compiled for the x86-64 baseline, which every x86-64 CPU runs.
+    #[inline(never)]
+    fn rows_scalar(&mut self, s: &[u8], p: usize, layout: &Layout) -> Result<(), IngestError> {
+        self.rows_inline(s, p, layout)
+    }
+
+    /// The row loop compiled with BMI1/BMI2/AVX2 (x86-64-v3): the SWAR steps of
+    /// `number::parse_common` and the field scans then take fewer instructions (`blsi`, `andn`,
+    /// `shlx`/`shrx` instead of two or three each). The whole binary cannot be built for v3 (the
+    /// CI machine may lack AVX2), so this copy is chosen at run time.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,bmi1,bmi2,lzcnt,popcnt")]
+    fn rows_v3(&mut self, s: &[u8], p: usize, layout: &Layout) -> Result<(), IngestError> {
+        self.rows_inline(s, p, layout)
+    }
+
+    #[inline(always)]
+    fn rows_inline(&mut self, s: &[u8], mut p: usize, layout: &Layout) -> Result<(), IngestError> {
         while p < s.len() {
             self.line += 1;
             p = self.row(s, p, layout)?;
@@ -1425,6 +1468,73 @@ mod tests {
         assert!(message.contains('…'));
     }
 
+    /// The row loop's two builds, for the x86-64 baseline and for x86-64-v3, on the same text
+    /// (which ends with a newline): rows, lines and entries bit for bit, or the same error.
+    #[cfg(target_arch = "x86_64")]
+    fn scalar_and_v3(text: &str) -> Option<(String, String)> {
+        if !v3_available() {
+            return None;
+        }
+        let run = |v3: bool| {
+            let s = text.as_bytes();
+            let mut parser = Parser::new(StepSink::default());
+            let mut p = 0;
+            let layout = match parser.header(s, &mut p) {
+                Ok(Some(layout)) => layout,
+                other => return format!("header: {other:?}"),
+            };
+            let result = if v3 {
+                // SAFETY: `v3_available` was checked above.
+                unsafe { parser.rows_v3(s, p, &layout) }
+            } else {
+                parser.rows_scalar(s, p, &layout)
+            };
+            let entries = entries_of(parser.sink.table);
+            format!(
+                "{:?} rows {} line {} {:?}",
+                result.map_err(|e| e.to_string()),
+                parser.rows,
+                parser.line,
+                entries
+            )
+        };
+        Some((run(false), run(true)))
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn rows_scalar_and_v3_agree() {
+        let mut cases = vec![
+            "axis,rate_dps,gx,gy,gz\nx,1,-123.13281,0.0217,-0.3349\ny,2,1e-3,+0.5,-0\n"
+                .to_string(),
+            "axis,rate_dps,gx,gy,gz,t_s,temp_c\r\nz,-5,1,2,3,0.1,25\r\n# c\r\n\r\nz,-5,1,2,3,0.2,26\r\n"
+                .to_string(),
+            " GZ ,\"Rate_DPS\",note,gy,AXIS,gx\n1,10,a,2,x,3\n4,10,b,5,X,6\n".to_string(),
+        ];
+        // Every error the rows can have, and values of every length around the fast path's.
+        for row in [
+            "x,1,12.3.4,2,3",
+            "x,1,1,2,",
+            "x,1,1,nan,3",
+            "x,1e999,1,2,3",
+            "w,1,1,2,3",
+            "x,1,1",
+            "x,1,1\u{e9},2,3",
+            "x,1,12345678.5,1234567.1234567,-0.12345678",
+            "x,1, 2 ,3,4",
+            "x,1,1,2,3,extra",
+        ] {
+            cases.push(format!("axis,rate_dps,gx,gy,gz\nx,1,1,2,3\n{row}\n"));
+        }
+        // The last row right at the end of the region, shorter than the fast path's 18 bytes.
+        cases.push("axis,rate_dps,gx,gy,gz\nx,1,1,2,3\nx,1,1,2,-0.5\n".to_string());
+        for text in cases {
+            if let Some((scalar, v3)) = scalar_and_v3(&text) {
+                assert_eq!(scalar, v3, "{text:?}");
+            }
+        }
+    }
+
     mod chunking {
         use super::super::*;
         use proptest::prelude::*;
@@ -1474,6 +1584,10 @@ mod tests {
                 text.push_str("axis,rate_dps,gx,gy,gz,note\n");
                 for (axis, rate, big, small, cr) in &rows {
                     text.push_str(&format!("{axis},{rate},{big},{small:.5},{},n{cr}\n", -small));
+                }
+                #[cfg(target_arch = "x86_64")]
+                if let Some((scalar, v3)) = super::scalar_and_v3(&text) {
+                    prop_assert_eq!(scalar, v3);
                 }
                 let whole = summary(read_in_chunks(text.as_bytes(), 1 << 20).unwrap());
                 let pieces = summary(read_in_chunks(text.as_bytes(), chunk).unwrap());
