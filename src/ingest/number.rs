@@ -48,78 +48,8 @@ fn digit(bytes: &[u8], i: usize) -> Option<u64> {
 /// The digits are read eight bytes at a time, without a branch per digit: in sensor data the
 /// digit counts and signs vary from value to value, and a mispredicted loop exit per number
 /// would cost more than the rest of the conversion.
-///
-/// On x86-64 the digit runs are found with one 16-byte SSE2 comparison (SSE2 is part of the
-/// x86-64 baseline, so every x86-64 CPU has it) instead of two eight-byte SWAR scans; the
-/// value comes from the same [`from_digits`] with the same inputs, so the same bits.
-/// `sse2_and_swar_shapes_agree` checks the two against each other on arbitrary bytes.
 #[inline(always)]
 pub(crate) fn parse_common(bytes: &[u8]) -> Option<(f64, usize)> {
-    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-    {
-        parse_common_sse2(bytes)
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
-    {
-        parse_common_swar(bytes)
-    }
-}
-
-/// [`parse_common`] with the digit runs from a 16-byte SSE2 mask. Hand-written for the CSV hot
-/// path, the one place the project's guide allows it: ~20 instructions fewer a value than
-/// [`parse_common_swar`] (BENCHMARKS.md, fourth pass).
-#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-#[inline(always)]
-fn parse_common_sse2(bytes: &[u8]) -> Option<(f64, usize)> {
-    use std::arch::x86_64::{
-        _mm_cmpeq_epi8, _mm_loadu_si128, _mm_min_epu8, _mm_movemask_epi8, _mm_set1_epi8,
-        _mm_sub_epi8,
-    };
-    const ONES: u64 = 0x0101_0101_0101_0101;
-    // Sign, seven integer digits, the point, eight bytes of fraction, as in the SWAR version.
-    let bytes: &[u8; 18] = bytes.first_chunk()?;
-    let negative = bytes[0] == b'-';
-    let int_start = usize::from(negative | (bytes[0] == b'+'));
-    // SAFETY: `int_start <= 1`, so the 16 bytes read (an unaligned load) lie within the 18
-    // of `bytes`; the other intrinsics only need SSE2, which every x86-64 CPU has (it is in
-    // the target's baseline features, `cfg(target_feature = "sse2")`).
-    let digit_mask = unsafe {
-        let v = _mm_loadu_si128(bytes.as_ptr().add(int_start).cast());
-        // A byte is a digit when, less `'0'` (wrapping), it is at most 9 unsigned.
-        let d = _mm_sub_epi8(v, _mm_set1_epi8(b'0' as i8));
-        _mm_movemask_epi8(_mm_cmpeq_epi8(_mm_min_epu8(d, _mm_set1_epi8(9)), d))
-    };
-    // Bit i set: byte `int_start + i` is not a digit; bits 16.. set, so every count stops at 16.
-    let non_digit = !(digit_mask as u32);
-    let int_digits = non_digit.trailing_zeros() as usize;
-    // Eight integer digits may be followed by more (the SWAR version stops at the same place).
-    if int_digits >= 8 {
-        return None;
-    }
-    let point = int_start + int_digits;
-    let has_point = bytes[point] == b'.';
-    // The run after the point; without a point, bit 0 set: no fraction digits, no branch.
-    let frac_digits =
-        ((non_digit >> (int_digits + 1)) | u32::from(!has_point)).trailing_zeros() as usize;
-    if frac_digits >= 8 || int_digits + frac_digits == 0 {
-        return None;
-    }
-    // Digit values, one per byte, every byte after the run cleared: exactly `digit_bytes`'s
-    // (the subtraction borrows only out of the bytes after the digits, which are cleared).
-    // `point + 1 <= 9`, so both words lie within the 18 bytes.
-    let low_bytes = |n: usize| (1u64 << (8 * n)) - 1;
-    let int_bytes = word(bytes, int_start).wrapping_sub(0x30 * ONES) & low_bytes(int_digits);
-    let frac_bytes = word(bytes, point + 1).wrapping_sub(0x30 * ONES) & low_bytes(frac_digits);
-    let end = point + usize::from(has_point) + frac_digits;
-    let value = from_digits(int_bytes, int_digits, frac_bytes, frac_digits, negative);
-    Some((value, end))
-}
-
-/// [`parse_common`] with the digit runs from two eight-byte SWAR scans: what other
-/// architectures run, and the reference the SSE2 version is tested against.
-#[cfg_attr(all(target_arch = "x86_64", target_feature = "sse2"), allow(dead_code))]
-#[inline(always)]
-fn parse_common_swar(bytes: &[u8]) -> Option<(f64, usize)> {
     // Sign, eight bytes of integer part, the point, eight bytes of fraction.
     let bytes: &[u8; 18] = bytes.first_chunk()?;
     let negative = bytes[0] == b'-';
@@ -608,32 +538,6 @@ mod tests {
             fn display_strings_of_moderate_f64(x in -1e6f64..1e6) {
                 for text in [format!("{x}"), format!("{x:.3}"), format!("{:.7}", x / 1e3)] {
                     agrees_with_std(&text)?;
-                }
-            }
-
-            /// The SSE2 and SWAR scans give the same shape, length and bits on any bytes: text
-            /// of number characters and separators, and arbitrary bytes (high bytes, NULs).
-            #[test]
-            fn sse2_and_swar_shapes_agree(
-                text in "[0-9.+-]{0,10}[0-9.,+\\-eE\r\n ]{0,12}",
-                raw in proptest::collection::vec(any::<u8>(), 17..24),
-                prefix_len in 0usize..9,
-            ) {
-                let mut padded = text.into_bytes();
-                padded.extend_from_slice(b",00000000000000000");
-                // A run of digits of random length, then arbitrary bytes.
-                let mut mixed = b"-12345678."[..prefix_len].to_vec();
-                mixed.extend_from_slice(&raw);
-                for bytes in [&padded[..], &raw[..], &mixed[..], &padded[..17]] {
-                    let key = |r: Option<(f64, usize)>| r.map(|(v, n)| (v.to_bits(), n));
-                    #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-                    prop_assert_eq!(
-                        key(parse_common_sse2(bytes)),
-                        key(parse_common_swar(bytes)),
-                        "{:?}",
-                        bytes
-                    );
-                    prop_assert_eq!(key(parse_common(bytes)), key(parse_common_swar(bytes)));
                 }
             }
 
