@@ -33,6 +33,9 @@ pub enum Joins {
     /// (`docs/stage2.md`), hence the default.
     #[default]
     Mixed,
+    /// L1 trend filtering: one continuous curve whose knots are shrunk rather than selected
+    /// (the penalty on the slope changes chosen by Mallows' `C_p`), suited to many weak kinks.
+    Trend,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

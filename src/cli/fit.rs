@@ -70,6 +70,7 @@ pub enum JoinsArg {
     Continuous,
     Independent,
     Mixed,
+    Trend,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, ValueEnum)]
@@ -133,6 +134,7 @@ pub fn run(args: &FitArgs, mut out: impl Write) -> Result<(), CliError> {
             JoinsArg::Continuous => Joins::Continuous,
             JoinsArg::Independent => Joins::Independent,
             JoinsArg::Mixed => Joins::Mixed,
+            JoinsArg::Trend => Joins::Trend,
         },
         min_steps_per_segment: args.min_steps_per_segment,
         max_segments: args.max_segments,

@@ -29,6 +29,8 @@ mod mixed;
 mod moments;
 mod smooth;
 mod spline;
+mod trend;
+pub mod trend_path;
 
 use super::budget::{Budget, OutOfBudget};
 use super::segment::{self, Segment};
@@ -118,7 +120,7 @@ pub fn fit(
                 chi2: chi2(points, &segments),
                 parameters: match joins {
                     Joins::Independent => 2 * lines,
-                    Joins::Continuous | Joins::Mixed => lines + 1,
+                    Joins::Continuous | Joins::Mixed | Joins::Trend => lines + 1,
                 } as f64,
                 segments,
                 knots: knots.to_vec(),
@@ -129,28 +131,67 @@ pub fn fit(
             min_steps_per_segment,
             max_segments,
         } => match joins {
-            Joins::Mixed => {
-                let min_points = check_min_points(points, min_steps_per_segment)?;
-                let pieces = mixed::select(points, min_points, max_segments, budget)?;
-                budget.check()?;
-                let smooth = smooth::select(points, max_segments);
-                let log_n = (points.len() as f64).ln();
-                let pieces_criterion = pieces
-                    .as_ref()
-                    .map_or(f64::INFINITY, |f| f.chi2 + f.parameters * log_n);
-                match smooth {
-                    Some(s) if s.chi2 + s.parameters * log_n < pieces_criterion => Ok(AxisFit {
-                        segments: s.segments,
-                        knots: s.knots,
-                        chi2: s.chi2,
-                        parameters: s.parameters,
-                        candidates: Vec::new(),
-                    }),
-                    _ => pieces.ok_or_else(|| "no segmentation could be fitted".to_string().into()),
+            Joins::Mixed => mixed_fit(points, min_steps_per_segment, max_segments, budget)
+                .map(|(f, _)| f),
+            Joins::Trend => {
+                let variant = trend_path::VARIANT.load(std::sync::atomic::Ordering::Relaxed);
+                let shrunk = trend_path::select(points, budget)?
+                    .filter(|f| max_segments.is_none_or(|m| f.segments.len() <= m));
+                let Some(shrunk) = shrunk else {
+                    return fit(points, breaks, Joins::Mixed, budget);
+                };
+                if variant >= 20 {
+                    let (mixed, smooth) =
+                        mixed_fit(points, min_steps_per_segment, max_segments, budget)?;
+                    let cp = |f: &AxisFit| f.chi2 + 2.0 * f.parameters;
+                    let margin = trend_path::MARGIN.load(std::sync::atomic::Ordering::Relaxed) as f64 / 10.0;
+                    if smooth || cp(&mixed) < cp(&shrunk) + margin {
+                        return Ok(mixed);
+                    }
+                } else if variant >= 10 {
+                    let mixed = fit(points, breaks, Joins::Mixed, budget)?;
+                    let cp = |f: &AxisFit| f.chi2 + 2.0 * f.parameters;
+                    if cp(&mixed) < cp(&shrunk) {
+                        return Ok(mixed);
+                    }
                 }
+                Ok(shrunk)
             }
             _ => select(points, min_steps_per_segment, max_segments, joins, budget),
         },
+    }
+}
+
+/// Mixed joins: the best by the criterion of the pieces (continuous, broken by jumps that pay)
+/// and the smooth curve; and whether the smooth curve won.
+fn mixed_fit(
+    points: &[Point],
+    min_steps_per_segment: usize,
+    max_segments: Option<usize>,
+    budget: &Budget,
+) -> Result<(AxisFit, bool), Stage2Error> {
+    let min_points = check_min_points(points, min_steps_per_segment)?;
+    let pieces = mixed::select(points, min_points, max_segments, budget)?;
+    budget.check()?;
+    let smooth = smooth::select(points, max_segments);
+    let log_n = (points.len() as f64).ln();
+    let pieces_criterion = pieces
+        .as_ref()
+        .map_or(f64::INFINITY, |f| f.chi2 + f.parameters * log_n);
+    match smooth {
+        Some(s) if s.chi2 + s.parameters * log_n < pieces_criterion => Ok((
+            AxisFit {
+                segments: s.segments,
+                knots: s.knots,
+                chi2: s.chi2,
+                parameters: s.parameters,
+                candidates: Vec::new(),
+            },
+            true,
+        )),
+        _ => pieces
+            .map(|p| (p, false))
+            .ok_or_else(|| "no segmentation could be fitted".to_string().into()),
     }
 }
 
@@ -234,7 +275,7 @@ fn fit_on_knots(points: &[Point], knots: &[f64], joins: Joins) -> Result<Vec<Seg
     }
     match joins {
         // Fixed breakpoints leave no jump to find: mixed joins are the continuous curve there.
-        Joins::Continuous | Joins::Mixed => spline::fit(points, knots)
+        Joins::Continuous | Joins::Mixed | Joins::Trend => spline::fit(points, knots)
             .map(|(values, _)| segment::segments_through(knots, &values))
             .ok_or_else(|| {
                 format!("the breakpoints {knots:?} leave a segment with no steps to determine it")
@@ -264,7 +305,7 @@ fn chi2(points: &[Point], segments: &[Segment]) -> f64 {
 fn parameters(m: usize, joins: Joins) -> f64 {
     match joins {
         // m + 1 knot values.
-        Joins::Continuous | Joins::Mixed => (2 * m) as f64,
+        Joins::Continuous | Joins::Mixed | Joins::Trend => (2 * m) as f64,
         // 2 per line.
         Joins::Independent => (3 * m - 1) as f64,
     }
@@ -395,7 +436,7 @@ fn knots_chi2(points: &[Point], indices: &[usize], joins: Joins, knots: &mut Vec
     knots.clear();
     knots.extend(indices.iter().map(|&i| points[i].x));
     match joins {
-        Joins::Continuous | Joins::Mixed => {
+        Joins::Continuous | Joins::Mixed | Joins::Trend => {
             spline::fit(points, knots).map_or(f64::INFINITY, |(_, chi2)| chi2)
         }
         Joins::Independent => {
