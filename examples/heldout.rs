@@ -2,7 +2,7 @@
 //! session and judged on a second with fresh noise (`gyrocal::calib::heldout`).
 //!
 //! `cargo run --release --example heldout -- [DEVICES_PER_CLASS] [--linear-range DPS]
-//!  [--joins continuous|independent|mixed] [--verbose] [--kfold K]`
+//!  [--joins continuous|independent|mixed|trend|mixed-trend] [--verbose] [--kfold K]`
 //!
 //! Prints, per class, the median and worst ratio of held-out stage-2 RMS to the held-out noise
 //! floor over the axes of its devices, the same for its expectation over the held-out noise
@@ -71,6 +71,7 @@ fn main() {
                     Some("independent") => Joins::Independent,
                     Some("mixed") => Joins::Mixed,
                     Some("trend") => Joins::Trend,
+                    Some("mixed-trend") => Joins::MixedTrend,
                     other => panic!("--joins {other:?}"),
                 }
             }
@@ -78,14 +79,6 @@ fn main() {
             "--kfold" => kfold = Some(args.next().expect("K").parse::<usize>().expect("K")),
             n => per_class = n.parse().expect("DEVICES_PER_CLASS"),
         }
-    }
-    if let Ok(v) = std::env::var("TF_VARIANT") {
-        gyrocal::calib::stage2::trend_path::VARIANT
-            .store(v.parse().unwrap(), std::sync::atomic::Ordering::Relaxed);
-    }
-    if let Ok(v) = std::env::var("TF_MARGIN") {
-        gyrocal::calib::stage2::trend_path::MARGIN
-            .store(v.parse().unwrap(), std::sync::atomic::Ordering::Relaxed);
     }
     let started = std::time::Instant::now();
     let trials: Vec<Trial> = heldout::standard_scenarios(per_class)
@@ -146,10 +139,6 @@ fn main() {
             .map(|a| a.expected_rms_dps / a.held_out_floor_dps)
             .collect();
         let expected_worst = expected.iter().cloned().fold(0.0, f64::max);
-        if std::env::var("TF_DIGITS").is_ok() {
-            let (mut r2, mut e2) = (ratios.clone(), expected.clone());
-            eprintln!("{name} {:.5} {:.5} {:.5} {:.5}", heldout::median(&mut r2), worst, heldout::median(&mut e2), expected_worst);
-        }
         println!(
             "| {name} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} | {:.2}..{:.2} | {:.2}..{:.2} |",
             trials.len(),

@@ -33,9 +33,14 @@ pub enum Joins {
     /// (`docs/stage2.md`), hence the default.
     #[default]
     Mixed,
-    /// L1 trend filtering: one continuous curve whose knots are shrunk rather than selected
-    /// (the penalty on the slope changes chosen by Mallows' `C_p`), suited to many weak kinks.
+    /// L1 trend filtering: one continuous curve whose kinks are shrunk rather than selected
+    /// (the penalty on the slope changes chosen by Mallows' `C_p`, then relaxed on the kinks
+    /// that are large against the noise). Suited to many weak kinks at a coarse spacing.
     Trend,
+    /// Mixed joins, except that where mixed chooses the piecewise curve (not the smooth one)
+    /// the trend-filtered curve replaces it when its `C_p` is lower. Better than mixed on the
+    /// worst axes of the Table 2 classes, equal elsewhere (`docs/stage2.md`).
+    MixedTrend,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -71,6 +71,7 @@ pub enum JoinsArg {
     Independent,
     Mixed,
     Trend,
+    MixedTrend,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, ValueEnum)]
@@ -135,6 +136,7 @@ pub fn run(args: &FitArgs, mut out: impl Write) -> Result<(), CliError> {
             JoinsArg::Independent => Joins::Independent,
             JoinsArg::Mixed => Joins::Mixed,
             JoinsArg::Trend => Joins::Trend,
+            JoinsArg::MixedTrend => Joins::MixedTrend,
         },
         min_steps_per_segment: args.min_steps_per_segment,
         max_segments: args.max_segments,

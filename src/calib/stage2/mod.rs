@@ -30,7 +30,7 @@ mod moments;
 mod smooth;
 mod spline;
 mod trend;
-pub mod trend_path;
+mod trend_path;
 
 use super::budget::{Budget, OutOfBudget};
 use super::segment::{self, Segment};
@@ -120,7 +120,9 @@ pub fn fit(
                 chi2: chi2(points, &segments),
                 parameters: match joins {
                     Joins::Independent => 2 * lines,
-                    Joins::Continuous | Joins::Mixed | Joins::Trend => lines + 1,
+                    Joins::Continuous | Joins::Mixed | Joins::Trend | Joins::MixedTrend => {
+                        lines + 1
+                    }
                 } as f64,
                 segments,
                 knots: knots.to_vec(),
@@ -131,31 +133,34 @@ pub fn fit(
             min_steps_per_segment,
             max_segments,
         } => match joins {
-            Joins::Mixed => mixed_fit(points, min_steps_per_segment, max_segments, budget)
-                .map(|(f, _)| f),
-            Joins::Trend => {
-                let variant = trend_path::VARIANT.load(std::sync::atomic::Ordering::Relaxed);
-                let shrunk = trend_path::select(points, budget)?
-                    .filter(|f| max_segments.is_none_or(|m| f.segments.len() <= m));
-                let Some(shrunk) = shrunk else {
-                    return fit(points, breaks, Joins::Mixed, budget);
-                };
-                if variant >= 20 {
-                    let (mixed, smooth) =
-                        mixed_fit(points, min_steps_per_segment, max_segments, budget)?;
-                    let cp = |f: &AxisFit| f.chi2 + 2.0 * f.parameters;
-                    let margin = trend_path::MARGIN.load(std::sync::atomic::Ordering::Relaxed) as f64 / 10.0;
-                    if smooth || cp(&mixed) < cp(&shrunk) + margin {
-                        return Ok(mixed);
-                    }
-                } else if variant >= 10 {
-                    let mixed = fit(points, breaks, Joins::Mixed, budget)?;
-                    let cp = |f: &AxisFit| f.chi2 + 2.0 * f.parameters;
-                    if cp(&mixed) < cp(&shrunk) {
-                        return Ok(mixed);
-                    }
+            Joins::Mixed => {
+                mixed_fit(points, min_steps_per_segment, max_segments, budget).map(|(f, _)| f)
+            }
+            Joins::Trend => match trend_path::select(points, budget)? {
+                Some(shrunk) if max_segments.is_none_or(|m| shrunk.segments.len() <= m) => {
+                    Ok(shrunk)
                 }
-                Ok(shrunk)
+                // More segments than allowed, or nothing to filter: the default's curve.
+                _ => mixed_fit(points, min_steps_per_segment, max_segments, budget).map(|f| f.0),
+            },
+            Joins::MixedTrend => {
+                let (mixed, smooth) =
+                    mixed_fit(points, min_steps_per_segment, max_segments, budget)?;
+                if smooth {
+                    return Ok(mixed);
+                }
+                // C_p in chi-square units: what each curve's held-out chi-square is estimated
+                // to be, its parameters counted as the criterion charges them.
+                let cp = |f: &AxisFit| f.chi2 + 2.0 * f.parameters;
+                match trend_path::select(points, budget)? {
+                    Some(shrunk)
+                        if cp(&shrunk) < cp(&mixed)
+                            && max_segments.is_none_or(|m| shrunk.segments.len() <= m) =>
+                    {
+                        Ok(shrunk)
+                    }
+                    _ => Ok(mixed),
+                }
             }
             _ => select(points, min_steps_per_segment, max_segments, joins, budget),
         },
@@ -275,11 +280,15 @@ fn fit_on_knots(points: &[Point], knots: &[f64], joins: Joins) -> Result<Vec<Seg
     }
     match joins {
         // Fixed breakpoints leave no jump to find: mixed joins are the continuous curve there.
-        Joins::Continuous | Joins::Mixed | Joins::Trend => spline::fit(points, knots)
-            .map(|(values, _)| segment::segments_through(knots, &values))
-            .ok_or_else(|| {
-                format!("the breakpoints {knots:?} leave a segment with no steps to determine it")
-            }),
+        Joins::Continuous | Joins::Mixed | Joins::Trend | Joins::MixedTrend => {
+            spline::fit(points, knots)
+                .map(|(values, _)| segment::segments_through(knots, &values))
+                .ok_or_else(|| {
+                    format!(
+                        "the breakpoints {knots:?} leave a segment with no steps to determine it"
+                    )
+                })
+        }
         Joins::Independent => independent::fit(points, knots).map_err(|j| {
             format!(
                 "the segment [{}, {}] holds fewer than two steps",
@@ -305,7 +314,7 @@ fn chi2(points: &[Point], segments: &[Segment]) -> f64 {
 fn parameters(m: usize, joins: Joins) -> f64 {
     match joins {
         // m + 1 knot values.
-        Joins::Continuous | Joins::Mixed | Joins::Trend => (2 * m) as f64,
+        Joins::Continuous | Joins::Mixed | Joins::Trend | Joins::MixedTrend => (2 * m) as f64,
         // 2 per line.
         Joins::Independent => (3 * m - 1) as f64,
     }
@@ -436,7 +445,7 @@ fn knots_chi2(points: &[Point], indices: &[usize], joins: Joins, knots: &mut Vec
     knots.clear();
     knots.extend(indices.iter().map(|&i| points[i].x));
     match joins {
-        Joins::Continuous | Joins::Mixed | Joins::Trend => {
+        Joins::Continuous | Joins::Mixed | Joins::Trend | Joins::MixedTrend => {
             spline::fit(points, knots).map_or(f64::INFINITY, |(_, chi2)| chi2)
         }
         Joins::Independent => {
@@ -592,7 +601,13 @@ mod tests {
         assert!(fit.chi2 / p.len() as f64 <= 1.1, "{}", fit.chi2);
         let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
         let cancelled = Budget::unlimited().cancelled_by(flag);
-        for joins in [Joins::Continuous, Joins::Independent, Joins::Mixed] {
+        for joins in [
+            Joins::Continuous,
+            Joins::Independent,
+            Joins::Mixed,
+            Joins::Trend,
+            Joins::MixedTrend,
+        ] {
             assert_eq!(
                 super::fit(&p, AUTO, joins, &cancelled),
                 Err(Stage2Error::OutOfBudget(OutOfBudget::Cancelled))

@@ -51,8 +51,11 @@ pub struct Solution {
     pub kinks: Vec<f64>,
     /// The dual variables, `|nu_i| <= lambda`; `|nu_i| = lambda` where a knot is kept.
     pub nu: Vec<f64>,
+    /// Interior-point iterations taken and the duality gap reached (an upper bound on the
+    /// objective's distance from the optimum); the tests assert convergence with them.
+    #[allow(dead_code)]
     pub iterations: usize,
-    /// The duality gap reached (an upper bound on the objective's distance from the optimum).
+    #[allow(dead_code)]
     pub gap: f64,
 }
 
@@ -75,7 +78,9 @@ impl Problem {
         let (mut a0, mut a1, mut a2) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
         for i in 0..m {
             // Row i touches steps i..i+2; row i+1 steps i+1..i+3; row i+2 steps i+2..i+4.
-            a0[i] = (0..3).map(|k| d[i][k] * d[i][k] * inverse_weight[i + k]).sum();
+            a0[i] = (0..3)
+                .map(|k| d[i][k] * d[i][k] * inverse_weight[i + k])
+                .sum();
             if i + 1 < m {
                 a1[i] = d[i][1] * d[i + 1][0] * inverse_weight[i + 1]
                     + d[i][2] * d[i + 1][1] * inverse_weight[i + 2];
@@ -126,8 +131,18 @@ impl Problem {
     /// The smallest `lambda` at which the solution is the weighted least-squares line: the
     /// largest multiplier of the unconstrained dual. `None` when the banded system is singular.
     pub fn lambda_max(&self, scale: &[f64]) -> Option<f64> {
-        let nu = solve_banded(&self.a0, &self.a1, &self.a2, &vec![0.0; self.kinks_len()], &self.dy)?;
-        Some(nu.iter().zip(scale).fold(0.0, |m: f64, (v, c)| m.max(v.abs() / c)))
+        let nu = solve_banded(
+            &self.a0,
+            &self.a1,
+            &self.a2,
+            &vec![0.0; self.kinks_len()],
+            &self.dy,
+        )?;
+        Some(
+            nu.iter()
+                .zip(scale)
+                .fold(0.0, |m: f64, (v, c)| m.max(v.abs() / c)),
+        )
     }
 
     /// The noise's standard deviation of each step's raw slope change, `sqrt(diag(D W^-1 D^T))`.
@@ -175,7 +190,9 @@ impl Problem {
             self.apply(&nu, &mut a_nu);
             let quadratic: f64 = nu.iter().zip(&a_nu).map(|(a, b)| a * b).sum();
             let linear: f64 = nu.iter().zip(&self.dy).map(|(a, b)| a * b).sum();
-            let l1: f64 = (0..m).map(|i| bound[i] * (self.dy[i] - a_nu[i]).abs()).sum();
+            let l1: f64 = (0..m)
+                .map(|i| bound[i] * (self.dy[i] - a_nu[i]).abs())
+                .sum();
             best_primal = best_primal.min(0.5 * quadratic + l1);
             let dual = -0.5 * quadratic + linear;
             gap = best_primal - dual;
@@ -266,17 +283,19 @@ impl Problem {
 
 /// Solves `(A + diag(extra)) v = rhs` for the symmetric pentadiagonal `A` (diagonal `a0`,
 /// off-diagonals `a1`, `a2`) by `LDL^T`; `None` when a pivot is not clearly positive.
-fn solve_banded(a0: &[f64], a1: &[f64], a2: &[f64], extra: &[f64], rhs: &[f64]) -> Option<Vec<f64>> {
+fn solve_banded(
+    a0: &[f64],
+    a1: &[f64],
+    a2: &[f64],
+    extra: &[f64],
+    rhs: &[f64],
+) -> Option<Vec<f64>> {
     let m = a0.len();
     // L has unit diagonal and two sub-diagonals l1, l2.
     let mut d = vec![0.0; m];
     let mut l1 = vec![0.0; m];
     let mut l2 = vec![0.0; m];
-    let scale = a0
-        .iter()
-        .zip(extra)
-        .map(|(a, e)| a + e)
-        .fold(0.0, f64::max);
+    let scale = a0.iter().zip(extra).map(|(a, e)| a + e).fold(0.0, f64::max);
     let tolerance = 1e-14 * scale;
     for i in 0..m {
         // Entries of row i left of the diagonal: A[i][i-2] = a2[i-2], A[i][i-1] = a1[i-1].
@@ -328,6 +347,54 @@ fn solve_banded(a0: &[f64], a1: &[f64], a2: &[f64], extra: &[f64], rhs: &[f64]) 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Steps every 10 deg/s over +-300 with `error(x)` and a fixed pseudo-random noise pattern.
+    fn problem(error: impl Fn(f64) -> f64, sigma: f64, weight: f64) -> Problem {
+        let x: Vec<f64> = (-30..=30).map(|i| i as f64 * 10.0).collect();
+        let y: Vec<f64> = x
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| error(x) + sigma * (((i * 7919) % 101) as f64 / 50.0 - 1.0))
+            .collect();
+        Problem::new(&x, &y, &vec![weight; x.len()])
+    }
+
+    #[test]
+    fn the_solver_converges_well_inside_its_iteration_cap() {
+        let p = problem(|x| 0.001 * x.abs(), 0.0045, 1.0 / 0.0045f64.powi(2));
+        let lambda_max = p.lambda_max(&[1.0; 59]).unwrap();
+        for k in 1..=36 {
+            let s = p.solve(lambda_max * 10f64.powf(-k as f64 / 6.0), &[1.0; 59], None);
+            assert!(s.iterations < MAX_ITERATIONS, "{k}: {}", s.iterations);
+            assert!(s.gap.is_finite() && s.gap >= -1e-9, "{k}: {}", s.gap);
+        }
+    }
+
+    #[test]
+    fn adversarial_inputs_stop_within_the_cap_with_a_finite_curve() {
+        // Constant errors, weights of 1e30 (a variance of 1e-30), a huge jump, and steps
+        // almost on top of each other: each solve ends, at the cap at worst, finite.
+        let cases = [
+            problem(|_| 0.25, 0.0, 1.0),
+            problem(|x| 0.001 * x, 0.0045, 1e30),
+            problem(|x| if x > 0.0 { 1e6 } else { 0.0 }, 0.0, 1.0),
+            Problem::new(
+                &[0.0, 1e-9, 2e-9, 1.0, 2.0],
+                &[0.0, 1.0, -1.0, 0.0, 3.0],
+                &[1.0, 1e12, 1e-12, 1.0, 1.0],
+            ),
+        ];
+        for (c, p) in cases.iter().enumerate() {
+            let m = p.kinks_len();
+            let scale = vec![1.0; m];
+            let lambda = p.lambda_max(&scale).filter(|l| *l > 0.0).unwrap_or(1.0);
+            for factor in [0.5, 1e-3, 1e-6] {
+                let s = p.solve(lambda * factor, &scale, None);
+                assert!(s.iterations <= MAX_ITERATIONS);
+                assert!(s.values.iter().all(|v| v.is_finite()), "case {c}");
+            }
+        }
+    }
 
     #[test]
     fn the_banded_solve_matches_a_dense_one() {
