@@ -5,7 +5,7 @@
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use gyrocal::calib::axis::Axis;
 use gyrocal::calib::fit::fit;
-use gyrocal::calib::settings::FitSettings;
+use gyrocal::calib::settings::{FitSettings, Joins};
 use gyrocal::calib::simulator::{DeviceModel, SessionPlan, simulate};
 use gyrocal::calib::steps::Step;
 use gyrocal::ingest::{self, CsvColumns, IngestOptions};
@@ -100,6 +100,22 @@ fn benches(c: &mut Criterion) {
         group.bench_function(format!("{rates}"), |b| {
             b.iter(|| black_box(fit(&steps, &FitSettings::default()).expect("a fit")))
         });
+    }
+    group.finish();
+    // The same with the trend-filtered joins (`--joins trend` and `mixed-trend`, not default).
+    let mut group = c.benchmark_group("fit only, trend joins, rates per axis");
+    group.sample_size(10);
+    for rates in [2000, 21_845] {
+        let steps = many_rate_steps(rates);
+        for joins in [Joins::Trend, Joins::MixedTrend] {
+            let settings = FitSettings {
+                joins,
+                ..FitSettings::default()
+            };
+            group.bench_function(format!("{joins:?} {rates}"), |b| {
+                b.iter(|| black_box(fit(&steps, &settings).expect("a fit")))
+            });
+        }
     }
     group.finish();
 }

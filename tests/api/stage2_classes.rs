@@ -92,6 +92,43 @@ fn the_predicted_held_out_figure_tracks_its_expectation_on_every_axis() {
     assert!((median - 1.0).abs() <= 0.05, "median {median}");
 }
 
+/// `--joins mixed-trend`: mixed, with the trend-filtered curve (adaptive L1 trend filtering,
+/// `lambda` by C_p) replacing the piecewise one on the axes where its C_p is lower. Measured on
+/// these 96 axes: held-out median 1.083 (default 1.081), worst 1.404 (default 1.431); in
+/// expectation median 1.033 (equal) and worst 1.395 (default 1.564). The median bound is the
+/// issue's target, as for the default (its sampling spread, 1.2%, is above the 0.2% between the
+/// two). The worst bound is on the *expected* figure, which is free of the held-out session's
+/// noise, so it can be held close: 1.42 against the measured 1.395 (its own estimation noise, a
+/// change of curve on one 41-rate axis, is of that order), and the default's 1.564 fails it,
+/// so it catches a regression to the default's worst axes. The prediction is held to the
+/// same 0.7-1.3 of its expectation as the default's (measured 0.72-1.20; the trend curve's
+/// degrees of freedom are its knots plus two).
+#[test]
+fn mixed_trend_joins_cut_the_worst_expected_axis_and_keep_the_median() {
+    let trend = trials(&FitSettings {
+        joins: Joins::MixedTrend,
+        ..FitSettings::default()
+    });
+    let median = heldout::median(&mut ratios(trend.iter()));
+    assert!(median <= MEDIAN_TARGET, "median {median}");
+    let axes: Vec<_> = trend
+        .iter()
+        .flat_map(|t| t.axes.iter().map(|(_, a)| *a))
+        .collect();
+    let expected_worst = axes
+        .iter()
+        .map(|a| a.expected_rms_dps / a.held_out_floor_dps)
+        .fold(0.0, f64::max);
+    assert!(expected_worst < 1.42, "expected worst {expected_worst}");
+    for (i, a) in axes.iter().enumerate() {
+        let r = a.cv_rms_dps.unwrap() / a.expected_rms_dps;
+        assert!(
+            (0.7..=1.3).contains(&r),
+            "axis {i}: predicted / expected {r}"
+        );
+    }
+}
+
 /// `gyrocal simulate --class`, `fit` and `evaluate` end to end: the Table 2 curve read literally
 /// jumps at the ends of the range the paper leaves uncovered, and the fit reports those jumps.
 #[test]

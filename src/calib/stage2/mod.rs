@@ -140,7 +140,8 @@ pub fn fit(
                 Some(shrunk) if max_segments.is_none_or(|m| shrunk.segments.len() <= m) => {
                     Ok(shrunk)
                 }
-                // More segments than allowed, or nothing to filter: the default's curve.
+                // More segments than allowed, more steps than trend filtering takes, or nothing
+                // to filter: the default's curve.
                 _ => mixed_fit(points, min_steps_per_segment, max_segments, budget).map(|f| f.0),
             },
             Joins::MixedTrend => {

@@ -128,21 +128,51 @@ impl Problem {
         }
     }
 
-    /// The smallest `lambda` at which the solution is the weighted least-squares line: the
-    /// largest multiplier of the unconstrained dual. `None` when the banded system is singular.
+    /// The smallest `lambda` (per unit of `scale`) at which the solution is the weighted
+    /// least-squares line: the largest multiplier of the line's dual, `D^T nu = W (y - line)`.
+    /// That system is solved by forward recursion over its columns (a double cumulative sum of
+    /// the weighted residuals), which stays accurate where `D W^-1 D^T` is too ill-conditioned to
+    /// factorise (its condition grows as `n^4`). `None` when the line is not determined.
     pub fn lambda_max(&self, scale: &[f64]) -> Option<f64> {
-        let nu = solve_banded(
-            &self.a0,
-            &self.a1,
-            &self.a2,
-            &vec![0.0; self.kinks_len()],
-            &self.dy,
-        )?;
-        Some(
-            nu.iter()
-                .zip(scale)
-                .fold(0.0, |m: f64, (v, c)| m.max(v.abs() / c)),
-        )
+        let n = self.y.len();
+        let m = self.kinks_len();
+        // The weighted least-squares line, in the scaled x of the rows of D (any affine x will
+        // do: only its residuals enter).
+        let mut u = vec![0.0; n];
+        for i in 0..m {
+            u[i + 1] = u[i] + 1.0 / self.d[i][0];
+        }
+        u[n - 1] = u[n - 2] + 1.0 / self.d[m - 1][2];
+        let sw: f64 = self.inverse_weight.iter().map(|v| 1.0 / v).sum();
+        let mean = |f: &dyn Fn(usize) -> f64| {
+            (0..n).map(|i| f(i) / self.inverse_weight[i]).sum::<f64>() / sw
+        };
+        let (mu, my) = (mean(&|i| u[i]), mean(&|i| self.y[i]));
+        let suu = mean(&|i| (u[i] - mu).powi(2));
+        if !(suu > 0.0) {
+            return None;
+        }
+        let k = mean(&|i| (u[i] - mu) * (self.y[i] - my)) / suu;
+        let g: Vec<f64> = (0..n)
+            .map(|i| (self.y[i] - my - k * (u[i] - mu)) / self.inverse_weight[i])
+            .collect();
+        // Column j of D^T nu: D[j][0] nu_j + D[j-1][1] nu_(j-1) + D[j-2][2] nu_(j-2) = g_j.
+        let mut nu = vec![0.0; m];
+        for j in 0..m {
+            let mut rest = g[j];
+            if j >= 1 {
+                rest -= self.d[j - 1][1] * nu[j - 1];
+            }
+            if j >= 2 {
+                rest -= self.d[j - 2][2] * nu[j - 2];
+            }
+            nu[j] = rest / self.d[j][0];
+        }
+        let largest = nu
+            .iter()
+            .zip(scale)
+            .fold(0.0, |acc: f64, (v, c)| acc.max(v.abs() / c));
+        largest.is_finite().then_some(largest)
     }
 
     /// The noise's standard deviation of each step's raw slope change, `sqrt(diag(D W^-1 D^T))`.
@@ -394,6 +424,35 @@ mod tests {
                 assert!(s.values.iter().all(|v| v.is_finite()), "case {c}");
             }
         }
+    }
+
+    #[test]
+    fn lambda_max_matches_the_unconstrained_dual_and_leaves_the_line() {
+        let p = problem(
+            |x| 0.001 * x.abs() + 1e-6 * x * x,
+            0.0045,
+            1.0 / 0.0045f64.powi(2),
+        );
+        let m = p.kinks_len();
+        let scale = vec![1.0; m];
+        let nu = solve_banded(&p.a0, &p.a1, &p.a2, &vec![0.0; m], &p.dy).unwrap();
+        let direct = nu.iter().fold(0.0, |a: f64, v| a.max(v.abs()));
+        let lambda_max = p.lambda_max(&scale).unwrap();
+        assert!(
+            (lambda_max - direct).abs() < 1e-6 * direct,
+            "{lambda_max} vs {direct}"
+        );
+        // Just above it every kink is zero to the solver's tolerance (against the kinks of a
+        // lightly penalised curve); well below, some are kept.
+        let largest = |l: f64| {
+            p.solve(l, &scale, None)
+                .kinks
+                .iter()
+                .fold(0.0, |a: f64, k| a.max(k.abs()))
+        };
+        let reference = largest(0.01 * lambda_max);
+        assert!(largest(1.01 * lambda_max) < 1e-3 * reference);
+        assert!(largest(0.5 * lambda_max) > 1e-2 * reference);
     }
 
     #[test]

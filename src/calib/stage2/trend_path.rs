@@ -31,6 +31,11 @@ const GRID: usize = 36;
 /// further knot costs 2 and a smaller `lambda` only adds knots, so ten knots' worth of loss does
 /// not come back.
 const GIVE_UP: f64 = 20.0;
+/// Most distinct steps an axis is trend-filtered at: twice the most any session of the device
+/// classes has (201), and what keeps the cost bounded (the grid's solves are `O(n)` each, some
+/// 0.4 s for three axes of 2,000 steps). Beyond, [`select`] gives `None` and the caller uses the
+/// default's curve.
+pub const MAX_STEPS: usize = 512;
 /// A multiplier this close to its bound (relative) marks a kept knot. At the solver's tolerance
 /// the multiplier of a kept kink is within about `1e-8` of the bound, and that of a zero kink
 /// well inside it.
@@ -47,7 +52,8 @@ struct Candidate {
 }
 
 /// The trend-filtered curve of the points (sorted by `x`), `None` when they determine none
-/// (fewer than two distinct outputs, or a weight or value that is not finite).
+/// (fewer than two distinct outputs, or a weight or value that is not finite) or hold more than
+/// [`MAX_STEPS`] distinct outputs.
 pub(super) fn select(points: &[Point], budget: &Budget) -> Result<Option<AxisFit>, OutOfBudget> {
     // Steps at the same output cannot be told apart by a knot between them: merge them.
     let mut x: Vec<f64> = Vec::with_capacity(points.len());
@@ -72,7 +78,7 @@ pub(super) fn select(points: &[Point], budget: &Budget) -> Result<Option<AxisFit
         }
     }
     let n = x.len();
-    if n < 2 {
+    if !(2..=MAX_STEPS).contains(&n) {
         return Ok(None);
     }
     let line = || -> Option<AxisFit> {
