@@ -33,7 +33,7 @@ const GRID: usize = 36;
 const GIVE_UP: f64 = 20.0;
 /// Most distinct steps an axis is trend-filtered at: twice the most any session of the device
 /// classes has (201), and what keeps the cost bounded (the grid's solves are `O(n)` each, some
-/// 0.4 s for three axes of 2,000 steps). Beyond, [`select`] gives `None` and the caller uses the
+/// 0.8 s for three axes of 2,000 steps, measured). Beyond, [`select`] gives `None` and the caller uses the
 /// default's curve.
 pub const MAX_STEPS: usize = 512;
 /// A multiplier this close to its bound (relative) marks a kept knot. At the solver's tolerance
