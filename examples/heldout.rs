@@ -2,7 +2,7 @@
 //! session and judged on a second with fresh noise (`gyrocal::calib::heldout`).
 //!
 //! `cargo run --release --example heldout -- [DEVICES_PER_CLASS] [--linear-range DPS]
-//!  [--joins continuous|independent|mixed] [--verbose] [--kfold K]`
+//!  [--joins continuous|independent|mixed|trend|mixed-trend] [--verbose] [--kfold K]`
 //!
 //! Prints, per class, the median and worst ratio of held-out stage-2 RMS to the held-out noise
 //! floor over the axes of its devices, the same for its expectation over the held-out noise
@@ -70,6 +70,8 @@ fn main() {
                     Some("continuous") => Joins::Continuous,
                     Some("independent") => Joins::Independent,
                     Some("mixed") => Joins::Mixed,
+                    Some("trend") => Joins::Trend,
+                    Some("mixed-trend") => Joins::MixedTrend,
                     other => panic!("--joins {other:?}"),
                 }
             }

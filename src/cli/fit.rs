@@ -70,6 +70,8 @@ pub enum JoinsArg {
     Continuous,
     Independent,
     Mixed,
+    Trend,
+    MixedTrend,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, ValueEnum)]
@@ -137,6 +139,8 @@ pub fn run(args: &FitArgs, out: impl Write) -> Result<(), CliError> {
             JoinsArg::Continuous => Joins::Continuous,
             JoinsArg::Independent => Joins::Independent,
             JoinsArg::Mixed => Joins::Mixed,
+            JoinsArg::Trend => Joins::Trend,
+            JoinsArg::MixedTrend => Joins::MixedTrend,
         },
         min_steps_per_segment: args.min_steps_per_segment,
         max_segments: args.max_segments,

@@ -29,6 +29,8 @@ mod mixed;
 mod moments;
 mod smooth;
 mod spline;
+mod trend;
+mod trend_path;
 
 use super::budget::{Budget, OutOfBudget};
 use super::segment::{self, Segment};
@@ -118,7 +120,9 @@ pub fn fit(
                 chi2: chi2(points, &segments),
                 parameters: match joins {
                     Joins::Independent => 2 * lines,
-                    Joins::Continuous | Joins::Mixed => lines + 1,
+                    Joins::Continuous | Joins::Mixed | Joins::Trend | Joins::MixedTrend => {
+                        lines + 1
+                    }
                 } as f64,
                 segments,
                 knots: knots.to_vec(),
@@ -130,27 +134,70 @@ pub fn fit(
             max_segments,
         } => match joins {
             Joins::Mixed => {
-                let min_points = check_min_points(points, min_steps_per_segment)?;
-                let pieces = mixed::select(points, min_points, max_segments, budget)?;
-                budget.check()?;
-                let smooth = smooth::select(points, max_segments);
-                let log_n = (points.len() as f64).ln();
-                let pieces_criterion = pieces
-                    .as_ref()
-                    .map_or(f64::INFINITY, |f| f.chi2 + f.parameters * log_n);
-                match smooth {
-                    Some(s) if s.chi2 + s.parameters * log_n < pieces_criterion => Ok(AxisFit {
-                        segments: s.segments,
-                        knots: s.knots,
-                        chi2: s.chi2,
-                        parameters: s.parameters,
-                        candidates: Vec::new(),
-                    }),
-                    _ => pieces.ok_or_else(|| "no segmentation could be fitted".to_string().into()),
+                mixed_fit(points, min_steps_per_segment, max_segments, budget).map(|(f, _)| f)
+            }
+            Joins::Trend => match trend_path::select(points, budget)? {
+                Some(shrunk) if max_segments.is_none_or(|m| shrunk.segments.len() <= m) => {
+                    Ok(shrunk)
+                }
+                // More segments than allowed, more steps than trend filtering takes, or nothing
+                // to filter: the default's curve.
+                _ => mixed_fit(points, min_steps_per_segment, max_segments, budget).map(|f| f.0),
+            },
+            Joins::MixedTrend => {
+                let (mixed, smooth) =
+                    mixed_fit(points, min_steps_per_segment, max_segments, budget)?;
+                if smooth {
+                    return Ok(mixed);
+                }
+                // C_p in chi-square units: what each curve's held-out chi-square is estimated
+                // to be, its parameters counted as the criterion charges them.
+                let cp = |f: &AxisFit| f.chi2 + 2.0 * f.parameters;
+                match trend_path::select(points, budget)? {
+                    Some(shrunk)
+                        if cp(&shrunk) < cp(&mixed)
+                            && max_segments.is_none_or(|m| shrunk.segments.len() <= m) =>
+                    {
+                        Ok(shrunk)
+                    }
+                    _ => Ok(mixed),
                 }
             }
             _ => select(points, min_steps_per_segment, max_segments, joins, budget),
         },
+    }
+}
+
+/// Mixed joins: the best by the criterion of the pieces (continuous, broken by jumps that pay)
+/// and the smooth curve; and whether the smooth curve won.
+fn mixed_fit(
+    points: &[Point],
+    min_steps_per_segment: usize,
+    max_segments: Option<usize>,
+    budget: &Budget,
+) -> Result<(AxisFit, bool), Stage2Error> {
+    let min_points = check_min_points(points, min_steps_per_segment)?;
+    let pieces = mixed::select(points, min_points, max_segments, budget)?;
+    budget.check()?;
+    let smooth = smooth::select(points, max_segments);
+    let log_n = (points.len() as f64).ln();
+    let pieces_criterion = pieces
+        .as_ref()
+        .map_or(f64::INFINITY, |f| f.chi2 + f.parameters * log_n);
+    match smooth {
+        Some(s) if s.chi2 + s.parameters * log_n < pieces_criterion => Ok((
+            AxisFit {
+                segments: s.segments,
+                knots: s.knots,
+                chi2: s.chi2,
+                parameters: s.parameters,
+                candidates: Vec::new(),
+            },
+            true,
+        )),
+        _ => pieces
+            .map(|p| (p, false))
+            .ok_or_else(|| "no segmentation could be fitted".to_string().into()),
     }
 }
 
@@ -234,11 +281,15 @@ fn fit_on_knots(points: &[Point], knots: &[f64], joins: Joins) -> Result<Vec<Seg
     }
     match joins {
         // Fixed breakpoints leave no jump to find: mixed joins are the continuous curve there.
-        Joins::Continuous | Joins::Mixed => spline::fit(points, knots)
-            .map(|(values, _)| segment::segments_through(knots, &values))
-            .ok_or_else(|| {
-                format!("the breakpoints {knots:?} leave a segment with no steps to determine it")
-            }),
+        Joins::Continuous | Joins::Mixed | Joins::Trend | Joins::MixedTrend => {
+            spline::fit(points, knots)
+                .map(|(values, _)| segment::segments_through(knots, &values))
+                .ok_or_else(|| {
+                    format!(
+                        "the breakpoints {knots:?} leave a segment with no steps to determine it"
+                    )
+                })
+        }
         Joins::Independent => independent::fit(points, knots).map_err(|j| {
             format!(
                 "the segment [{}, {}] holds fewer than two steps",
@@ -264,7 +315,7 @@ fn chi2(points: &[Point], segments: &[Segment]) -> f64 {
 fn parameters(m: usize, joins: Joins) -> f64 {
     match joins {
         // m + 1 knot values.
-        Joins::Continuous | Joins::Mixed => (2 * m) as f64,
+        Joins::Continuous | Joins::Mixed | Joins::Trend | Joins::MixedTrend => (2 * m) as f64,
         // 2 per line.
         Joins::Independent => (3 * m - 1) as f64,
     }
@@ -395,7 +446,7 @@ fn knots_chi2(points: &[Point], indices: &[usize], joins: Joins, knots: &mut Vec
     knots.clear();
     knots.extend(indices.iter().map(|&i| points[i].x));
     match joins {
-        Joins::Continuous | Joins::Mixed => {
+        Joins::Continuous | Joins::Mixed | Joins::Trend | Joins::MixedTrend => {
             spline::fit(points, knots).map_or(f64::INFINITY, |(_, chi2)| chi2)
         }
         Joins::Independent => {
@@ -551,7 +602,13 @@ mod tests {
         assert!(fit.chi2 / p.len() as f64 <= 1.1, "{}", fit.chi2);
         let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
         let cancelled = Budget::unlimited().cancelled_by(flag);
-        for joins in [Joins::Continuous, Joins::Independent, Joins::Mixed] {
+        for joins in [
+            Joins::Continuous,
+            Joins::Independent,
+            Joins::Mixed,
+            Joins::Trend,
+            Joins::MixedTrend,
+        ] {
             assert_eq!(
                 super::fit(&p, AUTO, joins, &cancelled),
                 Err(Stage2Error::OutOfBudget(OutOfBudget::Cancelled))
