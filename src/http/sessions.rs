@@ -43,11 +43,16 @@ pub fn router() -> OpenApiRouter<AppState> {
 }
 
 #[derive(Clone, Copy, Debug, Deserialize, ToSchema)]
-#[serde(rename_all = "lowercase")]
+/// The same names as the fit's stored settings (`calib::settings::Joins`, snake_case); the
+/// CLI's spelling `mixed-trend` is accepted too.
+#[serde(rename_all = "snake_case")]
 pub enum JoinsParam {
     Continuous,
     Independent,
     Mixed,
+    Trend,
+    #[serde(alias = "mixed-trend")]
+    MixedTrend,
 }
 
 /// Upload parameters: who and where, the device's model, and the fit options.
@@ -86,7 +91,7 @@ pub struct UploadQuery {
     /// `auto` (default), or manual ranges as JSON: `{"x": [[-300,-50],[60,300]], "y": null, "z": null}`.
     #[param(pattern = "^(auto|\\{.*\\})$")]
     pub segmentation: Option<String>,
-    /// How stage-2 segments meet: `mixed` (default: continuous, with a jump only where the data pay for one), `continuous` or `independent` (docs/stage2.md).
+    /// How stage-2 segments meet: `mixed` (default: continuous, with a jump only where the data pay for one), `continuous`, `independent`, `trend` (L1 trend filtering: weak kinks shrunk, not selected) or `mixed_trend` (mixed, with the trend curve where its C_p is lower) (docs/stage2.md).
     #[param(inline)]
     pub joins: Option<JoinsParam>,
     /// Fewest samples a step may have (default 100).
@@ -368,6 +373,8 @@ fn joins(j: Option<JoinsParam>) -> Option<Joins> {
         JoinsParam::Independent => Joins::Independent,
         JoinsParam::Continuous => Joins::Continuous,
         JoinsParam::Mixed => Joins::Mixed,
+        JoinsParam::Trend => Joins::Trend,
+        JoinsParam::MixedTrend => Joins::MixedTrend,
     })
 }
 

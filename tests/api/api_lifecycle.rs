@@ -280,3 +280,30 @@ async fn a_refit_with_other_options_makes_a_new_active_version() {
     );
     app.stop().await;
 }
+
+/// The two trend-filtering joins are reachable over HTTP as they are from the CLI: as an upload's
+/// query (in the CLI's spelling `mixed-trend` too) and in a refit's body, and each version's
+/// stored settings name the joins that fitted it.
+#[tokio::test]
+async fn uploads_and_refits_take_the_trend_filtering_joins() {
+    let app = spawn_app().await;
+    let r = app
+        .upload_csv("D4", session_csv(9), "?joins=mixed-trend")
+        .await;
+    assert_eq!(r.status(), 201);
+    let up: serde_json::Value = r.json().await.unwrap();
+    let first = app.json("/devices/D4/coefficients").await;
+    assert_eq!(first["coefficients"]["settings"]["joins"], "mixed_trend");
+    let r = app
+        .client
+        .post(app.refit_url(&up))
+        .json(&serde_json::json!({"joins": "trend", "operator": "carol"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let active = app.json("/devices/D4/coefficients").await;
+    assert_eq!(active["version"], 2);
+    assert_eq!(active["coefficients"]["settings"]["joins"], "trend");
+    app.stop().await;
+}
