@@ -346,6 +346,21 @@ mod tests {
         assert_eq!(bounded(&[b'y'; 100], 10).unwrap(), vec![b'y'; 100]);
     }
 
+    /// Reads `bomb` through a [`Bounded`] of `limit` in 64 KiB reads until it is refused: the
+    /// bytes read before, and the refusal.
+    fn read_until_refused(bomb: &[u8], limit: u64) -> (u64, std::io::Error) {
+        let mut reader = Bounded::new(bomb, limit, Budget::unlimited()).unwrap();
+        let mut buf = vec![0u8; 64 * 1024];
+        let mut total = 0u64;
+        loop {
+            match reader.read(&mut buf) {
+                Ok(0) => panic!("the bomb was read to its end"),
+                Ok(n) => total += n as u64,
+                Err(e) => return (total, e),
+            }
+        }
+    }
+
     #[test]
     fn bounded_stops_a_bomb_after_reading_little_of_it() {
         // 64 members of 1 MiB of zeros each: 64 MiB inflated from about 64 KiB.
@@ -356,16 +371,7 @@ mod tests {
             .cycle()
             .take(member.len() * 64)
             .collect();
-        let mut reader = Bounded::new(&bomb[..], 1 << 20, Budget::unlimited()).unwrap();
-        let mut buf = vec![0u8; 64 * 1024];
-        let mut total = 0u64;
-        let err = loop {
-            match reader.read(&mut buf) {
-                Ok(0) => panic!("the bomb was read to its end"),
-                Ok(n) => total += n as u64,
-                Err(e) => break e,
-            }
-        };
+        let (total, err) = read_until_refused(&bomb, 1 << 20);
         assert!(matches!(
             bounded_error(err),
             BoundedError::InflatedTooLarge { .. }
@@ -405,16 +411,7 @@ mod tests {
         // 64 MiB of zeros in one frame of a few KiB.
         let bomb = zstd(&vec![0u8; 64 << 20], 1);
         assert!(bomb.len() < 64 << 10, "{}", bomb.len());
-        let mut reader = Bounded::new(&bomb[..], 1 << 20, Budget::unlimited()).unwrap();
-        let mut buf = vec![0u8; 64 * 1024];
-        let mut total = 0u64;
-        let err = loop {
-            match reader.read(&mut buf) {
-                Ok(0) => panic!("the bomb was read to its end"),
-                Ok(n) => total += n as u64,
-                Err(e) => break e,
-            }
-        };
+        let (total, err) = read_until_refused(&bomb, 1 << 20);
         assert!(matches!(
             bounded_error(err),
             BoundedError::InflatedTooLarge { limit: 0x10_0000 }
