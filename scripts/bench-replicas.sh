@@ -54,6 +54,24 @@ function done(summary, latency, requests)
 end
 LUA
 median() { sort -n | awk '{ v[NR] = $1 } END { print v[int((NR + 1) / 2)] }'; }
+TICK=$(getconf CLK_TCK)
+# cpu_ms NAME: the CPU time (user + system, with reaped children's) of every process whose
+# command is NAME (gyrocal, postgres, nginx, wrk), in ms. PostgreSQL's backends that exit are
+# counted through the postmaster's children's time.
+cpu_ms() {
+    local total=0 f stat
+    for f in /proc/[0-9]*/stat; do
+        stat=$(cat "$f" 2>/dev/null) || continue
+        [ "${stat#*(}" != "$stat" ] || continue
+        local comm=${stat#*(}; comm=${comm%%)*}
+        [ "$comm" = "$1" ] || continue
+        # Fields after the command: state is field 3; utime..cstime are fields 14-17.
+        set -- "$1" ${stat##*) }
+        total=$((total + ${13} + ${14} + ${15} + ${16}))
+    done
+    echo $((total * 1000 / TICK))
+}
+cpu_all() { echo "$(cpu_ms gyrocal) $(cpu_ms postgres) $(cpu_ms nginx)"; }
 
 # serve PORT DATABASE: one replica, its log to a file, the shared signing key.
 serve() {
@@ -75,7 +93,8 @@ nginx_front() {
         echo "  upstream gyrocal {"
         for p in "$@"; do echo "    server 127.0.0.1:$p;"; done
         echo "    keepalive 64; }"
-        echo "  server { listen 127.0.0.1:$port; client_max_body_size 64m;"
+        # As docker-compose.postgres.yml: bodies stream to the replica (no temporary file).
+        echo "  server { listen 127.0.0.1:$port; client_max_body_size 64m; proxy_request_buffering off;"
         echo "    location / { proxy_pass http://gyrocal; proxy_http_version 1.1;"
         echo '      proxy_set_header Connection ""; } } }'
     } > "$NGINX_CONF"
@@ -98,15 +117,21 @@ bench() {
         f=$(wrk -t2 -c"$CONNECTIONS" -d"${DURATION}s" -s "$WORK/fetch.lua" \
             -H "Authorization: Bearer $device" \
             "http://127.0.0.1:$FRONT/api/v1/devices/BENCH-0/coefficients" | tail -n 1)
+        read -r g0 p0 n0 < <(cpu_all)
         u=$(wrk -t2 -c4 -d"${DURATION}s" -s scripts/wrk/upload.lua "http://127.0.0.1:$FRONT" \
             -- "$WORK/session.csv" "$station" "UP$round" | tail -n 1)
-        echo "$name round $round: fetch $f | upload $u   (per second, non-2xx; uploads: then requests)"
+        read -r g1 p1 n1 < <(cpu_all)
+        n=$(echo "$u" | cut -d' ' -f3)
+        cpu=$(python3 -c "n = max(1, $n); print(f'gyrocal {($g1 - $g0) / n:.1f} + postgres {($p1 - $p0) / n:.1f} + nginx {($n1 - $n0) / n:.1f} ms CPU an upload')")
+        echo "$name round $round: fetch $f | upload $u   (per second, non-2xx; uploads: then requests) | $cpu"
+        echo "$cpu" >> "$WORK/$name-cpu.txt"
         echo "$f" >> "$WORK/$name-fetch.txt"
         echo "$u" >> "$WORK/$name-upload.txt"
     done
     printf "median %-9s fetches %8s/s   uploads + fits %6s/s\n" "$name" \
         "$(cut -d' ' -f1 "$WORK/$name-fetch.txt" | median)" \
         "$(cut -d' ' -f1 "$WORK/$name-upload.txt" | median)" | tee -a "$WORK/summary.txt"
+    echo "          CPU an upload, round by round: $(paste -sd';' "$WORK/$name-cpu.txt")" | tee -a "$WORK/summary.txt"
 }
 
 new_pg_database() {
