@@ -9,13 +9,16 @@
 # file encoded once beforehand so the client does no compression while measured.
 # Needs: hyperfine, wrk, gzip, zstd. Usage: scripts/bench-upload.sh [DURATION_S=10] [ROUNDS=3]
 # [BIN] (BIN: a gyrocal binary to measure instead of building this tree's release binary).
+# APP_PORT (default 18090) moves the server off a port another run uses. PERF_STAT=1 also counts
+# the server's page faults and task-clock over each mode's rounds (`perf stat -p`), per upload:
+# a page fault is a buffer the allocator gave back to the kernel and faulted in again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DURATION=${1:-10}
 ROUNDS=${2:-3}
 BIN=${3:-}
 MODES=${MODES:-plain gzip zstd}
-APP_PORT=18090
+APP_PORT=${APP_PORT:-18090}
 WORK=$(mktemp -d)
 APP_PID=""
 cleanup() {
@@ -60,6 +63,12 @@ for mode in $MODES; do
     esac
     : > "$WORK/rates.txt"
     : > "$WORK/cpu.txt"
+    : > "$WORK/requests.txt"
+    PERF_PID=""
+    if [ "${PERF_STAT:-0}" = 1 ]; then
+        perf stat -x, -e page-faults,task-clock -p "$APP_PID" -o "$WORK/perf.txt" &
+        PERF_PID=$!
+    fi
     for round in $(seq "$ROUNDS"); do
         before=$(server_cpu)
         r=$(wrk -t2 -c4 -d"${DURATION}s" -s scripts/wrk/upload.lua "http://127.0.0.1:$APP_PORT" \
@@ -68,7 +77,18 @@ for mode in $MODES; do
         echo "$mode round $round: uploads + fits $(echo "$r" | cut -d' ' -f1)/s, non-2xx $(echo "$r" | cut -d' ' -f2), server CPU $cpu_ms ms an upload; load $(cut -d' ' -f1 /proc/loadavg)"
         echo "$r" | cut -d' ' -f1 >> "$WORK/rates.txt"
         echo "$cpu_ms" >> "$WORK/cpu.txt"
+        echo "$r" | cut -d' ' -f3 >> "$WORK/requests.txt"
     done
+    if [ -n "$PERF_PID" ]; then
+        kill -INT "$PERF_PID"
+        wait "$PERF_PID" || true
+        python3 -c "
+import sys
+n = sum(int(l) for l in open(sys.argv[2]) if l.strip())
+c = {l.split(',')[2]: float(l.split(',')[0]) for l in open(sys.argv[1]) if l.count(',') > 2 and l[0].isdigit()}
+print(f'$mode: perf stat over {n} uploads: {c[\"page-faults\"] / max(1, n):.0f} page faults and {c[\"task-clock\"] / max(1, n):.2f} ms task-clock an upload')
+" "$WORK/perf.txt" "$WORK/requests.txt"
+    fi
     MEDIAN=$(median "$WORK/rates.txt")
     CPU_MEDIAN=$(median "$WORK/cpu.txt")
     echo "$mode: median uploads + fits $MEDIAN/s; fit ceiling $CEILING/s; ratio $(python3 -c "print(f'{$MEDIAN / $CEILING:.2f}')")"
