@@ -44,6 +44,18 @@ pub const READ_BUSY_TIMEOUT: Duration = Duration::from_secs(10);
 /// How long a write waits for the one writer connection, which writes one transaction at a time.
 pub const WRITER_ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// The page size of a database file this code creates. An upload's row holds about 1 MB of
+/// compressed raw bytes in overflow pages, written once to the WAL (a frame header and a page,
+/// two `pwrite`s a page) and again by the checkpoint (a `pread` and a `pwrite` a page): at
+/// SQLite's default 4 KiB that was some 1,100 system calls an upload, at 16 KiB some 360, for
+/// about 1.5 ms less server CPU an upload (BENCHMARKS.md, "Uploads, issue 9, 2026-12-21"). Larger
+/// pages cost more than they save: every small B-tree page an upload changes (its device, audit,
+/// version and index entries) is written whole, and at 64 KiB that added 65% to the bytes
+/// written. An existing database keeps the page size it was created with (SQLite cannot change
+/// it in WAL mode), and reads and writes as before. The WAL checkpoints every 1,000 pages
+/// (SQLite's default), 16 MB at this size.
+pub const NEW_DATABASE_PAGE_SIZE: u32 = 16 * 1024;
+
 /// How every write transaction starts: with the write lock, or a busy error, before any read.
 const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";
 
@@ -103,6 +115,8 @@ impl SqliteRepository {
     pub async fn connect(url: &str) -> StoreResult<Self> {
         let options = SqliteConnectOptions::from_str(url)?
             .create_if_missing(true)
+            // sqlx sets the page size before the journal mode, as a new database needs.
+            .page_size(NEW_DATABASE_PAGE_SIZE)
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Normal)
             .foreign_keys(true)
@@ -530,5 +544,66 @@ impl Repository for SqliteRepository {
 
     async fn close(&self) {
         SqliteRepository::close(self).await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    async fn page_size(repo: &SqliteRepository) -> i64 {
+        sqlx::query_scalar("PRAGMA page_size")
+            .fetch_one(&repo.reader)
+            .await
+            .unwrap()
+    }
+
+    #[tokio::test]
+    async fn a_new_database_gets_large_pages_and_an_old_one_keeps_its_own() {
+        let dir = tempfile::TempDir::new().unwrap();
+        let new = dir.path().join("new.db");
+        let repo = SqliteRepository::connect(&format!("sqlite://{}", new.display()))
+            .await
+            .unwrap();
+        assert_eq!(page_size(&repo).await, i64::from(NEW_DATABASE_PAGE_SIZE));
+        repo.close().await;
+
+        // A database made with SQLite's default pages, in WAL mode, as earlier versions made it.
+        let old = dir.path().join("old.db");
+        let url = format!("sqlite://{}", old.display());
+        {
+            let options = SqliteConnectOptions::from_str(&url)
+                .unwrap()
+                .create_if_missing(true)
+                .page_size(4096)
+                .journal_mode(SqliteJournalMode::Wal);
+            let pool = SqlitePool::connect_with(options).await.unwrap();
+            sqlx::query("CREATE TABLE before_us (x)")
+                .execute(&pool)
+                .await
+                .unwrap();
+            pool.close().await;
+        }
+        let repo = SqliteRepository::connect(&url).await.unwrap();
+        assert_eq!(page_size(&repo).await, 4096);
+        let token = repo
+            .insert_token(NewToken {
+                name: "old-pages".into(),
+                role: crate::auth::Role::Station,
+                serial_prefix: None,
+                token_sha256: "00".repeat(32),
+            })
+            .await
+            .unwrap();
+        assert_eq!(
+            repo.token_by_hash(&"00".repeat(32))
+                .await
+                .unwrap()
+                .map(|t| t.id),
+            Some(token.id)
+        );
+        repo.close().await;
+        let reopened = SqliteRepository::connect(&url).await.unwrap();
+        assert_eq!(page_size(&reopened).await, 4096);
     }
 }
