@@ -48,12 +48,12 @@ pub const WRITER_ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
 /// compressed raw bytes in overflow pages, written once to the WAL (a frame header and a page,
 /// two `pwrite`s a page) and again by the checkpoint (a `pread` and a `pwrite` a page): at
 /// SQLite's default 4 KiB that was some 1,100 system calls an upload, at 16 KiB some 360, for
-/// about 1.5 ms less server CPU an upload (BENCHMARKS.md, "Uploads, issue 9, 2026-12-21"). Larger
-/// pages cost more than they save: every small B-tree page an upload changes (its device, audit,
-/// version and index entries) is written whole, and at 64 KiB that added 65% to the bytes
-/// written. An existing database keeps the page size it was created with (SQLite cannot change
-/// it in WAL mode), and reads and writes as before. The WAL checkpoints every 1,000 pages
-/// (SQLite's default), 16 MB at this size.
+/// about 1.5 ms less CPU in SQLite's threads an upload (BENCHMARKS.md, "Uploads, issue 9,
+/// 2026-12-21"). Larger pages cost more than they save: every small B-tree page an upload
+/// changes (its device, audit, version and index entries) is written whole, and at 64 KiB that
+/// added 65% to the bytes written. An existing database keeps the page size it was created with
+/// (SQLite cannot change it in WAL mode), and reads and writes as before. The WAL checkpoints
+/// every 1,000 pages (SQLite's default), 16 MB at this size.
 pub const NEW_DATABASE_PAGE_SIZE: u32 = 16 * 1024;
 
 /// How every write transaction starts: with the write lock, or a busy error, before any read.
