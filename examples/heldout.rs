@@ -2,7 +2,8 @@
 //! session and judged on a second with fresh noise (`gyrocal::calib::heldout`).
 //!
 //! `cargo run --release --example heldout -- [DEVICES_PER_CLASS] [--linear-range DPS]
-//!  [--joins continuous|independent|mixed|trend|mixed-trend] [--verbose] [--kfold K]`
+//!  [--joins continuous|independent|mixed|trend|mixed-trend] [--verbose] [--kfold K] [--oracle]
+//!  [--first-seed S]`
 //!
 //! Prints, per class, the median and worst ratio of held-out stage-2 RMS to the held-out noise
 //! floor over the axes of its devices, the same for its expectation over the held-out noise
@@ -10,12 +11,17 @@
 //! figure (`cv_rms_stage2_dps`) against the held-out one and against its expectation; then the
 //! same over all devices.
 //!
+//! With `--oracle`, also the oracle of every axis (`gyrocal::calib::heldout::oracle`): the best
+//! expected held-out figure a curve of our segment form reaches when its structure is chosen
+//! knowing the simulated truth, against the fit's own; per class and over all axes.
+//!
 //! With `--kfold K`, also a K-fold cross-validation over steps that re-selects the model in
 //! every fold (fold `j`: every K-th step of each axis from the `j`-th, fitted on the others),
 //! against the same figures, to compare the two predictions of the held-out RMS.
 
 use gyrocal::calib::axis_map::AxisMap;
 use gyrocal::calib::fit::fit;
+use gyrocal::calib::heldout::oracle::{OracleTrial, oracle};
 use gyrocal::calib::heldout::{self, Trial};
 use gyrocal::calib::metrics::evaluate;
 use gyrocal::calib::settings::{FitSettings, Joins};
@@ -60,6 +66,8 @@ fn main() {
     let mut settings = FitSettings::default();
     let mut verbose = false;
     let mut kfold = None;
+    let mut with_oracle = false;
+    let mut first_seed = 1;
     while let Some(arg) = args.next() {
         match arg.as_str() {
             "--linear-range" => {
@@ -76,12 +84,15 @@ fn main() {
                 }
             }
             "--verbose" => verbose = true,
+            "--oracle" => with_oracle = true,
+            "--first-seed" => first_seed = args.next().expect("S").parse().expect("S"),
             "--kfold" => kfold = Some(args.next().expect("K").parse::<usize>().expect("K")),
             n => per_class = n.parse().expect("DEVICES_PER_CLASS"),
         }
     }
     let started = std::time::Instant::now();
-    let trials: Vec<Trial> = heldout::standard_scenarios(per_class)
+    let scenarios = scenarios(first_seed, per_class);
+    let trials: Vec<Trial> = scenarios
         .iter()
         .map(|s| {
             heldout::trial(s, &settings)
@@ -162,17 +173,103 @@ fn main() {
     row("**all**", trials.iter().collect());
     eprintln!("{} devices in {:.1?}", trials.len(), started.elapsed());
     if let Some(k) = kfold {
-        compare_kfold(&trials, &settings, per_class, k);
+        compare_kfold(&trials, &scenarios, &settings, k);
     }
+    if with_oracle {
+        compare_oracle(&trials, &scenarios, &settings, verbose);
+    }
+}
+
+/// `per_class` device seeds from `first` of every class (seeds 1.. are
+/// `heldout::standard_scenarios`).
+fn scenarios(first: u64, per_class: u64) -> Vec<Scenario> {
+    DeviceClass::ALL
+        .into_iter()
+        .flat_map(|class| (first..first + per_class).map(move |seed| class.scenario(seed)))
+        .collect()
+}
+
+/// The fit's expected held-out figure against the oracle's, per axis (verbose) and per class:
+/// medians, worst, and the axes above 1.25x the floor.
+fn compare_oracle(trials: &[Trial], scenarios: &[Scenario], settings: &FitSettings, verbose: bool) {
+    let started = std::time::Instant::now();
+    let oracles: Vec<OracleTrial> = scenarios
+        .iter()
+        .map(|s| {
+            oracle(s, settings)
+                .unwrap_or_else(|e| panic!("{} {}: {e}", s.class.name(), s.device_seed))
+        })
+        .collect();
+    println!();
+    if verbose {
+        for (t, o) in trials.iter().zip(&oracles) {
+            for ((axis, a), (_, b)) in t.axes.iter().zip(o.axes.iter()) {
+                let full = b.full.as_ref().map_or("-".to_string(), |f| {
+                    format!("{:.3} ({} p)", f.expected_ratio, f.parameters)
+                });
+                println!(
+                    "{:15} seed {:2} {axis} rates {:3} fit expected {:.3} held-out {:.3} | oracle expected {:.3} held-out {:.3} ({} p, {}) | full truth {full}",
+                    t.class.name(),
+                    t.device_seed,
+                    t.rates,
+                    a.expected_rms_dps / a.held_out_floor_dps,
+                    a.ratio,
+                    b.best.expected_ratio,
+                    b.best.held_out_ratio,
+                    b.best.parameters,
+                    b.best.structure,
+                );
+            }
+        }
+        println!();
+    }
+    println!(
+        "| class | fit expected median | fit expected worst | oracle expected median | oracle expected worst | full truth expected median | full truth expected worst | oracle held-out median | oracle held-out worst | axes > 1.25 expected: fit / oracle | fit expected / oracle (max) |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    let row = |name: &str, pick: &dyn Fn(&Trial) -> bool| {
+        let mut fit = Vec::new();
+        let mut best = Vec::new();
+        let mut full = Vec::new();
+        let mut best_held = Vec::new();
+        let mut gap: f64 = 0.0;
+        for (t, o) in trials.iter().zip(&oracles).filter(|(t, _)| pick(t)) {
+            for ((_, a), (_, b)) in t.axes.iter().zip(o.axes.iter()) {
+                let e = a.expected_rms_dps / a.held_out_floor_dps;
+                fit.push(e);
+                best.push(b.best.expected_ratio);
+                best_held.push(b.best.held_out_ratio);
+                full.extend(b.full.as_ref().map(|f| f.expected_ratio));
+                gap = gap.max(e / b.best.expected_ratio);
+            }
+        }
+        let worst = |v: &[f64]| v.iter().cloned().fold(f64::NAN, f64::max);
+        let over = |v: &[f64]| v.iter().filter(|&&r| r > 1.25).count();
+        let (fit_over, best_over) = (over(&fit), over(&best));
+        let (fit_worst, best_worst, full_worst, held_worst) =
+            (worst(&fit), worst(&best), worst(&full), worst(&best_held));
+        println!(
+            "| {name} | {:.3} | {fit_worst:.3} | {:.3} | {best_worst:.3} | {:.3} | {full_worst:.3} | {:.3} | {held_worst:.3} | {fit_over} / {best_over} of {} | {gap:.3} |",
+            heldout::median(&mut fit),
+            heldout::median(&mut best),
+            heldout::median(&mut full),
+            heldout::median(&mut best_held),
+            best.len(),
+        );
+    };
+    for class in DeviceClass::ALL {
+        row(class.name(), &|t: &Trial| t.class == class);
+    }
+    row("**all**", &|_: &Trial| true);
+    eprintln!("oracles in {:.1?}", started.elapsed());
 }
 
 /// The C_p prediction (`cv_rms_stage2_dps`) and a re-selecting K-fold one, each over the
 /// held-out RMS and over its expectation: the span, the median absolute deviation from 1, and
 /// the axes within 20% of the held-out figure.
-fn compare_kfold(trials: &[Trial], settings: &FitSettings, per_class: u64, k: usize) {
-    let scenarios = heldout::standard_scenarios(per_class);
+fn compare_kfold(trials: &[Trial], scenarios: &[Scenario], settings: &FitSettings, k: usize) {
     let mut rows: Vec<[f64; 4]> = Vec::new();
-    for (t, scenario) in trials.iter().zip(&scenarios) {
+    for (t, scenario) in trials.iter().zip(scenarios) {
         let folds = kfold_rms(scenario, settings, k);
         for (axis, a) in t.axes.iter() {
             let cp = a.cv_rms_dps.unwrap_or(f64::NAN);

@@ -189,7 +189,7 @@ pub fn fit_with(
 }
 
 /// The steps exciting `axis` as stage 2 sees them, sorted by stage-1 output.
-fn stage2_points(stage1: &Correction<'_>, steps: &[Step], axis: Axis) -> Vec<Point> {
+pub(crate) fn stage2_points(stage1: &Correction<'_>, steps: &[Step], axis: Axis) -> Vec<Point> {
     let mut points: Vec<Point> = steps
         .iter()
         .filter(|s| s.axis == axis)

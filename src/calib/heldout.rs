@@ -6,6 +6,8 @@
 //! noise floor (`sqrt(mean(var / n))` of its step means) is 1 for a perfect correction and about
 //! `sqrt(1 + p / n)` for a curve of `p` parameters fitted to `n` steps.
 
+pub mod oracle;
+
 use super::axis_map::AxisMap;
 use super::error::FitError;
 use super::fit::fit;

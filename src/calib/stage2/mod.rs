@@ -203,6 +203,15 @@ fn mixed_fit(
     }
 }
 
+/// Every smooth curve the default's selection compares, each with its parameter count: what
+/// the held-out oracle (`calib::heldout::oracle`) chooses among with knowledge of the truth.
+pub(crate) fn smooth_candidates(points: &[Point]) -> Vec<(Vec<Segment>, f64)> {
+    smooth::candidates(points)
+        .into_iter()
+        .map(|s| (s.segments, s.parameters))
+        .collect()
+}
+
 /// The automatic continuous selection, as [`Joins::Mixed`] uses it on each piece.
 fn select_continuous(
     points: &[Point],

@@ -106,6 +106,40 @@ fn columns(degree: usize, features: usize) -> Vec<usize> {
 /// The smooth curve with the lowest criterion; `None` when the points determine none (fewer
 /// than three, or all at one output). `max_segments` excludes curves that need more segments.
 pub fn select(points: &[Point], max_segments: Option<usize>) -> Option<SmoothFit> {
+    let (basis, solved) = solve_all(points)?;
+    let log_n = (points.len() as f64).ln();
+    let best = solved
+        .into_iter()
+        .filter(|s| (s.chi2 + s.cols.len() as f64 * log_n).is_finite())
+        .min_by(|a, b| {
+            let criterion = |s: &Solved| s.chi2 + s.cols.len() as f64 * log_n;
+            criterion(a).total_cmp(&criterion(b))
+        })?;
+    let fit = chords(&basis, points, &best);
+    if max_segments.is_some_and(|m| fit.segments.len() > m) {
+        return None;
+    }
+    Some(fit)
+}
+
+/// Every candidate the criterion compares (each degree, each set of zero-rate features), as
+/// curves: what the oracle of `calib::heldout` chooses among with knowledge of the truth.
+pub fn candidates(points: &[Point]) -> Vec<SmoothFit> {
+    let Some((basis, solved)) = solve_all(points) else {
+        return Vec::new();
+    };
+    solved.iter().map(|s| chords(&basis, points, s)).collect()
+}
+
+/// One candidate's least-squares solution.
+struct Solved {
+    cols: Vec<usize>,
+    coefficients: DVector<f64>,
+    chi2: f64,
+}
+
+/// The basis of the points and the least-squares solution of every candidate it allows.
+fn solve_all(points: &[Point]) -> Option<(Basis, Vec<Solved>)> {
     let n = points.len();
     if n < 3 || !(points[n - 1].x > points[0].x) {
         return None;
@@ -139,13 +173,12 @@ pub fn select(points: &[Point], max_segments: Option<usize>) -> Option<SmoothFit
             gram[(j, i)] = gram[(i, j)];
         }
     }
-    let log_n = (n as f64).ln();
     let feature_sets: &[usize] = if basis.zero.is_some() {
         &[0, 1, 2, 3, 4, 5, 6, 7]
     } else {
         &[0]
     };
-    let mut best: Option<(f64, Vec<usize>, DVector<f64>, f64)> = None;
+    let mut solved = Vec::new();
     for degree in 1..=MAX_DEGREE.min(n - 2) {
         for &features in feature_sets {
             let cols = columns(degree, features);
@@ -159,13 +192,25 @@ pub fn select(points: &[Point], max_segments: Option<usize>) -> Option<SmoothFit
             };
             let coefficients = cholesky.solve(&r);
             let chi2 = (weighted_squares - coefficients.dot(&r)).max(0.0);
-            let criterion = chi2 + cols.len() as f64 * log_n;
-            if criterion.is_finite() && best.as_ref().is_none_or(|b| criterion < b.0) {
-                best = Some((criterion, cols, coefficients, chi2));
-            }
+            solved.push(Solved {
+                cols,
+                coefficients,
+                chi2,
+            });
         }
     }
-    let (_, cols, coefficients, chi2) = best?;
+    Some((basis, solved))
+}
+
+/// The candidate carried as chords between the steps (and its jump positions).
+fn chords(basis: &Basis, points: &[Point], solved: &Solved) -> SmoothFit {
+    let n = points.len();
+    let Solved {
+        cols,
+        coefficients,
+        chi2,
+    } = solved;
+    let mut row = Vec::with_capacity(basis.len());
     let value = |x: f64, side: Side, row: &mut Vec<f64>| {
         basis.row(x, side, row);
         cols.iter()
@@ -237,15 +282,12 @@ pub fn select(points: &[Point], max_segments: Option<usize>) -> Option<SmoothFit
             _ => segments.push(segment),
         }
     }
-    if max_segments.is_some_and(|m| segments.len() > m) {
-        return None;
-    }
-    Some(SmoothFit {
+    SmoothFit {
         segments,
         knots,
-        chi2,
+        chi2: *chi2,
         parameters: cols.len() as f64,
-    })
+    }
 }
 
 /// The zero-rate step, when it is an interior step whose neighbours are apart from it.
