@@ -480,43 +480,87 @@ mod tests {
     use super::*;
     use crate::calib::simulator::DeviceClass;
 
-    #[test]
-    fn the_literal_table2_truth_has_its_eight_kinks_and_jumps_and_the_full_fit_is_near_the_floor() {
-        // 121 rates (seed 3): the full structure's 18 parameters cost sqrt(1 + 18/121) = 1.07
-        // in expectation; the fitted curve's own error on top is of the same noise. Judged by the
-        // expected figure, which carries no held-out noise: 1.15 is two standard deviations of
-        // the estimation noise above 1.07 (its chi-square of 18 degrees, relative spread
-        // sqrt(2/18) = 0.33 of the 0.07 excess, is far under that); a curve missing a jump of
-        // 0.08 deg/s (tens of floors) would be far above.
-        let scenario = DeviceClass::Table2Literal.scenario(3);
-        let trial = oracle(&scenario, &FitSettings::default()).unwrap();
-        assert_eq!(trial.rates, 121);
-        for (_, a) in trial.axes.iter() {
-            let full = a.full.as_ref().expect("piecewise truth");
-            assert_eq!(full.structure, "truth: 8 of 8 kinks, 8 of 8 jumps");
-            assert!(full.expected_ratio < 1.15, "{full:?}");
-            assert!(a.best.expected_ratio <= full.expected_ratio, "{a:?}");
-        }
-    }
-
-    #[test]
-    fn the_segments_reproduce_the_fitted_model_at_every_step() {
-        let scenario = DeviceClass::Table2Literal.scenario(4);
-        let fitted = fit(&session_steps(&scenario, FIT_SEED), &FitSettings::default())
-            .unwrap()
-            .coefficients;
+    /// The fitted session's stage-1 correction, its stage-2 points, the truth and its features
+    /// on `axis`, and the held-out floor.
+    fn problem(scenario: &Scenario, axis: Axis) -> (Pieces, Truth, f64) {
+        let steps = session_steps(scenario, FIT_SEED);
+        let fitted = fit(&steps, &FitSettings::default()).unwrap().coefficients;
         let none = AxisMap::default();
         let stage1 = Correction {
             bias: &fitted.bias,
             inverse_matrix: &fitted.inverse_matrix,
             segments: &none,
         };
-        let axis = Axis::Y;
-        let points = stage2_points(&stage1, &session_steps(&scenario, FIT_SEED), axis);
-        let truth = Truth::new(&scenario, &stage1, axis);
-        let features = truth_features(&scenario.device.nonlinearity[1], &truth);
-        let pieces = Pieces::new(&points, &truth, &features.features);
-        let floor = 0.01;
+        let points = stage2_points(&stage1, &steps, axis);
+        let truth = Truth::new(scenario, &stage1, axis);
+        let features = truth_features(&scenario.device.nonlinearity[axis.index()], &truth);
+        assert!(!features.smooth);
+        let floor = metrics::evaluate(
+            &fitted.correction(),
+            &session_steps(scenario, HELD_OUT_SEED),
+        )
+        .axes[axis]
+            .noise_floor_dps;
+        (
+            Pieces::new(&points, &truth, &features.features),
+            truth,
+            floor,
+        )
+    }
+
+    #[test]
+    fn the_literal_table2_truth_has_its_eight_kinks_and_jumps_and_the_full_fit_is_near_the_floor() {
+        // 121 rates (seed 3): the full structure's 18 parameters cost sqrt(1 + 18/121) = 1.07
+        // in expectation. Judged by the expected figure, which carries no held-out noise: the
+        // fitted curve's error is a chi-square of 18 degrees over 121 steps (relative spread
+        // sqrt(2/18) = 0.33 of the 0.07 excess), so 1.15 is far above what the noise gives;
+        // a curve missing a jump of 0.08 deg/s (tens of floors) would be far above it.
+        let scenario = DeviceClass::Table2Literal.scenario(3);
+        assert_eq!(scenario.plan.rates_dps.len(), 121);
+        for axis in Axis::ALL {
+            let (pieces, _, floor) = problem(&scenario, axis);
+            let all = (1u64 << pieces.features.len()) - 1;
+            let full = pieces.fit(all, floor).unwrap();
+            assert_eq!(pieces.describe(&full), "truth: 8 of 8 kinks, 8 of 8 jumps");
+            assert!(
+                full.expected_ratio < 1.15,
+                "{axis}: {}",
+                full.expected_ratio
+            );
+            // With no feature, a line: it misses the curve by more than the floor everywhere
+            // (measured 2.4x on axis x); 1.5 leaves room and still fails a feature-less
+            // structure that fitted the curve.
+            let line = pieces.fit(0, floor).unwrap();
+            assert!(line.expected_ratio > 1.5, "{axis}: {}", line.expected_ratio);
+        }
+    }
+
+    #[test]
+    fn on_an_asymmetric_axis_the_oracle_is_the_kink_at_zero_or_better() {
+        let scenario = DeviceClass::Asymmetry.scenario(2);
+        let trial = oracle(&scenario, &FitSettings::default()).unwrap();
+        for (axis, a) in trial.axes.iter() {
+            let full = a.full.as_ref().expect("piecewise truth");
+            assert_eq!(
+                full.structure, "truth: 1 of 1 kinks, 0 of 0 jumps",
+                "{axis}"
+            );
+            assert_eq!(full.parameters, 3);
+            assert!(
+                a.best.expected_ratio <= full.expected_ratio,
+                "{axis}: {a:?}"
+            );
+            // Three parameters over 81 steps: sqrt(1 + 3/81) = 1.018 in expectation; the
+            // estimation error is a chi-square of 3 degrees (at most some 4 times its mean in
+            // one session in a thousand), so under 1.08.
+            assert!(full.expected_ratio < 1.08, "{axis}: {full:?}");
+        }
+    }
+
+    #[test]
+    fn the_segments_reproduce_the_fitted_model_at_every_step() {
+        let scenario = DeviceClass::Table2Literal.scenario(4);
+        let (pieces, truth, floor) = problem(&scenario, Axis::Y);
         for mask in [0, 0b1010_1010, 0xffff] {
             let subset = pieces.fit(mask, floor).unwrap();
             let segments = pieces.segments(&subset);
