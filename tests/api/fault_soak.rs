@@ -80,7 +80,7 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
                             .unwrap()
                             .push(format!("upload {status}: {text}"));
                     }
-                    Err(e) => errors.lock().unwrap().push(format!("upload: {e}")),
+                    Err(e) => errors.lock().unwrap().push(format!("upload: {e:?}")),
                 }
             }
         }));
@@ -142,7 +142,7 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
                             r.text().await.unwrap_or_default()
                         ))
                     }
-                    Err(e) => Err(format!("fetch: {e}")),
+                    Err(e) => Err(format!("fetch: {e:?}")),
                 };
                 if let Err(e) = got {
                     errors.lock().unwrap().push(e);
