@@ -1054,6 +1054,98 @@ fn pass_in_chunks<R: Read, S: RowSink>(
     }
 }
 
+/// Bytes of a session in memory are read as regions of about this size (whole lines), each split
+/// over the cores: one thread started per region instead of one per 512 KiB [`CHUNK`] (7 for the
+/// standard session instead of 1, 64 for the million rows instead of 4), and, for a mapped
+/// file, the pages of each region read can be given back before the next (peak memory stays
+/// bounded for any file size).
+const MEMORY_REGION: usize = 8 << 20;
+
+/// Reads a plain (uncompressed) CSV session that is in memory in full, such as a mapped file,
+/// with the results and errors of [`read`] on the same bytes: nothing is copied (only a last
+/// line without its newline, at most [`MAX_LINE`] bytes), and no read waits for the disk
+/// between regions. `consumed(n)` is told that `bytes[..n]` will not be looked at again.
+pub(crate) fn read_in_memory(
+    bytes: &[u8],
+    consumed: &mut dyn FnMut(usize),
+) -> Result<Collected, IngestError> {
+    let pass = pass_in_memory(bytes, StepSink::default(), MEMORY_REGION, consumed)?;
+    Ok(Collected {
+        table: pass.sink.table,
+        rows: pass.rows,
+        has_time: pass.has_time,
+        has_temperature: pass.has_temperature,
+    })
+}
+
+/// The start of the first line of `region` (whole lines, ending with `\n`) that is at least
+/// [`MAX_LINE`] bytes long without its newline, if there is one. Such a line covers a whole
+/// aligned block of `MAX_LINE / 2` bytes, which then has no newline: one short search per block
+/// finds the candidates, and only those are measured.
+fn too_long_line(region: &[u8]) -> Option<usize> {
+    const BLOCK: usize = MAX_LINE / 2;
+    let mut at = 0;
+    while at + BLOCK <= region.len() {
+        if memchr(b'\n', &region[at..at + BLOCK]).is_none() {
+            let start = memrchr(b'\n', &region[..at]).map_or(0, |i| i + 1);
+            let end = at + BLOCK + memchr(b'\n', &region[at + BLOCK..]).expect("ends with \\n");
+            if end - start >= MAX_LINE {
+                return Some(start);
+            }
+        }
+        at += BLOCK;
+    }
+    None
+}
+
+fn pass_in_memory<S: RowSink>(
+    bytes: &[u8],
+    sink: S,
+    region: usize,
+    consumed: &mut dyn FnMut(usize),
+) -> Result<Pass<S>, IngestError> {
+    let mut parser = Parser::new(sink);
+    let mut start = if bytes.starts_with(BOM) { BOM.len() } else { 0 };
+    while start < bytes.len() {
+        let rest = &bytes[start..];
+        let take = rest.len().min(region);
+        let end = match memrchr(b'\n', &rest[..take]) {
+            Some(last) => last + 1,
+            None => {
+                // One line longer than a region, or the last line without its newline.
+                let len = memchr(b'\n', rest).unwrap_or(rest.len());
+                if len >= MAX_LINE {
+                    return Err(IngestError::LineTooLong {
+                        line: parser.line + 1,
+                        limit: MAX_LINE,
+                    });
+                }
+                if len == rest.len() {
+                    let mut last = Vec::with_capacity(len + 1);
+                    last.extend_from_slice(rest);
+                    last.push(b'\n');
+                    parser.feed(&last)?;
+                    break;
+                }
+                len + 1
+            }
+        };
+        if let Some(long) = too_long_line(&rest[..end]) {
+            if long > 0 {
+                parser.feed(&rest[..long])?;
+            }
+            return Err(IngestError::LineTooLong {
+                line: parser.line + 1,
+                limit: MAX_LINE,
+            });
+        }
+        parser.feed(&rest[..end])?;
+        start += end;
+        consumed(start);
+    }
+    parser.finish()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1531,6 +1623,105 @@ mod tests {
         for text in cases {
             if let Some((scalar, v3)) = scalar_and_v3(&text) {
                 assert_eq!(scalar, v3, "{text:?}");
+            }
+        }
+    }
+
+    /// What reading `bytes` gave: rows, flags and entries bit for bit, or the error's text.
+    fn outcome(result: Result<Collected, IngestError>) -> String {
+        match result {
+            Ok(c) => format!(
+                "rows {} time {} temperature {} {:?}",
+                c.rows,
+                c.has_time,
+                c.has_temperature,
+                entries_of(c.table)
+            ),
+            Err(e) => format!("error {e}"),
+        }
+    }
+
+    /// Reading from memory, in regions of any size, gives what the streaming reader gives on
+    /// the same bytes, errors (and their line numbers) included; `consumed` only moves forward,
+    /// to whole lines.
+    #[test]
+    fn in_memory_regions_read_as_the_stream_does() {
+        let mut steps = String::from("axis,rate_dps,gx,gy,gz\n");
+        for k in 0..40 {
+            for i in 0..25 {
+                let v = f64::from(k * 10 - 200) + (f64::from(i) * 0.618).sin() * 0.123_456_7;
+                steps.push_str(&format!(
+                    "{},{},{v:.5},{:.5},1.5\n",
+                    ["x", "y", "z"][k as usize % 3],
+                    k * 10 - 200,
+                    v * 0.01
+                ));
+            }
+        }
+        let long = "c,".repeat(MAX_LINE / 2);
+        let cases: Vec<Vec<u8>> = vec![
+            steps.clone().into_bytes(),
+            // The last line without its newline; a BOM; CRLF; comments.
+            format!("\u{feff}# c\r\n{}", steps.trim_end().replace('\n', "\r\n")).into_bytes(),
+            steps.trim_end().to_string().into_bytes(),
+            // An error in the middle names its line.
+            format!("{steps}x,1,2,zz,4\n{steps}").into_bytes(),
+            // A line of exactly MAX_LINE bytes is refused, one byte shorter is read (as an
+            // ignored column), in the middle and as the unterminated last line.
+            format!(
+                "axis,rate_dps,gx,gy,gz,n\nx,1,2,3,4,{}\nx,1,2,3,4,n\n",
+                "a".repeat(MAX_LINE - 10)
+            )
+            .into_bytes(),
+            format!(
+                "axis,rate_dps,gx,gy,gz,n\nx,1,2,3,4,{}\nx,1,2,3,4,n\n",
+                "a".repeat(MAX_LINE - 11)
+            )
+            .into_bytes(),
+            format!(
+                "axis,rate_dps,gx,gy,gz,n\nx,1,2,3,4,n\nx,1,2,3,4,{}",
+                "a".repeat(MAX_LINE - 10)
+            )
+            .into_bytes(),
+            format!(
+                "axis,rate_dps,gx,gy,gz,n\nx,1,2,3,4,n\nx,1,2,3,4,{}",
+                "a".repeat(MAX_LINE - 11)
+            )
+            .into_bytes(),
+            format!("axis,rate_dps,gx,gy,gz,{long}\nx,1,2,3,4\n").into_bytes(),
+            format!(
+                "axis,rate_dps,gx,gy,gz\n{}x,1,2,3,4\n",
+                "a".repeat(3 * MAX_LINE)
+            )
+            .into_bytes(),
+            b"\xef\xbb\xbf".to_vec(),
+            b"# only\n".to_vec(),
+            b"axis,rate_dps,gx,gy,gz\n".to_vec(),
+        ];
+        for bytes in &cases {
+            let want = outcome(read(&bytes[..]));
+            for region in [1, 7, 100, 4096, MAX_LINE + 3, MEMORY_REGION] {
+                let mut last = 0;
+                let mut consumed = |n: usize| {
+                    assert!(n > last && n <= bytes.len() && bytes[n - 1] == b'\n');
+                    last = n;
+                };
+                let got =
+                    pass_in_memory(bytes, StepSink::default(), region, &mut consumed).map(|pass| {
+                        Collected {
+                            table: pass.sink.table,
+                            rows: pass.rows,
+                            has_time: pass.has_time,
+                            has_temperature: pass.has_temperature,
+                        }
+                    });
+                let got = outcome(got);
+                assert_eq!(
+                    got,
+                    want,
+                    "region {region}: {}",
+                    excerpt(&bytes[..bytes.len().min(60)])
+                );
             }
         }
     }

@@ -152,6 +152,24 @@ pub fn read_session<R: Read>(
     }
 }
 
+/// Reads a session that is in memory in full, such as a mapped file, in the given encoding,
+/// with the results and errors of [`read_session`] on the same bytes. A plain CSV session is
+/// parsed where it lies (no copy), in regions split over the cores; after each region,
+/// `consumed(n)` is told that `bytes[..n]` will not be read again, so that the caller can give
+/// those pages back. Compressed and JSON sessions are streamed from the bytes as from a reader.
+pub fn read_session_in_memory(
+    bytes: &[u8],
+    format: SessionFormat,
+    options: &IngestOptions,
+    consumed: &mut dyn FnMut(usize),
+) -> Result<ParsedSession, IngestError> {
+    let compressed = bytes.starts_with(&GZIP_MAGIC) || bytes.starts_with(&ZSTD_MAGIC);
+    match format {
+        SessionFormat::Csv if !compressed => finish(csv::read_in_memory(bytes, consumed)?, options),
+        _ => read_session(bytes, format, options),
+    }
+}
+
 /// What a reader collected, before the session-level checks.
 pub(crate) struct Collected {
     pub table: StepTable,
