@@ -224,6 +224,10 @@ fn next_line(s: &[u8], p: usize) -> usize {
 /// Where the parser delivers each accepted row: the step accumulators of a session, or a
 /// consumer of the individual samples.
 trait RowSink: Sized {
+    /// Whether `accept` reads `values[TIME]`: the step accumulators do not, so the row loop
+    /// checks `t_s` but does not convert it for them.
+    const WANTS_TIME: bool;
+
     /// One data row: `values` indexed by `RATE`, `GX`, `GY`, `GZ`, `TIME`, `TEMPERATURE` (the last
     /// two meaningful when the layout has them).
     fn accept(
@@ -267,6 +271,8 @@ impl Default for StepSink {
 }
 
 impl RowSink for StepSink {
+    const WANTS_TIME: bool = false;
+
     #[inline(always)]
     fn accept(
         &mut self,
@@ -390,10 +396,10 @@ impl StepSink {
         if split >= s.len() {
             return parser.rows(s, p, layout);
         }
+        // The later parser counts its lines from the split, so that it starts at once; once this
+        // one has read up to the split, its line count is where they begin.
         let mut later = Parser::new(StepSink::default());
-        later.line = parser.line + memchr::memchr_iter(b'\n', &s[p..split]).count() as u64;
         later.header_line = parser.header_line;
-        let split_line = later.line + 1;
         let (earlier, later_result) = std::thread::scope(|scope| {
             let handle = scope
                 .spawn(|| StepSink::rows_in_parts(&mut later, &s[split..], 0, layout, later_parts));
@@ -407,9 +413,14 @@ impl StepSink {
         if later_result.is_err() {
             return parser.rows(&s[split..], 0, layout);
         }
+        let lines_before = parser.line;
+        let split_line = lines_before + 1;
         let rows_after = later.rows;
-        let end_line = later.line;
+        let end_line = lines_before + later.line;
         let mut entries = later.sink.table.into_entries();
+        for entry in &mut entries {
+            entry.first_line += lines_before;
+        }
         let Some(first) = entries.first() else {
             return parser.rows(&s[split..], 0, layout);
         };
@@ -465,6 +476,8 @@ impl StepSink {
 pub(crate) struct SampleSink<F>(F);
 
 impl<F: FnMut(Sample) -> std::io::Result<()>> RowSink for SampleSink<F> {
+    const WANTS_TIME: bool = true;
+
     #[inline]
     fn accept(
         &mut self,
@@ -642,7 +655,7 @@ impl<S: RowSink> Parser<S> {
         values[GX] = gx;
         let (gy, p) = self.number_comma(s, p, 3, layout)?;
         values[GY] = gy;
-        // Past gz: `t_s` is checked and dropped, `temp_c` kept.
+        // Past gz: `t_s` is checked, and kept only for a sink that wants it, `temp_c` kept.
         let end = match tail {
             Tail::None => {
                 let (gz, end) = self.number(s, p, 4, layout)?;
@@ -652,7 +665,11 @@ impl<S: RowSink> Parser<S> {
             Tail::Time => {
                 let (gz, p) = self.number_comma(s, p, 4, layout)?;
                 values[GZ] = gz;
-                self.number(s, p, 5, layout)?.1
+                let (time, end) = self.number(s, p, 5, layout)?;
+                if S::WANTS_TIME {
+                    values[TIME] = time;
+                }
+                end
             }
             Tail::Temperature => {
                 let (gz, p) = self.number_comma(s, p, 4, layout)?;
@@ -664,7 +681,10 @@ impl<S: RowSink> Parser<S> {
             Tail::TimeTemperature => {
                 let (gz, p) = self.number_comma(s, p, 4, layout)?;
                 values[GZ] = gz;
-                let p = self.number_comma(s, p, 5, layout)?.1;
+                let (time, p) = self.number_comma(s, p, 5, layout)?;
+                if S::WANTS_TIME {
+                    values[TIME] = time;
+                }
                 let (temperature, end) = self.number(s, p, 6, layout)?;
                 values[TEMPERATURE] = temperature;
                 end
@@ -674,7 +694,11 @@ impl<S: RowSink> Parser<S> {
                 values[GZ] = gz;
                 let (temperature, p) = self.number_comma(s, p, 5, layout)?;
                 values[TEMPERATURE] = temperature;
-                self.number(s, p, 6, layout)?.1
+                let (time, end) = self.number(s, p, 6, layout)?;
+                if S::WANTS_TIME {
+                    values[TIME] = time;
+                }
+                end
             }
         };
         Ok(after_last(s, end))
@@ -1723,6 +1747,55 @@ mod tests {
                     excerpt(&bytes[..bytes.len().min(60)])
                 );
             }
+        }
+    }
+
+    /// Every sample handed out has the values of its row, `t_s` included, in every layout
+    /// with a time column (the straight-line ones once handed out 0 for `t_s`).
+    #[test]
+    fn samples_carry_their_time_and_temperature() {
+        let names = ["axis", "rate_dps", "gx", "gy", "gz", "t_s", "temp_c"];
+        let rows = [
+            ["x", "-120", "1.5", "2.25", "-3", "0.001", "24.5"],
+            ["y", "10", "4", "5", "6", "12.5", "25"],
+        ];
+        let layouts: [&[usize]; 4] = [
+            &[0, 1, 2, 3, 4, 5],
+            &[0, 1, 2, 3, 4, 5, 6],
+            &[0, 1, 2, 3, 4, 6, 5],
+            &[5, 0, 1, 2, 3, 4, 6],
+        ];
+        for layout in layouts {
+            let line = |fields: &dyn Fn(usize) -> &'static str| {
+                layout
+                    .iter()
+                    .map(|&i| fields(i))
+                    .collect::<Vec<_>>()
+                    .join(",")
+                    + "\n"
+            };
+            let mut text = line(&|i| names[i]);
+            for row in &rows {
+                text += &line(&|i| row[i]);
+            }
+            let mut samples = Vec::new();
+            for_each_sample(text.as_bytes(), |sample| {
+                samples.push(sample);
+                Ok(())
+            })
+            .unwrap();
+            let has_temperature = layout.contains(&6);
+            let want: Vec<Sample> = rows
+                .iter()
+                .map(|row| Sample {
+                    axis: Axis::from_name(row[0]).unwrap(),
+                    rate_dps: row[1].parse().unwrap(),
+                    gyro: [2, 3, 4].map(|i| row[i].parse().unwrap()),
+                    t_s: Some(row[5].parse().unwrap()),
+                    temp_c: has_temperature.then(|| row[6].parse().unwrap()),
+                })
+                .collect();
+            assert_eq!(samples, want, "{text:?}");
         }
     }
 
