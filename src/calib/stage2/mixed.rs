@@ -3,10 +3,13 @@
 //! The points are split at gaps between neighbouring steps into *pieces*; each piece is a
 //! continuous piecewise-linear curve chosen as [`Joins::Continuous`](super::Joins) chooses one
 //! (or, for an interior piece of one or two steps, a constant or the line through both: the
-//! zero-rate step of a dead zone, isolated by two jumps). A split costs [`JUMP_PARAMETERS`] beyond the
-//! pieces' own, and is kept only if it lowers the information criterion
-//! `chi2 + p ln n` of the whole axis: a jump is accepted only where the data demand it, and with
-//! none the fit is exactly the continuous one.
+//! zero-rate step of a dead zone, isolated by two jumps). A split is kept only if it lowers the
+//! information criterion `chi2 + p ln n` of the whole axis with one parameter (where the jump
+//! sits) charged beyond the pieces' own: a jump is accepted only where the data demand it, and
+//! with none the fit is exactly the continuous one. The finished curve counts
+//! [`JUMP_PARAMETERS`] a jump ([`assemble`]) where it is compared with the smooth candidates and
+//! in the predicted held-out figure; charging that many in the greedy gain too was measured
+//! worse on the Table 2 classes (docs/stage2.md, "What is achievable").
 //!
 //! Splits are added greedily. The candidates of a round are the gaps whose local jump is most
 //! significant: a line through the three steps on each side, extrapolated to the middle of the
