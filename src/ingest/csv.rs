@@ -1683,35 +1683,13 @@ mod tests {
             }
         }
         let long = "c,".repeat(MAX_LINE / 2);
-        let cases: Vec<Vec<u8>> = vec![
+        let mut cases: Vec<Vec<u8>> = vec![
             steps.clone().into_bytes(),
             // The last line without its newline; a BOM; CRLF; comments.
             format!("\u{feff}# c\r\n{}", steps.trim_end().replace('\n', "\r\n")).into_bytes(),
             steps.trim_end().to_string().into_bytes(),
             // An error in the middle names its line.
             format!("{steps}x,1,2,zz,4\n{steps}").into_bytes(),
-            // A line of exactly MAX_LINE bytes is refused, one byte shorter is read (as an
-            // ignored column), in the middle and as the unterminated last line.
-            format!(
-                "axis,rate_dps,gx,gy,gz,n\nx,1,2,3,4,{}\nx,1,2,3,4,n\n",
-                "a".repeat(MAX_LINE - 10)
-            )
-            .into_bytes(),
-            format!(
-                "axis,rate_dps,gx,gy,gz,n\nx,1,2,3,4,{}\nx,1,2,3,4,n\n",
-                "a".repeat(MAX_LINE - 11)
-            )
-            .into_bytes(),
-            format!(
-                "axis,rate_dps,gx,gy,gz,n\nx,1,2,3,4,n\nx,1,2,3,4,{}",
-                "a".repeat(MAX_LINE - 10)
-            )
-            .into_bytes(),
-            format!(
-                "axis,rate_dps,gx,gy,gz,n\nx,1,2,3,4,n\nx,1,2,3,4,{}",
-                "a".repeat(MAX_LINE - 11)
-            )
-            .into_bytes(),
             format!("axis,rate_dps,gx,gy,gz,{long}\nx,1,2,3,4\n").into_bytes(),
             format!(
                 "axis,rate_dps,gx,gy,gz\n{}x,1,2,3,4\n",
@@ -1722,6 +1700,13 @@ mod tests {
             b"# only\n".to_vec(),
             b"axis,rate_dps,gx,gy,gz\n".to_vec(),
         ];
+        // A line of exactly MAX_LINE bytes is refused, one byte shorter is read (as an ignored
+        // column), in the middle and as the unterminated last line.
+        let head = "axis,rate_dps,gx,gy,gz,n\n";
+        for filler in [MAX_LINE - 10, MAX_LINE - 11].map(|n| "a".repeat(n)) {
+            cases.push(format!("{head}x,1,2,3,4,{filler}\nx,1,2,3,4,n\n").into_bytes());
+            cases.push(format!("{head}x,1,2,3,4,n\nx,1,2,3,4,{filler}").into_bytes());
+        }
         for bytes in &cases {
             let want = outcome(read(&bytes[..]));
             for region in [1, 7, 100, 4096, MAX_LINE + 3, MEMORY_REGION] {
