@@ -327,11 +327,22 @@ async fn five_thousand_idle_connections_do_not_keep_healthz_waiting() {
             "the idle connections were not all accepted"
         );
     }
-    let open = server.metric("gyrocal_http_connections_open").await;
+    // Every scrape past the limit evicts an idle connection, which stays counted until its task,
+    // maybe on the other serving thread, has closed it: right after the polls above a victim
+    // may still be closing (3842 of 3840 seen once under CI's load). Once those have closed, the
+    // count holds at the limit plus the scrape that reads it.
     let limit = (NOFILE - 256) as f64;
+    let settle = Instant::now() + Duration::from_secs(5);
+    let open = loop {
+        let open = server.metric("gyrocal_http_connections_open").await;
+        if open <= limit + 1.0 || Instant::now() >= settle {
+            break open;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
     assert!(
         open <= limit + 1.0,
-        "{open} connections open, over the limit {limit}"
+        "{open} connections open, over the limit {limit} for 5 s"
     );
     assert!(
         open >= limit - 10.0,
