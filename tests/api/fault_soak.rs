@@ -4,7 +4,7 @@
 //! newest acknowledged before the fetch. The test stops by itself: every client checks the deadline and every request has a
 //! timeout.
 
-use crate::support::{client_with, session_csv, spawn_app};
+use crate::support::{client_builder_with, session_csv, spawn_app};
 use gyrocal::auth::Role;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
@@ -23,8 +23,8 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
         .and_then(|v| v.parse().ok())
         .unwrap_or(60);
     let app = spawn_app().await;
-    let station = client_with(&app.token(Role::Station, "soak-station", None).await);
-    let device = client_with(&app.token(Role::Device, "soak-line", Some("SOAK-")).await);
+    let station = soak_client(&app.token(Role::Station, "soak-station", None).await);
+    let device = soak_client(&app.token(Role::Device, "soak-line", Some("SOAK-")).await);
     // Every device has version 1 before the clock starts, so a fetch never meets a 404.
     for d in 0..DEVICES {
         let r = app
@@ -262,4 +262,16 @@ fn check_fetched(
             Ok(version)
         }
     }
+}
+
+/// A client whose requests are bounded by the soak's own timeout only. reqwest's default TCP
+/// user timeout (30 s) aborts a connection whose sent bytes stay unacknowledged that long: with
+/// 96 clients and the server in this one debug process on two loaded cores, a body was once
+/// left unread past it (CI, 2026-12-21: `Os { code: 110, kind: TimedOut }` on a send), which is
+/// the client's transport policy, not an answer of the server's.
+fn soak_client(token: &str) -> reqwest::Client {
+    client_builder_with(token)
+        .tcp_user_timeout(None)
+        .build()
+        .expect("client")
 }

@@ -262,15 +262,17 @@ pub async fn test_database(dir: &std::path::Path) -> String {
 
 /// A client that sends `Authorization: Bearer <token>` with every request.
 pub fn client_with(token: &str) -> reqwest::Client {
+    client_builder_with(token).build().expect("client")
+}
+
+/// A client builder that sends `token` as the bearer token on every request.
+pub fn client_builder_with(token: &str) -> reqwest::ClientBuilder {
     let mut headers = reqwest::header::HeaderMap::new();
     headers.insert(
         reqwest::header::AUTHORIZATION,
         format!("Bearer {token}").parse().expect("header"),
     );
-    reqwest::Client::builder()
-        .default_headers(headers)
-        .build()
-        .expect("client")
+    reqwest::Client::builder().default_headers(headers)
 }
 
 /// A small simulated session (61 rates x 3 axes x 100 samples) as CSV; `seed` varies the noise.

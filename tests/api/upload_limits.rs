@@ -488,13 +488,7 @@ async fn eight_64mb_uploads_at_once_stay_under_the_rss_bound() {
     let body = bytes::Bytes::from(session_64mb());
     // Uploads past the budget wait with their bodies unread, longer than reqwest's default TCP
     // user timeout (30 s) on this slow debug build.
-    let mut headers = reqwest::header::HeaderMap::new();
-    headers.insert(
-        reqwest::header::AUTHORIZATION,
-        format!("Bearer {}", server.token).parse().unwrap(),
-    );
-    let client = reqwest::Client::builder()
-        .default_headers(headers)
+    let client = crate::support::client_builder_with(&server.token)
         .tcp_user_timeout(None)
         .build()
         .unwrap();
