@@ -46,7 +46,11 @@ services:
     volumes:
       - postgres-data:/var/lib/postgresql/data
     healthcheck:
-      test: ["CMD", "pg_isready", "-U", "gyrocal", "-d", "gyrocal"]
+      # Over TCP (-h): the image's first start runs a temporary server for its initialisation
+      # that listens on the unix socket only, and a check on the socket passes while it runs,
+      # moments before that server stops and the real one starts. (gyrocal also waits out a
+      # refused connection at start-up, GYROCAL_DATABASE_WAIT, 30 s by default.)
+      test: ["CMD", "pg_isready", "-h", "127.0.0.1", "-U", "gyrocal", "-d", "gyrocal"]
       interval: 5s
       timeout: 3s
       retries: 10

@@ -14,6 +14,10 @@ pub struct ServeArgs {
     /// `postgres://user@host:port/database` (migrated).
     #[arg(long, env = "GYROCAL_DATABASE", default_value = "sqlite://gyrocal.db")]
     pub database: String,
+    /// How long start-up waits for a PostgreSQL server that refuses connections or is still
+    /// starting (e.g. `30s`, `0s`: not at all); a wrong password, database or host fails at once.
+    #[arg(long, env = "GYROCAL_DATABASE_WAIT", default_value = "30s", value_parser = humantime::parse_duration)]
+    pub database_wait: Duration,
     /// Largest request body, bytes.
     #[arg(long, env = "GYROCAL_BODY_LIMIT", default_value_t = crate::http::DEFAULT_BODY_LIMIT)]
     pub body_limit: usize,
@@ -111,6 +115,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
     let mut config = ServerConfig::new(args.listen, args.database.clone());
     config.body_limit = args.body_limit;
     config.signing_key = args.signing_key.clone();
+    config.database_wait = args.database_wait;
     if let Some(n) = args.fit_workers {
         config.fit_workers = n.max(1);
     }
@@ -149,9 +154,13 @@ mod tests {
     }
 
     #[test]
-    fn the_connection_flags_default_to_the_documented_limits() {
+    fn the_serve_flags_default_to_the_documented_limits() {
         let cli = Cli::try_parse_from(["gyrocal"]).unwrap();
         assert_eq!(cli.serve.connection_limits(), ConnectionLimits::default());
+        assert_eq!(
+            cli.serve.database_wait,
+            crate::store::postgres::DEFAULT_STARTUP_WAIT
+        );
     }
 
     #[test]

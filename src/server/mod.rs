@@ -73,6 +73,9 @@ pub struct ServerConfig {
     pub http_threads: usize,
     /// The Ed25519 signing key file; default: `gyrocal-signing.key` next to the database.
     pub signing_key: Option<PathBuf>,
+    /// How long start-up waits for a database server that refuses connections or is starting
+    /// (PostgreSQL); default [`crate::store::postgres::DEFAULT_STARTUP_WAIT`].
+    pub database_wait: std::time::Duration,
     pub connections: ConnectionLimits,
     /// Bounds on uploads in flight and the fit deadline.
     pub uploads: UploadLimits,
@@ -87,6 +90,7 @@ impl ServerConfig {
             fit_workers: cores(),
             http_threads: cores(),
             signing_key: None,
+            database_wait: crate::store::postgres::DEFAULT_STARTUP_WAIT,
             connections: ConnectionLimits::default(),
             uploads: UploadLimits::default(),
         }
@@ -151,7 +155,7 @@ impl Server {
         let signing_key = Arc::new(crate::signing::Keypair::load_or_create(
             &config.signing_key_path(),
         )?);
-        let repo = crate::store::connect(&config.database)
+        let repo = crate::store::connect_waiting(&config.database, config.database_wait)
             .await
             .map_err(|source| ServerError::Store {
                 url: crate::store::redacted_url(&config.database),

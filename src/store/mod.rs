@@ -94,9 +94,21 @@ pub fn redacted_url(url: &str) -> String {
 /// Opens the database at `url` with the backend its scheme names, creating (SQLite) and
 /// migrating it as needed.
 pub async fn connect(url: &str) -> StoreResult<Arc<dyn Repository>> {
+    connect_waiting(url, std::time::Duration::ZERO).await
+}
+
+/// [`connect`], waiting up to `startup_wait` for a database server that refuses connections or
+/// is starting ([`PostgresRepository::connect_waiting`]; a SQLite file has no server to wait
+/// for). For `gyrocal serve`, which may start beside its database.
+pub async fn connect_waiting(
+    url: &str,
+    startup_wait: std::time::Duration,
+) -> StoreResult<Arc<dyn Repository>> {
     Ok(match Backend::of(url)? {
         Backend::Sqlite => Arc::new(SqliteRepository::connect(url).await?),
-        Backend::Postgres => Arc::new(PostgresRepository::connect(url).await?),
+        Backend::Postgres => {
+            Arc::new(PostgresRepository::connect_waiting(url, startup_wait).await?)
+        }
     })
 }
 

@@ -38,8 +38,16 @@ use sqlx::{AssertSqlSafe, Connection, Postgres, Transaction};
 use std::str::FromStr;
 use std::time::Duration;
 
-/// How long start-up waits for its first connection (the database may be starting too).
+/// How long one attempt at a first connection may take (a server that accepts the TCP
+/// connection but does not answer).
 pub const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long `gyrocal serve` waits by default (`--database-wait`) for a database server that
+/// refuses connections or is still starting: replicas and PostgreSQL are often started together
+/// (a container's health check may pass before the server takes TCP connections).
+pub const DEFAULT_STARTUP_WAIT: Duration = Duration::from_secs(30);
+/// The first pause between attempts, doubled after each up to [`STARTUP_RETRY_MAX_PAUSE`].
+const STARTUP_RETRY_FIRST_PAUSE: Duration = Duration::from_millis(100);
+const STARTUP_RETRY_MAX_PAUSE: Duration = Duration::from_secs(1);
 /// How long a request waits for a connection of the pool, a free one or a new one, before it
 /// fails with [`StoreError::Busy`] (503, `Retry-After`). While the server is down a new
 /// connection is refused and sqlx tries again until this time is up: short, so that writes and
@@ -70,8 +78,16 @@ pub struct PostgresRepository {
 impl PostgresRepository {
     /// Connects to the database at `url` (`postgres://user:password@host:port/database`, any
     /// parameter libpq's URLs take) and applies the embedded migrations. Several processes may
-    /// start at once: sqlx's migrator holds an advisory lock while it migrates.
+    /// start at once: sqlx's migrator holds an advisory lock while it migrates. A server that
+    /// is not reachable fails at once (the CLI's commands); see [`Self::connect_waiting`].
     pub async fn connect(url: &str) -> StoreResult<Self> {
+        Self::connect_waiting(url, Duration::ZERO).await
+    }
+
+    /// [`Self::connect`], except that while the server refuses connections or says it is starting ([`StoreError::Unreachable`])
+    /// the first connection is tried again until `startup_wait` has passed; any other failure
+    /// (a wrong password, an unknown database or host) is returned at once.
+    pub async fn connect_waiting(url: &str, startup_wait: Duration) -> StoreResult<Self> {
         let base = PgConnectOptions::from_str(url)?.application_name("gyrocal");
         let lock_timeout = format!("{}ms", WRITE_BUSY_TIMEOUT.as_millis());
         let options = base.clone().options([
@@ -85,15 +101,7 @@ impl PostgresRepository {
         // One connection first, for the migrations: a wrong host, password or database fails
         // here at once with PostgreSQL's own reason, where the pool would retry until its
         // acquire timeout and report only that it timed out.
-        let mut first =
-            tokio::time::timeout(ACQUIRE_TIMEOUT, PgConnection::connect_with(&migrating))
-                .await
-                .map_err(|_| {
-                    sqlx::Error::Io(std::io::Error::new(
-                        std::io::ErrorKind::TimedOut,
-                        format!("no connection within {} s", ACQUIRE_TIMEOUT.as_secs()),
-                    ))
-                })??;
+        let mut first = first_connection(&migrating, startup_wait).await?;
         sqlx::migrate!("./migrations/postgres")
             .run(&mut first)
             .await?;
@@ -152,6 +160,38 @@ impl PostgresRepository {
         // The station, scale factors and biases: the trigger `coefficient_sets_derived`.
         let derived = Derived::NONE;
         writes::insert_version_in(tx, serial, session_id, actor, judged_model, fit, derived).await
+    }
+}
+
+/// The first connection of [`PostgresRepository::connect`]: tried again, with pauses from
+/// [`STARTUP_RETRY_FIRST_PAUSE`] doubling to [`STARTUP_RETRY_MAX_PAUSE`], while the server is
+/// unreachable and `wait` has not passed; each attempt bounded by [`ACQUIRE_TIMEOUT`].
+async fn first_connection(options: &PgConnectOptions, wait: Duration) -> StoreResult<PgConnection> {
+    let deadline = tokio::time::Instant::now() + wait;
+    let mut pause = STARTUP_RETRY_FIRST_PAUSE;
+    loop {
+        let error = match tokio::time::timeout(ACQUIRE_TIMEOUT, PgConnection::connect_with(options))
+            .await
+        {
+            Ok(Ok(connection)) => return Ok(connection),
+            Ok(Err(e)) => StoreError::from(e),
+            Err(_) => StoreError::Unreachable(sqlx::Error::Io(std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                format!("no connection within {} s", ACQUIRE_TIMEOUT.as_secs()),
+            ))),
+        };
+        let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+        if !matches!(error, StoreError::Unreachable(_)) || left.is_zero() {
+            return Err(error);
+        }
+        tracing::warn!(
+            error = %error,
+            retry_in_ms = pause.as_millis() as u64,
+            gives_up_in_ms = left.as_millis() as u64,
+            "the database server is not taking connections yet"
+        );
+        tokio::time::sleep(pause.min(left)).await;
+        pause = (pause * 2).min(STARTUP_RETRY_MAX_PAUSE);
     }
 }
 

@@ -581,6 +581,80 @@ impl Drop for Cluster {
     }
 }
 
+/// A replica started while PostgreSQL is down (as in a compose file whose database's health
+/// check passed early) waits for it, for `--database-wait`, and serves once it is up; a
+/// database that does not exist is not worth waiting for, and fails start-up at once.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replica_started_before_postgresql_waits_for_it_and_a_wrong_database_fails_at_once() {
+    if skipped() {
+        return;
+    }
+    let cluster = Cluster::new();
+    cluster.stop();
+    let dir = tempfile::TempDir::new().unwrap();
+    let database = cluster.url();
+    let starting = {
+        let (dir, database) = (dir.path().to_path_buf(), database.clone());
+        tokio::spawn(async move {
+            Served::start_in(&dir, &database, &["--database-wait", "600s"]).await
+        })
+    };
+    // Long enough for a server that does not wait to have exited (its log would close and
+    // `Served::start` panic); the warning checked below shows that it did wait.
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert!(
+        !starting.is_finished(),
+        "the replica did not serve without its database"
+    );
+    cluster.start();
+    let served = starting
+        .await
+        .expect("the replica serves once PostgreSQL is up");
+    assert!(
+        served.logs().iter().any(|v| v["fields"]["message"]
+            == "the database server is not taking connections yet"
+            || v["message"] == "the database server is not taking connections yet"),
+        "the replica said it was waiting: {:?}",
+        served.logs()
+    );
+    let ready = reqwest::get(served.url("/readyz")).await.unwrap();
+    assert_eq!(ready.status(), 200);
+
+    let wrong = format!(
+        "postgres://postgres@127.0.0.1:{}/no_such_database",
+        cluster.port
+    );
+    let key = dir.path().join("gyrocal-signing.key");
+    let mut child = std::process::Command::new(crate::support::BIN)
+        .args(["serve", "--listen", "127.0.0.1:0", "--database", &wrong])
+        .args(["--database-wait", "600s", "--signing-key"])
+        .arg(&key)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Far inside the 600 s it would wait for a server that is not up.
+    let deadline = Instant::now() + crate::support::HANG;
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!(
+                "a wrong database did not fail start-up within {:?}",
+                crate::support::HANG
+            );
+        }
+        // Polling the process state: the event is its exit, this only paces the checks.
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("no_such_database") && stderr.contains("does not exist"),
+        "PostgreSQL's reason is given: {stderr}"
+    );
+}
+
 /// One answer seen under load.
 #[derive(Debug)]
 struct Seen {
