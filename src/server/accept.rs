@@ -177,13 +177,16 @@ pub(super) async fn serve_on(
         }
         let io = TokioIo::new(Watched::new(stream, state.clone(), limits.clone()));
         let conn = builder.serve_connection(io, ConnService::new(app.clone(), state.clone()));
-        let driver = Driver::new(conn, state, limits.clone());
+        let mut driver = Driver::new(conn, state, limits.clone());
         tokio::spawn(async move {
-            let end = driver.await;
+            let end = (&mut driver).await;
+            // Counted before the socket closes (with the driver), so that a client that sees
+            // the close and then reads the metrics finds it counted.
             if let Some(reason) = End::label(end) {
                 metrics::counter!("gyrocal_http_connections_closed_total", "reason" => reason)
                     .increment(1);
             }
+            drop(driver);
             drop(slot);
         });
     }
