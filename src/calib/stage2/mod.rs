@@ -332,19 +332,30 @@ fn parameters(m: usize, joins: Joins) -> f64 {
     }
 }
 
+/// The most points a [`refine`] call may fit in all (each candidate move refits the curve over
+/// every point). Sessions of the device classes (up to a few hundred steps an axis, tens of
+/// segments) use under a tenth of it, so their refinement always runs to its end; a curve of
+/// hundreds of segments over tens of thousands of steps (the step cap with few samples a step,
+/// whose noisy variances buy a segment for little) would otherwise spend some 20 s here, and
+/// its refinement stops after the move that reaches this bound.
+const REFINE_POINT_FITS: usize = 1 << 24;
+
 /// Moves interior knots to neighbouring steps while that lowers the continuous curve's chi2.
 ///
 /// The dynamic programme's breakpoints are optimal for lines fitted independently; joining them
 /// into one continuous curve can favour a knot a step or two away. Coordinate descent from the
-/// programme's answer closes that gap at the cost of a few refits.
+/// programme's answer closes that gap at the cost of a few refits, of `max_point_fits` points
+/// at most in all (the first fit included).
 fn refine(
     points: &[Point],
     indices: &mut [usize],
     min_gap: usize,
+    max_point_fits: usize,
     budget: &Budget,
 ) -> Result<f64, OutOfBudget> {
     let mut knots = Vec::with_capacity(indices.len());
     let mut best = knots_chi2(points, indices, Joins::Continuous, &mut knots);
+    let mut fitted = points.len();
     for _sweep in 0..8 {
         let mut improved = false;
         for j in 1..indices.len().saturating_sub(1) {
@@ -353,6 +364,10 @@ fn refine(
                 if candidate < indices[j - 1] + min_gap || candidate + min_gap > indices[j + 1] {
                     continue;
                 }
+                if fitted + points.len() > max_point_fits {
+                    return Ok(best);
+                }
+                fitted += points.len();
                 let original = std::mem::replace(&mut indices[j], candidate);
                 let chi2 = knots_chi2(points, indices, Joins::Continuous, &mut knots);
                 if chi2 < best {
@@ -425,7 +440,7 @@ fn select(
     {
         let end = (lead + 2).min(tried.len());
         for (indices, chi2) in &mut tried[lead.saturating_sub(1)..end] {
-            *chi2 = refine(points, indices, min_points - 1, budget)?;
+            *chi2 = refine(points, indices, min_points - 1, REFINE_POINT_FITS, budget)?;
         }
     }
     let candidates: Vec<Candidate> = tried
@@ -533,6 +548,36 @@ mod tests {
         // the best of ~50 positions, which happens in the order of one session in ten; 8 of 10
         // allows for that and still fails a criterion that over- or under-fits as a rule.
         assert!(exact >= 8, "{exact} of 10");
+    }
+
+    #[test]
+    fn refinement_moves_a_misplaced_knot_and_stops_at_its_bound_of_work() {
+        // The kink at 100 deg/s (index 40) with the knot put one step off, at 110: moving it
+        // back lowers chi2 by far more than the noise (a 2e-4 deg/s curve error against step
+        // means of 1e-5), so an unbounded refinement makes the move.
+        let sigma = 1e-5;
+        let p = points(
+            |x| {
+                if x < 100.0 {
+                    0.0
+                } else {
+                    2e-4 * (x - 100.0) / 10.0
+                }
+            },
+            sigma,
+            3,
+        );
+        let start = [0, 41, p.len() - 1];
+        let mut moved = start;
+        let before = knots_chi2(&p, &start, Joins::Continuous, &mut Vec::new());
+        let after = refine(&p, &mut moved, 1, usize::MAX, &NO_LIMIT).unwrap();
+        assert_eq!(moved, [0, 40, p.len() - 1]);
+        assert!(after < before);
+        // A bound of one fit over the points: only the starting curve's, no move is tried.
+        let mut bounded = start;
+        let chi2 = refine(&p, &mut bounded, 1, p.len(), &NO_LIMIT).unwrap();
+        assert_eq!(bounded, start);
+        assert_eq!(chi2, before);
     }
 
     #[test]
