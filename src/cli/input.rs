@@ -3,6 +3,7 @@
 use super::CliError;
 use crate::calib::coefficients::CoefficientSet;
 use crate::ingest::{self, IngestOptions, ParsedSession, SessionFormat};
+use memmap2::{Mmap, MmapOptions, UncheckedAdvice};
 use std::fs::File;
 use std::io::{self, BufReader, Read};
 
@@ -33,8 +34,7 @@ pub fn session(
     );
     let result = match mapped(path)? {
         Some(map) => {
-            let bytes = map.bytes();
-            ingest::read_session_in_memory(bytes, format, options, &mut |n| map.release(n))
+            ingest::read_session_in_memory(map.bytes(), format, options, &mut |n| map.release(n))
         }
         None => ingest::read_session(open(path)?, format, options),
     };
@@ -52,10 +52,12 @@ pub fn session(
 /// A file truncated by another process while it is mapped would end the process with SIGBUS
 /// when a page past the new end is read; a session file being rewritten under `gyrocal fit`
 /// is not a case worth a copy of every byte.
-struct Mapped {
-    start: *mut libc::c_void,
-    len: usize,
-}
+struct Mapped(Mmap);
+
+/// Pages are given back in whole multiples of this, a multiple of the page sizes of x86-64 and
+/// arm64 Linux (4, 16 or 64 KiB): `madvise` rounds a length up to whole pages, which would drop
+/// a page still to be read. At most 64 KiB more than needed stays resident.
+const RELEASE_GRANULE: usize = 64 << 10;
 
 /// `path` mapped, when it is a non-empty regular file that can be mapped; `None` sends the
 /// caller to the streaming reader (standard input, pipes, empty files, mapping refused).
@@ -77,53 +79,33 @@ fn mapped(path: &str) -> Result<Option<Mapped>, CliError> {
     if !metadata.is_file() || len == 0 {
         return Ok(None);
     }
-    // SAFETY: a fresh read-only private mapping of an open file descriptor, at an address the
-    // kernel chooses; the result is checked. The mapping outlives the descriptor, which may be
-    // closed when `file` drops.
-    let start = unsafe {
-        libc::mmap(
-            std::ptr::null_mut(),
-            len,
-            libc::PROT_READ,
-            libc::MAP_PRIVATE,
-            std::os::fd::AsRawFd::as_raw_fd(&file),
-            0,
-        )
-    };
-    if start == libc::MAP_FAILED {
-        return Ok(None);
-    }
-    Ok(Some(Mapped { start, len }))
+    // SAFETY: a private read-only mapping of the file's current length (given, so that
+    // memmap2 does not stat the file again). Nothing in this process writes the file; a
+    // file shortened by another process is the SIGBUS case above. The mapping outlives
+    // the descriptor, which may be closed when `file` drops.
+    let map = unsafe { MmapOptions::new().len(len).map_copy_read_only(&file) };
+    Ok(map.ok().map(Mapped))
 }
 
 impl Mapped {
     fn bytes(&self) -> &[u8] {
-        // SAFETY: `len` readable bytes are mapped at `start` until `self` is dropped, and the
-        // mapping is private and read-only, so nothing in this process writes them.
-        unsafe { std::slice::from_raw_parts(self.start.cast::<u8>(), self.len) }
+        &self.0
     }
 
     /// Gives back the pages wholly inside `bytes()[..n]`, which will not be read again: the
     /// resident size stays about one parse region however large the file is.
     fn release(&self, n: usize) {
-        // SAFETY: `sysconf` has no preconditions.
-        let page = usize::try_from(unsafe { libc::sysconf(libc::_SC_PAGESIZE) }).unwrap_or(4096);
-        let whole = n.min(self.len) / page * page;
+        let whole = n.min(self.0.len()) / RELEASE_GRANULE * RELEASE_GRANULE;
         if whole > 0 {
             // SAFETY: the range lies inside the mapping and at its (page-aligned) start. For a
             // read-only private file mapping, MADV_DONTNEED only drops the page table entries:
-            // a later read would fault the same file contents back in. A failure only leaves
-            // the pages resident.
-            unsafe { libc::madvise(self.start, whole, libc::MADV_DONTNEED) };
+            // a later read would fault the same file contents back in, so the bytes borrowed
+            // from `bytes()` do not change. A failure only leaves the pages resident.
+            let _ = unsafe {
+                self.0
+                    .unchecked_advise_range(UncheckedAdvice::DontNeed, 0, whole)
+            };
         }
-    }
-}
-
-impl Drop for Mapped {
-    fn drop(&mut self) {
-        // SAFETY: `start` and `len` are those of the mapping made in `mapped`, unmapped only
-        // here; no slice of it outlives `self` (`bytes` borrows it).
-        unsafe { libc::munmap(self.start, self.len) };
     }
 }
 
