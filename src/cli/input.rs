@@ -7,16 +7,47 @@ use memmap2::{Mmap, MmapOptions, UncheckedAdvice};
 use std::fs::File;
 use std::io::{self, BufReader, Read};
 
-/// A file path, or `-` for standard input.
+/// What a command reads its input from.
+pub enum Input {
+    /// A non-empty regular file, mapped.
+    Mapped(Mapped),
+    /// Standard input, a pipe, an empty file, or a file the kernel would not map.
+    Stream(Box<dyn Read>),
+}
+
+/// The error of a failed open or stat of `path`.
+fn io_error(path: &str) -> impl FnOnce(io::Error) -> CliError + '_ {
+    move |source| CliError::Io {
+        path: path.to_string(),
+        source,
+    }
+}
+
+/// A file path, or `-` for standard input, as a stream.
 pub fn open(path: &str) -> Result<Box<dyn Read>, CliError> {
     if path == "-" {
         return Ok(Box::new(io::stdin().lock()));
     }
-    let file = File::open(path).map_err(|source| CliError::Io {
-        path: path.to_string(),
-        source,
-    })?;
-    Ok(Box::new(BufReader::with_capacity(1 << 16, file)))
+    let file = File::open(path).map_err(io_error(path))?;
+    Ok(stream(file))
+}
+
+fn stream(file: File) -> Box<dyn Read> {
+    Box::new(BufReader::with_capacity(1 << 16, file))
+}
+
+/// A file path, or `-` for standard input: mapped when it is a non-empty regular file, else
+/// streamed. The file is opened once for either.
+pub fn input(path: &str) -> Result<Input, CliError> {
+    if path == "-" {
+        return Ok(Input::Stream(Box::new(io::stdin().lock())));
+    }
+    let file = File::open(path).map_err(io_error(path))?;
+    let metadata = file.metadata().map_err(io_error(path))?;
+    Ok(match Mapped::of(&file, &metadata) {
+        Some(map) => Input::Mapped(map),
+        None => Input::Stream(stream(file)),
+    })
 }
 
 /// Reads a session, as JSON when the file name says so and as CSV (plain, gzip or zstd) otherwise.
@@ -32,11 +63,11 @@ pub fn session(
             SessionFormat::Csv
         },
     );
-    let result = match mapped(path)? {
-        Some(map) => {
+    let result = match input(path)? {
+        Input::Mapped(map) => {
             ingest::read_session_in_memory(map.bytes(), format, options, &mut |n| map.release(n))
         }
-        None => ingest::read_session(open(path)?, format, options),
+        Input::Stream(reader) => ingest::read_session(reader, format, options),
     };
     result.map_err(|source| CliError::Ingest {
         path: path.to_string(),
@@ -52,42 +83,29 @@ pub fn session(
 /// A file truncated by another process while it is mapped would end the process with SIGBUS
 /// when a page past the new end is read; a session file being rewritten under `gyrocal fit`
 /// is not a case worth a copy of every byte.
-struct Mapped(Mmap);
+pub struct Mapped(Mmap);
 
 /// Pages are given back in whole multiples of this, a multiple of the page sizes of x86-64 and
 /// arm64 Linux (4, 16 or 64 KiB): `madvise` rounds a length up to whole pages, which would drop
 /// a page still to be read. At most 64 KiB more than needed stays resident.
 const RELEASE_GRANULE: usize = 64 << 10;
 
-/// `path` mapped, when it is a non-empty regular file that can be mapped; `None` sends the
-/// caller to the streaming reader (standard input, pipes, empty files, mapping refused).
-fn mapped(path: &str) -> Result<Option<Mapped>, CliError> {
-    if path == "-" {
-        return Ok(None);
-    }
-    let file = File::open(path).map_err(|source| CliError::Io {
-        path: path.to_string(),
-        source,
-    })?;
-    let metadata = file.metadata().map_err(|source| CliError::Io {
-        path: path.to_string(),
-        source,
-    })?;
-    let Ok(len) = usize::try_from(metadata.len()) else {
-        return Ok(None);
-    };
-    if !metadata.is_file() || len == 0 {
-        return Ok(None);
-    }
-    // SAFETY: a private read-only mapping of the file's current length (given, so that
-    // memmap2 does not stat the file again). Nothing in this process writes the file; a
-    // file shortened by another process is the SIGBUS case above. The mapping outlives
-    // the descriptor, which may be closed when `file` drops.
-    let map = unsafe { MmapOptions::new().len(len).map_copy_read_only(&file) };
-    Ok(map.ok().map(Mapped))
-}
-
 impl Mapped {
+    /// `file` mapped, when it is a non-empty regular file that can be mapped; `None` sends the
+    /// caller to the streaming reader.
+    fn of(file: &File, metadata: &std::fs::Metadata) -> Option<Mapped> {
+        let len = usize::try_from(metadata.len()).ok()?;
+        if !metadata.is_file() || len == 0 {
+            return None;
+        }
+        // SAFETY: a private read-only mapping of the file's current length (given, so that
+        // memmap2 does not stat the file again). Nothing in this process writes the file; a
+        // file shortened by another process is the SIGBUS case above. The mapping outlives
+        // the descriptor, which may be closed when `file` drops.
+        let map = unsafe { MmapOptions::new().len(len).map_copy_read_only(file) };
+        map.ok().map(Mapped)
+    }
+
     fn bytes(&self) -> &[u8] {
         &self.0
     }
