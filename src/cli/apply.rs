@@ -1,5 +1,5 @@
 use super::CliError;
-use super::input;
+use super::input::{self, Input};
 use crate::calib::sample::Sample;
 use crate::ingest::{self, CsvColumns, CsvWriter};
 use clap::Args;
@@ -17,14 +17,14 @@ pub struct ApplyArgs {
     pub decimals: Option<u8>,
 }
 
-/// Streams the samples of `file` through the correction and writes them as CSV with the same
-/// columns: `gx, gy, gz` corrected, `axis`, `rate_dps`, `t_s`, `temp_c` as they were.
+/// Passes the samples of `file` through the correction and writes them as CSV with the same
+/// columns: `gx, gy, gz` corrected, `axis`, `rate_dps`, `t_s`, `temp_c` as they were. A regular
+/// file is read mapped, as `gyrocal fit` reads it; standard input and pipes are streamed.
 pub fn run(args: &ApplyArgs, out: impl Write) -> Result<(), CliError> {
     let set = input::coefficients(&args.coefficients)?;
-    let reader = input::open(&args.file)?;
     let mut out = Some(out);
     let mut writer: Option<CsvWriter<_>> = None;
-    ingest::for_each_csv_sample(reader, |sample| {
+    let mut correct = |sample: Sample| {
         let writer = match &mut writer {
             Some(writer) => writer,
             // The columns are known from the first sample; the writer (and its header) start there.
@@ -42,8 +42,16 @@ pub fn run(args: &ApplyArgs, out: impl Write) -> Result<(), CliError> {
             gyro: set.apply(sample.gyro),
             ..sample
         })
-    })
-    .map_err(|source| match source {
+    };
+    let pass = match input::input(&args.file)? {
+        Input::Mapped(map) => {
+            ingest::for_each_csv_sample_in_memory(map.bytes(), &mut correct, &mut |n| {
+                map.release(n)
+            })
+        }
+        Input::Stream(reader) => ingest::for_each_csv_sample(reader, &mut correct),
+    };
+    pass.map_err(|source| match source {
         ingest::IngestError::Consumer(e) => CliError::Output(e),
         source => CliError::Ingest {
             path: args.file.clone(),

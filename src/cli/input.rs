@@ -106,13 +106,13 @@ impl Mapped {
         map.ok().map(Mapped)
     }
 
-    fn bytes(&self) -> &[u8] {
+    pub fn bytes(&self) -> &[u8] {
         &self.0
     }
 
     /// Gives back the pages wholly inside `bytes()[..n]`, which will not be read again: the
     /// resident size stays about one parse region however large the file is.
-    fn release(&self, n: usize) {
+    pub fn release(&self, n: usize) {
         let whole = n.min(self.0.len()) / RELEASE_GRANULE * RELEASE_GRANULE;
         if whole > 0 {
             // SAFETY: the range lies inside the mapping and at its (page-aligned) start. For a

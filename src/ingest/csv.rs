@@ -1122,6 +1122,16 @@ fn too_long_line(region: &[u8]) -> Option<usize> {
     None
 }
 
+/// [`for_each_sample`] on a plain (uncompressed) CSV session that is in memory in full, read as
+/// [`read_in_memory`] reads it: the same samples in the same order, and the same errors.
+pub(crate) fn for_each_sample_in_memory<F: FnMut(Sample) -> std::io::Result<()>>(
+    bytes: &[u8],
+    consume: F,
+    consumed: &mut dyn FnMut(usize),
+) -> Result<Pass<SampleSink<F>>, IngestError> {
+    pass_in_memory(bytes, SampleSink(consume), MEMORY_REGION, consumed)
+}
+
 fn pass_in_memory<S: RowSink>(
     bytes: &[u8],
     sink: S,
@@ -1665,11 +1675,8 @@ mod tests {
         }
     }
 
-    /// Reading from memory, in regions of any size, gives what the streaming reader gives on
-    /// the same bytes, errors (and their line numbers) included; `consumed` only moves forward,
-    /// to whole lines.
-    #[test]
-    fn in_memory_regions_read_as_the_stream_does() {
+    /// Texts that put the in-memory reader's region ends and line-length checks to the test.
+    fn in_memory_cases() -> Vec<Vec<u8>> {
         let mut steps = String::from("axis,rate_dps,gx,gy,gz\n");
         for k in 0..40 {
             for i in 0..25 {
@@ -1707,9 +1714,30 @@ mod tests {
             cases.push(format!("{head}x,1,2,3,4,{filler}\nx,1,2,3,4,n\n").into_bytes());
             cases.push(format!("{head}x,1,2,3,4,n\nx,1,2,3,4,{filler}").into_bytes());
         }
-        for bytes in &cases {
+        // Time and temperature columns, in gyrocal's order and in another.
+        let timed = steps
+            .replace("gz\n", "gz,t_s,temp_c\n")
+            .replace(",1.5\n", ",1.5,0.125,24.5\n");
+        cases.push(
+            timed
+                .replace("axis,rate_dps,", "rate_dps,axis,")
+                .into_bytes(),
+        );
+        cases.push(timed.into_bytes());
+        cases
+    }
+
+    /// Region sizes from one byte (every line its own region) to the real one.
+    const REGIONS: [usize; 6] = [1, 7, 100, 4096, MAX_LINE + 3, MEMORY_REGION];
+
+    /// Reading from memory, in regions of any size, gives what the streaming reader gives on
+    /// the same bytes, errors (and their line numbers) included; `consumed` only moves forward,
+    /// to whole lines.
+    #[test]
+    fn in_memory_regions_read_as_the_stream_does() {
+        for bytes in &in_memory_cases() {
             let want = outcome(read(&bytes[..]));
-            for region in [1, 7, 100, 4096, MAX_LINE + 3, MEMORY_REGION] {
+            for region in REGIONS {
                 let mut last = 0;
                 let mut consumed = |n: usize| {
                     assert!(n > last && n <= bytes.len() && bytes[n - 1] == b'\n');
@@ -1728,6 +1756,41 @@ mod tests {
                 assert_eq!(
                     got,
                     want,
+                    "region {region}: {}",
+                    excerpt(&bytes[..bytes.len().min(60)])
+                );
+            }
+        }
+    }
+
+    /// Samples read from memory are those of the streaming reader, bit for bit and in order, up
+    /// to the same error, whatever the region size (`gyrocal apply` of a mapped file).
+    #[test]
+    fn in_memory_samples_are_the_streamed_ones() {
+        fn samples(
+            pass: impl FnOnce(&mut dyn FnMut(Sample) -> std::io::Result<()>) -> Result<u64, IngestError>,
+        ) -> (Vec<Sample>, String) {
+            let mut samples = Vec::new();
+            let result = pass(&mut |sample| {
+                samples.push(sample);
+                Ok(())
+            });
+            let result = match result {
+                Ok(rows) => format!("rows {rows}"),
+                Err(e) => format!("error {e}"),
+            };
+            (samples, result)
+        }
+        for bytes in &in_memory_cases() {
+            let want = samples(|consume| for_each_sample(&bytes[..], consume).map(|p| p.rows));
+            for region in REGIONS {
+                let got = samples(|consume| {
+                    pass_in_memory(bytes, SampleSink(consume), region, &mut |_| {}).map(|p| p.rows)
+                });
+                // Debug prints every f64 in its shortest exact form: equal texts, equal bits.
+                assert_eq!(
+                    format!("{got:?}"),
+                    format!("{want:?}"),
                     "region {region}: {}",
                     excerpt(&bytes[..bytes.len().min(60)])
                 );

@@ -140,6 +140,31 @@ pub fn for_each_csv_sample<R: Read>(
     })
 }
 
+/// [`for_each_csv_sample`] on a session that is in memory in full, such as a mapped file: the
+/// same samples in the same order and the same errors. A plain CSV session is read where it
+/// lies, in regions; after each, `consumed(n)` is told that `bytes[..n]` will not be read again.
+/// A compressed one is streamed from the bytes.
+pub fn for_each_csv_sample_in_memory(
+    bytes: &[u8],
+    consume: impl FnMut(crate::calib::sample::Sample) -> std::io::Result<()>,
+    consumed: &mut dyn FnMut(usize),
+) -> Result<SamplePass, IngestError> {
+    if compressed(bytes) {
+        return for_each_csv_sample(bytes, consume);
+    }
+    let pass = csv::for_each_sample_in_memory(bytes, consume, consumed)?;
+    Ok(SamplePass {
+        rows: pass.rows,
+        has_time: pass.has_time,
+        has_temperature: pass.has_temperature,
+    })
+}
+
+/// Whether a session's bytes are gzip- or zstd-compressed, as their magic bytes say.
+fn compressed(bytes: &[u8]) -> bool {
+    bytes.starts_with(&GZIP_MAGIC) || bytes.starts_with(&ZSTD_MAGIC)
+}
+
 /// Reads a session in the given encoding.
 pub fn read_session<R: Read>(
     reader: R,
@@ -163,9 +188,10 @@ pub fn read_session_in_memory(
     options: &IngestOptions,
     consumed: &mut dyn FnMut(usize),
 ) -> Result<ParsedSession, IngestError> {
-    let compressed = bytes.starts_with(&GZIP_MAGIC) || bytes.starts_with(&ZSTD_MAGIC);
     match format {
-        SessionFormat::Csv if !compressed => finish(csv::read_in_memory(bytes, consumed)?, options),
+        SessionFormat::Csv if !compressed(bytes) => {
+            finish(csv::read_in_memory(bytes, consumed)?, options)
+        }
         _ => read_session(bytes, format, options),
     }
 }

@@ -153,3 +153,91 @@ fn bad_options_and_missing_files_are_refused_with_a_message() {
     assert_eq!(output.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&output.stderr).contains("/nonexistent/session.csv"));
 }
+
+/// `gyrocal` with `input` as its standard input.
+fn gyrocal_with_stdin(args: &[&str], input: &[u8]) -> Output {
+    use std::io::Write;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_gyrocal"))
+        .args(args)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the binary runs");
+    let mut stdin = child.stdin.take().unwrap();
+    let input = input.to_vec();
+    // Written from another thread: the child's output pipe could fill while its input is fed.
+    let feeder = std::thread::spawn(move || stdin.write_all(&input));
+    let output = child.wait_with_output().unwrap();
+    feeder.join().unwrap().unwrap();
+    output
+}
+
+/// A regular file is read mapped, standard input streamed: `apply` writes the same bytes from
+/// both, for layouts with and without time and temperature, CRLF line ends and a last line
+/// without its newline, and stops at a bad row with the same output and message.
+#[test]
+fn apply_from_a_mapped_file_writes_what_it_writes_from_standard_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let coefficients = path("c.json");
+    write(
+        Path::new(&path("fit.csv")),
+        gyrocal(&["simulate", "--seed", "3"]),
+    );
+    write(
+        Path::new(&coefficients),
+        gyrocal(&["fit", "--format", "json", &path("fit.csv")]),
+    );
+    let simulated = gyrocal(&["simulate", "--seed", "4", "--time", "--temperature"]);
+    assert!(simulated.status.success());
+    let timed = String::from_utf8(simulated.stdout).unwrap();
+    let plain = gyrocal(&["simulate", "--seed", "5", "--decimals", "shortest"]);
+    let plain = String::from_utf8(plain.stdout).unwrap();
+    let mut bad: Vec<&str> = plain.lines().take(5000).collect();
+    bad.insert(3000, "y,10,1.0,2.0,zz");
+    let sessions = [
+        timed.clone(),
+        timed.replace('\n', "\r\n"),
+        plain.trim_end().to_string(),
+        bad.join("\n"),
+    ];
+    for (i, session) in sessions.iter().enumerate() {
+        let file = path(&format!("s{i}.csv"));
+        std::fs::write(&file, session).unwrap();
+        for decimals in [None, Some("3")] {
+            let mut args = vec!["apply", "--coefficients", &coefficients];
+            if let Some(d) = decimals {
+                args.extend(["--decimals", d]);
+            }
+            let from_file = gyrocal(&[&args[..], &[&file[..]]].concat());
+            let from_stdin = gyrocal_with_stdin(&[&args[..], &["-"]].concat(), session.as_bytes());
+            assert_eq!(
+                from_file.status.code(),
+                from_stdin.status.code(),
+                "session {i}"
+            );
+            assert!(
+                from_file.stdout == from_stdin.stdout,
+                "session {i}, decimals {decimals:?}: outputs differ"
+            );
+            let message = String::from_utf8_lossy(&from_file.stderr);
+            assert_eq!(
+                message.replace(&file, "-"),
+                String::from_utf8_lossy(&from_stdin.stderr),
+                "session {i}"
+            );
+            if i == 3 {
+                assert!(message.contains("line 3001, column 5 (gz)"), "{message}");
+                assert!(!from_file.stdout.is_empty());
+            } else {
+                assert!(from_file.status.success(), "{message}");
+                assert_eq!(
+                    from_file.stdout.iter().filter(|&&b| b == b'\n').count(),
+                    session.trim_end().lines().count(),
+                    "session {i}: one line out for every line in"
+                );
+            }
+        }
+    }
+}
