@@ -1616,15 +1616,110 @@ mod tests {
                 parser.rows_scalar(s, p, &layout)
             };
             let entries = entries_of(parser.sink.table);
-            format!(
+            let steps = format!(
                 "{:?} rows {} line {} {:?}",
                 result.map_err(|e| e.to_string()),
                 parser.rows,
                 parser.line,
                 entries
+            );
+            // And every sample, `t_s` included, as a sample consumer gets them.
+            let mut samples = Vec::new();
+            let mut parser = Parser::new(SampleSink(|sample| {
+                samples.push(sample);
+                Ok(())
+            }));
+            let mut p = 0;
+            let Ok(Some(layout)) = parser.header(s, &mut p) else {
+                unreachable!("read above");
+            };
+            let result = if v3 {
+                // SAFETY: `v3_available` was checked above.
+                unsafe { parser.rows_v3(s, p, &layout) }
+            } else {
+                parser.rows_scalar(s, p, &layout)
+            };
+            let (rows, line) = (parser.rows, parser.line);
+            drop(parser);
+            format!(
+                "{steps}\nsamples {:?} rows {rows} line {line} {samples:?}",
+                result.map_err(|e| e.to_string())
             )
         };
         Some((run(false), run(true)))
+    }
+
+    /// Sessions in every straight-line layout with rows of every shape (comments, blank and CRLF
+    /// lines, rows longer than 64 bytes, extra and missing fields, values that `parse_common`
+    /// does not take, errors), from a fixed pseudo-random sequence.
+    fn standard_layout_texts() -> Vec<String> {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move |n: u64| {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (state >> 33) % n
+        };
+        let tails: [&[&str]; 5] = [
+            &[],
+            &["t_s"],
+            &["temp_c"],
+            &["t_s", "temp_c"],
+            &["temp_c", "t_s"],
+        ];
+        let mut texts = Vec::new();
+        for (t, tail) in tails.iter().enumerate() {
+            for variant in 0..4 {
+                let mut text = format!(
+                    "axis,rate_dps,gx,gy,gz{}\n",
+                    tail.iter().map(|c| format!(",{c}")).collect::<String>()
+                );
+                let mut rate = 0i64;
+                for row in 0..300 {
+                    if next(40) == 0 {
+                        rate = next(700) as i64 - 350;
+                    }
+                    let value = |next: &mut dyn FnMut(u64) -> u64| -> String {
+                        match next(12) {
+                            0 => format!("{}", next(2000) as f64 - 1000.0),
+                            1 => format!("-{}.{:07}", next(10_000_000), next(10_000_000)),
+                            2 => format!("{}e-{}", next(1000), next(5)),
+                            3 => format!("+{}.{}", next(100), next(100)),
+                            4 if variant == 3 => {
+                                ["nan", "1x", "", " 2", "1e999"][next(5) as usize].to_string()
+                            }
+                            5 => format!("{:.12}", next(1 << 40) as f64 / 7.0),
+                            _ => format!("{:.5}", (next(2_000_000) as f64 - 1e6) / 1e3),
+                        }
+                    };
+                    let mut fields = vec![
+                        ["x", "y", "z", "X", "Y", "Z"][next(6) as usize].to_string(),
+                        rate.to_string(),
+                    ];
+                    for _ in 0..3 + tail.len() {
+                        fields.push(value(&mut next));
+                    }
+                    let mut line = fields.join(",");
+                    match next(30) {
+                        0 if variant >= 1 => line = "# a comment, with commas,,,".to_string(),
+                        1 if variant >= 1 => line.clear(),
+                        2 if variant >= 2 => line.push_str(",extra"),
+                        3 if variant >= 2 => line.truncate(line.rfind(',').unwrap()),
+                        4 if variant >= 2 => line.push_str(&",9".repeat(12)),
+                        _ => {}
+                    }
+                    let _ = row;
+                    text.push_str(&line);
+                    text.push_str(if variant >= 1 && (t + row) % 3 == 0 {
+                        "\r\n"
+                    } else {
+                        "\n"
+                    });
+                }
+                texts.push(text);
+            }
+        }
+        texts
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -1654,6 +1749,18 @@ mod tests {
         }
         // The last row right at the end of the region, shorter than the fast path's 18 bytes.
         cases.push("axis,rate_dps,gx,gy,gz\nx,1,1,2,3\nx,1,1,2,-0.5\n".to_string());
+        // Each case again between longer runs of rows.
+        let rows = "x,10,-306.83882,-0.03237,0.22219\n".repeat(5);
+        for case in cases.clone() {
+            let (header, body) = case.split_at(case.find('\n').unwrap() + 1);
+            let row = if header.starts_with("axis,rate_dps,gx,gy,gz,") {
+                "x,10,-306.83882,-0.03237,0.22219,1.5,24.5\n".repeat(5)
+            } else {
+                rows.clone()
+            };
+            cases.push(format!("{header}{row}{body}{row}"));
+        }
+        cases.extend(standard_layout_texts());
         for text in cases {
             if let Some((scalar, v3)) = scalar_and_v3(&text) {
                 assert_eq!(scalar, v3, "{text:?}");
