@@ -1708,7 +1708,6 @@ mod tests {
                         4 if variant >= 2 => line.push_str(&",9".repeat(12)),
                         _ => {}
                     }
-                    let _ = row;
                     text.push_str(&line);
                     text.push_str(if variant >= 1 && (t + row) % 3 == 0 {
                         "\r\n"
