@@ -84,9 +84,10 @@ impl PostgresRepository {
         Self::connect_waiting(url, Duration::ZERO).await
     }
 
-    /// [`Self::connect`], except that while the server refuses connections or says it is starting ([`StoreError::Unreachable`])
-    /// the first connection is tried again until `startup_wait` has passed; any other failure
-    /// (a wrong password, an unknown database or host) is returned at once.
+    /// [`Self::connect`], except that while the server refuses connections or says it is
+    /// starting ([`StoreError::Unreachable`]) the first connection is tried again until
+    /// `startup_wait` has passed; any other failure (a wrong password, an unknown database or
+    /// host) is returned at once.
     pub async fn connect_waiting(url: &str, startup_wait: Duration) -> StoreResult<Self> {
         let base = PgConnectOptions::from_str(url)?.application_name("gyrocal");
         let lock_timeout = format!("{}ms", WRITE_BUSY_TIMEOUT.as_millis());
@@ -163,7 +164,7 @@ impl PostgresRepository {
     }
 }
 
-/// The first connection of [`PostgresRepository::connect`]: tried again, with pauses from
+/// The first connection of [`PostgresRepository::connect_waiting`]: tried again, with pauses from
 /// [`STARTUP_RETRY_FIRST_PAUSE`] doubling to [`STARTUP_RETRY_MAX_PAUSE`], while the server is
 /// unreachable and `wait` has not passed; each attempt bounded by [`ACQUIRE_TIMEOUT`].
 async fn first_connection(options: &PgConnectOptions, wait: Duration) -> StoreResult<PgConnection> {

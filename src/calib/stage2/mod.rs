@@ -334,10 +334,11 @@ fn parameters(m: usize, joins: Joins) -> f64 {
 
 /// The most points a [`refine`] call may fit in all (each candidate move refits the curve over
 /// every point). Sessions of the device classes (up to a few hundred steps an axis, tens of
-/// segments) use under a tenth of it, so their refinement always runs to its end; a curve of
-/// hundreds of segments over tens of thousands of steps (the step cap with few samples a step,
-/// whose noisy variances buy a segment for little) would otherwise spend some 20 s here, and
-/// its refinement stops after the move that reaches this bound.
+/// segments) use under a tenth of it, so their refinement always runs to its end. A curve of
+/// hundreds of segments over tens of thousands of steps (the step cap with 3 samples a step,
+/// whose noisy variances buy a segment for little) stops before the move that would pass the
+/// bound: that session's fit went from 23 to 18 s (BENCHMARKS.md, "Cost with the number of
+/// rates"); the rest is the selection's own loop over segment counts.
 const REFINE_POINT_FITS: usize = 1 << 24;
 
 /// Moves interior knots to neighbouring steps while that lowers the continuous curve's chi2.
