@@ -33,11 +33,10 @@ pub struct ServeArgs {
     #[arg(long, env = "GYROCAL_SIGNING_KEY")]
     pub signing_key: Option<std::path::PathBuf>,
     // Connections (docs/operations.md, "Connections and timeouts").
-    /// Seconds a request head may take to arrive: from a new connection's accept, or from the
-    /// first byte of a kept-alive connection's next request.
+    /// Seconds a request head may take to arrive, from its first byte.
     #[arg(long, env = "GYROCAL_HEADER_TIMEOUT", value_name = "SECONDS", default_value = "10", value_parser = seconds)]
     pub header_timeout: Duration,
-    /// Seconds a kept-alive connection may wait for its next request.
+    /// Seconds a connection may wait for a request, new or kept alive.
     #[arg(long, env = "GYROCAL_IDLE_TIMEOUT", value_name = "SECONDS", default_value = "75", value_parser = seconds)]
     pub idle_timeout: Duration,
     /// Open connections at most, across the serving threads (lowered to stay under the

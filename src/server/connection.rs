@@ -1,13 +1,21 @@
 //! One HTTP/1.1 connection: hyper's state machine, driven with the timeouts hyper lacks.
 //!
 //! A connection is always in one of three phases ([`Phase`]):
-//! - `Head`: waiting for or reading a request head: a new connection from its accept, a
-//!   kept-alive one from the first byte of its next request. Closed when the head is not complete
-//!   within the head timeout: a client that connects and never sends, or sends its headers a byte
-//!   at a time, holds a socket and its buffer for no longer than that.
+//! - `Idle`: no request begun: a new connection from its accept, a kept-alive one between
+//!   requests. Closed after the idle timeout.
+//! - `Head`: reading a request head, from its first byte. Closed when the head is not complete
+//!   within the head timeout: a client that sends its headers a byte at a time holds a socket and
+//!   its buffer for no longer than that.
 //! - `Busy`: a request was dispatched and its response is not yet written. No connection timeout
 //!   runs here: the body reader bounds slow bodies, and a fit its own deadline.
-//! - `Idle`: kept alive between requests; closed after the idle timeout.
+//!
+//! A new connection is idle, not waiting for a head, because HTTP clients open connections they
+//! do not use at once: reqwest (hyper-util) and Go's transport race a new connection against one
+//! that comes free, and pool the loser unused. Closing it after the head timeout, 10 s, would
+//! have such a client send a request on a connection being closed far more often than the idle
+//! timeout does (a fetch in the soak test failed so). Nothing is lost against a flood of silent
+//! sockets: one request buys a kept-alive connection the same 75 s, and at the connection limit
+//! the longest-idle connection makes room ([`super::accept`]).
 //!
 //! hyper's own `header_read_timeout` is not used: its clock starts as soon as a connection waits
 //! for a head, idle or not, so it would close every kept-alive connection after the head timeout.
@@ -70,7 +78,8 @@ impl ConnState {
     pub(super) fn new() -> Arc<Self> {
         Arc::new(ConnState {
             epoch: Instant::now(),
-            phase: AtomicU64::new(Phase::Head as u64),
+            // Counted from the accept: idle, with no byte of a head yet (see the module's doc).
+            phase: AtomicU64::new(Phase::Idle as u64),
             head_bytes: AtomicU64::new(0),
             requests: AtomicU64::new(0),
             responses: AtomicU64::new(0),
@@ -99,13 +108,9 @@ impl ConnState {
         )
     }
 
-    /// Nothing to lose by closing now: kept alive, or a new head of which no byte has come.
+    /// Nothing to lose by closing now: no byte of a request has come since the last response.
     fn is_quiet(&self) -> bool {
-        match self.phase().0 {
-            Phase::Idle => true,
-            Phase::Head => self.head_bytes.load(Ordering::Relaxed) == 0,
-            Phase::Busy => false,
-        }
+        self.phase().0 == Phase::Idle
     }
 
     pub(super) fn head_bytes(&self) -> u64 {
@@ -442,7 +447,7 @@ impl Driver {
         Driver {
             conn: Box::pin(conn),
             sleep: Box::pin(tokio::time::sleep_until(
-                Instant::now() + limits.header_timeout,
+                Instant::now() + limits.idle_timeout,
             )),
             armed: None,
             woken,

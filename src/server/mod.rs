@@ -23,10 +23,9 @@ use std::time::Duration;
 /// The defaults are what a reverse proxy in front of an API would set.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ConnectionLimits {
-    /// A request head must be complete this long after a new connection is accepted, or after
-    /// the first byte of a kept-alive connection's next request.
+    /// A request head must be complete this long after its first byte.
     pub header_timeout: Duration,
-    /// A kept-alive connection with no request is closed after this long.
+    /// A connection with no request begun, new or kept alive, is closed after this long.
     pub idle_timeout: Duration,
     /// Open connections across all serving threads; lowered at start-up to stay under the
     /// open-file limit ([`fd_limit`]).

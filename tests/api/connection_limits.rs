@@ -225,18 +225,16 @@ async fn silent_half_sent_and_idle_connections_are_closed_after_their_timeouts()
     let idle_timeout = Duration::from_secs(3);
     let server = Gyrocal::start(&["--header-timeout", "1", "--idle-timeout", "3"]);
 
-    // Connected, never sends: closed after the head timeout, counted from its accept, with
-    // nothing said. (Every duration here is measured from before the event the server's clock
-    // starts from, so it cannot be shorter than the timeout.)
+    // Connected, never sends: idle, as a pooled connection not yet used is, so closed after
+    // the idle timeout, counted from its accept, not after the head timeout, with nothing said.
+    // (Every duration here is measured from before the event the server's clock starts from,
+    // so it cannot be shorter than the timeout.)
     let started = Instant::now();
     let mut silent = server.connect().await;
     let (said, _) = until_closed(&mut silent).await;
     let took = started.elapsed();
     assert!(said.is_empty(), "{said:?}");
-    assert!(
-        took + CLOCK_GRAIN >= header_timeout,
-        "closed after {took:?}"
-    );
+    assert!(took + CLOCK_GRAIN >= idle_timeout, "closed after {took:?}");
 
     // A head sent a byte every 100 ms (slowloris): new bytes do not restart the head's clock.
     let started = Instant::now();
@@ -283,18 +281,18 @@ async fn silent_half_sent_and_idle_connections_are_closed_after_their_timeouts()
         server
             .metric("gyrocal_http_connections_closed_total{reason=\"head_timeout\"}")
             .await
-            >= 2.0
+            >= 1.0
     );
     assert!(
         server
             .metric("gyrocal_http_connections_closed_total{reason=\"idle_timeout\"}")
             .await
-            >= 1.0
+            >= 2.0
     );
 }
 
 /// The attack's case with the numbers of the issue: idle sockets past the server's open-file
-/// limit (4096 here, set on the child), with the head timeout out of the way (10 minutes) so
+/// limit (4096 here, set on the child), with the idle timeout out of the way (10 minutes) so
 /// that all of them are still there. Before, `accept` failed for want of descriptors and the
 /// probes were never answered; now each probe takes the place of the longest-idle connection.
 #[tokio::test]
@@ -304,7 +302,7 @@ async fn five_thousand_idle_connections_do_not_keep_healthz_waiting() {
     raise_own_nofile(IDLE as u64 + 1000);
     let server = Gyrocal::start_in(
         tempfile::TempDir::new().unwrap(),
-        &["--header-timeout", "600"],
+        &["--idle-timeout", "600"],
         Some(NOFILE),
     );
     assert!(
