@@ -14,6 +14,7 @@
 //! - [`cli`]: the command-line front end.
 //! - [`qa`]: control-chart statistics (pure); [`service::dashboard`]: the dashboard's use cases;
 //!   [`ui`]: the dashboard's pages (server-rendered HTML under `/ui/`).
+//! - [`threads`]: short-lived helper threads of the parse and the fit, started on an idle core.
 
 // Checks written `!(a > b)` are meant to fail for NaN as well; that is the point of the negation.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -32,5 +33,6 @@ pub mod server;
 pub mod service;
 pub mod signing;
 pub mod store;
+pub mod threads;
 pub mod turns;
 pub mod ui;

@@ -95,8 +95,8 @@ pub fn fit_with(
     let [x, y, z] = match threads {
         AxisThreads::Sequential => Axis::ALL.map(per_axis),
         AxisThreads::Parallel => std::thread::scope(|scope| {
-            let x = scope.spawn(|| per_axis(Axis::X));
-            let y = scope.spawn(|| per_axis(Axis::Y));
+            let x = crate::threads::spawn_elsewhere(scope, || per_axis(Axis::X));
+            let y = crate::threads::spawn_elsewhere(scope, || per_axis(Axis::Y));
             let z = per_axis(Axis::Z);
             let join = |handle: std::thread::ScopedJoinHandle<'_, _>| {
                 handle

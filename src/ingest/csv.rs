@@ -401,8 +401,9 @@ impl StepSink {
         let mut later = Parser::new(StepSink::default());
         later.header_line = parser.header_line;
         let (earlier, later_result) = std::thread::scope(|scope| {
-            let handle = scope
-                .spawn(|| StepSink::rows_in_parts(&mut later, &s[split..], 0, layout, later_parts));
+            let handle = crate::threads::spawn_elsewhere(scope, || {
+                StepSink::rows_in_parts(&mut later, &s[split..], 0, layout, later_parts)
+            });
             let earlier = StepSink::rows_in_parts(parser, &s[..split], p, layout, earlier_parts);
             let later = handle
                 .join()
