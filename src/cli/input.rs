@@ -111,9 +111,14 @@ impl Mapped {
     }
 
     /// Gives back the pages wholly inside `bytes()[..n]`, which will not be read again: the
-    /// resident size stays about one parse region however large the file is.
+    /// resident size stays about one parse region however large the file is. Once the whole
+    /// file is read nothing is done: the map is dropped next, and unmapping gives the pages back
+    /// anyway (the `madvise` of a 3 MB file's pages cost ~75 µs of a 5.7 ms `gyrocal fit`).
     pub fn release(&self, n: usize) {
-        let whole = n.min(self.0.len()) / RELEASE_GRANULE * RELEASE_GRANULE;
+        if n >= self.0.len() {
+            return;
+        }
+        let whole = n / RELEASE_GRANULE * RELEASE_GRANULE;
         if whole > 0 {
             // SAFETY: the range lies inside the mapping and at its (page-aligned) start. For a
             // read-only private file mapping, MADV_DONTNEED only drops the page table entries:
