@@ -1447,6 +1447,42 @@ mod tests {
         }
     }
 
+    /// A bad value in either piece of a parallel read is the error one pass reports, naming
+    /// its line, and the first of two is the one reported.
+    #[test]
+    fn an_error_in_any_part_is_the_error_of_one_pass() {
+        let mut text = String::from("axis,rate_dps,gx,gy,gz\n");
+        for k in 0..30_000 {
+            text.push_str(&format!("x,{},{}.25,0.5,-0.5\n", k / 200, k % 97));
+        }
+        let lines: Vec<&str> = text.lines().collect();
+        for bad in [2, 7_001, 15_000, 29_999, 30_001] {
+            for second in [None, Some(bad + 2_500)] {
+                let mut broken: Vec<String> = lines.iter().map(|l| l.to_string()).collect();
+                broken[bad - 1] = format!("x,{},1.2.3,0.5,-0.5", (bad - 2) / 200);
+                if let Some(second) = second.filter(|&l| l <= broken.len()) {
+                    broken[second - 1] = "x,1,oops,0,0".to_string();
+                }
+                let broken = broken.join("\n") + "\n";
+                assert!(broken.len() > 2 * PARALLEL_MIN);
+                let want = err(&broken).to_string();
+                assert!(want.starts_with(&format!("line {bad},")), "{want}");
+                for parts in 2..=4 {
+                    let got = in_parts_result(&broken, parts).unwrap_err().to_string();
+                    assert_eq!(got, want, "line {bad}, {parts} parts");
+                }
+            }
+        }
+    }
+
+    fn in_parts_result(text: &str, parts: usize) -> Result<(), IngestError> {
+        let s = text.as_bytes();
+        let mut parser = Parser::new(StepSink::default());
+        let mut p = 0;
+        let layout = parser.header(s, &mut p)?.expect("a header");
+        StepSink::rows_in_parts(&mut parser, s, p, &layout, parts)
+    }
+
     /// The entries of `text`, which ends with a newline, read as one region in `parts` parts.
     fn in_parts(text: &str, parts: usize) -> (Vec<(Axis, u64, u64, StepAccumulator)>, u64) {
         let s = text.as_bytes();
