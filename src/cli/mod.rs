@@ -2,6 +2,7 @@
 
 mod apply;
 mod backup;
+mod deferred;
 mod error;
 mod evaluate;
 mod fit;
@@ -14,6 +15,7 @@ mod serve;
 mod simulate;
 pub mod token;
 
+pub use deferred::Deferred;
 pub use error::CliError;
 
 use clap::{Parser, Subcommand};
@@ -29,28 +31,29 @@ pub struct Cli {
     pub command: Command,
 }
 
+/// Each subcommand's arguments are [`Deferred`]: clap defines only those of the one given.
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Write a simulated rate-table session as CSV to stdout.
-    Simulate(simulate::SimulateArgs),
+    Simulate(Deferred<simulate::SimulateArgs>),
     /// Fit the two-stage calibration to a session and print it.
-    Fit(fit::FitArgs),
+    Fit(Deferred<fit::FitArgs>),
     /// Correct the samples of a session CSV with a coefficient set and write them as CSV.
-    Apply(apply::ApplyArgs),
+    Apply(Deferred<apply::ApplyArgs>),
     /// Judge a coefficient set on another session (held-out evaluation).
-    Evaluate(evaluate::EvaluateArgs),
+    Evaluate(Deferred<evaluate::EvaluateArgs>),
     /// Run the calibration service (HTTP API over a SQLite or PostgreSQL database).
-    Serve(serve::ServeArgs),
+    Serve(Deferred<serve::ServeArgs>),
     /// Print the service's OpenAPI document.
-    Openapi(openapi::OpenapiArgs),
+    Openapi(Deferred<openapi::OpenapiArgs>),
     /// Copy the database consistently while the service runs (SQLite VACUUM INTO).
-    Backup(backup::BackupArgs),
+    Backup(Deferred<backup::BackupArgs>),
     /// Create, list and revoke API tokens.
-    Token(token::TokenArgs),
+    Token(Deferred<token::TokenArgs>),
     /// Copy a site's SQLite database into an empty PostgreSQL database, keeping every row.
-    MigrateDb(migrate_db::MigrateDbArgs),
+    MigrateDb(Deferred<migrate_db::MigrateDbArgs>),
     /// Health check: GET /readyz on the address `serve` listens on; exit 0 if it answers 200.
-    Probe(probe::ProbeArgs),
+    Probe(Deferred<probe::ProbeArgs>),
 }
 
 /// Runs one command, writing its output to stdout.
@@ -59,15 +62,15 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
     // which would block forever behind a lock held by the main thread.
     let stdout = || std::io::stdout().lock();
     match cli.command {
-        Command::Simulate(args) => simulate::run(&args, stdout()),
-        Command::Fit(args) => fit::run(&args, stdout()),
-        Command::Apply(args) => apply::run(&args, stdout()),
-        Command::Evaluate(args) => evaluate::run(&args, stdout()),
-        Command::Serve(args) => serve::run(&args),
-        Command::Openapi(args) => openapi::run(&args, stdout()),
-        Command::Backup(args) => backup::run(&args, stdout()),
-        Command::Token(args) => token::run(&args, stdout()),
-        Command::MigrateDb(args) => migrate_db::run(&args, stdout()),
-        Command::Probe(args) => probe::run(&args, stdout()),
+        Command::Simulate(Deferred(args)) => simulate::run(&args, stdout()),
+        Command::Fit(Deferred(args)) => fit::run(&args, stdout()),
+        Command::Apply(Deferred(args)) => apply::run(&args, stdout()),
+        Command::Evaluate(Deferred(args)) => evaluate::run(&args, stdout()),
+        Command::Serve(Deferred(args)) => serve::run(&args),
+        Command::Openapi(Deferred(args)) => openapi::run(&args, stdout()),
+        Command::Backup(Deferred(args)) => backup::run(&args, stdout()),
+        Command::Token(Deferred(args)) => token::run(&args, stdout()),
+        Command::MigrateDb(Deferred(args)) => migrate_db::run(&args, stdout()),
+        Command::Probe(Deferred(args)) => probe::run(&args, stdout()),
     }
 }
