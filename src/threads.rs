@@ -28,7 +28,7 @@ where
     let creator = current_cpu();
     let handle = scope.spawn(move || {
         if let Some(cpu) = creator {
-            leave_cpu(cpu);
+            let _ = leave_cpu(cpu);
         }
         f()
     });
@@ -49,11 +49,12 @@ fn current_cpu() -> Option<usize> {
 }
 
 /// Moves the calling thread off `cpu` if it runs there and may run elsewhere, then restores its
-/// mask. Any failure leaves the thread where the scheduler put it: this is only placement.
+/// mask; returns the core it moved to. Any failure leaves the thread where the scheduler put it:
+/// this is only placement.
 #[cfg(target_os = "linux")]
-fn leave_cpu(cpu: usize) {
+fn leave_cpu(cpu: usize) -> Option<usize> {
     if current_cpu() != Some(cpu) || cpu >= libc::CPU_SETSIZE as usize {
-        return;
+        return None;
     }
     // SAFETY: a zeroed cpu_set_t is the empty set; the calls get its exact size and a pointer
     // to it, which lives across them.
@@ -61,45 +62,66 @@ fn leave_cpu(cpu: usize) {
         let mut allowed: libc::cpu_set_t = std::mem::zeroed();
         let size = std::mem::size_of::<libc::cpu_set_t>();
         if libc::sched_getaffinity(0, size, &mut allowed) != 0 || libc::CPU_COUNT(&allowed) < 2 {
-            return;
+            return None;
         }
         let mut elsewhere = allowed;
         libc::CPU_CLR(cpu, &mut elsewhere);
-        if libc::sched_setaffinity(0, size, &elsewhere) == 0 {
-            libc::sched_setaffinity(0, size, &allowed);
+        // For the calling thread the kernel has migrated it by the time this returns.
+        if libc::sched_setaffinity(0, size, &elsewhere) != 0 {
+            return None;
         }
+        let moved_to = current_cpu();
+        libc::sched_setaffinity(0, size, &allowed);
+        moved_to
     }
 }
 
 #[cfg(not(target_os = "linux"))]
-fn leave_cpu(_cpu: usize) {}
+fn leave_cpu(_cpu: usize) -> Option<usize> {
+    None
+}
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn a_thread_spawned_elsewhere_returns_its_result_and_keeps_its_whole_mask() {
-        #[cfg(target_os = "linux")]
-        let mask = || unsafe {
+    fn a_thread_spawned_elsewhere_returns_its_result() {
+        let data = [1u64, 2, 3];
+        let sum = std::thread::scope(|scope| {
+            spawn_elsewhere(scope, || data.iter().sum::<u64>())
+                .join()
+                .unwrap()
+        });
+        assert_eq!(sum, 6);
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn leaving_a_core_moves_the_thread_off_it_and_gives_its_mask_back() {
+        // SAFETY: as in `leave_cpu`.
+        let allowed = || unsafe {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
             libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set);
             libc::CPU_COUNT(&set)
         };
-        let data = [1u64, 2, 3];
-        let (sum, child_mask) = std::thread::scope(|scope| {
-            let handle = spawn_elsewhere(scope, || {
-                #[cfg(target_os = "linux")]
-                let m = mask();
-                #[cfg(not(target_os = "linux"))]
-                let m = 0;
-                (data.iter().sum::<u64>(), m)
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                let before = allowed();
+                // The scheduler may move the thread between reading its core and leaving it;
+                // then there is nothing to leave, and it tries again.
+                let moved = (0..1000).find_map(|_| {
+                    let here = current_cpu().expect("sched_getcpu");
+                    leave_cpu(here).map(|to| (here, to))
+                });
+                assert_eq!(allowed(), before, "the whole mask is given back");
+                match moved {
+                    Some((here, to)) => assert_ne!(to, here, "off the core it left"),
+                    None => assert_eq!(before, 1, "with two cores or more it moves"),
+                }
+                // Not on that core (any more): nothing to do.
+                assert_eq!(leave_cpu(usize::MAX >> 1), None);
             });
-            handle.join().unwrap()
         });
-        assert_eq!(sum, 6);
-        #[cfg(target_os = "linux")]
-        assert_eq!(child_mask, mask(), "the helper got its whole mask back");
-        let _ = child_mask;
     }
 }
