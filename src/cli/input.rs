@@ -40,7 +40,7 @@ fn stream(file: File) -> Box<dyn Read> {
 /// streamed. The file is opened once for either.
 pub fn input(path: &str) -> Result<Input, CliError> {
     if path == "-" {
-        return Ok(Input::Stream(Box::new(io::stdin().lock())));
+        return open(path).map(Input::Stream);
     }
     let file = File::open(path).map_err(io_error(path))?;
     let metadata = file.metadata().map_err(io_error(path))?;

@@ -1641,16 +1641,9 @@ mod tests {
         let run = |v3: bool| {
             let s = text.as_bytes();
             let mut parser = Parser::new(StepSink::default());
-            let mut p = 0;
-            let layout = match parser.header(s, &mut p) {
-                Ok(Some(layout)) => layout,
-                other => return format!("header: {other:?}"),
-            };
-            let result = if v3 {
-                // SAFETY: `v3_available` was checked above.
-                unsafe { parser.rows_v3(s, p, &layout) }
-            } else {
-                parser.rows_scalar(s, p, &layout)
+            let result = match header_and_rows(&mut parser, s, v3) {
+                Err(header) => return header,
+                Ok(result) => result,
             };
             let entries = entries_of(parser.sink.table);
             let steps = format!(
@@ -1666,16 +1659,7 @@ mod tests {
                 samples.push(sample);
                 Ok(())
             }));
-            let mut p = 0;
-            let Ok(Some(layout)) = parser.header(s, &mut p) else {
-                unreachable!("read above");
-            };
-            let result = if v3 {
-                // SAFETY: `v3_available` was checked above.
-                unsafe { parser.rows_v3(s, p, &layout) }
-            } else {
-                parser.rows_scalar(s, p, &layout)
-            };
+            let result = header_and_rows(&mut parser, s, v3).expect("the header was read above");
             let (rows, line) = (parser.rows, parser.line);
             drop(parser);
             format!(
@@ -1684,6 +1668,27 @@ mod tests {
             )
         };
         Some((run(false), run(true)))
+    }
+
+    /// Reads the header of `s`, then its rows with the v3 or the baseline row loop; a header
+    /// that is not read is the outer error, as text.
+    #[cfg(target_arch = "x86_64")]
+    fn header_and_rows<S: RowSink>(
+        parser: &mut Parser<S>,
+        s: &[u8],
+        v3: bool,
+    ) -> Result<Result<(), IngestError>, String> {
+        let mut p = 0;
+        let layout = match parser.header(s, &mut p) {
+            Ok(Some(layout)) => layout,
+            other => return Err(format!("header: {other:?}")),
+        };
+        Ok(if v3 {
+            // SAFETY: the caller checked `v3_available`.
+            unsafe { parser.rows_v3(s, p, &layout) }
+        } else {
+            parser.rows_scalar(s, p, &layout)
+        })
     }
 
     /// Sessions in every straight-line layout with rows of every shape (comments, blank and CRLF
