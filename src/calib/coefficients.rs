@@ -87,6 +87,41 @@ impl CoefficientSet {
     }
 }
 
+impl CoefficientSet {
+    /// Checks that the set reads back from its JSON as exactly itself, naming the first field
+    /// that does not. JSON has no NaN or infinity (serde_json writes them as `null`), so a set
+    /// holding one would be written, stored and signed, and then refused by every reader: a
+    /// device's fetch would answer 500 until the next upload. Every fit ends with this check;
+    /// a serialisation and a parse of ~10 KB.
+    pub fn check_round_trip(&self) -> Result<(), CoefficientError> {
+        let unrepresentable = |field: String, message: String| CoefficientError { field, message };
+        let json =
+            serde_json::to_vec(self).map_err(|e| unrepresentable(String::new(), e.to_string()))?;
+        let mut deserializer = serde_json::Deserializer::from_slice(&json);
+        let back: CoefficientSet =
+            serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
+                // The path ends at the axis for a figure of the flattened `AxisErrors`.
+                let message = if e.inner().is_data() {
+                    "holds a value that is not a finite number (JSON writes a NaN or an \
+                     infinity as null, where a number is expected)"
+                        .to_string()
+                } else {
+                    e.inner().to_string()
+                };
+                unrepresentable(e.path().to_string(), message)
+            })?;
+        if back != *self {
+            // Only a NaN or an infinity where `null` is also allowed reads back as something
+            // else: the float formatting round-trips every finite value exactly.
+            return Err(unrepresentable(
+                "(a field that may be null)".into(),
+                "a value that is not a finite number".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
 fn validate_segments(axis: Axis, segments: &[Segment]) -> Result<(), CoefficientError> {
     let bad = |j: usize, message: &str| {
         Err(CoefficientError {

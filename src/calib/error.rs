@@ -25,6 +25,18 @@ pub enum FitError {
     /// The fit stopped at its deadline or was cancelled (a server's bound, not the data's fault).
     #[error(transparent)]
     OutOfBudget(#[from] OutOfBudget),
+    #[error(
+        "step on axis {axis} at {rate_dps} deg/s has {count} sample(s); the fit needs at least 2 a step, to estimate its noise"
+    )]
+    TooFewSamples {
+        axis: Axis,
+        rate_dps: f64,
+        count: u64,
+    },
+    /// The fit produced a set that its own readers would refuse (a NaN or an infinity, which JSON
+    /// cannot carry): a defect of the fit, reported rather than stored.
+    #[error("the fit produced a coefficient set that cannot be stored: {0}")]
+    Unrepresentable(CoefficientError),
     #[error("step on axis {axis} at {rate_dps} deg/s has a non-finite value in {field}")]
     NonFiniteStep {
         axis: Axis,

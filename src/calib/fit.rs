@@ -135,7 +135,8 @@ pub fn fit_with(
             .map(|(at_dps, size_dps)| Jump {
                 at_dps,
                 size_dps,
-                size_over_noise: size_dps.abs() / errors.noise_floor_dps,
+                size_over_noise: (errors.noise_floor_dps > 0.0)
+                    .then(|| size_dps.abs() / errors.noise_floor_dps),
             })
             .collect();
         AxisFitMetrics {
@@ -178,6 +179,9 @@ pub fn fit_with(
             axes,
         },
     };
+    coefficients
+        .check_round_trip()
+        .map_err(FitError::Unrepresentable)?;
     Ok(Fit {
         coefficients,
         diagnostics: FitDiagnostics {
@@ -265,6 +269,15 @@ fn check_steps(steps: &[Step]) -> Result<(), FitError> {
         if !s.rate_dps.is_finite() {
             return bad("rate_dps");
         }
+        // One sample has no spread: its step's weight (1 / variance) would be the variance
+        // floor's, a million million times any real step's.
+        if s.count < 2 {
+            return Err(FitError::TooFewSamples {
+                axis: s.axis,
+                rate_dps: s.rate_dps,
+                count: s.count,
+            });
+        }
         if s.mean.iter().any(|v| !v.is_finite()) {
             return bad("mean");
         }
@@ -273,4 +286,107 @@ fn check_steps(steps: &[Step]) -> Result<(), FitError> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::error::CoefficientError;
+    use crate::calib::simulator::{DeviceModel, SessionPlan, simulate};
+    use crate::calib::steps::from_samples;
+
+    fn paper_steps(samples_per_step: usize) -> Vec<Step> {
+        let plan = SessionPlan {
+            samples_per_step,
+            ..SessionPlan::default()
+        };
+        from_samples(simulate(&DeviceModel::paper(), &plan))
+    }
+
+    #[test]
+    fn a_session_with_no_spread_fits_to_a_set_that_reads_back_as_itself() {
+        // Steps whose samples are all the same: a logger that writes step means, or a
+        // noise-free simulation written to five decimals. The noise floor is 0, so a jump's size
+        // over it has no finite value; before, it was written as `null` where readers expect a
+        // number, and the stored set was refused on every fetch.
+        let mut steps = paper_steps(20);
+        for step in &mut steps {
+            step.covariance = [[0.0; 3]; 3];
+        }
+        let set = fit(&steps, &FitSettings::default()).unwrap().coefficients;
+        let jumps: Vec<&Jump> = Axis::ALL
+            .iter()
+            .flat_map(|&a| &set.metrics.axes[a].jumps)
+            .collect();
+        assert!(!jumps.is_empty(), "the test needs a set with jumps");
+        for axis in Axis::ALL {
+            assert_eq!(set.metrics.axes[axis].errors.noise_floor_dps, 0.0);
+        }
+        assert!(
+            jumps.iter().all(|j| j.size_over_noise.is_none()),
+            "{jumps:?}"
+        );
+        let json = serde_json::to_string(&set).unwrap();
+        let back: CoefficientSet = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, set);
+        back.validate().unwrap();
+    }
+
+    #[test]
+    fn a_noisy_session_gives_every_jump_its_size_over_the_noise() {
+        let set = fit(&paper_steps(50), &FitSettings::default())
+            .unwrap()
+            .coefficients;
+        for axis in Axis::ALL {
+            let m = &set.metrics.axes[axis];
+            for j in &m.jumps {
+                assert_eq!(
+                    j.size_over_noise,
+                    Some(j.size_dps.abs() / m.errors.noise_floor_dps)
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_step_of_one_sample_is_refused_by_name() {
+        let mut steps = paper_steps(20);
+        steps[7].count = 1;
+        steps[7].covariance = [[0.0; 3]; 3];
+        let (axis, rate_dps) = (steps[7].axis, steps[7].rate_dps);
+        assert_eq!(
+            fit(&steps, &FitSettings::default()),
+            Err(FitError::TooFewSamples {
+                axis,
+                rate_dps,
+                count: 1
+            })
+        );
+    }
+
+    #[test]
+    fn a_set_that_json_cannot_carry_is_named_where() {
+        let good = fit(&paper_steps(20), &FitSettings::default())
+            .unwrap()
+            .coefficients;
+        good.check_round_trip().unwrap();
+
+        let mut bad = good.clone();
+        bad.metrics.axes.y.errors.reduction_pct = f64::NAN;
+        let error = bad.check_round_trip().unwrap_err();
+        // serde's flattened `AxisErrors` are read as one map: the path stops at the axis.
+        assert_eq!(error.field, "metrics.axes.y", "{error:?}");
+        assert!(error.message.contains("not a finite number"), "{error:?}");
+
+        let mut bad = good.clone();
+        bad.bias[1] = f64::NEG_INFINITY;
+        assert_eq!(bad.check_round_trip().unwrap_err().field, "bias[1]");
+
+        let mut bad = good.clone();
+        bad.metrics.axes.x.cv_rms_stage2_dps = Some(f64::INFINITY);
+        assert!(matches!(
+            bad.check_round_trip(),
+            Err(CoefficientError { message, .. }) if message.contains("not a finite number")
+        ));
+    }
 }

@@ -94,8 +94,9 @@ pub struct UploadQuery {
     /// How stage-2 segments meet: `mixed` (default: continuous, with a jump only where the data pay for one), `continuous`, `independent`, `trend` (L1 trend filtering: weak kinks shrunk, not selected) or `mixed_trend` (mixed, with the trend curve where its C_p is lower) (docs/stage2.md).
     #[param(inline)]
     pub joins: Option<JoinsParam>,
-    /// Fewest samples a step may have (default 100).
-    #[param(minimum = 1, maximum = 10000000)]
+    /// Fewest samples a step may have (default 100; at least 2, since a step's noise is
+    /// estimated from its own samples).
+    #[param(minimum = 2, maximum = 10000000)]
     pub min_samples: Option<u64>,
     /// Most segments per axis in automatic segmentation.
     #[param(minimum = 1, maximum = 64)]
@@ -117,7 +118,9 @@ pub struct FitOptions {
     #[schema(schema_with = segmentation_schema)]
     pub segmentation: Option<serde_json::Value>,
     pub joins: Option<JoinsParam>,
-    #[schema(minimum = 1, maximum = 10000000)]
+    /// Fewest samples a step may have (default 100; at least 2, since a step's noise is
+    /// estimated from its own samples).
+    #[schema(minimum = 2, maximum = 10000000)]
     #[serde(default, deserialize_with = "integral")]
     pub min_samples: Option<u64>,
     #[schema(minimum = 1, maximum = 64)]

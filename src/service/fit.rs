@@ -61,22 +61,6 @@ pub fn ingest_and_fit(
         })?
         .coefficients;
     let rms = axis_rms(&set);
-    if rms
-        .iter()
-        .flat_map(|r| {
-            [
-                r.rms_raw_dps,
-                r.rms_stage1_dps,
-                r.rms_stage2_dps,
-                r.reduction_pct,
-            ]
-        })
-        .any(|v| !v.is_finite())
-    {
-        return Err(ServiceError::Unfittable(
-            "the fit produced non-finite RMS figures (e.g. a zero stage-1 error)".into(),
-        ));
-    }
     let violations = limits.map(|l| evaluate(&set, l)).unwrap_or_default();
     let rejected_reasons = (!violations.is_empty())
         .then(|| violations.into_iter().map(|v| v.reason).collect::<Vec<_>>());

@@ -217,7 +217,7 @@ impl TryFrom<FitRequest> for FitParams {
             max_segments: check_int("max_segments", r.max_segments, 1, 64)?,
         };
         let ingest = IngestOptions {
-            min_samples: check_int("min_samples", r.min_samples, 1, 10_000_000)?
+            min_samples: check_int("min_samples", r.min_samples, 2, 10_000_000)?
                 .unwrap_or(IngestOptions::default().min_samples),
         };
         Ok(FitParams { settings, ingest })

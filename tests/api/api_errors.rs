@@ -162,6 +162,8 @@ async fn invalid_serials_and_parameters_are_400_naming_the_rule() {
             &["segmentation", "line 1 column 2"][..],
         ),
         ("?max_segments=0", &["max_segments", "from 1 to 64"][..]),
+        // A step's noise is estimated from its own samples: one sample has none.
+        ("?min_samples=1", &["min_samples", "from 2 to 10000000"][..]),
     ] {
         let (status, headers, body) =
             problem(app.upload_csv("D1", session_csv(1), query).await).await;

@@ -1,8 +1,8 @@
 //! The main sequence of the service, over HTTP against a real server and SQLite file.
 
-use crate::support::{session_csv, spawn_app, spawn_app_in};
+use crate::support::{device_csv, session_csv, spawn_app, spawn_app_in};
 use gyrocal::auth::Role;
-use gyrocal::calib::simulator::SessionPlan;
+use gyrocal::calib::simulator::{DeviceClass, SessionPlan};
 
 #[tokio::test]
 async fn an_uploaded_session_becomes_version_1_and_devices_fetch_it_with_etag_and_304() {
@@ -305,5 +305,40 @@ async fn uploads_and_refits_take_the_trend_filtering_joins() {
     let active = app.json("/devices/D4/coefficients").await;
     assert_eq!(active["version"], 2);
     assert_eq!(active["coefficients"]["settings"]["joins"], "trend");
+    app.stop().await;
+}
+
+#[tokio::test]
+async fn a_session_with_no_noise_is_stored_and_served_like_any_other() {
+    // Every sample of a step the same (a logger of step means, or a noise-free simulation
+    // written to five decimals): the noise floor is 0, and a jump's size over it has no finite
+    // value. Such a set was stored as active and then refused by its own reader, so every fetch
+    // of the device answered 500.
+    let app = spawn_app().await;
+    // Table 2 read literally: its curve jumps at the uncovered range, so the fit keeps jumps.
+    let scenario = DeviceClass::Table2Literal.scenario(1);
+    let plan = SessionPlan {
+        noise_dps: 0.0,
+        ..scenario.session(1)
+    };
+    let csv = device_csv(&scenario.device, &plan);
+    let created = app.upload_created("QUIET-1", csv).await;
+    assert_eq!(created["status"], "active", "{created}");
+
+    let r = app.get("/devices/QUIET-1/coefficients").await;
+    assert_eq!(r.status(), 200);
+    let fetched: serde_json::Value = r.json().await.unwrap();
+    let axes = &fetched["coefficients"]["metrics"]["axes"];
+    let mut jumps = 0;
+    for axis in ["x", "y", "z"] {
+        assert_eq!(axes[axis]["noise_floor_dps"], 0.0, "{axis}: {}", axes[axis]);
+        for jump in axes[axis]["jumps"].as_array().unwrap() {
+            assert!(jump["size_over_noise"].is_null(), "{jump}");
+            jumps += 1;
+        }
+    }
+    assert!(jumps > 0, "the test needs a set with jumps: {axes}");
+    let r = app.get("/devices/QUIET-1/coefficients/versions/1").await;
+    assert_eq!(r.status(), 200);
     app.stop().await;
 }

@@ -281,15 +281,22 @@ pub fn session_csv(seed: u64) -> Vec<u8> {
 }
 
 pub fn session_csv_with(seed: u64, samples_per_step: usize) -> Vec<u8> {
-    let plan = SessionPlan {
-        seed,
-        samples_per_step,
-        ..SessionPlan::default()
-    };
+    device_csv(
+        &DeviceModel::paper(),
+        &SessionPlan {
+            seed,
+            samples_per_step,
+            ..SessionPlan::default()
+        },
+    )
+}
+
+/// `device` run through `plan`, as CSV with five decimals a value.
+pub fn device_csv(device: &DeviceModel, plan: &SessionPlan) -> Vec<u8> {
     let mut out = Vec::new();
     write_csv(
         &mut out,
-        simulate(&DeviceModel::paper(), &plan),
+        simulate(device, plan),
         CsvColumns {
             time: false,
             temperature: false,

@@ -106,8 +106,10 @@ pub struct Jump {
     /// The corrected output's rise across it, deg/s (negative: it falls).
     pub size_dps: f64,
     /// `|size_dps|` over the noise of a step mean (`noise_floor_dps`): below 1 a jump the data
-    /// could not tell from none.
-    pub size_over_noise: f64,
+    /// could not tell from none. `null` when the session shows no noise at all (a noise floor
+    /// of 0: every sample of every step the same, as a logger of step means or a noise-free
+    /// simulation writes), where the ratio has no finite value.
+    pub size_over_noise: Option<f64>,
 }
 
 /// The figures a coefficient set carries about its own fit: small enough for a device to fetch.
