@@ -11,7 +11,8 @@ use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 
 /// Version of the fitting algorithm; changes whenever a fit of the same data could change.
-pub const ALGORITHM_VERSION: &str = "gyrocal-2stage/3";
+/// `/4`: stage 2 weights steps by moderated variances (`calib::moderated`), not each step's own.
+pub const ALGORITHM_VERSION: &str = "gyrocal-2stage/4";
 
 /// The stage-1 output range, deg/s, that the steps of one axis covered.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

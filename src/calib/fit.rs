@@ -7,6 +7,7 @@ use super::coefficients::{ALGORITHM_VERSION, CoefficientSet, Range};
 use super::correction::Correction;
 use super::error::FitError;
 use super::metrics::{self, AxisFitMetrics, FitDiagnostics, FitMetrics, Jump, Stage1Metrics};
+use super::moderated::Prior;
 use super::settings::{FitSettings, Segmentation};
 use super::stage1;
 use super::stage2::{self, Breaks, Point, Stage2Error};
@@ -194,18 +195,30 @@ pub fn fit_with(
 
 /// The steps exciting `axis` as stage 2 sees them, sorted by stage-1 output.
 pub(crate) fn stage2_points(stage1: &Correction<'_>, steps: &[Step], axis: Axis) -> Vec<Point> {
+    let steps: Vec<&Step> = steps.iter().filter(|s| s.axis == axis).collect();
+    // Per-sample variance of the stage-1 output on `axis`, and its degrees of freedom. The
+    // weights use the moderated variance (`calib::moderated`): a step of few samples alone can
+    // claim many times its due weight (at the step cap with 3 samples a step, 400-536
+    // segments an axis and 7 s, against 7 segments and 0.12 s moderated: docs/stage2.md).
+    // The noise floor and the metrics keep each step's own variance.
+    let own = |s: &Step| {
+        (
+            stage1.stage1_variance(axis, &s.covariance),
+            s.count.saturating_sub(1) as f64,
+        )
+    };
+    let prior = Prior::estimate(steps.iter().map(|s| own(s)));
     let mut points: Vec<Point> = steps
         .iter()
-        .filter(|s| s.axis == axis)
         .map(|s| {
             let x = stage1.stage1(s.mean)[axis.index()];
             let floor = RELATIVE_VARIANCE_FLOOR * x.abs().max(1.0).powi(2);
+            let (variance, dof) = own(s);
+            let moderated = prior.map_or(variance, |p| p.posterior(variance, dof));
             Point {
                 x,
                 error: x - s.rate_dps,
-                variance: stage1
-                    .stage1_variance(axis, &s.mean_covariance())
-                    .max(floor),
+                variance: (moderated / s.count as f64).max(floor),
                 rate_dps: s.rate_dps,
             }
         })
@@ -388,5 +401,46 @@ mod tests {
             bad.check_round_trip(),
             Err(CoefficientError { message, .. }) if message.contains("not a finite number")
         ));
+    }
+}
+
+#[cfg(test)]
+mod few_samples {
+    use super::*;
+    use crate::calib::metrics::evaluate;
+    use crate::calib::simulator::{DeviceModel, SessionPlan, simulate};
+    use crate::calib::steps::from_samples;
+
+    #[test]
+    fn steps_of_three_samples_give_a_curve_near_the_truth() {
+        // Each step mean carries noise 0.1 / sqrt(3) = 0.058 deg/s; a curve of about ten
+        // parameters over 61 steps is then off the truth by about 0.058 * sqrt(10 / 61) = 0.023
+        // RMS, and the RMS over 9 axes of such curves scatters by about 1 / sqrt(2 * 9 * 10) =
+        // 7%. 0.032 (1.4x) leaves room for the model's own misfit of the Table 2 curve.
+        // Measured: 0.027 with moderated variances; 0.037 with each step's own, a chi-square
+        // of 2 degrees of freedom (0.027-0.048 an axis, against 0.023-0.036).
+        let device = DeviceModel::paper();
+        let truth = from_samples(simulate(
+            &device,
+            &SessionPlan {
+                samples_per_step: 2,
+                noise_dps: 0.0,
+                ..SessionPlan::default()
+            },
+        ));
+        let mut squares = Vec::new();
+        for seed in 1..=3 {
+            let plan = SessionPlan {
+                samples_per_step: 3,
+                seed,
+                ..SessionPlan::default()
+            };
+            let steps = from_samples(simulate(&device, &plan));
+            let set = fit(&steps, &FitSettings::default()).unwrap().coefficients;
+            let off = evaluate(&set.correction(), &truth);
+            squares.extend(off.axes.iter().map(|(_, e)| e.rms_stage2_dps.powi(2)));
+        }
+        let rms = (squares.iter().sum::<f64>() / squares.len() as f64).sqrt();
+        assert!(rms < 0.032, "{rms}: {squares:?}");
     }
 }

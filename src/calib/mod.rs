@@ -20,6 +20,7 @@ pub mod error;
 pub mod fit;
 pub mod heldout;
 pub mod metrics;
+pub mod moderated;
 pub mod sample;
 pub mod segment;
 pub mod settings;

@@ -313,7 +313,7 @@ fn segmentation_schema() -> utoipa::openapi::schema::Schema {
 /// What an upload or refit produced.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"session_id": 7, "serial": "GYRO-0001", "version": 2, "status": "active",
-    "created_at": "2026-12-12T15:17:16.123Z", "algorithm_version": "gyrocal-2stage/3",
+    "created_at": "2026-12-12T15:17:16.123Z", "algorithm_version": "gyrocal-2stage/4",
     "location": "/api/v1/devices/GYRO-0001/coefficients/versions/2",
     "rms": {
         "x": {"rms_raw_dps": 2.91, "rms_stage1_dps": 0.21, "rms_stage2_dps": 0.1, "reduction_pct": 52.4},

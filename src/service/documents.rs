@@ -72,7 +72,7 @@ impl From<[AxisRms; 3]> for AxesRms {
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({
     "serial": "GYRO-0001", "version": 2, "session_id": 7, "created_at": "2026-12-12T15:17:16.123Z",
-    "created_by": "alice", "status": "active", "algorithm_version": "gyrocal-2stage/3",
+    "created_by": "alice", "status": "active", "algorithm_version": "gyrocal-2stage/4",
     "rms": {
         "x": {"rms_raw_dps": 2.91, "rms_stage1_dps": 0.21, "rms_stage2_dps": 0.1, "reduction_pct": 52.4},
         "y": {"rms_raw_dps": 2.5, "rms_stage1_dps": 0.2, "rms_stage2_dps": 0.1, "reduction_pct": 50.0},
@@ -222,7 +222,7 @@ pub struct RangesDoc {
 /// axis. `settings` are the fit options used; `metrics` the fit's figures per axis.
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({
-    "algorithm_version": "gyrocal-2stage/3",
+    "algorithm_version": "gyrocal-2stage/4",
     "bias": [0.5, -0.3, 0.2],
     "matrix": [[1.01, 0.002, -0.001], [0.001, 0.99, 0.003], [0.0, 0.002, 1.005]],
     "inverse_matrix": [[0.99, -0.002, 0.001], [-0.001, 1.01, -0.003], [0.0, -0.002, 0.995]],

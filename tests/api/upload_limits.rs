@@ -263,9 +263,12 @@ fn status_kib(pid: u32, key: &str) -> u64 {
         .unwrap_or_else(|| panic!("no {key} in {status}"))
 }
 
-/// A session whose fit is slow: 6,000 rates per axis with two samples each (the issue's
-/// 1.4 MB case), to be uploaded with `min_samples=2`. Its fit runs for minutes; reading it,
-/// a fraction of a second.
+/// A session whose fit is slow: 20,000 rates per axis with two samples each (4.3 MB), to be
+/// uploaded with `min_samples=2`, whose steps alternate between two noise levels a hundred
+/// times apart. The moderated variances (`calib::moderated`) then keep each step's own
+/// estimate, a chi-square of one degree of freedom, and the criterion buys hundreds of
+/// segments an axis: 7.7 s on this machine (with one noise level the same fit takes 0.03 s).
+/// Reading it takes a fraction of a second.
 fn heavy_session() -> Vec<u8> {
     let mut out = b"axis,rate_dps,gx,gy,gz\n".to_vec();
     let mut noise = 0x9E37_79B9_7F4A_7C15u64;
@@ -276,12 +279,13 @@ fn heavy_session() -> Vec<u8> {
         (noise % 2001) as f64 / 10_000.0 - 0.1
     };
     for (a, axis) in ["x", "y", "z"].into_iter().enumerate() {
-        for i in 0..6000 {
+        for i in 0..20_000 {
             let rate = -300.0 + f64::from(i) * 0.1;
+            let scale = if i % 2 == 1 { 1.0 } else { 0.01 };
             for _ in 0..2 {
-                let mut g = [next(), next(), next()];
+                let mut g = [next() * scale, next() * scale, next() * scale];
                 g[a] += rate * 1.001 + 1e-6 * rate * rate;
-                writeln!(out, "{axis},{rate:.1},{:.4},{:.4},{:.4}", g[0], g[1], g[2]).unwrap();
+                writeln!(out, "{axis},{rate:.1},{:.5},{:.5},{:.5}", g[0], g[1], g[2]).unwrap();
             }
         }
     }
