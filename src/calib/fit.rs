@@ -199,7 +199,7 @@ pub(crate) fn stage2_points(stage1: &Correction<'_>, steps: &[Step], axis: Axis)
     // Per-sample variance of the stage-1 output on `axis`, and its degrees of freedom. The
     // weights use the moderated variance (`calib::moderated`): a step of few samples alone can
     // claim many times its due weight (at the step cap with 3 samples a step, 400-536
-    // segments an axis and 7 s, against 7 segments and 0.12 s moderated: docs/stage2.md).
+    // segments an axis and 7 s, against 7 segments and 0.11 s moderated: docs/stage2.md).
     // The noise floor and the metrics keep each step's own variance.
     let own = |s: &Step| {
         (
@@ -347,9 +347,11 @@ mod tests {
 
     #[test]
     fn a_noisy_session_gives_every_jump_its_size_over_the_noise() {
-        let set = fit(&paper_steps(50), &FitSettings::default())
-            .unwrap()
-            .coefficients;
+        // Table 2 read literally jumps at the uncovered range, so the fit keeps jumps.
+        let scenario = crate::calib::simulator::DeviceClass::Table2Literal.scenario(1);
+        let steps = from_samples(simulate(&scenario.device, &scenario.session(1)));
+        let set = fit(&steps, &FitSettings::default()).unwrap().coefficients;
+        let mut jumps = 0;
         for axis in Axis::ALL {
             let m = &set.metrics.axes[axis];
             for j in &m.jumps {
@@ -357,8 +359,10 @@ mod tests {
                     j.size_over_noise,
                     Some(j.size_dps.abs() / m.errors.noise_floor_dps)
                 );
+                jumps += 1;
             }
         }
+        assert!(jumps > 0, "the test needs a set with jumps");
     }
 
     #[test]
