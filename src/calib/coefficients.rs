@@ -86,9 +86,7 @@ impl CoefficientSet {
         }
         Ok(())
     }
-}
 
-impl CoefficientSet {
     /// Checks that the set reads back from its JSON as exactly itself, naming the first field
     /// that does not. JSON has no NaN or infinity (serde_json writes them as `null`), so a set
     /// holding one would be written, stored and signed, and then refused by every reader: a

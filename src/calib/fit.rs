@@ -195,25 +195,25 @@ pub fn fit_with(
 
 /// The steps exciting `axis` as stage 2 sees them, sorted by stage-1 output.
 pub(crate) fn stage2_points(stage1: &Correction<'_>, steps: &[Step], axis: Axis) -> Vec<Point> {
-    let steps: Vec<&Step> = steps.iter().filter(|s| s.axis == axis).collect();
-    // Per-sample variance of the stage-1 output on `axis`, and its degrees of freedom. The
-    // weights use the moderated variance (`calib::moderated`): a step of few samples alone can
-    // claim many times its due weight (at the step cap with 3 samples a step, 400-536
-    // segments an axis and 7 s, against 7 segments and 0.11 s moderated: docs/stage2.md).
-    // The noise floor and the metrics keep each step's own variance.
-    let own = |s: &Step| {
-        (
-            stage1.stage1_variance(axis, &s.covariance),
-            s.count.saturating_sub(1) as f64,
-        )
-    };
-    let prior = Prior::estimate(steps.iter().map(|s| own(s)));
-    let mut points: Vec<Point> = steps
+    // Each step's per-sample variance of the stage-1 output on `axis`, and its degrees of
+    // freedom. The weights use the moderated variance (`calib::moderated`): a step of few
+    // samples alone can claim many times its due weight (at the step cap with 3 samples a
+    // step, 400-536 segments an axis and 7 s, against 7 segments and 0.11 s moderated:
+    // docs/stage2.md). The noise floor and the metrics keep each step's own variance.
+    let own: Vec<(&Step, f64, f64)> = steps
         .iter()
+        .filter(|s| s.axis == axis)
         .map(|s| {
+            let variance = stage1.stage1_variance(axis, &s.covariance);
+            (s, variance, s.count.saturating_sub(1) as f64)
+        })
+        .collect();
+    let prior = Prior::estimate(own.iter().map(|&(_, variance, dof)| (variance, dof)));
+    let mut points: Vec<Point> = own
+        .iter()
+        .map(|&(s, variance, dof)| {
             let x = stage1.stage1(s.mean)[axis.index()];
             let floor = RELATIVE_VARIANCE_FLOOR * x.abs().max(1.0).powi(2);
-            let (variance, dof) = own(s);
             let moderated = prior.map_or(variance, |p| p.posterior(variance, dof));
             Point {
                 x,
@@ -305,6 +305,7 @@ fn check_steps(steps: &[Step]) -> Result<(), FitError> {
 mod tests {
     use super::*;
     use crate::calib::error::CoefficientError;
+    use crate::calib::metrics::evaluate;
     use crate::calib::simulator::{DeviceModel, SessionPlan, simulate};
     use crate::calib::steps::from_samples;
 
@@ -406,14 +407,6 @@ mod tests {
             Err(CoefficientError { message, .. }) if message.contains("not a finite number")
         ));
     }
-}
-
-#[cfg(test)]
-mod few_samples {
-    use super::*;
-    use crate::calib::metrics::evaluate;
-    use crate::calib::simulator::{DeviceModel, SessionPlan, simulate};
-    use crate::calib::steps::from_samples;
 
     #[test]
     fn steps_of_three_samples_give_a_curve_near_the_truth() {
