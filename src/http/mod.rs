@@ -18,6 +18,7 @@ pub mod qa;
 pub mod request_id;
 pub mod sessions;
 pub mod signing_key;
+pub mod signs;
 pub mod tokens;
 
 pub use crate::service::documents as types;
@@ -117,6 +118,7 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
 /// from the one constant the parser applies (utoipa's `pattern` takes only a literal).
 fn document(spec: &mut utoipa::openapi::OpenApi) {
     auth::document(spec);
+    signs::document(spec);
     for item in spec.paths.paths.values_mut() {
         let ops = [
             &mut item.get,

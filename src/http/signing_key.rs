@@ -35,7 +35,7 @@ pub fn router() -> OpenApiRouter<AppState> {
 pub async fn signing_key(State(app): State<AppState>) -> Json<SigningKeyDoc> {
     Json(SigningKeyDoc {
         algorithm: signing::ALGORITHM.into(),
-        public_key: app.service.signing_key().public_key_hex(),
+        public_key: crate::hex::encode(&app.service.public_key()),
         canonical_form: crate::firmware::canonical_form(),
     })
 }

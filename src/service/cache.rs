@@ -14,10 +14,10 @@
 
 use super::documents::{SignatureDoc, SignedVersionBody, VersionBody};
 use super::error::ServiceError;
-use crate::calib::coefficients::CoefficientSet;
-use crate::firmware::{self, FirmwareSet};
+use super::signable::{Accepted, signed_binary};
+use crate::firmware;
 use crate::signing::{self, Keypair};
-use crate::store::{ActiveVersion, StoreError, Version};
+use crate::store::ActiveVersion;
 use axum::http::HeaderValue;
 use bytes::Bytes;
 use sha2::{Digest, Sha256};
@@ -47,41 +47,15 @@ fn etag(version: i64, body: &[u8], suffix: &str) -> HeaderValue {
     HeaderValue::from_str(&etag).unwrap_or(HeaderValue::from_static("\"0\""))
 }
 
-/// The coefficient set of a stored version, parsed from its JSON; a set that does not parse is
-/// corrupt data, named by its row.
-pub fn stored_set(v: &Version) -> Result<CoefficientSet, ServiceError> {
-    serde_json::from_str(&v.coefficients_json).map_err(|e| {
-        StoreError::Corrupt {
-            table: "coefficient_sets",
-            column: "coefficients_json",
-            key: format!("serial {:?} version {}", v.serial, v.version),
-            reason: format!("not a coefficient set: {e}"),
-        }
-        .into()
-    })
-}
-
-/// The signed binary form (docs/firmware-format.md) of a stored version, active or not: the
-/// one place a set is signed, for the device fetch ([`CachedActive::render`]) and the
-/// dashboard's download alike.
-pub fn signed_binary(v: &Version, key: &Keypair) -> Result<Vec<u8>, ServiceError> {
-    let set = stored_set(v)?;
-    let number = u32::try_from(v.version).map_err(|_| StoreError::Corrupt {
-        table: "coefficient_sets",
-        column: "version",
-        key: format!("serial {:?} version {}", v.serial, v.version),
-        reason: "exceeds u32".into(),
-    })?;
-    key.sign_binary(&FirmwareSet::from_set(&v.serial, number, &set))
-        .map_err(|e| ServiceError::internal("the binary form of a coefficient set", e))
-}
-
 impl CachedActive {
     /// Renders both representations, signing the canonical bytes of the set once: the binary
     /// form carries the signature at its end, the JSON form in its `signature` member.
+    /// Only an accepted version is rendered ([`Accepted`]): a rejected one, which the store
+    /// never makes active, is refused as corrupt data rather than signed.
     pub fn render(active: &ActiveVersion, key: &Keypair) -> Result<Self, ServiceError> {
         let v = &active.version;
-        let binary = signed_binary(v, key)?;
+        let accepted = Accepted::of(v).map_err(|rejected| rejected.as_corrupt())?;
+        let binary = signed_binary(accepted, key)?;
         let (_, signature) = firmware::split_signature(&binary).ok_or_else(|| {
             ServiceError::internal("the signed binary form", "it is shorter than a signature")
         })?;

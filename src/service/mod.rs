@@ -18,6 +18,7 @@ pub mod metrics;
 pub mod qa;
 pub mod refit;
 pub mod sessions;
+pub mod signable;
 pub mod signin;
 pub mod tokens;
 pub mod upload;
@@ -45,7 +46,8 @@ pub struct Service {
     inflight: BodyBudget,
     /// The largest inflated session of a gzip body, bytes.
     inflated_limit: u64,
-    /// Signs every coefficient set a device fetches.
+    /// Signs accepted coefficient sets, and nothing else: reached only through
+    /// [`Service::sign`], which takes a [`signable::Accepted`] version.
     signing_key: Arc<Keypair>,
     /// Bearer-token lookups, cached briefly.
     tokens: tokens::TokenCache,
@@ -90,10 +92,6 @@ impl Service {
 
     pub fn inflight(&self) -> &BodyBudget {
         &self.inflight
-    }
-
-    pub fn signing_key(&self) -> &Keypair {
-        &self.signing_key
     }
 
     /// The signed-body cache, for invalidations from outside the process (other replicas).

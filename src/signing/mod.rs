@@ -37,6 +37,10 @@ pub enum VerifyError {
     BadKey,
     #[error("the signature does not match: the set was altered or signed by another key")]
     BadSignature,
+    /// The signature field is all zeros: the unsigned form of a set (a rejected version's QA
+    /// download), which no device may accept.
+    #[error("the signature is all zeros: an unsigned set, which no device accepts")]
+    Unsigned,
 }
 
 /// The server's signing key.
@@ -141,14 +145,6 @@ impl Keypair {
     pub fn sign(&self, message: &[u8]) -> [u8; SIGNATURE_LEN] {
         self.key.sign(message).to_bytes()
     }
-
-    /// The signed binary form of a set: its canonical bytes followed by their signature.
-    pub fn sign_binary(&self, set: &FirmwareSet) -> Result<Vec<u8>, firmware::EncodeError> {
-        let mut bytes = firmware::encode_unsigned(set)?;
-        let signature = self.sign(&bytes);
-        bytes.extend_from_slice(&signature);
-        Ok(bytes)
-    }
 }
 
 /// Warns (tracing `warn`, naming the path and the mode) when a file holding secrets or the
@@ -178,12 +174,18 @@ fn verifying_key(public_key: &[u8; 32]) -> Result<VerifyingKey, VerifyError> {
     VerifyingKey::from_bytes(public_key).map_err(|_| VerifyError::BadKey)
 }
 
-/// Checks a signature over `message` with a public key.
+/// Checks a signature over `message` with a public key. An all-zero signature (the unsigned form
+/// of a set) is refused before any arithmetic: it could not verify anyway (its `s = 0` and
+/// small-order `R` would need `[k]A = -R`, which a key of prime order never gives), and firmware
+/// is told to make the same check first (docs/firmware-format.md).
 pub fn verify(
     public_key: &[u8; 32],
     message: &[u8],
     signature: &[u8; SIGNATURE_LEN],
 ) -> Result<(), VerifyError> {
+    if signature.iter().all(|&b| b == 0) {
+        return Err(VerifyError::Unsigned);
+    }
     verifying_key(public_key)?
         .verify(message, &Signature::from_bytes(signature))
         .map_err(|_| VerifyError::BadSignature)
@@ -241,6 +243,26 @@ mod tests {
             Keypair::load_or_create(&path),
             Err(KeyError::Corrupt { .. })
         ));
+    }
+
+    #[test]
+    fn an_all_zero_signature_never_verifies_even_unchecked() {
+        let zero = [0u8; SIGNATURE_LEN];
+        for _ in 0..64 {
+            let key = Keypair::generate().unwrap();
+            for message in [&b""[..], b"abc", &[0u8; 300][..]] {
+                assert_eq!(
+                    verify(&key.public_key(), message, &zero),
+                    Err(VerifyError::Unsigned)
+                );
+                // Without the early check, the curve arithmetic refuses it too (lenient and
+                // strict verification alike).
+                let vk = VerifyingKey::from_bytes(&key.public_key()).unwrap();
+                let sig = Signature::from_bytes(&zero);
+                assert!(vk.verify(message, &sig).is_err());
+                assert!(vk.verify_strict(message, &sig).is_err());
+            }
+        }
     }
 
     #[test]

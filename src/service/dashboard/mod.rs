@@ -27,7 +27,7 @@ pub const FLEET_DISTRIBUTION_ROWS: i64 = 100_000;
 
 /// The coefficient set of a stored version.
 pub fn coefficient_set(v: &Version) -> Result<CoefficientSet, ServiceError> {
-    crate::service::cache::stored_set(v)
+    crate::service::signable::stored_set(v)
 }
 
 pub fn no_device(serial: &str) -> ServiceError {

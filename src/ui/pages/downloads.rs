@@ -1,4 +1,7 @@
-//! Downloads of a version: its JSON, its signed binary form, the raw session it came from.
+//! Downloads of a version: its JSON (never signed), its binary form (signed if it passed its
+//! limits; a rejected version's with the signature zeroed, named `...-REJECTED-unsigned.bin`),
+//! the raw session it came from. Every file is sent `no-store` and `nosniff`: a set, a session
+//! or a report is not for a shared cache, and a browser must not guess its type.
 
 use super::super::session::Viewer;
 use super::super::{UiState, error_page};
@@ -26,6 +29,8 @@ impl IntoResponse for File {
                     header::CONTENT_DISPOSITION,
                     format!("attachment; filename=\"{}\"", self.name),
                 ),
+                (header::CACHE_CONTROL, "no-store".into()),
+                (header::X_CONTENT_TYPE_OPTIONS, "nosniff".into()),
             ],
             self.body,
         )
@@ -38,7 +43,7 @@ impl IntoResponse for File {
 #[derive(Clone, Copy)]
 enum Form {
     Json,
-    SignedBinary,
+    Binary,
 }
 
 async fn version_file(ui: &UiState, raw: &str, number: i64, form: Form) -> Result<File, ApiError> {
@@ -50,16 +55,23 @@ async fn version_file(ui: &UiState, raw: &str, number: i64, form: Form) -> Resul
             "json",
             downloads::json(service, serial.as_str(), number).await?,
         ),
-        Form::SignedBinary => (
+        Form::Binary => (
             "application/octet-stream",
             "bin",
-            downloads::signed_binary(service, serial.as_str(), number).await?,
+            downloads::binary(service, serial.as_str(), number).await?,
         ),
+    };
+    // A rejected version's file says so in its name: it is for QA, unsigned, and no device
+    // accepts it.
+    let status = if body.rejected {
+        "-REJECTED-unsigned"
+    } else {
+        ""
     };
     Ok(File {
         content_type: content_type.into(),
-        name: format!("{}-v{number}.{ext}", serial.as_str()),
-        body,
+        name: format!("{}-v{number}{status}.{ext}", serial.as_str()),
+        body: body.bytes,
     })
 }
 
@@ -97,7 +109,7 @@ pub async fn coefficients(
 ) -> Response {
     let form = match file.as_str() {
         "coefficients.json" => Form::Json,
-        "coefficients.bin" => Form::SignedBinary,
+        "coefficients.bin" => Form::Binary,
         _ => {
             return error_page(ApiError::NotFound(format!(
                 "a version has no page or file {:?}",

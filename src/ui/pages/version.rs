@@ -159,10 +159,20 @@ pub async fn page(
                 dt { "Operator" } dd { (session.operator.as_deref().unwrap_or("—")) }
                 dt { "Algorithm" } dd { (v.algorithm_version) }
             }
+            @if let Some(reasons) = &v.rejected_reasons {
+                p.rejected-banner #rejected-banner { "REJECTED by the acceptance limits: never served to a device, and downloadable for QA only unsigned." }
+                ul #reasons { @for r in reasons { li.fail { (r) } } }
+            }
             p.noprint {
-                a href={(base) "/certificate"} { "Certificate" } " · "
-                a href={(base) "/coefficients.json"} download { "JSON" } " · "
-                a href={(base) "/coefficients.bin"} download { "signed binary" } " · "
+                @if v.rejected_reasons.is_some() {
+                    a href={(base) "/certificate"} { "Rejection report" } " · "
+                    a href={(base) "/coefficients.json"} download { "JSON (unsigned)" } " · "
+                    a href={(base) "/coefficients.bin"} download { "unsigned binary (rejected: no device accepts it)" } " · "
+                } @else {
+                    a href={(base) "/certificate"} { "Certificate" } " · "
+                    a href={(base) "/coefficients.json"} download { "JSON" } " · "
+                    a href={(base) "/coefficients.bin"} download { "signed binary" } " · "
+                }
                 a href={(device_href(&v.serial)) "/sessions/" (session.id) "/raw"} download { "raw session (gzip)" }
             }
             @if !view.other_sessions.is_empty() {
