@@ -62,10 +62,16 @@ pub async fn active(
     let (rendered, content_type) = super::negotiate::representation(&entry, headers);
     let etag = rendered.etag.to_str().unwrap_or("");
     let vary = (header::VARY, axum::http::HeaderValue::from_static("accept"));
+    // A device may keep the set, but asks again each time (If-None-Match): never a stale one
+    // from a cache.
+    let revalidate = (
+        header::CACHE_CONTROL,
+        axum::http::HeaderValue::from_static("private, no-cache"),
+    );
     if etag_matches(headers, etag) {
         return Ok((
             StatusCode::NOT_MODIFIED,
-            [(header::ETAG, rendered.etag.clone()), vary],
+            [(header::ETAG, rendered.etag.clone()), vary, revalidate],
         )
             .into_response());
     }
@@ -77,6 +83,7 @@ pub async fn active(
             ),
             (header::ETAG, rendered.etag.clone()),
             vary,
+            revalidate,
         ],
         rendered.body.clone(),
     )

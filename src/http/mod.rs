@@ -29,7 +29,7 @@ use crate::service::Service;
 use crate::service::inflight::UploadLimits;
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, Request, State};
-use axum::http::Method;
+use axum::http::{HeaderValue, Method, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use std::sync::Arc;
@@ -164,9 +164,10 @@ pub fn app(state: AppState) -> Application {
     // Inside out: access control first, then the query check, then the handler.
     let api = api
         .route_layer(middleware::from_fn(extract::utf8_query))
-        .route_layer(middleware::from_fn_with_state(state.clone(), api_route));
+        .route_layer(middleware::from_fn_with_state(state.clone(), api_route))
+        .layer(middleware::map_response(api_not_stored));
     let plain = health::plain_router()
-        .merge(docs::router(spec))
+        .merge(docs::router(spec).layer(middleware::map_response(docs::with_csp)))
         .merge(observability::router())
         .merge(crate::ui::router(state.clone()))
         .route_layer(middleware::from_fn(observability::marked));
@@ -174,8 +175,30 @@ pub fn app(state: AppState) -> Application {
         .merge(plain)
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
+        .layer(middleware::map_response(nosniff))
         .with_state(state);
     observability::EdgeLayer.layer(DefaultBodyLimit::max(limit).layer(router))
+}
+
+/// Every response: a browser must not guess a type other than the one sent (a downloaded set,
+/// session or CSV shown as HTML, a JSON error run as script).
+async fn nosniff(mut response: Response) -> Response {
+    response.headers_mut().insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    response
+}
+
+/// API responses are per token and often a download (a version, a raw session, the QA CSV): not
+/// for any cache, unless the route says otherwise (the device fetch revalidates by its ETag,
+/// `no-cache`).
+async fn api_not_stored(mut response: Response) -> Response {
+    response
+        .headers_mut()
+        .entry(header::CACHE_CONTROL)
+        .or_insert(HeaderValue::from_static("no-store"));
+    response
 }
 
 /// What runs on every matched API route: [`auth::authorize`], inside

@@ -150,7 +150,7 @@ pub(super) async fn serve_on(
         let stream = tokio::select! {
             () = &mut stop => break,
             result = listener.accept() => match result {
-                Ok((stream, _)) => stream,
+                Ok((stream, peer)) => (stream, peer),
                 Err(e) if concerns_one_connection(&e) => continue,
                 Err(e) => {
                     // Out of file descriptors or memory: wait, rather than spin on the error.
@@ -162,6 +162,7 @@ pub(super) async fn serve_on(
                 }
             },
         };
+        let (stream, peer) = stream;
         let state = ConnState::new();
         // Past the limit the new connection takes an idle one's place, or is closed at once.
         let Some((slot, evicted)) = connections.admit(&state) else {
@@ -176,7 +177,7 @@ pub(super) async fn serve_on(
             tokio::task::yield_now().await;
         }
         let io = TokioIo::new(Watched::new(stream, state.clone(), limits.clone()));
-        let conn = builder.serve_connection(io, ConnService::new(app.clone(), state.clone()));
+        let conn = builder.serve_connection(io, ConnService::new(app.clone(), state.clone(), peer));
         let mut driver = Driver::new(conn, state, limits.clone());
         tokio::spawn(async move {
             let end = (&mut driver).await;

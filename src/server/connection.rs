@@ -273,11 +273,14 @@ impl AsyncWrite for Watched {
 pub(super) struct ConnService {
     app: Application,
     state: Arc<ConnState>,
+    /// The client's address, given to every request as `ConnectInfo` (the dashboard's sign-in
+    /// rate limit reads it).
+    peer: std::net::SocketAddr,
 }
 
 impl ConnService {
-    pub(super) fn new(app: Application, state: Arc<ConnState>) -> Self {
-        ConnService { app, state }
+    pub(super) fn new(app: Application, state: Arc<ConnState>, peer: std::net::SocketAddr) -> Self {
+        ConnService { app, state, peer }
     }
 }
 
@@ -286,8 +289,10 @@ impl hyper::service::Service<hyper::Request<Incoming>> for ConnService {
     type Error = std::convert::Infallible;
     type Future = Dispatched;
 
-    fn call(&self, req: hyper::Request<Incoming>) -> Dispatched {
+    fn call(&self, mut req: hyper::Request<Incoming>) -> Dispatched {
         self.state.dispatched();
+        req.extensions_mut()
+            .insert(axum::extract::ConnectInfo(self.peer));
         let mut app = self.app.clone();
         // axum's router is always ready (its `poll_ready` returns `Ready` at once); asking keeps
         // the tower contract.

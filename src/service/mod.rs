@@ -16,6 +16,7 @@ pub mod inflight;
 pub mod limits;
 pub mod metrics;
 pub mod qa;
+pub mod rate_limit;
 pub mod refit;
 pub mod sessions;
 pub mod signable;
@@ -53,6 +54,8 @@ pub struct Service {
     tokens: tokens::TokenCache,
     /// Cache loads, one per device at a time ([`crate::turns`]).
     loads: crate::turns::Turns,
+    /// Dashboard sign-in attempts, per address and per token ([`signin`]).
+    signin_limits: signin::SignInLimits,
 }
 
 impl Service {
@@ -74,6 +77,7 @@ impl Service {
             signing_key,
             tokens: tokens::TokenCache::new(tokens::TOKEN_CACHE_TTL),
             loads: crate::turns::Turns::default(),
+            signin_limits: signin::SignInLimits::default(),
         }
     }
 

@@ -630,14 +630,17 @@ pub trait Repository: Send + Sync + 'static {
     /// Revokes the token named `name`; `None` when there is none; revoking twice keeps the
     /// first time.
     async fn revoke_token(&self, name: &str) -> StoreResult<Option<TokenRecord>>;
-    /// Stores a dashboard session, first dropping the sessions expired at `now` and, if `max`
-    /// or more are left, those closest to expiry, so that at most `max` are kept.
+    /// Stores a dashboard session, first dropping the sessions expired at `now` and, if its
+    /// token has `per_token` or more left, that token's own sessions closest to expiry (never
+    /// another token's). With `max` or more sessions left in all it stores nothing and answers
+    /// `false` (the caller refuses the sign-in); `true` when stored.
     async fn insert_ui_session(
         &self,
         session: NewUiSession,
         now: &str,
         max: i64,
-    ) -> StoreResult<()>;
+        per_token: i64,
+    ) -> StoreResult<bool>;
     /// The session whose id has this SHA-256, unless it expired by `now`.
     async fn ui_session(&self, id_sha256: &str, now: &str) -> StoreResult<Option<UiSession>>;
     /// Ends the session whose id has this SHA-256 (none: nothing to do).

@@ -575,21 +575,29 @@ impl Repository for PostgresRepository {
         session: NewUiSession,
         now: &str,
         max: i64,
-    ) -> StoreResult<()> {
+        per_token: i64,
+    ) -> StoreResult<bool> {
         let mut tx = self.pool.begin().await?;
-        // One sign-in at a time across replicas, so that the bound holds.
+        // One sign-in at a time across replicas, so that the bounds hold.
         sqlx::query("LOCK TABLE ui_sessions IN SHARE ROW EXCLUSIVE MODE")
             .execute(&mut *tx)
             .await?;
         sql::delete_expired_ui_sessions(now)
             .execute(&mut *tx)
             .await?;
-        sql::trim_ui_sessions(max, "GREATEST")
+        sql::trim_token_ui_sessions(session.token_id, per_token, "GREATEST")
             .execute(&mut *tx)
             .await?;
+        let (kept,) = sql::count_ui_sessions()
+            .query_as::<sqlx::Postgres>()
+            .fetch_one(&mut *tx)
+            .await?;
+        if kept >= max {
+            return Ok(false);
+        }
         sql::insert_ui_session(&session).execute(&mut *tx).await?;
         tx.commit().await?;
-        Ok(())
+        Ok(true)
     }
 
     async fn ui_session(&self, id_sha256: &str, now: &str) -> StoreResult<Option<UiSession>> {

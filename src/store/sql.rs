@@ -611,16 +611,26 @@ pub(super) fn delete_expired_ui_sessions(now: &str) -> Statement<'_> {
     Statement::new("DELETE FROM ui_sessions WHERE expires_at <= $1").bind(now)
 }
 
-/// Deletes the sessions that expire soonest, so that one more leaves at most `max`; `greatest`
-/// is the backend's function of the largest argument (SQLite's `MAX`, PostgreSQL's
-/// `GREATEST`).
-pub(super) fn trim_ui_sessions(max: i64, greatest: &str) -> Statement<'static> {
+/// Deletes `token_id`'s own sessions that expire soonest, so that one more leaves it at most
+/// `per_token`: a token's sign-ins evict only its own sessions. `greatest` is the backend's
+/// function of the largest argument (SQLite's `MAX`, PostgreSQL's `GREATEST`).
+pub(super) fn trim_token_ui_sessions(
+    token_id: i64,
+    per_token: i64,
+    greatest: &str,
+) -> Statement<'static> {
     Statement::new(format!(
         "DELETE FROM ui_sessions WHERE id_sha256 IN (SELECT id_sha256 FROM ui_sessions \
-         ORDER BY expires_at, id_sha256 \
-         LIMIT {greatest}((SELECT COUNT(*) FROM ui_sessions) - $1 + 1, 0))"
+         WHERE token_id = $1 ORDER BY expires_at, id_sha256 \
+         LIMIT {greatest}((SELECT COUNT(*) FROM ui_sessions WHERE token_id = $1) - $2 + 1, 0))"
     ))
-    .bind(max)
+    .bind(token_id)
+    .bind(per_token)
+}
+
+/// How many sessions are kept.
+pub(super) fn count_ui_sessions() -> Statement<'static, (i64,)> {
+    Statement::new("SELECT COUNT(*) FROM ui_sessions")
 }
 
 pub(super) fn insert_ui_session(s: &NewUiSession) -> Statement<'_> {

@@ -521,15 +521,25 @@ impl Repository for SqliteRepository {
         session: NewUiSession,
         now: &str,
         max: i64,
-    ) -> StoreResult<()> {
+        per_token: i64,
+    ) -> StoreResult<bool> {
         let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
         sql::delete_expired_ui_sessions(now)
             .execute(&mut *tx)
             .await?;
-        sql::trim_ui_sessions(max, "MAX").execute(&mut *tx).await?;
+        sql::trim_token_ui_sessions(session.token_id, per_token, "MAX")
+            .execute(&mut *tx)
+            .await?;
+        let (kept,) = sql::count_ui_sessions()
+            .query_as::<sqlx::Sqlite>()
+            .fetch_one(&mut *tx)
+            .await?;
+        if kept >= max {
+            return Ok(false);
+        }
         sql::insert_ui_session(&session).execute(&mut *tx).await?;
         tx.commit().await?;
-        Ok(())
+        Ok(true)
     }
 
     async fn ui_session(&self, id_sha256: &str, now: &str) -> StoreResult<Option<UiSession>> {

@@ -41,6 +41,7 @@ pub async fn asset(Path(name): Path<String>) -> Response {
             [
                 (header::CONTENT_TYPE, a.content_type),
                 (header::CACHE_CONTROL, "public, max-age=3600"),
+                (header::X_CONTENT_TYPE_OPTIONS, "nosniff"),
             ],
             a.body,
         )

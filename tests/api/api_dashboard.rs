@@ -325,15 +325,17 @@ async fn dashboard_sessions_are_bounded_and_expire_in_the_store() {
     };
     let now = "2026-12-16T00:00:00.000Z";
     let repo = &app.repo;
-    // Kept at most two: the third drops the one closest to expiry.
+    // Kept at most two of a token: the third drops its own one closest to expiry.
     for (n, expires) in [
         (1, "2026-12-16T03:00:00.000Z"),
         (2, "2026-12-16T01:00:00.000Z"),
         (3, "2026-12-16T02:00:00.000Z"),
     ] {
-        repo.insert_ui_session(session(n, expires), now, 2)
-            .await
-            .unwrap();
+        assert!(
+            repo.insert_ui_session(session(n, expires), now, 100, 2)
+                .await
+                .unwrap()
+        );
     }
     let found = |n: u8, at: &'static str| {
         let repo = repo.clone();
@@ -350,16 +352,61 @@ async fn dashboard_sessions_are_bounded_and_expire_in_the_store() {
     // Expired at its expiry (not after it).
     assert_eq!(found(3, "2026-12-16T02:00:00.000Z").await, None);
     // A sign-in drops the expired ones first: at 02:30 session 3 has expired, so 1 stays.
-    repo.insert_ui_session(
-        session(4, "2026-12-16T10:00:00.000Z"),
-        "2026-12-16T02:30:00.000Z",
-        2,
-    )
-    .await
-    .unwrap();
+    assert!(
+        repo.insert_ui_session(
+            session(4, "2026-12-16T10:00:00.000Z"),
+            "2026-12-16T02:30:00.000Z",
+            100,
+            2,
+        )
+        .await
+        .unwrap()
+    );
     let at = "2026-12-16T02:30:00.000Z";
     assert_eq!(found(1, at).await.as_deref(), Some("csrf-1"));
     assert_eq!(found(4, at).await.as_deref(), Some("csrf-4"));
+    // Another token's sign-ins never evict these two, however many: past its own two they
+    // evict its own. With the whole store full (here 4), a new token's sign-in is refused
+    // (nothing stored) rather than evicting anyone's.
+    app.token(gyrocal::auth::Role::Qa, "other-qa", None).await;
+    let other_id = app
+        .repo
+        .list_tokens()
+        .await
+        .unwrap()
+        .into_iter()
+        .find(|t| t.name == "other-qa")
+        .unwrap()
+        .id;
+    for n in 10..20u8 {
+        let s = NewUiSession {
+            token_id: other_id,
+            ..session(n, "2026-12-16T05:00:00.000Z")
+        };
+        assert!(repo.insert_ui_session(s, at, 4, 2).await.unwrap());
+    }
+    assert_eq!(found(1, at).await.as_deref(), Some("csrf-1"));
+    assert_eq!(found(4, at).await.as_deref(), Some("csrf-4"));
+    assert_eq!(found(18, at).await.as_deref(), Some("csrf-18"));
+    assert_eq!(found(19, at).await.as_deref(), Some("csrf-19"));
+    assert_eq!(found(17, at).await, None, "its own oldest evicted");
+    app.token(gyrocal::auth::Role::Qa, "third-qa", None).await;
+    let third_id = app
+        .repo
+        .list_tokens()
+        .await
+        .unwrap()
+        .into_iter()
+        .find(|t| t.name == "third-qa")
+        .unwrap()
+        .id;
+    let refused = NewUiSession {
+        token_id: third_id,
+        ..session(30, "2026-12-16T09:00:00.000Z")
+    };
+    assert!(!repo.insert_ui_session(refused, at, 4, 2).await.unwrap());
+    assert_eq!(found(30, at).await, None);
+    assert_eq!(found(1, at).await.as_deref(), Some("csrf-1"));
     // The session carries its token; sign-out deletes it.
     let s = repo
         .ui_session(&format!("{:064x}", 4), at)

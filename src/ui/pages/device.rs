@@ -5,6 +5,7 @@ use super::super::chart::{self, Chart, Series};
 use super::super::layout::{self, num};
 use super::super::session::Viewer;
 use super::super::{UiState, error_page};
+use super::PageForm;
 use super::{
     admin_only, device_href, escape_path, form_from_session, limits_href, serial, station_href,
     version_href,
@@ -12,7 +13,6 @@ use super::{
 use crate::http::ApiError;
 use crate::service::dashboard::{device::device, no_version};
 use crate::store::Version;
-use axum::Form;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Redirect, Response};
@@ -165,6 +165,7 @@ pub async fn confirm(
 
 #[derive(Deserialize)]
 pub struct Confirmed {
+    #[serde(default)]
     csrf: String,
 }
 
@@ -174,7 +175,7 @@ pub async fn activate(
     viewer: Viewer,
     headers: HeaderMap,
     Path((raw, number)): Path<(String, i64)>,
-    Form(form): Form<Confirmed>,
+    PageForm(form): PageForm<Confirmed>,
 ) -> Response {
     let result = async {
         form_from_session(&viewer, &headers, &form.csrf)?;

@@ -6,13 +6,13 @@
 use super::super::layout;
 use super::super::session::Viewer;
 use super::super::{UiState, error_page};
+use super::PageForm;
 use super::{admin_only, form_from_session, limits_href};
 use crate::calib::acceptance::Limits;
 use crate::http::ApiError;
 use crate::service::Label;
 use crate::service::error::ServiceError;
 use crate::service::limits::StoredLimits;
-use axum::Form;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Redirect, Response};
@@ -347,7 +347,7 @@ pub async fn save(
     viewer: Viewer,
     headers: HeaderMap,
     Path(raw): Path<String>,
-    Form(sent): Form<Vec<(String, String)>>,
+    PageForm(sent): PageForm<Vec<(String, String)>>,
 ) -> Response {
     let result = async {
         let csrf = sent

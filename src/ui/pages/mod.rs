@@ -14,6 +14,30 @@ use crate::http::ApiError;
 use crate::http::extract::Serial;
 use axum::http::HeaderMap;
 
+/// A dashboard form body. A body that is not such a form is answered with the error page of
+/// its status (415, 422, ...), never axum's plain-text rejection; every form's `csrf` field is
+/// `#[serde(default)]`, so a post without it reaches [`form_from_session`] and gets the 403
+/// page.
+pub struct PageForm<T>(pub T);
+
+impl<T, S> axum::extract::FromRequest<S> for PageForm<T>
+where
+    T: serde::de::DeserializeOwned,
+    S: Send + Sync,
+{
+    type Rejection = axum::response::Response;
+
+    async fn from_request(req: axum::extract::Request, state: &S) -> Result<Self, Self::Rejection> {
+        match axum::Form::<T>::from_request(req, state).await {
+            Ok(axum::Form(value)) => Ok(PageForm(value)),
+            Err(rejection) => Err(super::error_page(ApiError::Rejection {
+                status: rejection.status(),
+                detail: rejection.body_text(),
+            })),
+        }
+    }
+}
+
 /// A serial number from the path, checked as the API checks it.
 pub fn serial(raw: &str) -> Result<Serial, ApiError> {
     crate::http::extract::serial(raw)

@@ -3,13 +3,15 @@
 use super::super::UiState;
 use super::super::layout;
 use super::super::session::{self, Viewer, cookie};
-use crate::auth::Role;
-use axum::Form;
-use axum::extract::State;
-use axum::http::{HeaderMap, StatusCode, header};
+use super::PageForm;
+use crate::service::signin::{FULL_RETRY_AFTER_S, LimitedBy, MAX_SESSIONS, SignInOutcome};
+use axum::Extension;
+use axum::extract::{ConnectInfo, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Redirect, Response};
 use maud::html;
 use serde::Deserialize;
+use std::net::SocketAddr;
 
 fn render(status: StatusCode, message: Option<&str>) -> Response {
     layout::public(
@@ -36,13 +38,16 @@ pub async fn form() -> Response {
 
 #[derive(Deserialize)]
 pub struct SignIn {
+    /// Missing: an empty token, refused as unknown (not the form extractor's plain 422).
+    #[serde(default)]
     token: String,
 }
 
 pub async fn sign_in(
     State(ui): State<UiState>,
     headers: HeaderMap,
-    Form(form): Form<SignIn>,
+    peer: Option<Extension<ConnectInfo<SocketAddr>>>,
+    PageForm(form): PageForm<SignIn>,
 ) -> Response {
     if !session::same_origin(&headers) {
         return render(
@@ -50,29 +55,58 @@ pub async fn sign_in(
             Some("The form came from another site."),
         );
     }
-    let token = form.token.trim();
-    let caller = match ui.app.service.authenticate(token).await {
-        Ok(c) => c,
+    let client = peer.map(|Extension(ConnectInfo(addr))| addr.ip());
+    let outcome = match ui.app.service.sign_in(form.token.trim(), client).await {
+        Ok(outcome) => outcome,
         Err(e) => return super::super::error_page(e.into()),
     };
-    let Some(caller) = caller else {
-        return render(
-            StatusCode::UNAUTHORIZED,
-            Some("That token is unknown or revoked."),
-        );
-    };
-    if !matches!(caller.role, Role::Qa | Role::Admin) {
-        return render(
-            StatusCode::FORBIDDEN,
-            Some(&format!(
-                "A {} token cannot sign in to the dashboard; use a qa or admin token.",
-                caller.role
-            )),
-        );
-    }
-    let (id, _csrf) = match ui.app.service.open_dashboard_session(&caller).await {
-        Ok(session) => session,
-        Err(e) => return super::super::error_page(e.into()),
+    let (id, caller) = match outcome {
+        SignInOutcome::Opened { id, caller } => (id, caller),
+        SignInOutcome::UnknownToken => {
+            return render(
+                StatusCode::UNAUTHORIZED,
+                Some("That token is unknown or revoked."),
+            );
+        }
+        SignInOutcome::RoleRefused(role) => {
+            return render(
+                StatusCode::FORBIDDEN,
+                Some(&format!(
+                    "A {role} token cannot sign in to the dashboard; use a qa or admin token."
+                )),
+            );
+        }
+        SignInOutcome::Limited { per, retry_after_s } => {
+            let what = match per {
+                LimitedBy::Address => "from this address",
+                LimitedBy::Token => "with this token",
+            };
+            tracing::warn!(per = ?per, retry_after_s, "dashboard sign-in rate-limited");
+            return with_retry_after(
+                render(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    Some(&format!(
+                        "Too many sign-ins {what}; try again in {retry_after_s} s."
+                    )),
+                ),
+                retry_after_s,
+            );
+        }
+        SignInOutcome::Full => {
+            tracing::warn!(
+                max = MAX_SESSIONS,
+                "dashboard sign-in refused: every session slot is taken"
+            );
+            return with_retry_after(
+                render(
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    Some(&format!(
+                        "The dashboard keeps at most {MAX_SESSIONS} sessions and has them all; try again later."
+                    )),
+                ),
+                FULL_RETRY_AFTER_S,
+            );
+        }
     };
     tracing::info!(actor = %caller.name, "dashboard sign-in");
     (
@@ -82,8 +116,16 @@ pub async fn sign_in(
         .into_response()
 }
 
+fn with_retry_after(mut response: Response, seconds: u64) -> Response {
+    response
+        .headers_mut()
+        .insert(header::RETRY_AFTER, HeaderValue::from(seconds));
+    response
+}
+
 #[derive(Deserialize)]
 pub struct SignOut {
+    #[serde(default)]
     csrf: String,
 }
 
@@ -91,7 +133,7 @@ pub async fn sign_out(
     State(ui): State<UiState>,
     viewer: Viewer,
     headers: HeaderMap,
-    Form(form): Form<SignOut>,
+    PageForm(form): PageForm<SignOut>,
 ) -> Response {
     if !session::csrf_ok(&viewer, &form.csrf) || !session::same_origin(&headers) {
         return super::super::error_page(crate::http::ApiError::Forbidden(
