@@ -114,3 +114,93 @@ pub(super) fn signed_binary(
     bytes.extend_from_slice(&signature);
     Ok(bytes)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::fit::fit;
+    use crate::calib::settings::FitSettings;
+    use crate::calib::simulator::{DeviceModel, SessionPlan, simulate};
+    use crate::calib::steps::from_samples;
+    use crate::service::cache::CachedActive;
+    use crate::signing::{Keypair, VerifyError, verify_binary};
+    use crate::store::{ActiveVersion, AxisRms};
+
+    fn version(rejected: bool) -> Version {
+        let plan = SessionPlan {
+            samples_per_step: 50,
+            ..SessionPlan::default()
+        };
+        let steps = from_samples(simulate(&DeviceModel::paper(), &plan));
+        let set = fit(&steps, &FitSettings::default()).unwrap().coefficients;
+        let rms = AxisRms {
+            rms_raw_dps: 1.0,
+            rms_stage1_dps: 0.1,
+            rms_stage2_dps: 0.05,
+            reduction_pct: 50.0,
+        };
+        Version {
+            serial: "SIGN-1".into(),
+            version: 3,
+            session_id: 1,
+            created_at: "2026-12-24T00:00:00.000Z".into(),
+            created_by: "test".into(),
+            active: !rejected,
+            algorithm_version: set.algorithm_version.clone(),
+            coefficients_json: serde_json::to_string(&set).unwrap(),
+            rms: [rms; 3],
+            rejected_reasons: rejected.then(|| vec!["axis x: stage-2 RMS too large".into()]),
+        }
+    }
+
+    #[test]
+    fn only_an_accepted_version_is_signed_and_a_rejected_one_only_zeroed() {
+        let key = Keypair::generate().unwrap();
+        let accepted = version(false);
+        let signed = signed_binary(Accepted::of(&accepted).unwrap(), &key).unwrap();
+        assert_eq!(
+            verify_binary(&key.public_key(), &signed).unwrap().version,
+            3
+        );
+
+        let rejected = version(true);
+        let Err(refused) = Accepted::of(&rejected) else {
+            panic!("a rejected version is not Accepted");
+        };
+        let unsigned = unsigned_binary(refused.0).unwrap();
+        // The same canonical bytes, the signature all zeros: decodable, never accepted.
+        assert_eq!(unsigned[..unsigned.len() - 64], signed[..signed.len() - 64]);
+        assert!(unsigned[unsigned.len() - 64..].iter().all(|&b| b == 0));
+        assert_eq!(
+            verify_binary(&key.public_key(), &unsigned),
+            Err(VerifyError::Unsigned)
+        );
+        assert!(crate::firmware::decode(&unsigned).is_ok());
+    }
+
+    #[test]
+    fn the_device_fetch_refuses_to_render_a_rejected_active_version() {
+        let key = Keypair::generate().unwrap();
+        // What only corrupt data could hold (the store never activates a rejected version).
+        let mut v = version(true);
+        v.active = true;
+        let e = CachedActive::render(
+            &ActiveVersion {
+                version: v,
+                generation: 1,
+            },
+            &key,
+        )
+        .err()
+        .expect("refused");
+        assert!(e.to_string().contains("never signed"), "{e}");
+        let ok = CachedActive::render(
+            &ActiveVersion {
+                version: version(false),
+                generation: 1,
+            },
+            &key,
+        );
+        assert!(ok.is_ok());
+    }
+}

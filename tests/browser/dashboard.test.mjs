@@ -534,6 +534,86 @@ test("an admin sets limits on the limits page; the API returns them and a later 
   await page.context().close();
 });
 
+test("a rejected version: a Rejection report, reasons first, REJECTED on screen and in print, and an unsigned binary", async () => {
+  // GYRO-L0's only version, rejected by the limits the test above set.
+  const page = await signedIn("admin");
+  await page.goto(base + "/ui/devices/GYRO-L0/versions/1");
+  await page.locator("#rejected-banner").waitFor();
+  assert.equal(await page.getByRole("link", { name: "signed binary", exact: true }).count(), 0);
+  const bin = await page.evaluate(async (u) => {
+    const r = await fetch(u);
+    const bytes = new Uint8Array(await r.arrayBuffer());
+    return { status: r.status, disposition: r.headers.get("content-disposition"),
+      zeroed: bytes.slice(-64).every((b) => b === 0), magic: String.fromCharCode(...bytes.slice(0, 4)) };
+  }, base + "/ui/devices/GYRO-L0/versions/1/coefficients.bin");
+  assert.deepEqual(bin, { status: 200, disposition: 'attachment; filename="GYRO-L0-v1-REJECTED-unsigned.bin"',
+    zeroed: true, magic: "GYRO" });
+  await page.getByRole("link", { name: "Rejection report" }).click();
+  await page.getByRole("heading", { name: "Rejection report" }).waitFor();
+  assert.equal(await page.getByText("Calibration certificate").count(), 0);
+  assert.equal(await page.getByText(/Devices receive/).count(), 0);
+  // The reasons come before everything else of the version.
+  const first = await page.evaluate(() => {
+    const reasons = document.getElementById("reasons");
+    const serial = document.getElementById("cert-serial");
+    return Boolean(reasons.compareDocumentPosition(serial) & Node.DOCUMENT_POSITION_FOLLOWING);
+  });
+  assert.ok(first, "the reasons first");
+  assert.match(await page.locator("#reasons").innerText(), /max_rms_stage2_dps/);
+  const watermark = () => page.evaluate(() => {
+    const w = document.querySelector(".watermark");
+    const style = getComputedStyle(w);
+    const mark = getComputedStyle(w, "::before");
+    return { display: style.display, position: style.position, content: mark.content,
+      visible: mark.color !== "rgba(0, 0, 0, 0)" && Number(mark.fontSize.replace("px", "")) >= 100 };
+  });
+  assert.deepEqual(await watermark(), { display: "flex", position: "fixed", content: '"REJECTED"', visible: true });
+  await axe(page);
+  await shot(page, "rejection-report");
+  // In print: the watermark stays (fixed: on every page), the navigation goes.
+  await page.emulateMedia({ media: "print" });
+  assert.deepEqual(await watermark(), { display: "flex", position: "fixed", content: '"REJECTED"', visible: true });
+  assert.equal(await page.locator("header.top").isVisible(), false);
+  const pdf = path.join(OUT, "rejection-report.pdf");
+  await page.pdf({ path: pdf, format: "A4" });
+  const pages = (readFileSync(pdf, "latin1").match(/\/Type\s*\/Page(?!s)/g) || []).length;
+  assert.ok(pages >= 1 && pages <= 2, `${pages} pages`);
+  await page.emulateMedia({ media: "screen" });
+  clean(page);
+  await page.context().close();
+});
+
+test("Swagger UI at /docs renders under its Content-Security-Policy with no violation", async () => {
+  const context = await browser.newContext();
+  const page = await context.newPage();
+  const problems = [];
+  page.on("console", (m) => { if (m.type() === "error") problems.push("console: " + m.text()); });
+  page.on("pageerror", (e) => problems.push("page error: " + e.message));
+  page.on("requestfailed", (r) => problems.push("failed: " + r.url()));
+  // Injected through the DevTools protocol, which the page's CSP does not govern.
+  await page.addInitScript(() => {
+    window.__violations = [];
+    document.addEventListener("securitypolicyviolation", (e) =>
+      window.__violations.push(`${e.violatedDirective} ${e.blockedURI}`));
+  });
+  const response = await page.goto(base + "/docs/");
+  const csp = response.headers()["content-security-policy"];
+  assert.match(csp, /script-src 'self'/);
+  assert.match(csp, /frame-ancestors 'none'/);
+  await page.locator(".swagger-ui .info .title").getByText("gyrocal").waitFor();
+  // Every operation of the spec is drawn.
+  const spec = await (await fetch(base + "/api/v1/openapi.json")).json();
+  const operations = Object.values(spec.paths).reduce((n, item) => n + Object.keys(item).length, 0);
+  await page.waitForFunction((n) => document.querySelectorAll(".opblock").length === n, operations);
+  // Open one and read its description, signing statement included.
+  await page.locator("#operations-coefficients-active .opblock-summary").first().click();
+  await page.locator("#operations-coefficients-active").getByText(/Signing: signed/).waitFor();
+  await shot(page, "docs");
+  assert.deepEqual(await page.evaluate(() => window.__violations), [], "CSP violations");
+  assert.deepEqual(problems, [], "console errors or failed requests");
+  await context.close();
+});
+
 test("a qa session sees the limits but no form, and its forged post is refused", async () => {
   const page = await signedIn("qa");
   await page.goto(base + `/ui/models/${LIMITED}/limits`);
