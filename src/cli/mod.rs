@@ -43,7 +43,8 @@ pub enum Command {
     /// Judge a coefficient set on another session (held-out evaluation).
     Evaluate(Deferred<evaluate::EvaluateArgs>),
     /// Run the calibration service (HTTP API over a SQLite or PostgreSQL database).
-    Serve(Deferred<serve::ServeArgs>),
+    // Boxed: its many flags would make every command's value as large.
+    Serve(Box<Deferred<serve::ServeArgs>>),
     /// Print the service's OpenAPI document.
     Openapi(Deferred<openapi::OpenapiArgs>),
     /// Copy the database consistently while the service runs (SQLite VACUUM INTO).
@@ -66,7 +67,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Fit(Deferred(args)) => fit::run(&args, stdout()),
         Command::Apply(Deferred(args)) => apply::run(&args, stdout()),
         Command::Evaluate(Deferred(args)) => evaluate::run(&args, stdout()),
-        Command::Serve(Deferred(args)) => serve::run(&args),
+        Command::Serve(args) => serve::run(&args.0),
         Command::Openapi(Deferred(args)) => openapi::run(&args, stdout()),
         Command::Backup(Deferred(args)) => backup::run(&args, stdout()),
         Command::Token(Deferred(args)) => token::run(&args, stdout()),

@@ -1,6 +1,8 @@
 use super::CliError;
 use crate::server::{ConnectionLimits, ServerConfig, serve};
 use crate::service::inflight::UploadLimits;
+use crate::service::rate_limit::RateLimit;
+use crate::service::signin::{SIGNIN_PER_ADDRESS, SIGNIN_PER_TOKEN, SignInRates};
 use clap::Args;
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -73,6 +75,18 @@ pub struct ServeArgs {
     /// Time a body has before the minimum rate applies.
     #[arg(long, env = "GYROCAL_BODY_RATE_GRACE", default_value = "10s", value_parser = humantime::parse_duration)]
     pub body_rate_grace: Duration,
+    /// Dashboard sign-in attempts from one client address (an IPv6 /64) allowed at once.
+    #[arg(long, env = "GYROCAL_SIGNIN_ADDRESS_BURST", default_value_t = crate::service::signin::SIGNIN_PER_ADDRESS.burst, value_parser = positive_u32)]
+    pub signin_address_burst: u32,
+    /// Then one more attempt from the address per this many seconds.
+    #[arg(long, env = "GYROCAL_SIGNIN_ADDRESS_INTERVAL", value_name = "SECONDS", default_value = "2", value_parser = seconds)]
+    pub signin_address_interval: Duration,
+    /// Dashboard sign-ins with one token allowed at once.
+    #[arg(long, env = "GYROCAL_SIGNIN_TOKEN_BURST", default_value_t = crate::service::signin::SIGNIN_PER_TOKEN.burst, value_parser = positive_u32)]
+    pub signin_token_burst: u32,
+    /// Then one more sign-in with the token per this many seconds.
+    #[arg(long, env = "GYROCAL_SIGNIN_TOKEN_INTERVAL", value_name = "SECONDS", default_value = "6", value_parser = seconds)]
+    pub signin_token_interval: Duration,
     /// Log format: human-readable text or one JSON object per line.
     #[arg(long, env = "GYROCAL_LOG_FORMAT", value_enum, default_value_t = crate::http::observability::LogFormat::Text)]
     pub log_format: crate::http::observability::LogFormat,
@@ -101,6 +115,16 @@ fn seconds(s: &str) -> Result<Duration, String> {
     }
 }
 
+fn positive_u32(s: &str) -> Result<u32, String> {
+    match s.parse::<u32>() {
+        Ok(n) if n > 0 => Ok(n),
+        _ => Err(format!(
+            "{s:?} is not a whole number from 1 to {}",
+            u32::MAX
+        )),
+    }
+}
+
 fn positive(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
         Ok(n) if n > 0 => Ok(n),
@@ -122,6 +146,18 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         config.http_threads = n.max(1);
     }
     config.connections = args.connection_limits();
+    config.signin = SignInRates {
+        per_address: RateLimit {
+            burst: args.signin_address_burst,
+            interval: args.signin_address_interval,
+            ..SIGNIN_PER_ADDRESS
+        },
+        per_token: RateLimit {
+            burst: args.signin_token_burst,
+            interval: args.signin_token_interval,
+            ..SIGNIN_PER_TOKEN
+        },
+    };
     config.uploads = UploadLimits {
         inflated_limit: args.inflated_limit,
         inflight_bytes: args.inflight_bytes,
@@ -159,6 +195,15 @@ mod tests {
         assert_eq!(
             cli.serve.database_wait,
             crate::store::postgres::DEFAULT_STARTUP_WAIT
+        );
+        let s = &cli.serve;
+        assert_eq!(
+            (s.signin_address_burst, s.signin_address_interval),
+            (SIGNIN_PER_ADDRESS.burst, SIGNIN_PER_ADDRESS.interval)
+        );
+        assert_eq!(
+            (s.signin_token_burst, s.signin_token_interval),
+            (SIGNIN_PER_TOKEN.burst, SIGNIN_PER_TOKEN.interval)
         );
     }
 

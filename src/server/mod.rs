@@ -78,6 +78,8 @@ pub struct ServerConfig {
     pub connections: ConnectionLimits,
     /// Bounds on uploads in flight and the fit deadline.
     pub uploads: UploadLimits,
+    /// Dashboard sign-in attempts per client address and per token.
+    pub signin: crate::service::signin::SignInRates,
 }
 
 impl ServerConfig {
@@ -92,6 +94,7 @@ impl ServerConfig {
             database_wait: crate::store::postgres::DEFAULT_STARTUP_WAIT,
             connections: ConnectionLimits::default(),
             uploads: UploadLimits::default(),
+            signin: crate::service::signin::SignInRates::default(),
         }
     }
 
@@ -166,13 +169,16 @@ impl Server {
                 addr: config.listen,
                 source,
             })?;
-        let service = Arc::new(Service::new(
-            repo.clone(),
-            signing_key,
-            config.fit_workers,
-            &config.uploads,
-            config.body_limit,
-        ));
+        let service = Arc::new(
+            Service::new(
+                repo.clone(),
+                signing_key,
+                config.fit_workers,
+                &config.uploads,
+                config.body_limit,
+            )
+            .with_signin_rates(&config.signin),
+        );
         let state = AppState::new(service, config.body_limit, config.uploads.clone());
         let mut connections = config.connections.clone();
         connections.max_connections =

@@ -45,18 +45,40 @@ pub const SIGNIN_PER_TOKEN: RateLimit = RateLimit {
 /// `Retry-After` of a sign-in refused because [`MAX_SESSIONS`] are kept.
 pub const FULL_RETRY_AFTER_S: u64 = 60;
 
+/// The sign-in rate limits of a server (`gyrocal serve --signin-*`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SignInRates {
+    pub per_address: RateLimit,
+    pub per_token: RateLimit,
+}
+
+impl Default for SignInRates {
+    fn default() -> Self {
+        SignInRates {
+            per_address: SIGNIN_PER_ADDRESS,
+            per_token: SIGNIN_PER_TOKEN,
+        }
+    }
+}
+
 /// The sign-in limiters of one server.
 pub struct SignInLimits {
     per_address: Limiter<IpAddr>,
     per_token: Limiter<i64>,
 }
 
+impl SignInLimits {
+    pub fn new(rates: &SignInRates) -> Self {
+        SignInLimits {
+            per_address: Limiter::new(rates.per_address),
+            per_token: Limiter::new(rates.per_token),
+        }
+    }
+}
+
 impl Default for SignInLimits {
     fn default() -> Self {
-        SignInLimits {
-            per_address: Limiter::new(SIGNIN_PER_ADDRESS),
-            per_token: Limiter::new(SIGNIN_PER_TOKEN),
-        }
+        Self::new(&SignInRates::default())
     }
 }
 
@@ -109,6 +131,12 @@ fn random_hex() -> ServiceResult<String> {
 }
 
 impl Service {
+    /// The service with these sign-in rate limits instead of the defaults.
+    pub fn with_signin_rates(mut self, rates: &SignInRates) -> Self {
+        self.signin_limits = SignInLimits::new(rates);
+        self
+    }
+
     /// A sign-in with `token` from `client` (the peer address; `None` when unknown, which is
     /// counted as one address): rate-limited, authenticated, a `qa` or `admin` token, then a
     /// session.

@@ -5,7 +5,7 @@
 //! `nosniff`; `/docs` carries its Content-Security-Policy (tests/browser/dashboard.test.mjs
 //! renders Swagger UI under it in chromium).
 
-use crate::support::{TestApp, session_csv, spawn_app};
+use crate::support::{Served, TestApp, create_token_cli, session_csv, spawn_app, test_database};
 use gyrocal::auth::Role;
 use gyrocal::service::signin::{SIGNIN_PER_ADDRESS, SIGNIN_PER_TOKEN};
 use reqwest::StatusCode;
@@ -76,6 +76,7 @@ async fn a_qa_tokens_sign_in_flood_is_refused_with_429_and_does_not_sign_the_adm
     let qa = app.token(Role::Qa, "flood-qa", None).await;
     let attempts = 1_000;
     let (mut opened, mut limited) = (0, 0);
+    let started = std::time::Instant::now();
     for _ in 0..attempts {
         let r = sign_in_with(&app, &client, &qa).await;
         match r.status() {
@@ -93,11 +94,13 @@ async fn a_qa_tokens_sign_in_flood_is_refused_with_429_and_does_not_sign_the_adm
             other => panic!("sign-in answered {other}"),
         }
     }
-    // Only the token's burst got through (the address had the admin's one sign-in too); a
-    // clock tick may refill one more, no more in this time.
+    // Only the token's burst got through, and what its bucket refilled while the flood ran
+    // (one per interval: none when the flood takes under 6 s, as it does here).
+    let refilled = started.elapsed().as_secs_f64() / SIGNIN_PER_TOKEN.interval.as_secs_f64();
+    let most = SIGNIN_PER_TOKEN.burst as usize + refilled.ceil() as usize;
     assert!(
-        opened >= SIGNIN_PER_TOKEN.burst as usize && opened <= SIGNIN_PER_TOKEN.burst as usize + 2,
-        "{opened} sign-ins opened"
+        opened >= SIGNIN_PER_TOKEN.burst as usize && opened <= most,
+        "{opened} sign-ins opened (at most {most})"
     );
     assert_eq!(opened + limited, attempts);
     // The admin is still signed in.
@@ -270,4 +273,38 @@ async fn downloads_are_nosniff_and_no_store_assets_nosniff_and_docs_carry_a_csp(
     // No inline script, which the policy would block.
     assert!(!html.contains("<script>") && html.contains("<script src="));
     app.stop().await;
+}
+
+#[tokio::test]
+async fn the_sign_in_limits_are_set_by_serve_flags() {
+    let dir = tempfile::TempDir::new().unwrap();
+    let database = test_database(dir.path()).await;
+    let qa = create_token_cli(&database, "qa", "flag-qa");
+    let server = Served::start_in(
+        dir.path(),
+        &database,
+        &[
+            "--signin-token-burst",
+            "2",
+            "--signin-token-interval",
+            "3600",
+        ],
+    )
+    .await;
+    let client = no_redirects();
+    let sign_in = || {
+        client
+            .post(server.url("/ui/login"))
+            .header(CONTENT_TYPE, "application/x-www-form-urlencoded")
+            .body(format!("token={qa}"))
+            .send()
+    };
+    for _ in 0..2 {
+        assert_eq!(sign_in().await.unwrap().status(), StatusCode::SEE_OTHER);
+    }
+    let r = sign_in().await.unwrap();
+    assert_eq!(r.status(), StatusCode::TOO_MANY_REQUESTS);
+    // An hour's interval: the next one is an hour away.
+    let wait: u64 = header(&r, RETRY_AFTER).unwrap().parse().unwrap();
+    assert!((3590..=3600).contains(&wait), "Retry-After {wait}");
 }

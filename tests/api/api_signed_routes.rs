@@ -40,6 +40,9 @@ const WALKED_API: &[&str] = &[
 
 /// The dashboard files and pages of a version this test walks (the last path segment).
 const WALKED_VERSION_LINKS: &[&str] = &["certificate", "coefficients.json", "coefficients.bin"];
+/// What else the dashboard links under a version: the activation (its confirmation page and
+/// form, no set) and the comparison (figures, no set).
+const OTHER_VERSION_LINKS: &[&str] = &["activate", "compare"];
 
 /// Schemas whose presence in a response means it carries a version (or part of one).
 const VERSION_SCHEMAS: &[&str] = &["VersionStatus", "CoefficientSetDoc", "SignatureDoc"];
@@ -363,6 +366,23 @@ async fn every_route_that_returns_a_set_signs_it_only_when_it_passed_its_limits(
         let url = app.url(&path);
         async move { client.get(url).header(COOKIE, cookie).send().await.unwrap() }
     };
+    // Every link the device page has under a version is one walked here or one without a set.
+    let r = get(format!("/ui/devices/{SERIAL}")).await;
+    assert_eq!(r.status(), 200);
+    let device_page = r.text().await.unwrap();
+    for href in hrefs(&device_page) {
+        let Some(rest) = href.strip_prefix(&format!("/ui/devices/{SERIAL}/versions/")) else {
+            continue;
+        };
+        let tail = rest.split_once('/').map_or("", |(_, t)| t);
+        let tail = tail.split('?').next().unwrap_or("");
+        assert!(
+            tail.is_empty()
+                || WALKED_VERSION_LINKS.contains(&tail)
+                || OTHER_VERSION_LINKS.contains(&tail),
+            "the device page links {href}, which this test does not walk"
+        );
+    }
     for (n, status) in statuses {
         let base = format!("/ui/devices/{SERIAL}/versions/{n}");
         let r = get(base.clone()).await;
