@@ -6,8 +6,9 @@
 //!
 //! Only `qa` and `admin` tokens may sign in. A session lasts [`SESSION_TTL`] and ends at sign-out;
 //! the token behind it is read again with the session on every page, so revoking it ends the
-//! session at once. At most [`MAX_SESSIONS`] sessions are kept: those closest to expiry are
-//! dropped for a new one.
+//! session at once. Sessions are capped per token (a sign-in evicts only its own token's oldest)
+//! and in all, and sign-in is rate-limited per address and per token
+//! ([`crate::service::signin`]).
 
 use super::UiState;
 use crate::auth::Role;
