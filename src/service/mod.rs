@@ -16,8 +16,10 @@ pub mod inflight;
 pub mod limits;
 pub mod metrics;
 pub mod qa;
+pub mod rate_limit;
 pub mod refit;
 pub mod sessions;
+pub mod signable;
 pub mod signin;
 pub mod tokens;
 pub mod upload;
@@ -45,12 +47,15 @@ pub struct Service {
     inflight: BodyBudget,
     /// The largest inflated session of a gzip body, bytes.
     inflated_limit: u64,
-    /// Signs every coefficient set a device fetches.
+    /// Signs accepted coefficient sets, and nothing else: reached only through
+    /// [`Service::sign`], which takes a [`signable::Accepted`] version.
     signing_key: Arc<Keypair>,
     /// Bearer-token lookups, cached briefly.
     tokens: tokens::TokenCache,
     /// Cache loads, one per device at a time ([`crate::turns`]).
     loads: crate::turns::Turns,
+    /// Dashboard sign-in attempts, per address and per token ([`signin`]).
+    signin_limits: signin::SignInLimits,
 }
 
 impl Service {
@@ -72,6 +77,7 @@ impl Service {
             signing_key,
             tokens: tokens::TokenCache::new(tokens::TOKEN_CACHE_TTL),
             loads: crate::turns::Turns::default(),
+            signin_limits: signin::SignInLimits::default(),
         }
     }
 
@@ -90,10 +96,6 @@ impl Service {
 
     pub fn inflight(&self) -> &BodyBudget {
         &self.inflight
-    }
-
-    pub fn signing_key(&self) -> &Keypair {
-        &self.signing_key
     }
 
     /// The signed-body cache, for invalidations from outside the process (other replicas).
