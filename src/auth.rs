@@ -75,26 +75,10 @@ pub fn token_digest(token: &str) -> [u8; 32] {
 
 use crate::hex::encode as hex;
 
-/// Checks a token name (the audit trail's actor): 1 to 128 characters, no control characters,
-/// no bidirectional controls (the rule of every label, [`crate::service::values::Label`]).
-pub fn check_name(name: &str) -> Result<(), String> {
-    if name.trim().is_empty() || name.chars().count() > 128 {
-        return Err("a token name needs 1 to 128 characters".into());
-    }
-    if name.chars().any(char::is_control) {
-        return Err("a token name must not contain control characters".into());
-    }
-    if let Some(c) = name
-        .chars()
-        .find(|&c| crate::service::values::is_bidi_control(c))
-    {
-        return Err(format!(
-            "a token name must not contain U+{:04X}, a bidirectional control character, which \
-             can make it display as another name",
-            c as u32
-        ));
-    }
-    Ok(())
+/// A token name (the audit trail's actor) by the rule of every label
+/// ([`crate::service::values::Label`]), NFC-normalised: the name to store and compare.
+pub fn check_name(name: &str) -> Result<String, String> {
+    crate::service::values::normalise_label("the token name", name)
 }
 
 /// Which serial numbers a device token may read.

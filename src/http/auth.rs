@@ -120,6 +120,8 @@ pub static RULES: std::sync::LazyLock<Vec<Rule>> = std::sync::LazyLock::new(|| {
             "/api/v1/qa/stations/{station}/control",
             Roles(QA),
         ),
+        r(Method::GET, "/api/v1/models", Roles(QA)),
+        r(Method::PUT, "/api/v1/models/{model}", Roles(ADMIN)),
         r(Method::GET, "/api/v1/models/{model}/limits", Roles(QA)),
         r(Method::PUT, "/api/v1/models/{model}/limits", Roles(ADMIN)),
         r(

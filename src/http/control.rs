@@ -19,10 +19,7 @@ pub fn router() -> OpenApiRouter<AppState> {
 #[into_params(parameter_in = Query)]
 pub struct ControlParams {
     /// The model charted (default: the model of the station's most recent version).
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[param(max_length = 128)]
     pub model: Option<String>,
     /// Points (the first ones) the centre line and limits come from: 5 to 200, default 20.
     #[param(minimum = 5, maximum = 200)]
@@ -40,7 +37,7 @@ pub struct ControlParams {
 /// z above 4 is drifting).
 #[utoipa::path(get, path = "/qa/stations/{station}/control", tag = "qa",
     params(
-        ("station" = String, Path, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$", description = "Station name, as uploads give it"),
+        ("station" = String, Path, max_length = 128, description = "Station name, as uploads give it"),
         ControlParams
     ),
     responses(

@@ -94,11 +94,7 @@ pub fn router() -> OpenApiRouter<AppState> {
 pub struct ModelDoc {
     /// The device's model or part number: 1 to 128 characters, no control or bidirectional
     /// control characters; matched exactly, case included.
-    #[schema(
-        min_length = 1,
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[schema(min_length = 1, max_length = 128)]
     pub model: String,
 }
 

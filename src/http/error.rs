@@ -59,6 +59,9 @@ pub enum ApiError {
     UnsupportedMediaType(String),
     #[error("{0}")]
     Unfittable(String),
+    /// A model name no admin registered: 422, nothing written; the detail names the closest.
+    #[error("{0}")]
+    UnregisteredModel(String),
     #[error("{0}")]
     Unavailable(String),
     /// An `Idempotency-Key` this caller used before for other bytes: 422, nothing written.
@@ -97,6 +100,7 @@ impl From<ServiceError> for ApiError {
             ServiceError::SessionTooLarge(m) => ApiError::PayloadTooLarge(m),
             ServiceError::Unfittable(m) => ApiError::Unfittable(m),
             ServiceError::NotFound(m) => ApiError::NotFound(m),
+            ServiceError::UnregisteredModel(m) => ApiError::UnregisteredModel(m),
             ServiceError::IdempotencyKeyReused(m) => ApiError::IdempotencyKeyReused(m),
             ServiceError::Busy {
                 detail,
@@ -115,9 +119,9 @@ impl From<ServiceError> for ApiError {
 /// How a store error is shown: its status, slug and title, and the detail.
 fn store_parts(e: &StoreError) -> (StatusCode, &'static str, &'static str) {
     match e {
-        StoreError::Conflict(_) | StoreError::ModelConflict { .. } => {
-            (StatusCode::CONFLICT, "conflict", "Conflict")
-        }
+        StoreError::Conflict(_)
+        | StoreError::ModelConflict { .. }
+        | StoreError::LookAlike { .. } => (StatusCode::CONFLICT, "conflict", "Conflict"),
         StoreError::Busy(_) | StoreError::DeviceBusy { .. } | StoreError::Unreachable(_) => (
             StatusCode::SERVICE_UNAVAILABLE,
             "database-busy",
@@ -134,7 +138,7 @@ fn store_parts(e: &StoreError) -> (StatusCode, &'static str, &'static str) {
 fn store_detail(e: &StoreError) -> String {
     match e {
         StoreError::Conflict(m) => m.clone(),
-        e @ StoreError::ModelConflict { .. } => e.to_string(),
+        e @ (StoreError::ModelConflict { .. } | StoreError::LookAlike { .. }) => e.to_string(),
         // No connection of the pool came free, nor could a new one be made, in time: the
         // database server may be away as well as overloaded.
         StoreError::Busy(sqlx::Error::PoolTimedOut) => format!(
@@ -217,6 +221,11 @@ impl ApiError {
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "unfittable-session",
                 "The session cannot be fitted",
+            ),
+            UnregisteredModel(_) => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "unregistered-model",
+                "Unregistered model",
             ),
             Unavailable(_) => (
                 StatusCode::SERVICE_UNAVAILABLE,

@@ -418,7 +418,7 @@ pub fn declared_length(headers: &axum::http::HeaderMap) -> Option<u64> {
         .ok()
 }
 
-pub use crate::service::values::{LABEL_PATTERN, SERIAL_PATTERN, Serial, is_bidi_control};
+pub use crate::service::values::{SERIAL_PATTERN, Serial, label_pattern};
 
 /// Parses a path serial, reporting the rule broken as 400.
 pub fn serial(raw: &str) -> Result<Serial, ApiError> {

@@ -95,7 +95,7 @@ fn doc(stored: StoredLimits) -> ModelLimitsDoc {
 
 /// Get a model's acceptance limits.
 #[utoipa::path(get, path = "/models/{model}/limits", tag = "limits",
-    params(("model" = String, Path, min_length = 1, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$", description = "Device model or part number: 1 to 128 characters, no control or bidirectional control characters")),
+    params(("model" = String, Path, min_length = 1, max_length = 128, description = "Device model or part number")),
     responses(
         (status = 200, description = "The model's limits", body = ModelLimitsDoc),
         (status = 400, description = "Invalid model name", body = Problem, content_type = "application/problem+json"),
@@ -111,7 +111,7 @@ pub async fn get_limits(
 
 /// Set (replace) a model's acceptance limits. Later uploads and refits are judged by them.
 #[utoipa::path(put, path = "/models/{model}/limits", tag = "limits",
-    params(("model" = String, Path, min_length = 1, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$", description = "Device model or part number: 1 to 128 characters, no control or bidirectional control characters")),
+    params(("model" = String, Path, min_length = 1, max_length = 128, description = "Device model or part number")),
     request_body(content = LimitsDoc, content_type = "application/json"),
     responses(
         (status = 200, description = "The limits, now in force", body = ModelLimitsDoc),
@@ -136,7 +136,7 @@ pub async fn put_limits(
 /// Every change of a model's acceptance limits, newest first (the first is in force): who set
 /// which limits when. At most 1,000; empty if none were ever set.
 #[utoipa::path(get, path = "/models/{model}/limits/history", tag = "limits",
-    params(("model" = String, Path, min_length = 1, max_length = 128, pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$", description = "Device model or part number: 1 to 128 characters, no control or bidirectional control characters")),
+    params(("model" = String, Path, min_length = 1, max_length = 128, description = "Device model or part number")),
     responses(
         (status = 200, description = "The changes, newest first", body = Vec<ModelLimitsDoc>),
         (status = 400, description = "Invalid model name", body = Problem, content_type = "application/problem+json")

@@ -12,6 +12,7 @@ pub mod error;
 pub mod extract;
 pub mod health;
 pub mod limits;
+pub mod models;
 pub mod negotiate;
 pub mod observability;
 pub mod qa;
@@ -100,6 +101,7 @@ fn routers() -> OpenApiRouter<AppState> {
         .merge(qa::router())
         .merge(control::router())
         .merge(limits::router())
+        .merge(models::router())
         .merge(health::router())
         .merge(signing_key::router())
         .merge(tokens::router());
@@ -113,10 +115,43 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
     spec
 }
 
-/// What the spec says beyond the route attributes: access control, and the serial-number rule
-/// from the one constant the parser applies (utoipa's `pattern` takes only a literal).
+/// The parameters and request members that are labels ([`crate::service::Label`]): the spec
+/// states the label rule for each, from the one place it is written.
+const LABEL_PARAMETERS: [&str; 4] = ["station", "operator", "model", "revision"];
+const LABEL_MEMBERS: [(&str, &str); 2] = [("ModelDoc", "model"), ("FitOptions", "operator")];
+
+/// `schema` states the label rule: the pattern the parser's predicates make, and the rule in
+/// words after its own description.
+fn label_schema(schema: &mut utoipa::openapi::schema::Object) {
+    schema.pattern = Some(extract::label_pattern().to_string());
+}
+
+fn label_description(description: &mut Option<String>) {
+    let rule = format!("A label: {}.", crate::service::values::LABEL_RULE);
+    *description = Some(match description.take() {
+        Some(own) if own.ends_with('.') => format!("{own} {rule}"),
+        Some(own) if !own.is_empty() => format!("{own}. {rule}"),
+        _ => rule,
+    });
+}
+
+/// What the spec says beyond the route attributes: access control, and the serial-number and
+/// label rules from the one place the parser's are written (utoipa's `pattern` takes only a
+/// literal).
 fn document(spec: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::RefOr;
+    use utoipa::openapi::schema::Schema;
     auth::document(spec);
+    if let Some(components) = spec.components.as_mut() {
+        for (component, member) in LABEL_MEMBERS {
+            if let Some(RefOr::T(Schema::Object(object))) = components.schemas.get_mut(component)
+                && let Some(RefOr::T(Schema::Object(property))) = object.properties.get_mut(member)
+            {
+                label_schema(property);
+                label_description(&mut property.description);
+            }
+        }
+    }
     for item in spec.paths.paths.values_mut() {
         let ops = [
             &mut item.get,
@@ -134,6 +169,13 @@ fn document(spec: &mut utoipa::openapi::OpenApi) {
                     ))) = p.schema.as_mut()
                 {
                     schema.pattern = Some(extract::SERIAL_PATTERN.to_string());
+                }
+                if let RefOr::T(p) = p
+                    && LABEL_PARAMETERS.contains(&p.name.as_str())
+                    && let Some(RefOr::T(Schema::Object(schema))) = p.schema.as_mut()
+                {
+                    label_schema(schema);
+                    label_description(&mut p.description);
                 }
             }
         }

@@ -33,15 +33,9 @@ pub use crate::service::qa::{AxisSummary, Stats, SummaryGroup};
 #[into_params(parameter_in = Query)]
 pub struct QaFilter {
     pub serial: Option<String>,
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[param(max_length = 128)]
     pub model: Option<String>,
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[param(max_length = 128)]
     pub station: Option<String>,
     #[param(
         pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])(T([01][0-9]|2[0-3]):[0-5][0-9]:[0-5][0-9](\\.[0-9]{1,9})?(Z|[+-]([01][0-9]|2[0-3]):[0-5][0-9]))?$"

@@ -60,30 +60,18 @@ pub enum JoinsParam {
 #[into_params(parameter_in = Query)]
 pub struct UploadQuery {
     /// Test station that recorded the session.
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[param(max_length = 128)]
     pub station: Option<String>,
     /// Operator who ran it (session metadata; the audit actor is the token's name).
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[param(max_length = 128)]
     pub operator: Option<String>,
     /// Model or part number of the device, for a device that has none yet (it then keeps it).
     /// A device with a model is judged by its own model's limits: another value here is 409.
     /// Matched exactly, case included.
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[param(max_length = 128)]
     pub model: Option<String>,
     /// Hardware revision of the device.
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[param(max_length = 128)]
     pub revision: Option<String>,
     /// Fit stage 1 only on steps with |rate| <= this, deg/s (default: all steps).
     #[param(minimum = 0.001, maximum = 100000.0)]
@@ -130,10 +118,7 @@ pub struct FitOptions {
     #[serde(default, deserialize_with = "integral")]
     pub min_steps_per_segment: Option<usize>,
     /// Who asks for the refit (checked; the audit actor is the token's name).
-    #[schema(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[schema(max_length = 128)]
     pub operator: Option<String>,
 }
 

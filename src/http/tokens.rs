@@ -122,8 +122,10 @@ impl utoipa::PartialSchema for NewTokenDoc {
     fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
         let name = serde_json::json!({
             "type": "string", "minLength": 1, "maxLength": 128,
-            "pattern": crate::http::extract::LABEL_PATTERN,
-            "description": "1 to 128 characters, no control or bidirectional control characters; unique"
+            "pattern": crate::http::extract::label_pattern(),
+            "description": format!("{}; unique, and not a look-alike of another token's name \
+                (the same UTS #39 confusable skeleton, or lower-cased skeleton)",
+                crate::service::values::LABEL_RULE)
         });
         let shape = |roles: &[&str], extra: Option<(&str, serde_json::Value)>| {
             let mut properties = serde_json::json!({

@@ -37,6 +37,8 @@ impl Service {
         serial: &Serial,
         model: &Label,
     ) -> ServiceResult<Device> {
+        self.require_registered(caller, model.as_str(), super::models::Naming::ModelChange)
+            .await?;
         Ok(self
             .repo
             .set_model(serial.as_str(), model.as_str(), &caller.name)

@@ -23,6 +23,10 @@ pub enum ServiceError {
     Unfittable(String),
     #[error("{0}")]
     NotFound(String),
+    /// A model name that no admin registered (an upload's, a device's model change): nothing
+    /// written. The message names the closest registered models.
+    #[error("{0}")]
+    UnregisteredModel(String),
     /// An idempotency key this caller used before for other bytes; nothing was written.
     #[error("{0}")]
     IdempotencyKeyReused(String),

@@ -65,7 +65,8 @@ impl Service {
             .collect()
     }
 
-    /// Sets (replaces) a model's limits; later uploads and refits are judged by them.
+    /// Sets (replaces) a model's limits; later uploads and refits are judged by them. A model
+    /// not registered yet is registered with them, unless it looks like a registered one.
     pub async fn set_limits(
         &self,
         model: Label,
@@ -80,7 +81,11 @@ impl Service {
             updated_at: now_rfc3339(),
             updated_by: actor.to_string(),
         };
-        self.repo.set_limits(record.clone()).await?;
+        let name = record.model.clone();
+        let clash = super::models::clash_with(&name);
+        if self.repo.set_limits(record.clone(), &clash).await? {
+            tracing::info!(actor, model = %record.model, "model registered with its limits");
+        }
         Ok(StoredLimits { record, limits })
     }
 }

@@ -15,6 +15,7 @@ pub mod fit_pool;
 pub mod inflight;
 pub mod limits;
 pub mod metrics;
+pub mod models;
 pub mod qa;
 pub mod refit;
 pub mod sessions;
@@ -51,6 +52,8 @@ pub struct Service {
     tokens: tokens::TokenCache,
     /// Cache loads, one per device at a time ([`crate::turns`]).
     loads: crate::turns::Turns,
+    /// An upload naming an unregistered model registers it ([`models`]); off by default.
+    auto_register_models: bool,
 }
 
 impl Service {
@@ -72,6 +75,7 @@ impl Service {
             signing_key,
             tokens: tokens::TokenCache::new(tokens::TOKEN_CACHE_TTL),
             loads: crate::turns::Turns::default(),
+            auto_register_models: false,
         }
     }
 

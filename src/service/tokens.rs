@@ -183,7 +183,7 @@ impl<'r> Tokens<'r> {
             name,
             serial_prefix,
         } = request;
-        check_name(&name).map_err(ServiceError::Invalid)?;
+        let name = check_name(&name).map_err(ServiceError::Invalid)?;
         if serial_prefix.is_some() && role != Role::Device {
             return Err(ServiceError::Invalid(
                 "a serial prefix (--serial-prefix, serial_prefix) applies to device tokens only"
@@ -196,14 +196,18 @@ impl<'r> Tokens<'r> {
         };
         let token = generate_token()
             .map_err(|e| ServiceError::internal("no random numbers from the OS", e))?;
+        let clash = super::models::clash_with(&name);
         let record = self
             .repo
-            .insert_token(NewToken {
-                name,
-                role,
-                serial_prefix: scope.stored().map(str::to_string),
-                token_sha256: token_hash(&token),
-            })
+            .insert_token(
+                NewToken {
+                    name: name.clone(),
+                    role,
+                    serial_prefix: scope.stored().map(str::to_string),
+                    token_sha256: token_hash(&token),
+                },
+                &clash,
+            )
             .await?;
         Ok((token, record))
     }
@@ -224,11 +228,17 @@ impl<'r> Tokens<'r> {
     }
 
     /// Revokes the token named `name` (a running server stops accepting it within
-    /// [`TOKEN_CACHE_TTL`]); `NotFound` when there is none.
+    /// [`TOKEN_CACHE_TTL`]); `NotFound` when there is none. The name as given first, then its
+    /// NFC form: a token named before names were normalised keeps the name it was stored with.
     pub async fn revoke(&self, name: &str) -> ServiceResult<TokenRecord> {
-        self.repo
-            .revoke_token(name)
-            .await?
-            .ok_or_else(|| ServiceError::NotFound(format!("no token named {name:?}")))
+        if let Some(record) = self.repo.revoke_token(name).await? {
+            return Ok(record);
+        }
+        let normalised = check_name(name).ok().filter(|n| n != name);
+        match normalised {
+            Some(n) => self.repo.revoke_token(&n).await?,
+            None => None,
+        }
+        .ok_or_else(|| ServiceError::NotFound(format!("no token named {name:?}")))
     }
 }

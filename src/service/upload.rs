@@ -5,6 +5,7 @@
 use super::error::{ServiceError, ServiceResult};
 use super::fit::{JobBounds, ingest_and_fit, keep_raw};
 use super::inflight::Reservation;
+use super::models::Naming;
 use super::values::{FitParams, IdempotencyKey, Label, Serial};
 use super::{Caller, Service};
 use crate::ingest::SessionFormat;
@@ -113,7 +114,13 @@ impl Service {
                 .into());
             }
             (Some(device), _) => Some(device),
-            (None, request) => request,
+            (None, Some(request)) => {
+                // The model a new device gets, and that judges it: a registered one only.
+                self.require_registered(caller, &request, Naming::Upload)
+                    .await?;
+                Some(request)
+            }
+            (None, None) => None,
         };
         let limits = self.limits_of(judged_model.as_deref()).await?;
         // The body moves into the job, the one holder left once hashed: `keep_raw` can then

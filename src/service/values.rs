@@ -88,71 +88,13 @@ impl std::str::FromStr for Serial {
     }
 }
 
-/// The JSON Schema pattern of a [`Label`]: no control characters (C0, DEL, C1) and no
-/// bidirectional controls ([`is_bidi_control`]).
-pub const LABEL_PATTERN: &str =
-    "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$";
+mod label;
 
-/// The longest label, characters.
-pub const LABEL_MAX_CHARS: usize = 128;
-
-/// Unicode's Bidi_Control characters: the marks ALM, LRM and RLM (U+061C, U+200E, U+200F), the
-/// embeddings and overrides LRE, RLE, PDF, LRO, RLO (U+202A-U+202E) and the isolates LRI, RLI,
-/// FSI, PDI (U+2066-U+2069). In a label they make text display as other text (`st1` + RLO +
-/// `7` looks like another station in a report), and no station, operator or model name needs
-/// them.
-pub fn is_bidi_control(c: char) -> bool {
-    matches!(c, '\u{061C}' | '\u{200E}' | '\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}')
-}
-
-/// A free-text label (station, operator, model, revision): 1 to 128 characters, no control
-/// characters, no bidirectional controls.
-#[derive(Clone, Debug, PartialEq, Eq, Hash)]
-pub struct Label(String);
-
-impl Label {
-    /// The label `value` of the parameter `name`; an absent or empty value is no label.
-    pub fn parse(name: &str, value: Option<String>) -> Result<Option<Label>, ServiceError> {
-        match value {
-            None => Ok(None),
-            Some(v) if v.is_empty() => Ok(None),
-            Some(v) if v.chars().count() > LABEL_MAX_CHARS => Err(ServiceError::Invalid(format!(
-                "{name} is longer than {LABEL_MAX_CHARS} characters"
-            ))),
-            Some(v) if v.chars().any(char::is_control) => Err(ServiceError::Invalid(format!(
-                "{name} contains a control character"
-            ))),
-            Some(v) => match v.chars().find(|&c| is_bidi_control(c)) {
-                Some(c) => Err(ServiceError::Invalid(format!(
-                    "{name} contains U+{:04X}, a bidirectional control character, which can make \
-                     it display as other text",
-                    c as u32
-                ))),
-                None => Ok(Some(Label(v))),
-            },
-        }
-    }
-
-    /// A label that must be there (a model name in a path or body).
-    pub fn required(name: &str, value: String) -> Result<Label, ServiceError> {
-        Label::parse(name, Some(value))?
-            .ok_or_else(|| ServiceError::Invalid(format!("{name} is empty")))
-    }
-
-    pub fn as_str(&self) -> &str {
-        &self.0
-    }
-
-    pub fn into_string(self) -> String {
-        self.0
-    }
-}
-
-impl std::fmt::Display for Label {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
+pub use label::normalise as normalise_label;
+pub use label::{
+    CLOSEST_SHOWN, LABEL_MAX_CHARS, LABEL_RULE, Label, LookAlike, closest, label_pattern,
+    quoted_list,
+};
 
 /// The longest idempotency key, bytes.
 pub const IDEMPOTENCY_KEY_MAX_LEN: usize = 200;

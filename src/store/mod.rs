@@ -131,6 +131,18 @@ pub enum StoreError {
         device: Option<String>,
         request: Option<String>,
     },
+    /// A new name (a model, a token) that a reader could take for one that exists (the same
+    /// confusable skeleton, or the same when lower-cased): nothing written.
+    #[error(
+        "{what} {name:?} looks like the existing {what} {existing:?} (the same characters to a \
+         reader: the same UTS #39 confusable skeleton, or the same when lower-cased); use \
+         {existing:?}, or a name that cannot be taken for it"
+    )]
+    LookAlike {
+        what: &'static str,
+        name: String,
+        existing: String,
+    },
     /// The database is locked by another connection (SQLite: SQLITE_BUSY or SQLITE_LOCKED after
     /// the busy timeout; PostgreSQL: `lock_timeout` reached, a serialization failure or a
     /// deadlock), or no connection came free in time: try again later.
@@ -509,6 +521,21 @@ pub struct TokenRecord {
     pub revoked_at: Option<String>,
 }
 
+/// A registered device model.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ModelRecord {
+    pub name: String,
+    pub registered_at: String,
+    /// The token that registered it (`migration`: in use when models came to be registered).
+    pub registered_by: String,
+    /// Acceptance limits are set for it.
+    pub has_limits: bool,
+}
+
+/// Whether a new name must not stand beside an existing one (a look-alike): the domain's rule
+/// (`service::values::LookAlike`), which a write applies to every existing name under its lock.
+pub type Clash<'a> = &'a (dyn Fn(&str) -> bool + Send + Sync);
+
 /// The acceptance limits of a device model, as stored (JSON of `calib::acceptance::Limits`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ModelLimits {
@@ -618,12 +645,28 @@ pub trait Repository: Send + Sync + 'static {
     async fn audit(&self, serial: &str) -> StoreResult<Vec<AuditEvent>>;
     async fn limits(&self, model: &str) -> StoreResult<Option<ModelLimits>>;
     /// Sets (replaces) a model's limits and keeps the change (`model_limits_changes`), in one
-    /// transaction.
-    async fn set_limits(&self, limits: ModelLimits) -> StoreResult<()>;
+    /// transaction; registers the model first if it is not registered (refused as
+    /// [`StoreError::LookAlike`] if `clash` holds for a registered model). `true`: registered
+    /// now.
+    async fn set_limits(&self, limits: ModelLimits, clash: Clash<'_>) -> StoreResult<bool>;
+    /// Every registered model, by name.
+    async fn models(&self) -> StoreResult<Vec<ModelRecord>>;
+    /// The registered model `name`.
+    async fn model(&self, name: &str) -> StoreResult<Option<ModelRecord>>;
+    /// Registers `name` by `actor`, unless it is registered (then nothing changes); refused as
+    /// [`StoreError::LookAlike`] if `clash` holds for a registered model. The record, and
+    /// `true` if registered now.
+    async fn register_model(
+        &self,
+        name: &str,
+        actor: &str,
+        clash: Clash<'_>,
+    ) -> StoreResult<(ModelRecord, bool)>;
     /// The changes of a model's limits, newest first, at most `limit`.
     async fn limits_changes(&self, model: &str, limit: i64) -> StoreResult<Vec<ModelLimits>>;
-    /// Stores a token; a name already taken is a conflict.
-    async fn insert_token(&self, token: NewToken) -> StoreResult<TokenRecord>;
+    /// Stores a token; a name already taken is a conflict, and one for which `clash` holds
+    /// for an existing token's name is [`StoreError::LookAlike`].
+    async fn insert_token(&self, token: NewToken, clash: Clash<'_>) -> StoreResult<TokenRecord>;
     /// The token with this hash, revoked or not.
     async fn token_by_hash(&self, token_sha256: &str) -> StoreResult<Option<TokenRecord>>;
     async fn list_tokens(&self) -> StoreResult<Vec<TokenRecord>>;

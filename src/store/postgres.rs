@@ -24,10 +24,10 @@ use super::rows::{self, PriorRow, VERSION_COLUMNS};
 use super::sql;
 use super::writes::{self, Derived, audit_in};
 use super::{
-    ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
-    NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository, SessionMeta,
-    StoreError, StoreResult, TokenRecord, UiSession, UploadOutcome, Version, WRITE_BUSY_TIMEOUT,
-    YieldCount, now_rfc3339,
+    ActiveVersion, AuditEvent, CallerKey, Clash, Device, HistoryFilter, HistoryRow, ModelLimits,
+    ModelRecord, NewFit, NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository,
+    SessionMeta, StoreError, StoreResult, TokenRecord, UiSession, UploadOutcome, Version,
+    WRITE_BUSY_TIMEOUT, YieldCount, now_rfc3339,
 };
 use crate::turns::Turns;
 use async_trait::async_trait;
@@ -194,6 +194,15 @@ async fn first_connection(options: &PgConnectOptions, wait: Duration) -> StoreRe
         tokio::time::sleep(pause.min(left)).await;
         pause = (pause * 2).min(STARTUP_RETRY_MAX_PAUSE);
     }
+}
+
+/// Locks the registry of models until the transaction ends: registrations happen one at a time
+/// across replicas, so that two look-alikes cannot both pass the check (reads go on).
+async fn lock_models_in(tx: &mut Transaction<'_, Postgres>) -> StoreResult<()> {
+    sqlx::query("LOCK TABLE models IN SHARE ROW EXCLUSIVE MODE")
+        .execute(&mut **tx)
+        .await?;
+    Ok(())
 }
 
 /// Locks the device's row until the transaction ends and returns the device's model: the
@@ -530,13 +539,21 @@ impl Repository for PostgresRepository {
         sql::audit(serial).all(&self.pool).await
     }
 
-    async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
+    async fn insert_token(&self, t: NewToken, clash: Clash<'_>) -> StoreResult<TokenRecord> {
         let now = now_rfc3339();
+        let mut tx = self.pool.begin().await?;
+        // One new token at a time across replicas, so that two look-alikes cannot both pass
+        // the check (revocations wait the moment it takes).
+        sqlx::query("LOCK TABLE api_tokens IN SHARE ROW EXCLUSIVE MODE")
+            .execute(&mut *tx)
+            .await?;
+        writes::check_token_name_in(&mut tx, &t.name, clash).await?;
         let id = sql::insert_token(&t, &now)
-            .insert_id(&self.pool, || {
+            .insert_id(&mut *tx, || {
                 format!("a token named {:?} exists already", t.name)
             })
             .await?;
+        tx.commit().await?;
         Ok(rows::written_token(t, id, now))
     }
 
@@ -558,12 +575,42 @@ impl Repository for PostgresRepository {
         sql::limits(model).optional(&self.pool).await
     }
 
-    async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {
+    async fn set_limits(&self, l: ModelLimits, clash: Clash<'_>) -> StoreResult<bool> {
         let mut tx = self.pool.begin().await?;
+        lock_models_in(&mut tx).await?;
+        let registered =
+            writes::register_model_in(&mut tx, &l.model, &l.updated_by, &l.updated_at, clash)
+                .await?;
         sql::upsert_limits(&l).execute(&mut *tx).await?;
         sql::insert_limits_change(&l).execute(&mut *tx).await?;
         tx.commit().await?;
-        Ok(())
+        Ok(registered)
+    }
+
+    async fn models(&self) -> StoreResult<Vec<ModelRecord>> {
+        sql::models().all(&self.pool).await
+    }
+
+    async fn model(&self, name: &str) -> StoreResult<Option<ModelRecord>> {
+        sql::model(name).optional(&self.pool).await
+    }
+
+    async fn register_model(
+        &self,
+        name: &str,
+        actor: &str,
+        clash: Clash<'_>,
+    ) -> StoreResult<(ModelRecord, bool)> {
+        let mut tx = self.pool.begin().await?;
+        lock_models_in(&mut tx).await?;
+        let registered =
+            writes::register_model_in(&mut tx, name, actor, &now_rfc3339(), clash).await?;
+        let record = sql::model(name)
+            .optional(&mut *tx)
+            .await?
+            .ok_or_else(|| StoreError::from(sqlx::Error::RowNotFound))?;
+        tx.commit().await?;
+        Ok((record, registered))
     }
 
     async fn limits_changes(&self, model: &str, limit: i64) -> StoreResult<Vec<ModelLimits>> {

@@ -17,9 +17,9 @@
 
 use super::codec::StoredRaw;
 use super::{
-    AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit, NewToken,
-    PriorUpload, RawSession, SessionMeta, StoreError, StoreResult, TokenRecord, UploadOutcome,
-    Version, YieldCount,
+    AuditEvent, AxisRms, Device, HistoryFilter, HistoryRow, ModelLimits, ModelRecord, NewFit,
+    NewToken, PriorUpload, RawSession, SessionMeta, StoreError, StoreResult, TokenRecord,
+    UploadOutcome, Version, YieldCount,
 };
 use serde_json::value::RawValue;
 use sqlx::FromRow;
@@ -52,6 +52,9 @@ pub(super) const LIMITS_SELECT: &str =
     "SELECT model, limits_json, updated_at, updated_by FROM model_limits";
 pub(super) const LIMITS_CHANGES_SELECT: &str =
     "SELECT model, limits_json, updated_at, updated_by FROM model_limits_changes";
+
+pub(super) const MODEL_SELECT: &str = "SELECT m.name, m.registered_at, m.registered_by, \
+     (l.model IS NOT NULL) AS has_limits FROM models m LEFT JOIN model_limits l ON l.model = m.name";
 
 /// The content types a session is stored with (the upload's `Content-Type` essence).
 const CONTENT_TYPES: [&str; 2] = ["text/csv", "application/json"];
@@ -757,6 +760,27 @@ impl TryFrom<LimitsRow> for ModelLimits {
             updated_at: timestamp(TABLE, "updated_at", &key, r.updated_at)?,
             model: r.model,
             updated_by: r.updated_by,
+        })
+    }
+}
+
+#[derive(sqlx::FromRow)]
+pub(super) struct ModelRow {
+    name: String,
+    registered_at: String,
+    registered_by: String,
+    has_limits: bool,
+}
+
+impl TryFrom<ModelRow> for ModelRecord {
+    type Error = StoreError;
+    fn try_from(r: ModelRow) -> StoreResult<Self> {
+        let key = format!("name {:?}", r.name);
+        Ok(ModelRecord {
+            registered_at: timestamp("models", "registered_at", &key, r.registered_at)?,
+            name: r.name,
+            registered_by: r.registered_by,
+            has_limits: r.has_limits,
         })
     }
 }

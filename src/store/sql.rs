@@ -14,9 +14,9 @@
 
 use super::rows::{
     self, AUDIT_SELECT, ActiveRow, AuditRow, DEVICE_SELECT, DeviceRow, HISTORY_COLUMNS,
-    HISTORY_FROM, HistoryDbRow, LIMITS_CHANGES_SELECT, LIMITS_SELECT, LimitsRow, RAW_SELECT,
-    RawRow, SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow, UI_SESSION_COLUMNS, UiSessionRow,
-    VERSION_COLUMNS, VersionRow, YieldDbRow,
+    HISTORY_FROM, HistoryDbRow, LIMITS_CHANGES_SELECT, LIMITS_SELECT, LimitsRow, MODEL_SELECT,
+    ModelRow, RAW_SELECT, RawRow, SESSION_SELECT, SessionRow, TOKEN_COLUMNS, TokenRow,
+    UI_SESSION_COLUMNS, UiSessionRow, VERSION_COLUMNS, VersionRow, YieldDbRow,
 };
 use super::{HistoryFilter, ModelLimits, NewFit, NewToken, NewUiSession, NewUpload, StoreError};
 use sqlx::query::{Map, Query};
@@ -603,6 +603,34 @@ pub(super) fn limits_changes(model: &str, limit: i64) -> Statement<'_, LimitsRow
     ))
     .bind(model)
     .bind(limit)
+}
+
+// The registered models.
+
+pub(super) fn models() -> Statement<'static, ModelRow> {
+    Statement::new(format!("{MODEL_SELECT} ORDER BY m.name"))
+}
+
+pub(super) fn model(name: &str) -> Statement<'_, ModelRow> {
+    Statement::new(format!("{MODEL_SELECT} WHERE m.name = $1")).bind(name)
+}
+
+pub(super) fn model_names() -> Statement<'static, (String,)> {
+    Statement::new("SELECT name FROM models")
+}
+
+pub(super) fn insert_model<'a>(name: &'a str, at: &'a str, by: &'a str) -> Statement<'a> {
+    Statement::new(
+        "INSERT INTO models (name, registered_at, registered_by) VALUES ($1, $2, $3) \
+         ON CONFLICT (name) DO NOTHING",
+    )
+    .bind(name)
+    .bind(at)
+    .bind(by)
+}
+
+pub(super) fn token_names() -> Statement<'static, (String,)> {
+    Statement::new("SELECT name FROM api_tokens")
 }
 
 // The dashboard's sessions.

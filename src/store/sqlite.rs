@@ -16,10 +16,10 @@ use super::rows::{self, PriorRow, VERSION_COLUMNS};
 use super::sql;
 use super::writes::{self, Derived, audit_in};
 use super::{
-    ActiveVersion, AuditEvent, CallerKey, Device, HistoryFilter, HistoryRow, ModelLimits, NewFit,
-    NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository, SessionMeta,
-    StoreError, StoreResult, TokenRecord, UiSession, UploadOutcome, Version, YieldCount,
-    now_rfc3339,
+    ActiveVersion, AuditEvent, CallerKey, Clash, Device, HistoryFilter, HistoryRow, ModelLimits,
+    ModelRecord, NewFit, NewToken, NewUiSession, NewUpload, PriorUpload, RawSession, Repository,
+    SessionMeta, StoreError, StoreResult, TokenRecord, UiSession, UploadOutcome, Version,
+    YieldCount, now_rfc3339,
 };
 use async_trait::async_trait;
 use sqlx::sqlite::{
@@ -474,13 +474,16 @@ impl Repository for SqliteRepository {
         sql::audit(serial).all(&self.reader).await
     }
 
-    async fn insert_token(&self, t: NewToken) -> StoreResult<TokenRecord> {
+    async fn insert_token(&self, t: NewToken, clash: Clash<'_>) -> StoreResult<TokenRecord> {
         let now = now_rfc3339();
+        let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
+        writes::check_token_name_in(&mut tx, &t.name, clash).await?;
         let id = sql::insert_token(&t, &now)
-            .insert_id(&self.writer, || {
+            .insert_id(&mut *tx, || {
                 format!("a token named {:?} exists already", t.name)
             })
             .await?;
+        tx.commit().await?;
         Ok(rows::written_token(t, id, now))
     }
 
@@ -504,12 +507,40 @@ impl Repository for SqliteRepository {
         sql::limits(model).optional(&self.reader).await
     }
 
-    async fn set_limits(&self, l: ModelLimits) -> StoreResult<()> {
+    async fn set_limits(&self, l: ModelLimits, clash: Clash<'_>) -> StoreResult<bool> {
         let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
+        let registered =
+            writes::register_model_in(&mut tx, &l.model, &l.updated_by, &l.updated_at, clash)
+                .await?;
         sql::upsert_limits(&l).execute(&mut *tx).await?;
         sql::insert_limits_change(&l).execute(&mut *tx).await?;
         tx.commit().await?;
-        Ok(())
+        Ok(registered)
+    }
+
+    async fn models(&self) -> StoreResult<Vec<ModelRecord>> {
+        sql::models().all(&self.reader).await
+    }
+
+    async fn model(&self, name: &str) -> StoreResult<Option<ModelRecord>> {
+        sql::model(name).optional(&self.reader).await
+    }
+
+    async fn register_model(
+        &self,
+        name: &str,
+        actor: &str,
+        clash: Clash<'_>,
+    ) -> StoreResult<(ModelRecord, bool)> {
+        let mut tx = self.writer.begin_with(BEGIN_WRITE).await?;
+        let registered =
+            writes::register_model_in(&mut tx, name, actor, &now_rfc3339(), clash).await?;
+        let record = sql::model(name)
+            .optional(&mut *tx)
+            .await?
+            .ok_or_else(|| StoreError::from(sqlx::Error::RowNotFound))?;
+        tx.commit().await?;
+        Ok((record, registered))
     }
 
     async fn limits_changes(&self, model: &str, limit: i64) -> StoreResult<Vec<ModelLimits>> {
@@ -587,12 +618,15 @@ mod tests {
         let repo = SqliteRepository::connect(&url).await.unwrap();
         assert_eq!(page_size(&repo).await, 4096);
         let token = repo
-            .insert_token(NewToken {
-                name: "old-pages".into(),
-                role: crate::auth::Role::Station,
-                serial_prefix: None,
-                token_sha256: "00".repeat(32),
-            })
+            .insert_token(
+                NewToken {
+                    name: "old-pages".into(),
+                    role: crate::auth::Role::Station,
+                    serial_prefix: None,
+                    token_sha256: "00".repeat(32),
+                },
+                &|_: &str| false,
+            )
             .await
             .unwrap();
         assert_eq!(

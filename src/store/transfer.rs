@@ -75,6 +75,17 @@ const TABLES: &[Table] = &[
         batch: 1000,
     },
     Table {
+        name: "models",
+        columns: &[
+            ("name", Text),
+            ("registered_at", Text),
+            ("registered_by", Text),
+        ],
+        identity: None,
+        retired: &[],
+        batch: 1000,
+    },
+    Table {
         name: "model_limits",
         columns: &[
             ("model", Text),

@@ -3,7 +3,9 @@
 
 use super::rows::{self, VersionRow};
 use super::sql::{self, Backend, NewVersionRow};
-use super::{ActiveVersion, NewFit, StoreResult, UploadOutcome, Version, now_rfc3339};
+use super::{
+    ActiveVersion, Clash, NewFit, StoreError, StoreResult, UploadOutcome, Version, now_rfc3339,
+};
 use sqlx::{Executor, Transaction};
 
 /// Columns a backend derives in the version's insert (see [`sql::insert_version`]).
@@ -142,4 +144,64 @@ where
         version: existing,
         generation,
     }))
+}
+
+/// Refuses `name` (a new `what`) if `clash` holds for one of the `existing` names.
+fn refuse_look_alike(
+    what: &'static str,
+    name: &str,
+    existing: &[(String,)],
+    clash: Clash<'_>,
+) -> StoreResult<()> {
+    match existing.iter().find(|(e,)| e != name && clash(e)) {
+        Some((e,)) => Err(StoreError::LookAlike {
+            what,
+            name: name.to_string(),
+            existing: e.clone(),
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Registers the model `name` unless it is registered, refusing a look-alike of a registered
+/// one; `true`: registered now. The caller holds what keeps registrations one at a time
+/// (SQLite's write lock, PostgreSQL's lock of the `models` table), so that two look-alikes
+/// cannot both pass the check.
+pub(super) async fn register_model_in<DB>(
+    tx: &mut Transaction<'_, DB>,
+    name: &str,
+    actor: &str,
+    now: &str,
+    clash: Clash<'_>,
+) -> StoreResult<bool>
+where
+    DB: Backend,
+    for<'c> &'c mut DB::Connection: Executor<'c, Database = DB>,
+    (String,): for<'r> sqlx::FromRow<'r, DB::Row>,
+{
+    let names: Vec<(String,)> = sql::model_names().query_as().fetch_all(&mut **tx).await?;
+    if names.iter().any(|(n,)| n == name) {
+        return Ok(false);
+    }
+    refuse_look_alike("model", name, &names, clash)?;
+    sql::insert_model(name, now, actor)
+        .execute(&mut **tx)
+        .await?;
+    Ok(true)
+}
+
+/// Refuses a new token named `name` that looks like an existing token's name; the caller holds
+/// the lock that keeps token inserts one at a time.
+pub(super) async fn check_token_name_in<DB>(
+    tx: &mut Transaction<'_, DB>,
+    name: &str,
+    clash: Clash<'_>,
+) -> StoreResult<()>
+where
+    DB: Backend,
+    for<'c> &'c mut DB::Connection: Executor<'c, Database = DB>,
+    (String,): for<'r> sqlx::FromRow<'r, DB::Row>,
+{
+    let names: Vec<(String,)> = sql::token_names().query_as().fetch_all(&mut **tx).await?;
+    refuse_look_alike("token", name, &names, clash)
 }
