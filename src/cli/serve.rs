@@ -73,6 +73,11 @@ pub struct ServeArgs {
     /// Time a body has before the minimum rate applies.
     #[arg(long, env = "GYROCAL_BODY_RATE_GRACE", default_value = "10s", value_parser = humantime::parse_duration)]
     pub body_rate_grace: Duration,
+    /// Let an upload naming a model that no admin registered register it, instead of refusing
+    /// it with 422 (docs/operations.md, "Models"). A name that looks like a registered model's
+    /// (the same confusable skeleton, or the same when lower-cased) is refused all the same.
+    #[arg(long, env = "GYROCAL_AUTO_REGISTER_MODELS")]
+    pub auto_register_models: bool,
     /// Log format: human-readable text or one JSON object per line.
     #[arg(long, env = "GYROCAL_LOG_FORMAT", value_enum, default_value_t = crate::http::observability::LogFormat::Text)]
     pub log_format: crate::http::observability::LogFormat,
@@ -122,6 +127,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
         config.http_threads = n.max(1);
     }
     config.connections = args.connection_limits();
+    config.auto_register_models = args.auto_register_models;
     config.uploads = UploadLimits {
         inflated_limit: args.inflated_limit,
         inflight_bytes: args.inflight_bytes,

@@ -3,10 +3,10 @@
 use super::AppState;
 use super::error::{ApiError, Problem};
 use super::extract::{AppQuery, serial};
-use super::types::{AxisRmsDoc, VersionStatus};
+use super::types::{AxisRmsDoc, VerdictDoc, VersionStatus};
 use crate::service::qa::{Page, QaQuery, wanted_axes};
 use crate::service::{Label, QaTime};
-use crate::store::HistoryRow;
+use crate::store::{HistoryRow, Verdict};
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, header};
@@ -75,6 +75,8 @@ pub struct HistoryItem {
     pub session_id: i64,
     pub created_at: String,
     pub status: VersionStatus,
+    /// `passed`, `rejected`, or `not_judged` (no model: no limits judged it).
+    pub verdict: VerdictDoc,
     /// Per axis (`x`, `y`, `z`; only the requested one with `axis`).
     pub axes: BTreeMap<String, AxisRmsDoc>,
 }
@@ -109,13 +111,60 @@ fn axes_of(row: &HistoryRow, axis: Option<AxisParam>) -> BTreeMap<String, AxisRm
         .collect()
 }
 
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
+/// A text cell of a CSV export as a spreadsheet must read it: as text. OWASP's rule against
+/// CSV injection: a cell that begins with `=`, `+`, `-`, `@`, a tab or a carriage return is
+/// read as a formula (`=cmd|' /C calc'!A0` as a station's name), so unless it is a number
+/// (`-1.5` stays one) it gets a leading `'`, which spreadsheets show as text and do not
+/// display. Quoting is the `csv` crate's.
+pub fn neutralised(cell: &str) -> std::borrow::Cow<'_, str> {
+    let formula_like = cell.starts_with(['=', '+', '-', '@', '\t', '\r']);
+    if formula_like && !cell.parse::<f64>().is_ok_and(f64::is_finite) {
+        std::borrow::Cow::Owned(format!("'{cell}"))
     } else {
-        s.to_string()
+        std::borrow::Cow::Borrowed(cell)
     }
 }
+
+/// The history rows as CSV, one line per version and axis.
+fn history_csv(rows: &[HistoryRow], axis: Option<AxisParam>) -> Result<Vec<u8>, ApiError> {
+    let mut out = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    let failed = |e: csv::Error| ApiError::Internal(Box::new(e));
+    out.write_record(HISTORY_CSV_HEADER.split(','))
+        .map_err(failed)?;
+    for row in rows {
+        let status = match VersionStatus::of(row.active, row.rejected) {
+            VersionStatus::Active => "active",
+            VersionStatus::Inactive => "inactive",
+            VersionStatus::Rejected => "rejected",
+        };
+        for (name, rms) in axes_of(row, axis) {
+            let text = |s: Option<&str>| neutralised(s.unwrap_or("")).into_owned();
+            out.write_record([
+                text(Some(&row.serial)),
+                text(row.model.as_deref()),
+                text(row.station.as_deref()),
+                text(row.operator.as_deref()),
+                row.version.to_string(),
+                row.session_id.to_string(),
+                row.created_at.clone(),
+                status.to_string(),
+                name,
+                rms.rms_raw_dps.to_string(),
+                rms.rms_stage1_dps.to_string(),
+                rms.rms_stage2_dps.to_string(),
+                rms.reduction_pct.to_string(),
+            ])
+            .map_err(failed)?;
+        }
+    }
+    out.into_inner()
+        .map_err(|e| ApiError::Internal(Box::new(e.into_error())))
+}
+
+const HISTORY_CSV_HEADER: &str = "serial,model,station,operator,version,session_id,created_at,\
+    status,axis,rms_raw_dps,rms_stage1_dps,rms_stage2_dps,reduction_pct";
 
 /// RMS history of coefficient-set versions, paginated; CSV with `Accept: text/csv`.
 #[utoipa::path(get, path = "/qa/rms-history", tag = "qa",
@@ -141,34 +190,7 @@ pub async fn rms_history(
     let (rows, total) = app.service.rms_history(&query(q)?, page).await?;
     let total_header = [("x-total-count", total.to_string())];
     if super::negotiate::wants_csv(&headers) {
-        let mut out = String::from(
-            "serial,model,station,operator,version,session_id,created_at,status,axis,rms_raw_dps,rms_stage1_dps,rms_stage2_dps,reduction_pct\n",
-        );
-        for row in &rows {
-            let status = match VersionStatus::of(row.active, row.rejected) {
-                VersionStatus::Active => "active",
-                VersionStatus::Inactive => "inactive",
-                VersionStatus::Rejected => "rejected",
-            };
-            for (name, rms) in axes_of(row, axis) {
-                out.push_str(&format!(
-                    "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-                    csv_field(&row.serial),
-                    csv_field(row.model.as_deref().unwrap_or("")),
-                    csv_field(row.station.as_deref().unwrap_or("")),
-                    csv_field(row.operator.as_deref().unwrap_or("")),
-                    row.version,
-                    row.session_id,
-                    row.created_at,
-                    status,
-                    name,
-                    rms.rms_raw_dps,
-                    rms.rms_stage1_dps,
-                    rms.rms_stage2_dps,
-                    rms.reduction_pct
-                ));
-            }
-        }
+        let out = history_csv(&rows, axis)?;
         return Ok((
             [(header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string())],
             total_header,
@@ -187,6 +209,7 @@ pub async fn rms_history(
             session_id: row.session_id,
             created_at: row.created_at.clone(),
             status: VersionStatus::of(row.active, row.rejected),
+            verdict: Verdict::of(row.model.as_deref(), row.rejected).into(),
             axes: axes_of(row, axis),
         })
         .collect();

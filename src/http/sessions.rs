@@ -14,13 +14,13 @@ use super::auth::Caller;
 use super::error::{ApiError, Problem};
 use super::extract::{AppBody, AppJson, AppPath, AppQuery, SessionPath, domain_words, serial};
 use super::negotiate::accepts_coding;
-use super::types::{AxesRms, VersionStatus, stored_json};
+use super::types::{AxesRms, VerdictDoc, VersionStatus, stored_json};
 use crate::calib::axis_map::AxisMap;
 use crate::calib::settings::{Joins, Segmentation};
 use crate::ingest::SessionFormat;
 use crate::service::upload::{Upload, UploadLabels, Uploaded};
 use crate::service::{FitParams, FitRequest, IdempotencyKey, Label};
-use crate::store::{SessionMeta, UploadOutcome};
+use crate::store::{SessionMeta, UploadOutcome, Verdict};
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -320,11 +320,16 @@ pub struct UploadResult {
 
 /// The judgement of the fit against the acceptance limits of the device's model.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"passed": false, "reasons": ["axis x: stage-2 RMS 0.25 deg/s is above the limit 0.2 deg/s (max_rms_stage2_dps)"]}))]
+#[schema(example = json!({"passed": false, "verdict": "rejected", "reasons": ["axis x: stage-2 RMS 0.25 deg/s is above the limit 0.2 deg/s (max_rms_stage2_dps)"]}))]
 pub struct Acceptance {
-    /// `true`: within the limits (or the model has none), the version is active; `false`: it
-    /// is stored as `rejected` and never served to a device.
+    /// `true`: within the limits of the device's model (or the model has none), and the
+    /// version is active. `false`: rejected (stored as `rejected`, never served to a device),
+    /// or not judged (`verdict` says which).
     pub passed: bool,
+    /// `passed`; `rejected`; or `not_judged`: the device has no model, so no limits judged the
+    /// fit ("no model: not judged"). A not-judged version is active like a passed one, but is
+    /// never reported as a pass.
+    pub verdict: VerdictDoc,
     /// Every limit broken, naming axis, figure, value and limit.
     pub reasons: Vec<String>,
 }
@@ -345,7 +350,8 @@ fn result_response(status: StatusCode, outcome: &UploadOutcome) -> Response {
         location: location.clone(),
         rms: v.rms.into(),
         acceptance: Acceptance {
-            passed: v.rejected_reasons.is_none(),
+            passed: v.verdict() == Verdict::Passed,
+            verdict: v.verdict().into(),
             reasons: v.rejected_reasons.clone().unwrap_or_default(),
         },
     };

@@ -78,6 +78,9 @@ pub struct ServerConfig {
     pub connections: ConnectionLimits,
     /// Bounds on uploads in flight and the fit deadline.
     pub uploads: UploadLimits,
+    /// An upload naming an unregistered model registers it (`--auto-register-models`); off by
+    /// default, when such an upload is refused (422). Look-alikes are refused either way.
+    pub auto_register_models: bool,
 }
 
 impl ServerConfig {
@@ -92,6 +95,7 @@ impl ServerConfig {
             database_wait: crate::store::postgres::DEFAULT_STARTUP_WAIT,
             connections: ConnectionLimits::default(),
             uploads: UploadLimits::default(),
+            auto_register_models: false,
         }
     }
 
@@ -166,13 +170,16 @@ impl Server {
                 addr: config.listen,
                 source,
             })?;
-        let service = Arc::new(Service::new(
-            repo.clone(),
-            signing_key,
-            config.fit_workers,
-            &config.uploads,
-            config.body_limit,
-        ));
+        let service = Arc::new(
+            Service::new(
+                repo.clone(),
+                signing_key,
+                config.fit_workers,
+                &config.uploads,
+                config.body_limit,
+            )
+            .with_auto_register_models(config.auto_register_models),
+        );
         let state = AppState::new(service, config.body_limit, config.uploads.clone());
         let mut connections = config.connections.clone();
         connections.max_connections =

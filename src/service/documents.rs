@@ -29,6 +29,27 @@ impl VersionStatus {
     }
 }
 
+/// What the acceptance limits made of a version ([`crate::store::Verdict`]): `passed`,
+/// `rejected`, or `not_judged` (its device had no model, so no limits judged it: "no model: not
+/// judged", never a pass).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum VerdictDoc {
+    Passed,
+    Rejected,
+    NotJudged,
+}
+
+impl From<crate::store::Verdict> for VerdictDoc {
+    fn from(v: crate::store::Verdict) -> Self {
+        match v {
+            crate::store::Verdict::Passed => VerdictDoc::Passed,
+            crate::store::Verdict::Rejected => VerdictDoc::Rejected,
+            crate::store::Verdict::NotJudged => VerdictDoc::NotJudged,
+        }
+    }
+}
+
 /// RMS errors of one axis over the session's step means, deg/s, and the stage-2 reduction.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"rms_raw_dps": 2.91, "rms_stage1_dps": 0.21, "rms_stage2_dps": 0.1, "reduction_pct": 52.4}))]

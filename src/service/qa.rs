@@ -99,10 +99,13 @@ pub struct SummaryGroup {
     pub versions: usize,
     /// Distinct devices in the group.
     pub devices: usize,
-    /// Versions within the model's acceptance limits (yield = passed / versions).
+    /// Versions within the model's acceptance limits (yield = passed / (passed + failed)).
     pub passed: usize,
     /// Versions rejected by the acceptance limits.
     pub failed: usize,
+    /// Versions of devices without a model: no limits judged them ("no model: not judged"),
+    /// and they are never counted as passed.
+    pub not_judged: usize,
     pub axes: BTreeMap<String, AxisSummary>,
 }
 
@@ -221,6 +224,7 @@ impl Service {
                     devices: count_of(count.devices),
                     passed: count_of(count.passed),
                     failed: count_of(count.failed),
+                    not_judged: count_of(count.not_judged),
                     model: count.model,
                     station: count.station,
                     axes,

@@ -376,8 +376,61 @@ pub struct Version {
     /// The engine's coefficient-set JSON exactly as stored.
     pub coefficients_json: String,
     pub rms: [AxisRms; 3],
-    /// Why the acceptance limits rejected it; `None`: accepted.
+    /// Why the acceptance limits rejected it; `None`: accepted, or not judged
+    /// ([`Version::verdict`]).
     pub rejected_reasons: Option<Vec<String>>,
+    /// The model whose acceptance limits judged it; `None`: the device had no model, so no
+    /// limits judged it.
+    pub judged_model: Option<String>,
+}
+
+/// What the acceptance limits made of a version.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// Within the limits of its model (or its model has none).
+    Passed,
+    /// Outside them: stored, never made active by a fit.
+    Rejected,
+    /// Its device had no model, so no limits judged it: never shown as a pass.
+    NotJudged,
+}
+
+impl Verdict {
+    /// The verdict of a version judged by `judged_model`, rejected or not.
+    pub fn of(judged_model: Option<&str>, rejected: bool) -> Verdict {
+        match (judged_model, rejected) {
+            (_, true) => Verdict::Rejected,
+            (None, false) => Verdict::NotJudged,
+            (Some(_), false) => Verdict::Passed,
+        }
+    }
+
+    /// How the API and the dashboard name it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Verdict::Passed => "passed",
+            Verdict::Rejected => "rejected",
+            Verdict::NotJudged => "not_judged",
+        }
+    }
+
+    /// How a page says it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Verdict::Passed => "within limits",
+            Verdict::Rejected => "rejected",
+            Verdict::NotJudged => "no model: not judged",
+        }
+    }
+}
+
+impl Version {
+    pub fn verdict(&self) -> Verdict {
+        Verdict::of(
+            self.judged_model.as_deref(),
+            self.rejected_reasons.is_some(),
+        )
+    }
 }
 
 /// The active version of a device, with a generation that orders changes (larger is newer).
@@ -477,6 +530,8 @@ pub struct YieldCount {
     pub passed: i64,
     /// Rejected by the acceptance limits.
     pub failed: i64,
+    /// Of no model, so judged by no limits ([`Verdict::NotJudged`]): never counted as passed.
+    pub not_judged: i64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]

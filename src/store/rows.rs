@@ -28,7 +28,7 @@ pub(super) const VERSION_COLUMNS: &str = "c.serial, c.version, c.session_id, c.c
     c.created_by, c.coefficients_json, c.algorithm_version, \
     c.rms_raw_x, c.rms_raw_y, c.rms_raw_z, c.rms_stage1_x, c.rms_stage1_y, c.rms_stage1_z, \
     c.rms_stage2_x, c.rms_stage2_y, c.rms_stage2_z, c.reduction_x, c.reduction_y, c.reduction_z, \
-    c.rejected_reasons, (a.version IS NOT NULL) AS active";
+    c.rejected_reasons, c.judged_model, (a.version IS NOT NULL) AS active";
 
 pub(super) const DEVICE_SELECT: &str = "SELECT d.serial, d.model, d.revision, d.first_seen, \
     a.version AS active_version, \
@@ -223,6 +223,7 @@ pub(super) struct VersionRow {
     #[sqlx(flatten)]
     rms: RmsColumns,
     rejected_reasons: Option<String>,
+    judged_model: Option<String>,
     active: bool,
 }
 
@@ -247,6 +248,7 @@ impl TryFrom<VersionRow> for Version {
             coefficients_json: json_text(TABLE, "coefficients_json", &key, r.coefficients_json)?,
             rms: r.rms.axes(),
             rejected_reasons,
+            judged_model: r.judged_model,
             serial: r.serial,
             version: r.version,
             session_id: r.session_id,
@@ -264,6 +266,7 @@ pub(super) fn written_version(
     session_id: i64,
     created_at: String,
     actor: &str,
+    judged_model: Option<&str>,
     fit: NewFit,
 ) -> Version {
     Version {
@@ -277,6 +280,7 @@ pub(super) fn written_version(
         coefficients_json: fit.coefficients_json,
         rms: fit.rms,
         rejected_reasons: fit.rejected_reasons,
+        judged_model: judged_model.map(str::to_string),
     }
 }
 
@@ -651,13 +655,21 @@ pub(super) struct YieldDbRow {
 
 impl From<YieldDbRow> for YieldCount {
     fn from(r: YieldDbRow) -> Self {
+        // Versions not rejected passed their model's limits, but those of no model were not
+        // judged at all ([`super::Verdict`]): never counted as passed.
+        let not_rejected = r.passed;
+        let (passed, not_judged) = match super::Verdict::of(r.judged_model.as_deref(), false) {
+            super::Verdict::NotJudged => (0, not_rejected),
+            _ => (not_rejected, 0),
+        };
         YieldCount {
             model: r.judged_model,
             station: r.station,
             versions: r.versions,
             devices: r.devices,
-            passed: r.passed,
-            failed: r.versions - r.passed,
+            passed,
+            failed: r.versions - not_rejected,
+            not_judged,
         }
     }
 }

@@ -64,7 +64,7 @@ where
         0
     };
     // The version as just written: nothing to read back.
-    let version = rows::written_version(serial, next, session_id, now, actor, fit);
+    let version = rows::written_version(serial, next, session_id, now, actor, judged_model, fit);
     Ok(UploadOutcome {
         session_id,
         version,

@@ -28,7 +28,10 @@ async fn a_fit_outside_the_limits_is_stored_rejected_with_reasons_and_never_serv
     // No limits for the model: the fit passes and is active.
     let first = upload(&app, "GYRO-1", 1, "?model=MG-300&station=st1").await;
     assert_eq!(first["status"], "active");
-    assert_eq!(first["acceptance"], json!({"passed": true, "reasons": []}));
+    assert_eq!(
+        first["acceptance"],
+        json!({"passed": true, "verdict": "passed", "reasons": []})
+    );
 
     // A limit no fit can meet (stage-2 RMS of the paper's device is about 0.1 deg/s).
     let r = put_limits(&app, "MG-300", json!({"max_rms_stage2_dps": 1e-9})).await;

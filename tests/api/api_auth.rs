@@ -75,6 +75,8 @@ async fn world() -> World {
         .await
         .unwrap();
     assert_eq!(r.status(), 200);
+    // The model the admin's model change below names.
+    assert_eq!(app.register_model("M9").await.status(), 201);
     // DEV-A1 uploaded by the admin; DEV-A2 by the station.
     let r = app
         .upload_csv("DEV-A1", session_csv(1), "?model=M1&station=S1")
@@ -301,6 +303,20 @@ fn cases(w: &World) -> Vec<Case> {
             &[Admin],
         ),
         c(
+            Method::GET,
+            "/api/v1/models",
+            "/api/v1/models".into(),
+            Body::None,
+            READERS,
+        ),
+        c(
+            Method::PUT,
+            "/api/v1/models/{model}",
+            "/api/v1/models/M7".into(),
+            Body::None,
+            &[Admin],
+        ),
+        c(
             Method::PUT,
             "/api/v1/devices/{serial}/model",
             "/api/v1/devices/DEV-A9/model".into(),
@@ -351,6 +367,7 @@ async fn snapshot(app: &TestApp) -> Vec<serde_json::Value> {
     let mut out = vec![
         app.json("/devices").await,
         app.json("/models/M0/limits").await,
+        app.json("/models").await,
         app.json("/tokens").await,
     ];
     for serial in ["DEV-A1", "DEV-A2"] {

@@ -14,14 +14,18 @@ async fn upload(app: &TestApp, serial: &str, seed: u64, query: &str) -> Value {
     r.json().await.unwrap()
 }
 
+/// `v` versions of `d` devices, `p` of them not rejected: passed, or for no model not judged
+/// (never counted as passed).
 fn count(model: Option<&str>, station: Option<&str>, v: i64, d: i64, p: i64) -> YieldCount {
+    let (passed, not_judged) = if model.is_some() { (p, 0) } else { (0, p) };
     YieldCount {
         model: model.map(str::to_string),
         station: station.map(str::to_string),
         versions: v,
         devices: d,
-        passed: p,
+        passed,
         failed: v - p,
+        not_judged,
     }
 }
 
@@ -108,6 +112,7 @@ async fn the_yield_per_model_and_station_is_counted_by_the_database_as_counted_b
             devices: g["devices"].as_i64().unwrap(),
             passed: g["passed"].as_i64().unwrap(),
             failed: g["failed"].as_i64().unwrap(),
+            not_judged: g["not_judged"].as_i64().unwrap(),
         })
         .collect();
     assert_eq!(groups, hand_counted);
@@ -120,10 +125,13 @@ async fn the_yield_per_model_and_station_is_counted_by_the_database_as_counted_b
         .iter()
         .map(|y| (y.model.as_deref(), y.station.as_deref(), y.passed, y.failed))
         .collect();
+    // C1 has no model: not judged, never a pass, and no yield.
+    assert_eq!(view.yields[0].not_judged, 1);
+    assert_eq!(view.yields[0].yield_pct, None);
     assert_eq!(
         yields,
         [
-            (None, None, 1, 0),
+            (None, None, 0, 0),
             (Some("MG-300"), Some("st1"), 3, 0),
             (Some("MG-300"), Some("st2"), 1, 0),
             (Some("MG-400"), Some("st1"), 0, 1),

@@ -129,6 +129,18 @@ async fn a_station_cannot_change_a_devices_model_so_rejected_devices_stay_reject
         .await
         .unwrap();
     assert_eq!(r.status(), 403);
+    // An admin may, to a registered model only: 422 naming the closest, then registered.
+    let r = put_json(&app, "/devices/GYRO-1/model", json!({"model": "MG-400"})).await;
+    assert_eq!(r.status(), 422);
+    let refused: Value = r.json().await.unwrap();
+    assert_eq!(refused["type"], "urn:gyrocal:problem:unregistered-model");
+    assert!(
+        refused["detail"].as_str().unwrap().contains(
+            r#"model "MG-400" is not registered; the closest registered models: "MG-300""#
+        ),
+        "{refused}"
+    );
+    assert_eq!(app.register_model("MG-400").await.status(), 201);
     let r = put_json(&app, "/devices/GYRO-1/model", json!({"model": "MG-400"})).await;
     assert_eq!(r.status(), 200);
     assert_eq!(r.json::<Value>().await.unwrap()["model"], "MG-400");
@@ -680,7 +692,7 @@ async fn bidirectional_controls_are_refused_in_labels_and_token_names_and_the_sp
                 if labels.contains(&p["name"].as_str().unwrap_or("")) {
                     assert_eq!(
                         p["schema"]["pattern"],
-                        gyrocal::http::extract::LABEL_PATTERN,
+                        gyrocal::http::extract::label_pattern(),
                         "{p}"
                     );
                     seen += 1;
@@ -689,8 +701,8 @@ async fn bidirectional_controls_are_refused_in_labels_and_token_names_and_the_sp
         }
     }
     // Upload: 4; QA history and summary: 2 each; the limits path: 2, and its history: 1; a
-    // station's control charts: 2.
-    assert_eq!(seen, 13);
+    // station's control charts: 2; a model's registration: 1.
+    assert_eq!(seen, 14);
     app.stop().await;
 }
 

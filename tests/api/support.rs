@@ -61,7 +61,19 @@ impl TestApp {
         self.dir
     }
 
+    /// `PUT /api/v1/models/{model}` as the admin: registers `model` (idempotent).
+    pub async fn register_model(&self, model: &str) -> reqwest::Response {
+        register_model_at(&self.client, &self.api("/models"), model).await
+    }
+
+    /// Uploads `body` for `serial` with `query`, first registering the model the query names
+    /// (`model=`), as an admin does before a station uploads for a model: an upload naming an
+    /// unregistered model is refused (422), which tests of that upload directly.
     pub async fn upload_csv(&self, serial: &str, body: Vec<u8>, query: &str) -> reqwest::Response {
+        // A model the label rule refuses is not registered: the upload's answer says why.
+        for model in query_models(query) {
+            self.register_model(&model).await;
+        }
         self.client
             .post(self.api(&format!("/devices/{serial}/sessions{query}")))
             .header("content-type", "text/csv")
@@ -171,6 +183,30 @@ pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
         shutdown,
         handle,
     }
+}
+
+/// `PUT {models}/{model}` with `client` (an admin's): registers `model`; `models` is the URL of
+/// `/api/v1/models`.
+pub async fn register_model_at(
+    client: &reqwest::Client,
+    models: &str,
+    model: &str,
+) -> reqwest::Response {
+    let mut url = reqwest::Url::parse(models).expect("models URL");
+    url.path_segments_mut().expect("a base URL").push(model);
+    client.put(url).send().await.expect("request")
+}
+
+/// The models a query string (`?a=b&model=MG-300`) names, percent-decoded; none where the query
+/// does not decode as UTF-8 (a test of that sends it as it is).
+pub fn query_models(query: &str) -> Vec<String> {
+    let Ok(url) = reqwest::Url::parse(&format!("http://x/{query}")) else {
+        return Vec::new();
+    };
+    url.query_pairs()
+        .filter(|(k, v)| k == "model" && !v.is_empty() && !v.contains('\u{FFFD}'))
+        .map(|(_, v)| v.into_owned())
+        .collect()
 }
 
 /// The PostgreSQL cluster the suite runs against (`GYROCAL_TEST_POSTGRES`, an admin URL), if any.

@@ -28,8 +28,10 @@ pub struct YieldRow {
     pub versions: usize,
     pub passed: usize,
     pub failed: usize,
-    /// `100 * passed / versions`.
-    pub yield_pct: f64,
+    /// Versions of no model, which no limits judged.
+    pub not_judged: usize,
+    /// `100 * passed / (passed + failed)`; `None` where no version was judged (no model).
+    pub yield_pct: Option<f64>,
 }
 
 /// Histogram of the worst axis's stage-2 RMS of each version in the period.
@@ -84,7 +86,9 @@ fn yields(counts: &[YieldCount]) -> Vec<YieldRow> {
             versions: size(c.versions),
             passed: size(c.passed),
             failed: size(c.failed),
-            yield_pct: 100.0 * c.passed as f64 / c.versions.max(1) as f64,
+            not_judged: size(c.not_judged),
+            yield_pct: (c.passed + c.failed > 0)
+                .then(|| 100.0 * c.passed as f64 / (c.passed + c.failed) as f64),
         })
         .collect()
 }

@@ -76,7 +76,9 @@ pub fn normalise(name: &str, value: &str) -> Result<String, String> {
     let nfc: String = value.nfc().collect();
     let chars = nfc.chars().count();
     if chars == 0 {
-        return Err(format!("{name} is empty"));
+        return Err(format!(
+            "{name} is empty; it needs 1 to {LABEL_MAX_CHARS} characters"
+        ));
     }
     if chars > LABEL_MAX_CHARS {
         return Err(format!(

@@ -11,7 +11,7 @@ use super::{
 };
 use crate::http::ApiError;
 use crate::service::dashboard::{device::device, no_version};
-use crate::store::Version;
+use crate::store::{Verdict, Version};
 use axum::Form;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderMap, StatusCode};
@@ -94,7 +94,10 @@ async fn render(ui: &UiState, viewer: &Viewer, raw: &str, p: Params) -> Result<R
                 td { (v.session_id) }
                 td.num { (num(v.rms[0].rms_stage2_dps, 3)) " / " (num(v.rms[1].rms_stage2_dps, 3)) " / " (num(v.rms[2].rms_stage2_dps, 3)) }
                 td.num { (format!("{:.1} / {:.1} / {:.1}", v.rms[0].reduction_pct, v.rms[1].reduction_pct, v.rms[2].reduction_pct)) }
-                td { @match &v.rejected_reasons { Some(r) => { ul { @for reason in r { li { (reason) } } } }, None => { span.pass { "within limits" } } } }
+                td { @match &v.rejected_reasons {
+                    Some(r) => { ul { @for reason in r { li { (reason) } } } },
+                    None => { @if v.verdict() == Verdict::NotJudged { span.not-judged { (Verdict::NotJudged.label()) } } @else { span.pass { (Verdict::Passed.label()) } } },
+                } }
                 td { @if viewer.is_admin() && !v.active && v.rejected_reasons.is_none() {
                     a href={(version_href(&d.serial, v.version)) "/activate"} {
                         @if active.is_some_and(|a| v.version < a) { "Roll back to v" (v.version) } @else { "Activate v" (v.version) }

@@ -114,11 +114,12 @@ async fn render(ui: &UiState, viewer: &Viewer, p: Params) -> Result<Response, Ap
             @if view.distributed < view.versions { "its latest " (view.distributed) " (at most " (crate::service::dashboard::FLEET_DISTRIBUTION_ROWS) ")." } @else { "all of them." } }
         h2 { "Yield per model and station" }
         div.scroll { table #yield {
-            thead { tr { th { "Model" } th { "Station" } th.num { "Versions" } th.num { "Passed" } th.num { "Failed" } th.num { "Yield %" } } }
+            thead { tr { th { "Model" } th { "Station" } th.num { "Versions" } th.num { "Passed" } th.num { "Failed" } th.num { "Not judged" } th.num { "Yield %" } } }
             tbody { @for y in &view.yields { tr {
-                td { @if let Some(m) = &y.model { (m) " (" a href=(limits_href(m)) aria-label={"acceptance limits of " (m)} { "limits" } ")" } @else { "—" } }
+                td { @if let Some(m) = &y.model { (m) " (" a href=(limits_href(m)) aria-label={"acceptance limits of " (m)} { "limits" } ")" } @else { span.not-judged { (crate::store::Verdict::NotJudged.label()) } } }
                 td { @if let Some(s) = &y.station { a href=(station_href(s)) { (s) } } @else { "—" } }
-                td.num { (y.versions) } td.num { (y.passed) } td.num { (y.failed) } td.num { (format!("{:.1}", y.yield_pct)) }
+                td.num { (y.versions) } td.num { (y.passed) } td.num { (y.failed) } td.num { (y.not_judged) }
+                td.num { @match y.yield_pct { Some(pct) => { (format!("{pct:.1}")) }, None => { "not judged" } } }
             } } }
         } }
         (chart::render(&hist))

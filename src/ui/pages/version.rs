@@ -110,7 +110,8 @@ pub fn coefficients(view: &VersionView) -> Markup {
         } }
         h2 { "Acceptance" }
         @match &view.limits {
-            None => { p { "No acceptance limits are set for " (view.model.as_deref().unwrap_or("this device (no model)")) "."
+            None if view.model.is_none() => { p #verdict { span.not-judged { (crate::store::Verdict::NotJudged.label()) } ": the device has no model, so no acceptance limits judged this version." } }
+            None => { p { "No acceptance limits are set for " (view.model.as_deref().unwrap_or_default()) "."
                 @if let Some(m) = &view.model { " " a.noprint href=(limits_href(m)) { "Set limits for " (m) } } } }
             Some(l) => {
                 p #verdict {
