@@ -13,6 +13,7 @@ mod api_control;
 mod api_dashboard;
 mod api_errors;
 mod api_ingest_fuzz;
+mod api_labels;
 mod api_lifecycle;
 mod api_observability;
 mod api_openapi;

@@ -138,9 +138,14 @@ pub async fn spawn_app() -> TestApp {
 }
 
 pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
+    spawn_app_with(dir, |config| config.body_limit = body_limit).await
+}
+
+/// [`spawn_app_in`] with the server's configuration as `configure` leaves it.
+pub async fn spawn_app_with(dir: TempDir, configure: impl FnOnce(&mut ServerConfig)) -> TestApp {
     let database = test_database(dir.path()).await;
     let mut config = ServerConfig::new("127.0.0.1:0".parse().expect("addr"), database.clone());
-    config.body_limit = body_limit;
+    configure(&mut config);
     // Where a SQLite database keeps it by default, whatever the backend.
     config.signing_key = Some(dir.path().join("gyrocal-signing.key"));
     let server = Server::bind(&config).await.expect("server binds");
@@ -182,6 +187,51 @@ pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
         database,
         shutdown,
         handle,
+    }
+}
+
+/// A dashboard sign-in of a new token of `role` named `name`: its cookie.
+pub struct UiSession {
+    client: reqwest::Client,
+    cookie: String,
+}
+
+pub async fn ui_session(app: &TestApp, role: Role, name: &str) -> UiSession {
+    let token = app.token(role, name, None).await;
+    let client = reqwest::Client::builder()
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+        .expect("client");
+    let r = client
+        .post(app.url("/ui/login"))
+        .header("content-type", "application/x-www-form-urlencoded")
+        .body(format!("token={token}"))
+        .send()
+        .await
+        .expect("sign-in");
+    assert_eq!(r.status(), 303, "{role} signs in");
+    let cookie = r.headers()["set-cookie"]
+        .to_str()
+        .expect("cookie")
+        .split(';')
+        .next()
+        .expect("name=value")
+        .to_string();
+    UiSession { client, cookie }
+}
+
+impl UiSession {
+    /// The page at `path` (asserting 200).
+    pub async fn page(&self, app: &TestApp, path: &str) -> String {
+        let r = self
+            .client
+            .get(app.url(path))
+            .header("cookie", &self.cookie)
+            .send()
+            .await
+            .expect("GET");
+        assert_eq!(r.status(), 200, "{path}");
+        r.text().await.expect("body")
     }
 }
 
