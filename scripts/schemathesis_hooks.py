@@ -17,6 +17,12 @@ The false positives, each with the problem type it must carry to be dropped:
   model is fixed when it is first seen (or by an admin), so a later upload naming another
   `model` is refused; whether a value is "another" depends on what was stored before, not on
   the request.
+* POST /api/v1/devices/{serial}/sessions and PUT /api/v1/devices/{serial}/model, 422
+  `unregistered-model`: a model must be registered (PUT /api/v1/models/{model}) before a device
+  is given it; whether a name is registered is state, not shape.
+* PUT /api/v1/models/{model}, PUT /api/v1/models/{model}/limits and POST /api/v1/tokens, 409
+  `conflict` with "looks like the existing": a new model or token name may not look like one
+  that exists (the same confusable skeleton); which names exist is state, not shape.
 * POST /api/v1/devices/{serial}/sessions, 422 `idempotency-key-reused`: the same token sent the
   same `Idempotency-Key` for the device before with other bytes; whether a key was used before
   is state, not shape.
@@ -54,6 +60,16 @@ SEMANTIC_REJECTIONS = {
         (400, "bad-request", "segmentation must be"),
         (409, "conflict", "never by an upload"),
         (422, "idempotency-key-reused", None),
+        (422, "unregistered-model", None),
+    ],
+    ("PUT", "/api/v1/devices/{serial}/model"): [
+        (422, "unregistered-model", None),
+    ],
+    ("PUT", "/api/v1/models/{model}"): [
+        (409, "conflict", "looks like the existing"),
+    ],
+    ("POST", "/api/v1/tokens"): [
+        (409, "conflict", "looks like the existing"),
     ],
     ("POST", "/api/v1/sessions/{id}/fit"): [
         (422, "unfittable-session", None),
@@ -66,6 +82,7 @@ SEMANTIC_REJECTIONS = {
     ],
     ("PUT", "/api/v1/models/{model}/limits"): [
         (400, "bad-request", "is larger than max_scale_factor"),
+        (409, "conflict", "looks like the existing"),
     ],
 }
 
