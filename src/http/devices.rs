@@ -92,8 +92,8 @@ pub fn router() -> OpenApiRouter<AppState> {
 #[serde(deny_unknown_fields, expecting = "an object with the member `model`")]
 #[schema(example = json!({"model": "MG-300"}))]
 pub struct ModelDoc {
-    /// The device's model or part number: 1 to 128 characters, no control or bidirectional
-    /// control characters; matched exactly, case included.
+    /// The device's model or part number, a registered one (`GET /models`); matched exactly
+    /// (after NFC).
     #[schema(min_length = 1, max_length = 128)]
     pub model: String,
 }
@@ -111,7 +111,7 @@ pub struct ModelDoc {
         (status = 200, description = "The device, with its model", body = DeviceDoc),
         (status = 400, description = "Invalid serial number, model or JSON", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Body is not an object with a `model` string", body = Problem, content_type = "application/problem+json")
+        (status = 422, description = "Body is not an object with a `model` string, or the model is not registered (`unregistered-model`, naming the closest registered models; nothing written)", body = Problem, content_type = "application/problem+json")
     ))]
 pub async fn put_model(
     State(app): State<AppState>,

@@ -109,7 +109,9 @@ pub async fn get_limits(
     Ok(Json(doc(app.service.limits(&model).await?)))
 }
 
-/// Set (replace) a model's acceptance limits. Later uploads and refits are judged by them.
+/// Set (replace) a model's acceptance limits. Later uploads and refits are judged by them. A
+/// model not registered yet is registered with them, unless its name looks like a registered
+/// model's.
 #[utoipa::path(put, path = "/models/{model}/limits", tag = "limits",
     params(("model" = String, Path, min_length = 1, max_length = 128, description = "Device model or part number")),
     request_body(content = LimitsDoc, content_type = "application/json"),
@@ -117,6 +119,7 @@ pub async fn get_limits(
         (status = 200, description = "The limits, now in force", body = ModelLimitsDoc),
         (status = 400, description = "Invalid model name or limits", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "A new model whose name looks like a registered model's (the same confusable skeleton, or the same when lower-cased; the detail names it)", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Body is not a limits object", body = Problem, content_type = "application/problem+json")
     ))]
 pub async fn put_limits(

@@ -242,3 +242,29 @@ pub async fn summary(
     let axis = q.axis;
     Ok(Json(app.service.qa_summary(&query(q)?, axis).await?))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::neutralised;
+
+    #[test]
+    fn formula_cells_are_text_and_numbers_stay_numbers() {
+        for (cell, written) in [
+            ("=cmd|' /C calc'!A0", "'=cmd|' /C calc'!A0"),
+            ("@SUM(A1)", "'@SUM(A1)"),
+            ("+x", "'+x"),
+            ("-x", "'-x"),
+            ("\tx", "'\tx"),
+            ("\rx", "'\rx"),
+            ("-inf", "'-inf"),
+            ("-NaN", "'-NaN"),
+            ("-5", "-5"),
+            ("+1.5", "+1.5"),
+            ("-2e-3", "-2e-3"),
+            ("st1", "st1"),
+            ("", ""),
+        ] {
+            assert_eq!(neutralised(cell), written, "{cell:?}");
+        }
+    }
+}

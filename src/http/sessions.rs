@@ -65,9 +65,11 @@ pub struct UploadQuery {
     /// Operator who ran it (session metadata; the audit actor is the token's name).
     #[param(max_length = 128)]
     pub operator: Option<String>,
-    /// Model or part number of the device, for a device that has none yet (it then keeps it).
-    /// A device with a model is judged by its own model's limits: another value here is 409.
-    /// Matched exactly, case included.
+    /// Model or part number of the device, for a device that has none yet (it then keeps it):
+    /// a registered model (`GET /models`), else 422 naming the closest registered ones. A
+    /// device with a model is judged by its own model's limits: another value here is 409.
+    /// Matched exactly (after NFC). Without a model, no limits judge the device's fits ("no
+    /// model: not judged").
     #[param(max_length = 128)]
     pub model: Option<String>,
     /// Hardware revision of the device.
@@ -471,8 +473,9 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<IdempotencyKey>, ApiErr
 ///
 /// The device's model decides the acceptance limits: `model` names it only for a device that
 /// has none yet; a device with a model (set when first seen, or by an admin with
-/// `PUT /devices/{serial}/model`) is judged by it, and another `model` is 409. Model names are
-/// matched exactly, case included.
+/// `PUT /devices/{serial}/model`) is judged by it, and another `model` is 409. The model must
+/// be registered (`PUT /models/{model}`), else 422 naming the closest registered models. Model
+/// names are matched exactly (after NFC).
 #[utoipa::path(post, path = "/devices/{serial}/sessions", tag = "sessions",
     params(
         ("serial" = String, Path, description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
@@ -491,10 +494,10 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<IdempotencyKey>, ApiErr
             headers(("Location" = String, description = "The existing version"))),
         (status = 400, description = "Invalid serial, parameter or session (CSV/JSON errors name line and column), or a gzip or zstd body that does not decode (corrupt, truncated, a zstd frame that needs a dictionary or a window over 8 MiB); nothing stored", body = Problem, content_type = "application/problem+json"),
         (status = 408, description = "The body arrived too slowly: a pause longer than the body idle timeout, or an average rate under the minimum (docs/operations.md); the connection is closed", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "`model` differs from the device's model (both named), or a conflicting upload", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`model` differs from the device's model (both named), or a conflicting upload; with automatic registration (`serve --auto-register-models`), a new `model` that looks like a registered one (named)", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body larger than the limit, or a gzip or zstd body that inflates past the inflated-size limit (the detail names both sizes)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Missing or unsupported content type or encoding", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "The session parses but cannot be fitted (`unfittable-session`), reading and fitting it ran past the server's fit deadline (a retry takes as long again), or this token used the Idempotency-Key for this device with another body (`idempotency-key-reused`; nothing stored)", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "The session parses but cannot be fitted (`unfittable-session`), reading and fitting it ran past the server's fit deadline (a retry takes as long again), or this token used the Idempotency-Key for this device with another body (`idempotency-key-reused`; nothing stored), or `model` is not registered for a device without one (`unregistered-model`, naming the closest registered models; nothing stored)", body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "Busy: no room in the budget of bodies in flight, or no free fit worker, within the server's waits (`busy`); or the database is locked by another connection (`database-busy`)", body = Problem, content_type = "application/problem+json",
             headers(("Retry-After" = u64, description = "Seconds after which a retry may find room")))
     ))]

@@ -192,7 +192,7 @@ pub async fn list_tokens(State(app): State<AppState>) -> Result<Json<Vec<TokenDo
     responses(
         (status = 201, description = "Created; the token's text is shown only now", body = CreatedTokenDoc),
         (status = 400, description = "Invalid name, role or serial prefix", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "A token of this name exists", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "A token of this name exists, or of a name that looks like it (the same confusable skeleton, or the same when lower-cased; the detail names it)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Body is not a token request", body = Problem, content_type = "application/problem+json")
     ))]

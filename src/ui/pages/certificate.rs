@@ -39,7 +39,7 @@ pub async fn page(
                 h1 { "Calibration certificate" }
                 dl.facts {
                     dt { "Serial number" } dd #cert-serial { (v.serial) }
-                    dt { "Model" } dd { (view.model.as_deref().unwrap_or("—")) }
+                    dt { "Model" } dd { @match view.model.as_deref() { Some(m) => { (m) }, None => { span.not-judged { (crate::store::Verdict::NotJudged.label()) } } } }
                     dt { "Coefficient set" } dd { "version " (v.version) ", " (v.algorithm_version) }
                     dt { "Date" } dd { (v.created_at) }
                     dt { "Session" } dd { (s.id) ", uploaded " (s.uploaded_at) ", " (s.row_count) " rows, SHA-256 " span.mono { (s.sha256) } }
