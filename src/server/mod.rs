@@ -180,6 +180,16 @@ impl Server {
             )
             .with_auto_register_models(config.auto_register_models),
         );
+        match service.stored_names_breaking_the_rule().await {
+            Ok(names) => {
+                for (what, name, why) in names {
+                    tracing::warn!(what, name = %name, reason = %why,
+                        "a name stored before the label rule breaks it: it keeps working, but \
+                         cannot be typed anew (docs/operations.md, \"Labels\")");
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "checking stored names against the label rule"),
+        }
         let state = AppState::new(service, config.body_limit, config.uploads.clone());
         let mut connections = config.connections.clone();
         connections.max_connections =

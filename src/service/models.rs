@@ -8,7 +8,7 @@
 //! model is refused.
 
 use super::error::{ServiceError, ServiceResult};
-use super::values::{Label, LookAlike, closest, quoted_list};
+use super::values::{Label, LookAlike, closest, normalise_label, quoted_list};
 use super::{Caller, Service};
 use crate::store::ModelRecord;
 
@@ -66,6 +66,35 @@ impl Service {
             tracing::info!(actor = %caller.name, model = %record.name, "model registered");
         }
         Ok(Registration { record, created })
+    }
+
+    /// The registered models and token names, stored before the label rule, that it refuses:
+    /// `(what, name, which rule)`. They keep working (reads never re-check stored rows), but
+    /// cannot be typed anew; the server warns of each at start-up, for an operator to replace.
+    /// Stations, operators and revisions, one per session, are not scanned.
+    pub async fn stored_names_breaking_the_rule(
+        &self,
+    ) -> ServiceResult<Vec<(&'static str, String, String)>> {
+        let models = self
+            .repo
+            .models()
+            .await?
+            .into_iter()
+            .map(|m| ("model", m.name));
+        let tokens = self
+            .repo
+            .list_tokens()
+            .await?
+            .into_iter()
+            .map(|t| ("token", t.name));
+        Ok(models
+            .chain(tokens)
+            .filter_map(|(what, name)| match normalise_label(what, &name) {
+                Ok(normal) if normal == name => None,
+                Ok(_) => Some((what, name, "not in Unicode NFC".to_string())),
+                Err(why) => Some((what, name, why)),
+            })
+            .collect())
     }
 
     /// Checks that `model` is registered before a device is given it (an upload's model for a

@@ -474,3 +474,52 @@ async fn dot_and_dot_dot_are_not_labels() {
     assert_eq!(r.status(), 201);
     app.stop().await;
 }
+
+/// The server warns at start-up of each registered model and token name stored before the
+/// label rule that it refuses, naming the rule, and serves them all the same.
+#[tokio::test]
+async fn the_server_warns_of_stored_names_that_break_the_rule() {
+    let dir = tempfile::TempDir::new().unwrap();
+    let url = crate::support::test_database(dir.path()).await;
+    let rows = "INSERT INTO devices (serial, model, revision, first_seen) VALUES \
+        ('OLD-1', 'OLD\u{200B}-9', NULL, '2026-12-01T00:00:00.000Z'), \
+        ('OLD-2', 'Cafe\u{301}', NULL, '2026-12-01T00:00:00.000Z');
+        INSERT INTO api_tokens (name, role, serial_prefix, token_sha256, created_at) VALUES \
+        ('old-admin ', 'admin', NULL, 'aa', '2026-12-01T00:00:00.000Z'), \
+        ('fine', 'qa', NULL, 'bb', '2026-12-01T00:00:00.000Z');";
+    crate::support::database_before(&url, 20261216000003, 20261221000001, |_| rows.to_string())
+        .await;
+    let served = crate::support::Served::start_in(dir.path(), &url, &[]).await;
+    let warned: Vec<(String, String, String)> = served
+        .logs()
+        .iter()
+        .filter(|l| {
+            l["fields"]["message"]
+                .as_str()
+                .is_some_and(|m| m.contains("label rule"))
+                || l["message"]
+                    .as_str()
+                    .is_some_and(|m| m.contains("label rule"))
+        })
+        .map(|l| {
+            let field = |k: &str| {
+                l[k].as_str()
+                    .or(l["fields"][k].as_str())
+                    .unwrap_or_default()
+                    .to_string()
+            };
+            (field("what"), field("name"), field("reason"))
+        })
+        .collect();
+    assert_eq!(warned.len(), 3, "{warned:?}");
+    assert_eq!(warned[0].0, "model");
+    assert_eq!(warned[0].1, "Cafe\u{301}");
+    assert!(warned[0].2.contains("NFC"), "{warned:?}");
+    assert_eq!(warned[1].1, "OLD\u{200B}-9");
+    assert!(warned[1].2.contains("U+200B"), "{warned:?}");
+    assert_eq!(
+        warned[2],
+        ("token".into(), "old-admin ".into(), warned[2].2.clone())
+    );
+    assert!(warned[2].2.contains("white space"), "{warned:?}");
+}
