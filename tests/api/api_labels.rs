@@ -523,3 +523,71 @@ async fn the_server_warns_of_stored_names_that_break_the_rule() {
     );
     assert!(warned[2].2.contains("white space"), "{warned:?}");
 }
+
+/// Look-alikes registered at the same moment: exactly one wins, the others are refused naming
+/// it (the check and the insert are one locked transaction on both backends). The same for
+/// token names.
+#[tokio::test]
+async fn look_alikes_racing_to_register_leave_exactly_one() {
+    let app = spawn_app().await;
+    let models = [
+        "RACE-1",
+        "race-1",
+        "RACE\u{2010}1",
+        "RA\u{421}E-1",
+        "RACE-l",
+        "Race-1",
+    ];
+    let answers = futures_join(
+        models
+            .iter()
+            .map(|m| app.client.put(model_url(&app, m, &[])).send()),
+    )
+    .await;
+    let created: Vec<&str> = models
+        .iter()
+        .zip(&answers)
+        .filter(|(_, s)| **s == 201)
+        .map(|(m, _)| *m)
+        .collect();
+    assert_eq!(created.len(), 1, "{answers:?}");
+    assert_eq!(
+        answers.iter().filter(|s| **s == 409).count(),
+        models.len() - 1,
+        "{answers:?}"
+    );
+    assert_eq!(app.json("/models").await.as_array().unwrap().len(), 1);
+
+    let names = ["ops1", "OPS1", "\u{43E}ps1", "ops\u{217C}", "Ops1"];
+    let answers = futures_join(names.iter().map(|n| {
+        app.client
+            .post(app.api("/tokens"))
+            .json(&json!({"role": "qa", "name": n}))
+            .send()
+    }))
+    .await;
+    assert_eq!(
+        answers.iter().filter(|s| **s == 201).count(),
+        1,
+        "{answers:?}"
+    );
+    assert_eq!(
+        answers.iter().filter(|s| **s == 409).count(),
+        names.len() - 1,
+        "{answers:?}"
+    );
+    app.stop().await;
+}
+
+/// The statuses of `requests`, sent at once.
+async fn futures_join<F>(requests: impl Iterator<Item = F>) -> Vec<u16>
+where
+    F: std::future::Future<Output = reqwest::Result<reqwest::Response>> + Send + 'static,
+{
+    let tasks: Vec<_> = requests.map(tokio::spawn).collect();
+    let mut statuses = Vec::new();
+    for task in tasks {
+        statuses.push(task.await.unwrap().unwrap().status().as_u16());
+    }
+    statuses
+}
