@@ -101,6 +101,7 @@ async fn through_the_repository(repo: &dyn Repository) -> String {
 const TABLES: &[(&str, &str)] = &[
     ("devices", "serial"),
     ("api_tokens", "id"),
+    ("models", "name"),
     ("model_limits", "model"),
     ("model_limits_changes", "id"),
     ("sessions", "id"),
@@ -247,6 +248,15 @@ async fn a_site_moved_from_sqlite_to_postgres_is_the_same_site_row_for_row() {
     let api = |path: &str| format!("http://{addr}/api/v1{path}");
     let admin_client = client_with(&admin);
     let station_client = client_with(&station);
+    // The models the uploads and the model change name, registered (the registry moves too).
+    for model in ["MG-300", "OT-1"] {
+        let r = admin_client
+            .put(api(&format!("/models/{model}")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 201, "{model}");
+    }
     let upload = |serial: &str, seed: u64, query: &str, gzipped: bool, key: Option<&str>| {
         let mut r = station_client
             .post(api(&format!("/devices/{serial}/sessions{query}")))
