@@ -82,7 +82,7 @@ impl Service {
             updated_by: actor.to_string(),
         };
         let name = record.model.clone();
-        let clash = super::models::clash_with(&name);
+        let clash = super::values::clash_with(&name);
         if self.repo.set_limits(record.clone(), &clash).await? {
             tracing::info!(actor, model = %record.model, "model registered with its limits");
         }

@@ -8,16 +8,9 @@
 //! model is refused.
 
 use super::error::{ServiceError, ServiceResult};
-use super::values::{Label, LookAlike, closest, normalise_label, quoted_list};
+use super::values::{Label, clash_with, closest, normalise_label, quoted_list};
 use super::{Caller, Service};
 use crate::store::ModelRecord;
-
-/// The rule a new model or token name must keep beside the existing ones: not a look-alike of
-/// another ([`LookAlike`]). What the store applies under its lock.
-pub(crate) fn clash_with(name: &str) -> impl Fn(&str) -> bool + Send + Sync + '_ {
-    let key = LookAlike::of(name);
-    move |existing: &str| key.confusable_with(name, existing)
-}
 
 /// What names a model for a device.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

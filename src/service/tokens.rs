@@ -196,7 +196,7 @@ impl<'r> Tokens<'r> {
         };
         let token = generate_token()
             .map_err(|e| ServiceError::internal("no random numbers from the OS", e))?;
-        let clash = super::models::clash_with(&name);
+        let clash = super::values::clash_with(&name);
         let record = self
             .repo
             .insert_token(

@@ -92,8 +92,8 @@ mod label;
 
 pub use label::normalise as normalise_label;
 pub use label::{
-    CLOSEST_SHOWN, LABEL_MAX_CHARS, LABEL_RULE, Label, LookAlike, closest, label_pattern,
-    quoted_list,
+    CLOSEST_SHOWN, LABEL_MAX_CHARS, LABEL_RULE, Label, LookAlike, clash_with, closest,
+    label_pattern, quoted_list,
 };
 
 /// The longest idempotency key, bytes.

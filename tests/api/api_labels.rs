@@ -591,3 +591,48 @@ where
     }
     statuses
 }
+
+/// The spec states the label rule on the request members that are labels too (a device's model,
+/// a refit's operator, a token's name), with the pattern the parser's predicates make; and that
+/// pattern refuses what the server refuses.
+#[test]
+fn the_spec_states_the_label_rule_on_every_label_member() {
+    let spec = serde_json::to_value(gyrocal::http::openapi()).unwrap();
+    let pattern = gyrocal::http::extract::label_pattern();
+    let schemas = &spec["components"]["schemas"];
+    assert_eq!(
+        schemas["ModelDoc"]["properties"]["model"]["pattern"],
+        pattern
+    );
+    assert_eq!(
+        schemas["FitOptions"]["properties"]["operator"]["pattern"],
+        pattern
+    );
+    for shape in schemas["NewTokenDoc"]["oneOf"].as_array().unwrap() {
+        assert_eq!(shape["properties"]["name"]["pattern"], pattern);
+    }
+    let description = schemas["ModelDoc"]["properties"]["model"]["description"]
+        .as_str()
+        .unwrap();
+    assert!(description.contains("format (Cf"), "{description}");
+    let rule = regex::Regex::new(pattern).unwrap();
+    for refused in [
+        "LIM-300\u{200B}",
+        "LIM\u{AD}300",
+        "admin1 ",
+        ".",
+        "..",
+        "a\u{202E}b",
+    ] {
+        assert!(!rule.is_match(refused), "{refused:?}");
+    }
+    for accepted in [
+        "LIM-300",
+        "LIM\u{2010}300",
+        "\u{430}dmin1",
+        "M\u{fc}nchen",
+        "...",
+    ] {
+        assert!(rule.is_match(accepted), "{accepted:?}");
+    }
+}

@@ -164,6 +164,13 @@ impl LookAlike {
     }
 }
 
+/// The rule a new model or token name must keep beside the existing ones: not a look-alike of
+/// another ([`LookAlike`]). What the store applies to every existing name under its lock.
+pub fn clash_with(name: &str) -> impl Fn(&str) -> bool + Send + Sync + '_ {
+    let key = LookAlike::of(name);
+    move |existing: &str| key.confusable_with(name, existing)
+}
+
 /// The most close names an error suggests.
 pub const CLOSEST_SHOWN: usize = 5;
 
