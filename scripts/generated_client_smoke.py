@@ -16,9 +16,9 @@ import sys
 
 from gyrocal_client import AuthenticatedClient
 from gyrocal_client.api.coefficients import activate, active, get_version, list_versions
-from gyrocal_client.api.devices import device_audit, get_device, list_devices
+from gyrocal_client.api.devices import device_audit, get_device, list_devices, put_model
 from gyrocal_client.api.health import healthz, readyz
-from gyrocal_client.api.limits import get_limits, put_limits
+from gyrocal_client.api.limits import get_limits, list_models, put_limits, register_model
 from gyrocal_client.api.qa import rms_history, summary
 from gyrocal_client.api.sessions import get_raw, get_session, list_sessions, refit, upload
 from gyrocal_client.api.signing import signing_key
@@ -29,9 +29,14 @@ from gyrocal_client.models import (
     FitOptionsSegmentationType1Manual,
     JsonSessionDoc,
     LimitsDoc,
+    ModelDoc,
     NewTokenDocType1,
     Problem,
 )
+
+
+# Registered without limits by this script (a name schemathesis' strings do not come near).
+SMOKE_MODEL = "smoke-no-limits-7f3a"
 
 
 def expect(name, result, kind=None):
@@ -96,6 +101,11 @@ def main():
             linear_range_dps=50.0,
             segmentation=FitOptionsSegmentationType1(manual=manual),
         )
+        # The device judged by a model without limits, whatever the run before gave it: the
+        # refit then passes, and its version can be activated.
+        expect("register_model", register_model.sync(SMOKE_MODEL, client=client))
+        expect("list_models", list_models.sync(client=client), list)
+        expect("put_model", put_model.sync(serial, client=client, body=ModelDoc(model=SMOKE_MODEL)))
         result = expect("refit", refit.sync(session_id, client=client, body=options))
         expect("activate", activate.sync(serial, result.version, client=client))
         limits = LimitsDoc(max_rms_stage2_dps=0.5, min_scale_factor=0.9, max_scale_factor=1.1)

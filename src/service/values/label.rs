@@ -210,14 +210,15 @@ pub fn quoted_list(names: &[String]) -> String {
 /// [`forbidden_at_ends`] over every code point, so it says what the parser refuses and
 /// nothing else (length aside: `minLength`/`maxLength`). Without lookarounds, which not every
 /// pattern engine has: one allowed character other than `.`; two, not `..`; or three or more,
-/// the first and last not white space.
+/// the first and last not white space. Or nothing: an empty optional label is no label (a
+/// required one has `minLength` 1).
 pub fn label_pattern() -> &'static str {
     static PATTERN: LazyLock<String> = LazyLock::new(|| {
         let anywhere = class(forbidden_anywhere);
         let ends = class(forbidden_at_ends);
         let no_dot = class(|c| c == '.' || forbidden_at_ends(c));
         format!(
-            "^(?:[^{no_dot}]|\\.[^{no_dot}]|[^{no_dot}][^{ends}]|[^{ends}][^{anywhere}]+[^{ends}])$"
+            "^(?:[^{no_dot}]|\\.[^{no_dot}]|[^{no_dot}][^{ends}]|[^{ends}][^{anywhere}]+[^{ends}])?$"
         )
     });
     &PATTERN
@@ -329,6 +330,12 @@ mod tests {
                 parsed(s).is_ok(),
                 "{s:?}: the pattern and the parser differ"
             );
+        }
+        // Empty: no label where one is optional (`Label::parse`); `minLength` 1 where required.
+        assert!(pattern.is_match(""));
+        assert_eq!(Label::parse("station", Some(String::new())).unwrap(), None);
+        for s in [".", ".."] {
+            assert!(!pattern.is_match(s));
         }
         // Every single character, and each between two letters and at either end.
         for c in (0..=0x10FFFFu32).filter_map(char::from_u32).step_by(7) {
