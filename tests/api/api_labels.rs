@@ -636,3 +636,32 @@ fn the_spec_states_the_label_rule_on_every_label_member() {
         assert!(rule.is_match(accepted), "{accepted:?}");
     }
 }
+
+/// `gyrocal serve`: registration of a new model by an upload is off unless
+/// `--auto-register-models` (or `GYROCAL_AUTO_REGISTER_MODELS=true`) turns it on.
+#[tokio::test]
+async fn the_serve_flag_and_its_variable_turn_auto_registration_on() {
+    for (extra, variable, registers) in [
+        (&[][..], None, false),
+        (&["--auto-register-models"][..], None, true),
+        (&[][..], Some("true"), true),
+    ] {
+        let dir = tempfile::TempDir::new().unwrap();
+        let url = crate::support::test_database(dir.path()).await;
+        let token = crate::support::create_token_cli(&url, "station", "st-flag");
+        let env: Vec<(&str, &str)> = variable
+            .map(|v| ("GYROCAL_AUTO_REGISTER_MODELS", v))
+            .into_iter()
+            .collect();
+        let served = crate::support::Served::start_in_with_env(dir.path(), &url, extra, &env).await;
+        let r = crate::support::client_with(&token)
+            .post(served.api("/devices/FLAG-1/sessions?model=FLAG-M"))
+            .header("content-type", "text/csv")
+            .body(session_csv(1))
+            .send()
+            .await
+            .unwrap();
+        let expected = if registers { 201 } else { 422 };
+        assert_eq!(r.status(), expected, "{extra:?} {variable:?}");
+    }
+}

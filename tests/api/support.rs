@@ -463,19 +463,35 @@ impl Served {
     /// in `dir` keeps its key by default, and where a PostgreSQL one (which has no directory of
     /// its own) must be told to keep it. For tests over [`test_database`].
     pub async fn start_in(dir: &std::path::Path, database: &str, extra: &[&str]) -> Served {
+        Served::start_in_with_env(dir, database, extra, &[]).await
+    }
+
+    /// [`Served::start_in`] with the variables `env` set for the child (only).
+    pub async fn start_in_with_env(
+        dir: &std::path::Path,
+        database: &str,
+        extra: &[&str],
+        env: &[(&str, &str)],
+    ) -> Served {
         let key = dir.join("gyrocal-signing.key");
         let mut args = vec!["--signing-key", key.to_str().expect("a UTF-8 temp dir")];
         args.extend_from_slice(extra);
-        Served::start(database, &args).await
+        Served::start_with_env(database, &args, env).await
     }
 
     /// Starts `gyrocal serve --database DATABASE EXTRA...` and waits for its "serving" line,
     /// which carries the bound address.
     pub async fn start(database: &str, extra: &[&str]) -> Served {
+        Served::start_with_env(database, extra, &[]).await
+    }
+
+    /// [`Served::start`] with the variables `env` set for the child (only).
+    pub async fn start_with_env(database: &str, extra: &[&str], env: &[(&str, &str)]) -> Served {
         let mut child = std::process::Command::new(BIN)
             .args(["serve", "--listen", "127.0.0.1:0", "--database", database])
             .args(["--log-format", "json"])
             .args(extra)
+            .envs(env.iter().copied())
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::inherit())
             .spawn()
