@@ -87,6 +87,11 @@ pub struct ServeArgs {
     /// Then one more sign-in with the token per this many seconds.
     #[arg(long, env = "GYROCAL_SIGNIN_TOKEN_INTERVAL", value_name = "SECONDS", default_value = "6", value_parser = seconds)]
     pub signin_token_interval: Duration,
+    /// Let an upload naming a model that no admin registered register it, instead of refusing
+    /// it with 422 (docs/operations.md, "Models"). A name that looks like a registered model's
+    /// (the same confusable skeleton, or the same when lower-cased) is refused all the same.
+    #[arg(long, env = "GYROCAL_AUTO_REGISTER_MODELS")]
+    pub auto_register_models: bool,
     /// Log format: human-readable text or one JSON object per line.
     #[arg(long, env = "GYROCAL_LOG_FORMAT", value_enum, default_value_t = crate::http::observability::LogFormat::Text)]
     pub log_format: crate::http::observability::LogFormat,
@@ -158,6 +163,7 @@ pub fn run(args: &ServeArgs) -> Result<(), CliError> {
             ..SIGNIN_PER_TOKEN
         },
     };
+    config.auto_register_models = args.auto_register_models;
     config.uploads = UploadLimits {
         inflated_limit: args.inflated_limit,
         inflight_bytes: args.inflight_bytes,

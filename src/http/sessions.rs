@@ -14,13 +14,13 @@ use super::auth::Caller;
 use super::error::{ApiError, Problem};
 use super::extract::{AppBody, AppJson, AppPath, AppQuery, SessionPath, domain_words, serial};
 use super::negotiate::accepts_coding;
-use super::types::{AxesRms, VersionStatus, stored_json};
+use super::types::{AxesRms, VerdictDoc, VersionStatus, stored_json};
 use crate::calib::axis_map::AxisMap;
 use crate::calib::settings::{Joins, Segmentation};
 use crate::ingest::SessionFormat;
 use crate::service::upload::{Upload, UploadLabels, Uploaded};
 use crate::service::{FitParams, FitRequest, IdempotencyKey, Label};
-use crate::store::{SessionMeta, UploadOutcome};
+use crate::store::{SessionMeta, UploadOutcome, Verdict};
 use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -60,30 +60,20 @@ pub enum JoinsParam {
 #[into_params(parameter_in = Query)]
 pub struct UploadQuery {
     /// Test station that recorded the session.
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[param(max_length = 128)]
     pub station: Option<String>,
     /// Operator who ran it (session metadata; the audit actor is the token's name).
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[param(max_length = 128)]
     pub operator: Option<String>,
-    /// Model or part number of the device, for a device that has none yet (it then keeps it).
-    /// A device with a model is judged by its own model's limits: another value here is 409.
-    /// Matched exactly, case included.
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    /// Model or part number of the device, for a device that has none yet (it then keeps it):
+    /// a registered model (`GET /models`), else 422 naming the closest registered ones. A
+    /// device with a model is judged by its own model's limits: another value here is 409.
+    /// Matched exactly (after NFC). Without a model, no limits judge the device's fits ("no
+    /// model: not judged").
+    #[param(max_length = 128)]
     pub model: Option<String>,
     /// Hardware revision of the device.
-    #[param(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[param(max_length = 128)]
     pub revision: Option<String>,
     /// Fit stage 1 only on steps with |rate| <= this, deg/s (default: all steps).
     #[param(minimum = 0.001, maximum = 100000.0)]
@@ -130,10 +120,7 @@ pub struct FitOptions {
     #[serde(default, deserialize_with = "integral")]
     pub min_steps_per_segment: Option<usize>,
     /// Who asks for the refit (checked; the audit actor is the token's name).
-    #[schema(
-        max_length = 128,
-        pattern = "^[^\\u0000-\\u001F\\u007F-\\u009F\\u061C\\u200E\\u200F\\u202A-\\u202E\\u2066-\\u2069]*$"
-    )]
+    #[schema(max_length = 128)]
     pub operator: Option<String>,
 }
 
@@ -335,11 +322,16 @@ pub struct UploadResult {
 
 /// The judgement of the fit against the acceptance limits of the device's model.
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"passed": false, "reasons": ["axis x: stage-2 RMS 0.25 deg/s is above the limit 0.2 deg/s (max_rms_stage2_dps)"]}))]
+#[schema(example = json!({"passed": false, "verdict": "rejected", "reasons": ["axis x: stage-2 RMS 0.25 deg/s is above the limit 0.2 deg/s (max_rms_stage2_dps)"]}))]
 pub struct Acceptance {
-    /// `true`: within the limits (or the model has none), the version is active; `false`: it
-    /// is stored as `rejected` and never served to a device.
+    /// `true`: within the limits of the device's model (or the model has none), and the
+    /// version is active. `false`: rejected (stored as `rejected`, never served to a device),
+    /// or not judged (`verdict` says which).
     pub passed: bool,
+    /// `passed`; `rejected`; or `not_judged`: the device has no model, so no limits judged the
+    /// fit ("no model: not judged"). A not-judged version is active like a passed one, but is
+    /// never reported as a pass.
+    pub verdict: VerdictDoc,
     /// Every limit broken, naming axis, figure, value and limit.
     pub reasons: Vec<String>,
 }
@@ -360,7 +352,8 @@ fn result_response(status: StatusCode, outcome: &UploadOutcome) -> Response {
         location: location.clone(),
         rms: v.rms.into(),
         acceptance: Acceptance {
-            passed: v.rejected_reasons.is_none(),
+            passed: v.verdict() == Verdict::Passed,
+            verdict: v.verdict().into(),
             reasons: v.rejected_reasons.clone().unwrap_or_default(),
         },
     };
@@ -480,8 +473,9 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<IdempotencyKey>, ApiErr
 ///
 /// The device's model decides the acceptance limits: `model` names it only for a device that
 /// has none yet; a device with a model (set when first seen, or by an admin with
-/// `PUT /devices/{serial}/model`) is judged by it, and another `model` is 409. Model names are
-/// matched exactly, case included.
+/// `PUT /devices/{serial}/model`) is judged by it, and another `model` is 409. The model must
+/// be registered (`PUT /models/{model}`), else 422 naming the closest registered models. Model
+/// names are matched exactly (after NFC).
 #[utoipa::path(post, path = "/devices/{serial}/sessions", tag = "sessions",
     params(
         ("serial" = String, Path, description = "Device serial number: 1 to 64 of A-Z a-z 0-9 - _ ."),
@@ -500,10 +494,10 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<IdempotencyKey>, ApiErr
             headers(("Location" = String, description = "The existing version"))),
         (status = 400, description = "Invalid serial, parameter or session (CSV/JSON errors name line and column), or a gzip or zstd body that does not decode (corrupt, truncated, a zstd frame that needs a dictionary or a window over 8 MiB); nothing stored", body = Problem, content_type = "application/problem+json"),
         (status = 408, description = "The body arrived too slowly: a pause longer than the body idle timeout, or an average rate under the minimum (docs/operations.md); the connection is closed", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "`model` differs from the device's model (both named), or a conflicting upload", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`model` differs from the device's model (both named), or a conflicting upload; with automatic registration (`serve --auto-register-models`), a new `model` that looks like a registered one (named)", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body larger than the limit, or a gzip or zstd body that inflates past the inflated-size limit (the detail names both sizes)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Missing or unsupported content type or encoding", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "The session parses but cannot be fitted (`unfittable-session`), reading and fitting it ran past the server's fit deadline (a retry takes as long again), or this token used the Idempotency-Key for this device with another body (`idempotency-key-reused`; nothing stored)", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "The session parses but cannot be fitted (`unfittable-session`), reading and fitting it ran past the server's fit deadline (a retry takes as long again), or this token used the Idempotency-Key for this device with another body (`idempotency-key-reused`; nothing stored), or `model` is not registered for a device without one (`unregistered-model`, naming the closest registered models; nothing stored)", body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "Busy: no room in the budget of bodies in flight, or no free fit worker, within the server's waits (`busy`); or the database is locked by another connection (`database-busy`)", body = Problem, content_type = "application/problem+json",
             headers(("Retry-After" = u64, description = "Seconds after which a retry may find room")))
     ))]

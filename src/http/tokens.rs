@@ -122,8 +122,10 @@ impl utoipa::PartialSchema for NewTokenDoc {
     fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
         let name = serde_json::json!({
             "type": "string", "minLength": 1, "maxLength": 128,
-            "pattern": crate::http::extract::LABEL_PATTERN,
-            "description": "1 to 128 characters, no control or bidirectional control characters; unique"
+            "pattern": crate::http::extract::label_pattern(),
+            "description": format!("{}; unique, and not a look-alike of another token's name \
+                (the same UTS #39 confusable skeleton, or lower-cased skeleton)",
+                crate::service::values::LABEL_RULE)
         });
         let shape = |roles: &[&str], extra: Option<(&str, serde_json::Value)>| {
             let mut properties = serde_json::json!({
@@ -190,7 +192,7 @@ pub async fn list_tokens(State(app): State<AppState>) -> Result<Json<Vec<TokenDo
     responses(
         (status = 201, description = "Created; the token's text is shown only now", body = CreatedTokenDoc),
         (status = 400, description = "Invalid name, role or serial prefix", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "A token of this name exists", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "A token of this name exists, or of a name that looks like it (the same confusable skeleton, or the same when lower-cased; the detail names it)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Body is not application/json", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Body is not a token request", body = Problem, content_type = "application/problem+json")
     ))]

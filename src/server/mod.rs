@@ -80,6 +80,9 @@ pub struct ServerConfig {
     pub uploads: UploadLimits,
     /// Dashboard sign-in attempts per client address and per token.
     pub signin: crate::service::signin::SignInRates,
+    /// An upload naming an unregistered model registers it (`--auto-register-models`); off by
+    /// default, when such an upload is refused (422). Look-alikes are refused either way.
+    pub auto_register_models: bool,
 }
 
 impl ServerConfig {
@@ -95,6 +98,7 @@ impl ServerConfig {
             connections: ConnectionLimits::default(),
             uploads: UploadLimits::default(),
             signin: crate::service::signin::SignInRates::default(),
+            auto_register_models: false,
         }
     }
 
@@ -177,8 +181,19 @@ impl Server {
                 &config.uploads,
                 config.body_limit,
             )
-            .with_signin_rates(&config.signin),
+            .with_signin_rates(&config.signin)
+            .with_auto_register_models(config.auto_register_models),
         );
+        match service.stored_names_breaking_the_rule().await {
+            Ok(names) => {
+                for (what, name, why) in names {
+                    tracing::warn!(what, name = %name, reason = %why,
+                        "a name stored before the label rule breaks it: it keeps working, but \
+                         cannot be typed anew (docs/operations.md, \"Labels\")");
+                }
+            }
+            Err(e) => tracing::warn!(error = %e, "checking stored names against the label rule"),
+        }
         let state = AppState::new(service, config.body_limit, config.uploads.clone());
         let mut connections = config.connections.clone();
         connections.max_connections =

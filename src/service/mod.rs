@@ -15,6 +15,7 @@ pub mod fit_pool;
 pub mod inflight;
 pub mod limits;
 pub mod metrics;
+pub mod models;
 pub mod qa;
 pub mod rate_limit;
 pub mod refit;
@@ -56,6 +57,8 @@ pub struct Service {
     loads: crate::turns::Turns,
     /// Dashboard sign-in attempts, per address and per token ([`signin`]).
     signin_limits: signin::SignInLimits,
+    /// An upload naming an unregistered model registers it ([`models`]); off by default.
+    auto_register_models: bool,
 }
 
 impl Service {
@@ -78,6 +81,7 @@ impl Service {
             tokens: tokens::TokenCache::new(tokens::TOKEN_CACHE_TTL),
             loads: crate::turns::Turns::default(),
             signin_limits: signin::SignInLimits::default(),
+            auto_register_models: false,
         }
     }
 

@@ -150,6 +150,7 @@ mod tests {
             coefficients_json: serde_json::to_string(&set).unwrap(),
             rms: [rms; 3],
             rejected_reasons: rejected.then(|| vec!["axis x: stage-2 RMS too large".into()]),
+            judged_model: Some("MG-300".into()),
         }
     }
 

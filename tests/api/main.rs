@@ -14,6 +14,7 @@ mod api_dashboard;
 mod api_dashboard_edges;
 mod api_errors;
 mod api_ingest_fuzz;
+mod api_labels;
 mod api_lifecycle;
 mod api_observability;
 mod api_openapi;

@@ -61,7 +61,19 @@ impl TestApp {
         self.dir
     }
 
+    /// `PUT /api/v1/models/{model}` as the admin: registers `model` (idempotent).
+    pub async fn register_model(&self, model: &str) -> reqwest::Response {
+        register_model_at(&self.client, &self.api("/models"), model).await
+    }
+
+    /// Uploads `body` for `serial` with `query`, first registering the model the query names
+    /// (`model=`), as an admin does before a station uploads for a model: an upload naming an
+    /// unregistered model is refused (422), which tests of that upload directly.
     pub async fn upload_csv(&self, serial: &str, body: Vec<u8>, query: &str) -> reqwest::Response {
+        // A model the label rule refuses is not registered: the upload's answer says why.
+        for model in query_models(query) {
+            self.register_model(&model).await;
+        }
         self.client
             .post(self.api(&format!("/devices/{serial}/sessions{query}")))
             .header("content-type", "text/csv")
@@ -126,9 +138,14 @@ pub async fn spawn_app() -> TestApp {
 }
 
 pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
+    spawn_app_with(dir, |config| config.body_limit = body_limit).await
+}
+
+/// [`spawn_app_in`] with the server's configuration as `configure` leaves it.
+pub async fn spawn_app_with(dir: TempDir, configure: impl FnOnce(&mut ServerConfig)) -> TestApp {
     let database = test_database(dir.path()).await;
     let mut config = ServerConfig::new("127.0.0.1:0".parse().expect("addr"), database.clone());
-    config.body_limit = body_limit;
+    configure(&mut config);
     // Where a SQLite database keeps it by default, whatever the backend.
     config.signing_key = Some(dir.path().join("gyrocal-signing.key"));
     let server = Server::bind(&config).await.expect("server binds");
@@ -171,6 +188,75 @@ pub async fn spawn_app_in(dir: TempDir, body_limit: usize) -> TestApp {
         shutdown,
         handle,
     }
+}
+
+/// A dashboard sign-in of a new token of `role` named `name`: its cookie.
+pub struct UiSession {
+    client: reqwest::Client,
+    cookie: String,
+}
+
+pub async fn ui_session(app: &TestApp, role: Role, name: &str) -> UiSession {
+    let token = app.token(role, name, None).await;
+    let client = reqwest::Client::builder()
+        .redirect(reqwest::redirect::Policy::none())
+        .build()
+        .expect("client");
+    let r = client
+        .post(app.url("/ui/login"))
+        .header("content-type", "application/x-www-form-urlencoded")
+        .body(format!("token={token}"))
+        .send()
+        .await
+        .expect("sign-in");
+    assert_eq!(r.status(), 303, "{role} signs in");
+    let cookie = r.headers()["set-cookie"]
+        .to_str()
+        .expect("cookie")
+        .split(';')
+        .next()
+        .expect("name=value")
+        .to_string();
+    UiSession { client, cookie }
+}
+
+impl UiSession {
+    /// The page at `path` (asserting 200).
+    pub async fn page(&self, app: &TestApp, path: &str) -> String {
+        let r = self
+            .client
+            .get(app.url(path))
+            .header("cookie", &self.cookie)
+            .send()
+            .await
+            .expect("GET");
+        assert_eq!(r.status(), 200, "{path}");
+        r.text().await.expect("body")
+    }
+}
+
+/// `PUT {models}/{model}` with `client` (an admin's): registers `model`; `models` is the URL of
+/// `/api/v1/models`.
+pub async fn register_model_at(
+    client: &reqwest::Client,
+    models: &str,
+    model: &str,
+) -> reqwest::Response {
+    let mut url = reqwest::Url::parse(models).expect("models URL");
+    url.path_segments_mut().expect("a base URL").push(model);
+    client.put(url).send().await.expect("request")
+}
+
+/// The models a query string (`?a=b&model=MG-300`) names, percent-decoded; none where the query
+/// does not decode as UTF-8 (a test of that sends it as it is).
+pub fn query_models(query: &str) -> Vec<String> {
+    let Ok(url) = reqwest::Url::parse(&format!("http://x/{query}")) else {
+        return Vec::new();
+    };
+    url.query_pairs()
+        .filter(|(k, v)| k == "model" && !v.is_empty() && !v.contains('\u{FFFD}'))
+        .map(|(_, v)| v.into_owned())
+        .collect()
 }
 
 /// The PostgreSQL cluster the suite runs against (`GYROCAL_TEST_POSTGRES`, an admin URL), if any.
@@ -377,19 +463,35 @@ impl Served {
     /// in `dir` keeps its key by default, and where a PostgreSQL one (which has no directory of
     /// its own) must be told to keep it. For tests over [`test_database`].
     pub async fn start_in(dir: &std::path::Path, database: &str, extra: &[&str]) -> Served {
+        Served::start_in_with_env(dir, database, extra, &[]).await
+    }
+
+    /// [`Served::start_in`] with the variables `env` set for the child (only).
+    pub async fn start_in_with_env(
+        dir: &std::path::Path,
+        database: &str,
+        extra: &[&str],
+        env: &[(&str, &str)],
+    ) -> Served {
         let key = dir.join("gyrocal-signing.key");
         let mut args = vec!["--signing-key", key.to_str().expect("a UTF-8 temp dir")];
         args.extend_from_slice(extra);
-        Served::start(database, &args).await
+        Served::start_with_env(database, &args, env).await
     }
 
     /// Starts `gyrocal serve --database DATABASE EXTRA...` and waits for its "serving" line,
     /// which carries the bound address.
     pub async fn start(database: &str, extra: &[&str]) -> Served {
+        Served::start_with_env(database, extra, &[]).await
+    }
+
+    /// [`Served::start`] with the variables `env` set for the child (only).
+    pub async fn start_with_env(database: &str, extra: &[&str], env: &[(&str, &str)]) -> Served {
         let mut child = std::process::Command::new(BIN)
             .args(["serve", "--listen", "127.0.0.1:0", "--database", database])
             .args(["--log-format", "json"])
             .args(extra)
+            .envs(env.iter().copied())
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::inherit())
             .spawn()
