@@ -13,10 +13,10 @@ pub async fn run(mut changes: mpsc::Receiver<Change>, service: Arc<Service>) {
     let (cache, tokens) = (service.cache(), service.token_cache());
     while let Some(change) = changes.recv().await {
         match change {
-            Change::Active { serial, generation } => cache.invalidate_before(&serial, generation),
+            Change::Active { serial, generation } => cache.announce(&serial, generation),
             Change::Tokens => tokens.clear(),
             Change::Resync(generations) => {
-                cache.resync(&generations);
+                cache.resync(&generations, std::time::Instant::now());
                 tokens.clear();
                 tracing::info!(
                     devices = generations.len(),

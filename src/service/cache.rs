@@ -2,15 +2,26 @@
 //! signature, signed binary form, and a strong ETag for each), kept in memory.
 //!
 //! The service keeps it in step with the database ([`super::Service::publish`] after every
-//! write that changes what a device fetches). Its interface is small on purpose: [`get`],
-//! [`put`] (newest generation wins), [`invalidate`] and [`invalidate_all`] (for changes made
-//! elsewhere, such as another replica). A load that read the database before an invalidation
-//! cannot put its older result back afterwards ([`Ticket`]).
+//! write that changes what a device fetches), and the change feed with what other processes
+//! commit (`server::cache_sync`). What it promises, and why each rule is there:
 //!
-//! [`get`]: ActiveCache::get
-//! [`put`]: ActiveCache::put
-//! [`invalidate`]: ActiveCache::invalidate
-//! [`invalidate_all`]: ActiveCache::invalidate_all
+//! - **Read your writes.** Once a write's [`ActiveCache::publish`] (or [`ActiveCache::announce`])
+//!   has returned, which is before its 201 goes out, no [`ActiveCache::get`] returns an older
+//!   generation of that device. Per device the cache keeps the newest generation announced to
+//!   it (its *floor*: by a write, a feed notice, a resync), every entry it holds is at least that
+//!   new, and a put of anything older is refused, whether or not the newer set itself was kept
+//!   (issue 18: a write whose own put was refused, with the cache empty, let a fetcher's older
+//!   load in after its 201).
+//! - **Loads that may have missed something are not kept.** A [`Ticket`] is taken before a
+//!   load reads the database; a put with it is refused after any event that may have hidden a
+//!   change from the floors: a resync of the feed, the loss of the feed, an invalidation, or the
+//!   floors being dropped at their bound ([`COUNTED_DEVICES`]). Refusing is always safe: the
+//!   caller still gets what it read, and the next fetch reads the database again.
+//! - **Nothing is answered from a feed that may be behind.** A cache that follows a change feed
+//!   ([`ActiveCache::follow_feed`]) answers only while the feed has vouched, within its bound,
+//!   that every change committed before is applied ([`ActiveCache::trust_until`]); after the
+//!   feed's loss and until its resync, and whenever that vouching is overdue, `get` answers
+//!   nothing and puts are not kept: every fetch reads the database.
 
 use super::documents::{SignatureDoc, SignedVersionBody, VersionBody};
 use super::error::ServiceError;
@@ -22,8 +33,8 @@ use axum::http::HeaderValue;
 use bytes::Bytes;
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, RwLock};
+use std::time::Instant;
 
 /// One representation of the active set with its validator.
 pub struct Rendered {
@@ -110,84 +121,160 @@ impl CachedActive {
     }
 }
 
-/// Taken before a load from the database; a put with it is refused if an invalidation of the
-/// same device (or of all) came in between: the load may have read what it said is stale.
+/// Taken before a load from the database; a put with it is refused if, since, anything came
+/// that may have hidden a newer generation from the cache (see the module's rules).
 #[derive(Clone, Copy, Debug)]
 pub struct Ticket {
-    all: u64,
-    device: u64,
+    epoch: u64,
 }
 
-/// Devices whose invalidations are counted one by one; past it the counts are dropped and every
-/// ticket then taken refused once (bounds memory when a feed announces every device).
+/// Devices whose floors are kept one by one; past it the floors are dropped all at once and
+/// every ticket taken before refused once (bounds memory when a feed announces every device:
+/// every load begun after the drop reads a database that has every dropped generation).
 const COUNTED_DEVICES: usize = 100_000;
 
-#[derive(Default)]
+/// Whether the entries may be answered.
+#[derive(Clone, Copy, Debug)]
+enum Trust {
+    /// No change feed: this process is the only writer (SQLite), and its writes publish here.
+    Own,
+    /// Following a change feed that has vouched for every change committed before a time: the
+    /// entries may be answered until this instant.
+    Until(Instant),
+    /// Following a change feed that is not (yet, or any longer) listening.
+    Lost,
+}
+
 struct Entries {
     map: HashMap<String, Arc<CachedActive>>,
-    /// Per device, how many invalidations it has had. Per device, so that the stream of other
-    /// devices' changes (another replica's uploads, through the feed) does not refuse this
-    /// device's puts and turn its fetches into database reads.
-    invalidations: HashMap<String, u64>,
+    /// Per device, the newest generation announced: every entry in `map` is at least as new,
+    /// and a put of an older one is refused. Per device, so that the stream of other devices'
+    /// changes (another replica's uploads, through the feed) does not refuse this device's puts
+    /// and turn its fetches into database reads.
+    floors: HashMap<String, i64>,
+    /// Counts the events that refuse every ticket taken before.
+    epoch: u64,
+    trust: Trust,
+    /// [`COUNTED_DEVICES`], or smaller in tests.
+    counted_devices: usize,
 }
 
 impl Entries {
-    fn bump(&mut self, serial: &str, all: &AtomicU64) {
-        if self.invalidations.len() >= COUNTED_DEVICES {
-            self.invalidations.clear();
-            all.fetch_add(1, Ordering::AcqRel);
+    fn answers(&self, now: Instant) -> bool {
+        match self.trust {
+            Trust::Own => true,
+            Trust::Until(until) => now < until,
+            Trust::Lost => false,
         }
-        *self.invalidations.entry(serial.to_string()).or_insert(0) += 1;
+    }
+
+    /// Generation `generation` of `serial` is committed: older entries go, older puts are
+    /// refused from now on.
+    fn raise_floor(&mut self, serial: &str, generation: i64) {
+        match self.floors.get_mut(serial) {
+            Some(floor) => *floor = (*floor).max(generation),
+            None => {
+                if self.floors.len() >= self.counted_devices {
+                    self.floors.clear();
+                    self.epoch += 1;
+                }
+                self.floors.insert(serial.to_string(), generation);
+            }
+        }
+        self.drop_older(serial, generation);
+    }
+
+    fn drop_older(&mut self, serial: &str, generation: i64) {
+        if self
+            .map
+            .get(serial)
+            .is_some_and(|held| held.generation < generation)
+        {
+            self.map.remove(serial);
+        }
     }
 }
 
-#[derive(Default)]
 pub struct ActiveCache {
     entries: RwLock<Entries>,
-    /// Counts invalidations of everything.
-    epoch: AtomicU64,
+}
+
+impl Default for ActiveCache {
+    /// A cache without a change feed: what this process publishes is all there is.
+    fn default() -> Self {
+        ActiveCache::with_trust(Trust::Own, COUNTED_DEVICES)
+    }
 }
 
 impl ActiveCache {
-    pub fn get(&self, serial: &str) -> Option<Arc<CachedActive>> {
-        self.entries.read().ok()?.map.get(serial).cloned()
-    }
-
-    /// To take before reading the database for a [`ActiveCache::put`] of `serial`.
-    pub fn ticket(&self, serial: &str) -> Ticket {
-        let device = self
-            .entries
-            .read()
-            .map(|e| e.invalidations.get(serial).copied().unwrap_or(0))
-            .unwrap_or(u64::MAX);
-        Ticket {
-            all: self.epoch.load(Ordering::Acquire),
-            device,
+    fn with_trust(trust: Trust, counted_devices: usize) -> Self {
+        ActiveCache {
+            entries: RwLock::new(Entries {
+                map: HashMap::new(),
+                floors: HashMap::new(),
+                epoch: 0,
+                trust,
+                counted_devices,
+            }),
         }
     }
 
-    /// Keeps the newer of the cached and the given entry (by generation), so racing writers and
-    /// readers that loaded an older state cannot overwrite a newer one; keeps nothing when an
-    /// invalidation of `serial` came after `ticket` was taken. Returns the entry to serve.
+    /// From now on other processes write too, and a change feed tells of it: nothing is
+    /// answered until its first [`ActiveCache::resync`].
+    pub fn follow_feed(&self) {
+        if let Ok(mut entries) = self.entries.write() {
+            entries.trust = Trust::Lost;
+            entries.epoch += 1;
+        }
+    }
+
+    /// The cached set of `serial`, if there is one and the cache may answer now.
+    pub fn get(&self, serial: &str) -> Option<Arc<CachedActive>> {
+        self.get_at(serial, Instant::now())
+    }
+
+    fn get_at(&self, serial: &str, now: Instant) -> Option<Arc<CachedActive>> {
+        let entries = self.entries.read().ok()?;
+        if !entries.answers(now) {
+            return None;
+        }
+        entries.map.get(serial).cloned()
+    }
+
+    /// To take before reading the database for a [`ActiveCache::put`] or before a write that
+    /// will [`ActiveCache::publish`].
+    pub fn ticket(&self) -> Ticket {
+        // A poisoned lock keeps nothing anyway (see `put`).
+        let epoch = self.entries.read().map(|e| e.epoch).unwrap_or(u64::MAX);
+        Ticket { epoch }
+    }
+
+    /// What a load read from the database, which began after `ticket` was taken: kept unless
+    /// the cache cannot answer now, an event refused the ticket, or a newer generation was
+    /// announced; a newer cached entry wins. Returns the entry to serve.
     pub fn put(&self, serial: &str, entry: CachedActive, ticket: Ticket) -> Arc<CachedActive> {
-        let entry = Arc::new(entry);
+        self.put_at(serial, Arc::new(entry), ticket, Instant::now())
+    }
+
+    fn put_at(
+        &self,
+        serial: &str,
+        entry: Arc<CachedActive>,
+        ticket: Ticket,
+        now: Instant,
+    ) -> Arc<CachedActive> {
         let Ok(mut entries) = self.entries.write() else {
             return entry;
         };
-        // Under the write lock, which the invalidations take too: none is half done.
-        let stale = self.epoch.load(Ordering::Acquire) != ticket.all
-            || entries.invalidations.get(serial).copied().unwrap_or(0) != ticket.device;
-        if stale {
-            // Not kept; but an older entry must not outlive it either (`entry` may be what a
-            // write has just committed: the old set must not be served after it was
-            // acknowledged).
-            if entries
-                .map
+        let refused = entries.epoch != ticket.epoch
+            || !entries.answers(now)
+            || entries
+                .floors
                 .get(serial)
-                .is_some_and(|held| held.generation < entry.generation)
-            {
-                entries.map.remove(serial);
-            }
+                .is_some_and(|floor| *floor > entry.generation);
+        if refused {
+            // Not kept; but `entry` is committed, so an older entry is stale either way.
+            entries.drop_older(serial, entry.generation);
             return entry;
         }
         match entries.map.get(serial) {
@@ -199,141 +286,98 @@ impl ActiveCache {
         }
     }
 
-    /// Forgets `serial`'s entry: the next fetch reads the database.
+    /// A write committed `entry`, after `ticket` was taken: announced (no older generation of
+    /// `serial` is answered after this returns), then kept as [`ActiveCache::put`] keeps it.
+    pub fn publish(&self, serial: &str, entry: CachedActive, ticket: Ticket) -> Arc<CachedActive> {
+        self.publish_at(serial, Arc::new(entry), ticket, Instant::now())
+    }
+
+    fn publish_at(
+        &self,
+        serial: &str,
+        entry: Arc<CachedActive>,
+        ticket: Ticket,
+        now: Instant,
+    ) -> Arc<CachedActive> {
+        self.announce(serial, entry.generation);
+        self.put_at(serial, entry, ticket, now)
+    }
+
+    /// Generation `generation` of `serial` is committed (a write of this process that could
+    /// not render its set, or a notice of the change feed): an older entry is dropped and no
+    /// older put is kept from now on; an entry as new or newer (this server's own write coming
+    /// back through the feed) stays.
+    pub fn announce(&self, serial: &str, generation: i64) {
+        if let Ok(mut entries) = self.entries.write() {
+            entries.raise_floor(serial, generation);
+        }
+    }
+
+    /// Forgets `serial`'s entry, and refuses every load begun before: the next fetch reads the
+    /// database.
     pub fn invalidate(&self, serial: &str) {
         if let Ok(mut entries) = self.entries.write() {
-            entries.bump(serial, &self.epoch);
+            entries.epoch += 1;
             entries.map.remove(serial);
         }
     }
 
-    /// Another process made generation `generation` of `serial` active
-    /// ([`crate::store::changes`]): an older entry is dropped and loads begun before are not
-    /// kept; an entry as new or newer (this server's own write coming back through the feed)
-    /// stays.
-    pub fn invalidate_before(&self, serial: &str, generation: i64) {
-        if let Ok(mut entries) = self.entries.write() {
-            if entries
-                .map
-                .get(serial)
-                .is_some_and(|e| e.generation >= generation)
-            {
-                return;
-            }
-            entries.bump(serial, &self.epoch);
-            entries.map.remove(serial);
-        }
-    }
-
-    /// After a (re)connection of the change feed, every device's active generation as the
-    /// database has it: older entries are dropped, current ones kept, and every load begun
-    /// before is refused (the feed may have missed any device's change).
-    pub fn resync(&self, generations: &[(String, i64)]) {
-        if let Ok(mut entries) = self.entries.write() {
-            self.epoch.fetch_add(1, Ordering::AcqRel);
-            for (serial, generation) in generations {
-                if entries
-                    .map
-                    .get(serial)
-                    .is_some_and(|e| e.generation < *generation)
-                {
-                    entries.map.remove(serial);
-                }
-            }
-        }
-    }
-
-    /// Forgets every entry (e.g. after losing track of changes made elsewhere).
+    /// Forgets every entry, and refuses every load begun before.
     pub fn invalidate_all(&self) {
         if let Ok(mut entries) = self.entries.write() {
-            self.epoch.fetch_add(1, Ordering::AcqRel);
+            entries.epoch += 1;
             entries.map.clear();
         }
+    }
+
+    /// The change feed listens (again), and `generations` is every device's active generation
+    /// as the database had it once it listened: older entries are dropped, current ones kept,
+    /// every load begun before is refused (the feed may have missed any device's change), and
+    /// the cache answers again until `trusted_until`.
+    pub fn resync(&self, generations: &[(String, i64)], trusted_until: Instant) {
+        if let Ok(mut entries) = self.entries.write() {
+            entries.epoch += 1;
+            for (serial, generation) in generations {
+                if let Some(floor) = entries.floors.get_mut(serial) {
+                    *floor = (*floor).max(*generation);
+                }
+                entries.drop_older(serial, *generation);
+            }
+            if !matches!(entries.trust, Trust::Own) {
+                entries.trust = Trust::Until(trusted_until);
+            }
+        }
+    }
+
+    /// The change feed has applied every change committed up to a time: the cache may answer
+    /// until `until` (that time plus the feed's bound). Ignored while the feed is lost: only a
+    /// resync makes the cache answer again.
+    pub fn trust_until(&self, until: Instant) {
+        if let Ok(mut entries) = self.entries.write()
+            && let Trust::Until(current) = entries.trust
+        {
+            entries.trust = Trust::Until(current.max(until));
+        }
+    }
+
+    /// The change feed stopped listening: changes are missed from now on, so nothing is answered
+    /// from the cache, nor kept in it, until the next [`ActiveCache::resync`].
+    pub fn lost(&self) {
+        if let Ok(mut entries) = self.entries.write()
+            && !matches!(entries.trust, Trust::Own)
+        {
+            entries.trust = Trust::Lost;
+            entries.epoch += 1;
+        }
+    }
+
+    /// Whether the cache answers now (a gauge for operators; a fetch checks for itself).
+    pub fn answers(&self) -> bool {
+        self.entries.read().is_ok_and(|e| e.answers(Instant::now()))
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn entry(generation: i64) -> CachedActive {
-        let rendered = || Rendered {
-            etag: HeaderValue::from_static("\"e\""),
-            body: Bytes::new(),
-        };
-        CachedActive {
-            generation,
-            version: generation,
-            json: rendered(),
-            binary: rendered(),
-        }
-    }
-
-    #[test]
-    fn the_newest_generation_wins_and_a_load_from_before_an_invalidation_is_not_kept() {
-        let cache = ActiveCache::default();
-        cache.put("A", entry(2), cache.ticket("A"));
-        // An older state loaded by a slower reader does not replace the newer one.
-        assert_eq!(cache.put("A", entry(1), cache.ticket("A")).generation, 2);
-        assert_eq!(cache.get("A").unwrap().generation, 2);
-        // A load that began before an invalidation is served to its caller, not cached.
-        let before = cache.ticket("A");
-        cache.invalidate("A");
-        assert!(cache.get("A").is_none());
-        assert_eq!(cache.put("A", entry(3), before).generation, 3);
-        assert!(cache.get("A").is_none());
-        cache.put("A", entry(3), cache.ticket("A"));
-        cache.put("B", entry(1), cache.ticket("B"));
-        assert_eq!(cache.get("A").unwrap().generation, 3);
-        cache.invalidate_all();
-        assert!(cache.get("A").is_none() && cache.get("B").is_none());
-    }
-
-    #[test]
-    fn a_refused_put_still_drops_the_older_set_it_replaces() {
-        let cache = ActiveCache::default();
-        cache.put("A", entry(2), cache.ticket("A"));
-        let ticket = cache.ticket("A");
-        // The feed reconnects and finds A at 2 (read before this server's write of 3 committed):
-        // every load begun before is refused, 2 is current and kept.
-        cache.resync(&[("A".to_string(), 2)]);
-        assert_eq!(cache.get("A").unwrap().generation, 2);
-        // The write's publish of 3 is refused, and 2 is not served after 3 was committed.
-        assert_eq!(cache.put("A", entry(3), ticket).generation, 3);
-        assert!(cache.get("A").is_none());
-    }
-
-    #[test]
-    fn another_devices_invalidation_does_not_refuse_a_put() {
-        let cache = ActiveCache::default();
-        let ticket = cache.ticket("A");
-        cache.invalidate_before("B", 4);
-        cache.invalidate("C");
-        cache.put("A", entry(1), ticket);
-        assert_eq!(cache.get("A").unwrap().generation, 1);
-    }
-
-    #[test]
-    fn a_change_from_elsewhere_drops_older_entries_and_keeps_current_ones() {
-        let cache = ActiveCache::default();
-        cache.put("A", entry(5), cache.ticket("A"));
-        cache.put("B", entry(3), cache.ticket("B"));
-        let racing = cache.ticket("A");
-        cache.invalidate_before("A", 6);
-        cache.invalidate_before("B", 3);
-        assert!(cache.get("A").is_none(), "an older set is dropped");
-        assert_eq!(
-            cache.get("B").unwrap().generation,
-            3,
-            "a current set is kept"
-        );
-        // A fetch that read generation 5 before hearing of 6 does not cache it...
-        cache.put("A", entry(5), racing);
-        assert!(cache.get("A").is_none());
-        // ... the current one is cached, and this server's own write coming back through the
-        // feed keeps it.
-        cache.put("A", entry(6), cache.ticket("A"));
-        cache.invalidate_before("A", 6);
-        assert_eq!(cache.get("A").unwrap().generation, 6);
-    }
-}
+mod model;
+#[cfg(test)]
+mod tests;

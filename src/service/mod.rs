@@ -107,17 +107,19 @@ impl Service {
     }
 
     /// The one place the cache learns of a write: `active` is what `serial`'s devices fetch
-    /// now, as committed by a write that started after `ticket` was taken. Rendered and cached
-    /// (newest generation wins); a failure to render only leaves the cache to the next fetch.
+    /// now, as committed by a write that started after `ticket` was taken. Called before the
+    /// write is acknowledged: from its return on, no fetch is answered an older set
+    /// ([`ActiveCache::publish`]). Rendered and cached (newest generation wins); a failure to
+    /// render still announces the generation and leaves the set to the next fetch.
     fn publish(&self, active: &ActiveVersion, ticket: Ticket) {
         let serial = active.version.serial.as_str();
         match CachedActive::render(active, &self.signing_key) {
             Ok(entry) => {
-                self.cache.put(serial, entry, ticket);
+                self.cache.publish(serial, entry, ticket);
             }
             Err(e) => {
                 tracing::error!(error = %e, serial, "rendering the coefficient cache");
-                self.cache.invalidate(serial);
+                self.cache.announce(serial, active.generation);
             }
         }
     }

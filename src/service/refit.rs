@@ -23,7 +23,6 @@ impl Service {
             .await?
             .ok_or_else(|| no_session(session_id))?;
         let format = stored_format(&raw.content_type);
-        let serial = raw.serial.clone();
         let judged_model = self.repo.device(&raw.serial).await?.and_then(|d| d.model);
         let limits = self.limits_of(judged_model.as_deref()).await?;
         // Stored bytes are gzip; the readers decompress gzip themselves. The stored session
@@ -58,7 +57,7 @@ impl Service {
                 })
             })
             .await?;
-        let ticket = self.cache.ticket(&serial);
+        let ticket = self.cache.ticket();
         let outcome = self
             .repo
             .insert_refit(

@@ -151,7 +151,7 @@ impl Service {
             uploaded_by: Some(caller.token_id),
             fit: fitted.fit,
         };
-        let ticket = self.cache.ticket(serial.as_str());
+        let ticket = self.cache.ticket();
         match self.repo.insert_upload(upload).await {
             Ok(outcome) => {
                 self.published(&outcome, ticket);

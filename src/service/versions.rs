@@ -44,7 +44,7 @@ impl Service {
         if let Some(entry) = self.cache.get(serial.as_str()) {
             return Ok(entry);
         }
-        let ticket = self.cache.ticket(serial.as_str());
+        let ticket = self.cache.ticket();
         let active = self
             .repo
             .active_version(serial.as_str())
@@ -77,7 +77,7 @@ impl Service {
         serial: &Serial,
         version: i64,
     ) -> ServiceResult<ActiveVersion> {
-        let ticket = self.cache.ticket(serial.as_str());
+        let ticket = self.cache.ticket();
         let active = self
             .repo
             .activate(serial.as_str(), version, &caller.name)
