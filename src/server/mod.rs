@@ -219,11 +219,12 @@ impl Server {
         crate::http::observability::spawn_metrics_upkeep();
         let service = self.state.service.clone();
         let fit_pool = service.fit_pool();
-        // Other replicas' writes, applied to this one's caches (PostgreSQL only).
-        let sync = self
-            .repo
-            .changes()
-            .map(|changes| AbortOnDrop(tokio::spawn(cache_sync::run(changes, service.clone()))));
+        // Other replicas' writes, applied to this one's caches (PostgreSQL only). The cache
+        // follows the feed before anything is served: it answers nothing until the feed listens.
+        let sync = self.repo.changes().map(|changes| {
+            service.cache().follow_feed();
+            AbortOnDrop(tokio::spawn(cache_sync::run(changes, service.clone())))
+        });
         let app = app(self.state);
         let limits = self.connections;
         let open = accept::Connections::new(limits.max_connections);

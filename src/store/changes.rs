@@ -5,29 +5,57 @@
 //! the channel [`CHANNEL`] (migrations/postgres/20261215000002_change_feed.sql), and each server
 //! listens on a connection of its own. Notifications are lost while that connection is down, so
 //! after every (re)connection, once it listens, the feed reads every device's active generation
-//! ([`Change::Resync`]): what was missed is found by comparison. A connection that broke without
-//! saying so is noticed by the heartbeat: each server announces `ping` every [`HEARTBEAT`], and a
-//! listener that has heard nothing at all for [`SILENCE`] is taken for lost.
+//! ([`Change::Resync`]): what was missed is found by comparison.
+//!
+//! **The bound.** Every [`HEARTBEAT`] the listening connection notifies the channel itself with
+//! a ping of its own (`ping <token> <n>`). PostgreSQL delivers notifications in commit order,
+//! so when the ping sent at `t` comes back, every change committed before `t` has been handed
+//! on: the feed says so ([`Change::Heard`]), and the cache answers until `t +` [`BOUND`]. A
+//! connection that hangs (a stopped backend, a silent network drop) sends nothing back; [`BOUND`]
+//! after the last ping heard the cache stops answering (every fetch reads the database), and the
+//! feed gives the connection up and connects afresh. So a replica answers from its cache only
+//! sets that were current no longer than [`BOUND`] ago, whatever happens to its connection.
+//!
+//! **Reconnecting never waits on the old connection.** Each listening session runs on a thread
+//! and runtime of its own, with a pool of its own for its one connection. Giving a session up
+//! drops that runtime without waiting for anything in it: sqlx's `PgListener` sends `UNLISTEN *`
+//! from a task when it is dropped, which on a hung connection would never finish (and on a
+//! shared one-slot pool kept every reconnection waiting: issue 18); here that task is dropped
+//! with the runtime and the socket closed. The next session opens a new connection at once, and
+//! the server's TCP keepalives (set for that connection) reap the abandoned backend.
 //!
 //! SQLite serves one process, whose caches are kept in step by its own writes: it has no feed.
 
-use super::postgres::ACQUIRE_TIMEOUT;
-use sqlx::postgres::{PgListener, PgPool, PgPoolOptions};
+use sqlx::postgres::{PgConnectOptions, PgListener, PgPool, PgPoolOptions};
+use std::collections::VecDeque;
 use std::time::{Duration, Instant};
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, oneshot};
 
 /// The notification channel the triggers announce on.
 pub const CHANNEL: &str = "gyrocal_changes";
-/// How often a server announces `ping` on [`CHANNEL`].
-pub const HEARTBEAT: Duration = Duration::from_secs(5);
-/// A listener that has heard nothing (not even its own ping) for this long is reconnected.
-pub const SILENCE: Duration = Duration::from_secs(15);
-/// The longest wait between two connection attempts while the database is away.
+/// How often the listening connection pings itself.
+pub const HEARTBEAT: Duration = Duration::from_secs(1);
+/// How long after a ping was sent the cache may answer on its strength (and how long a session
+/// may go without hearing its own ping before it is given up). Five heartbeats: a ping's round
+/// trip is well under a millisecond on one network and stayed under a second on a loaded 2-core
+/// machine, so a healthy feed is never taken for a hung one, while a device fetched from another
+/// replica is at most this much behind a change.
+pub const BOUND: Duration = Duration::from_secs(5);
+/// How long connecting, `LISTEN` and the resync read may take together.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
+/// The first wait after a failed connection attempt, doubled after each failure up to
+/// [`MAX_BACKOFF`]; after a session that listened, the next attempt is made at once.
+const FIRST_BACKOFF: Duration = Duration::from_millis(100);
 const MAX_BACKOFF: Duration = Duration::from_secs(5);
 /// Changes queued for the consumer at most; past it the feed waits for it.
 const QUEUE: usize = 1024;
+/// Pings awaiting their return at most (more than [`BOUND`] / [`HEARTBEAT`]).
+const PINGS: usize = 64;
+/// The `application_name` of a listening connection, followed by the server's process id: what
+/// an operator (or a test) finds it by in `pg_stat_activity`.
+pub const LISTENER_APPLICATION: &str = "gyrocal-listener";
 
-/// One change another process (or this one) committed.
+/// One change another process (or this one) committed, or news of the feed itself.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Change {
     /// The active version of `serial` changed; the new state has `generation`.
@@ -35,14 +63,21 @@ pub enum Change {
     /// A token was created, revoked or changed.
     Tokens,
     /// The feed listens (again): changes made before may have been missed. Every device with an
-    /// active version and its generation now; tokens may have changed too.
-    Resync(Vec<(String, i64)>),
+    /// active version and its generation, as read at `as_of` (once listening: what commits
+    /// after is announced); tokens may have changed too.
+    Resync {
+        generations: Vec<(String, i64)>,
+        as_of: Instant,
+    },
+    /// Every change committed before `as_of` has been handed on (this server's ping, sent at
+    /// `as_of`, came back after them).
+    Heard { as_of: Instant },
     /// The feed lost its connection: changes are missed until the next [`Change::Resync`].
     Lost(String),
 }
 
 impl Change {
-    /// The change a notification's payload announces; `None` for `ping` and for what this
+    /// The change a notification's payload announces; `None` for pings and for what this
     /// version does not know (announced by a newer replica during a rolling upgrade).
     fn parse(payload: &str) -> Option<Change> {
         let mut words = payload.splitn(3, ' ');
@@ -61,136 +96,245 @@ impl Change {
 /// itself, and ends when the receiver is dropped.
 pub fn postgres_feed(pool: PgPool) -> mpsc::Receiver<Change> {
     let (tx, rx) = mpsc::channel(QUEUE);
-    tokio::spawn(run(pool, tx));
+    let options = listener_options((*pool.connect_options()).clone());
+    tokio::spawn(run(options, tx));
     rx
+}
+
+/// The request pool's options (its timeouts included), named for `pg_stat_activity`, with
+/// server-side TCP keepalives so that PostgreSQL reaps the backend of a connection this server
+/// gave up during a network drop within seconds (5 s idle, then 3 probes 1 s apart), not the
+/// operating system's two hours.
+fn listener_options(options: PgConnectOptions) -> PgConnectOptions {
+    options
+        .application_name(&format!("{LISTENER_APPLICATION} {}", std::process::id()))
+        .options([
+            ("tcp_keepalives_idle", "5"),
+            ("tcp_keepalives_interval", "1"),
+            ("tcp_keepalives_count", "3"),
+        ])
 }
 
 /// Why a listening session ended.
 enum Ended {
     /// The consumer is gone: the server stops.
     Closed,
-    /// The connection was lost (or never made); the reason, for the log.
-    Lost(String),
+    /// The connection was lost (or never made); the reason, for the log; whether it had
+    /// listened.
+    Lost { reason: String, listened: bool },
 }
 
-async fn run(pool: PgPool, tx: mpsc::Sender<Change>) {
-    // Its own connection, outside the request pool, so that listening never takes a connection
-    // from the requests.
-    let listen_pool = PgPoolOptions::new()
-        .max_connections(1)
-        .acquire_timeout(ACQUIRE_TIMEOUT)
-        .connect_lazy_with((*pool.connect_options()).clone());
-    let mut backoff = Duration::from_millis(100);
+async fn run(options: PgConnectOptions, tx: mpsc::Sender<Change>) {
+    let mut backoff = FIRST_BACKOFF;
     loop {
-        let started = Instant::now();
-        match listen(&pool, &listen_pool, &tx).await {
+        let wait = match session(&options, &tx).await {
             Ended::Closed => return,
-            Ended::Lost(reason) => {
+            Ended::Lost { reason, listened } => {
                 if tx.send(Change::Lost(reason)).await.is_err() {
                     return;
                 }
+                // A connection succeeded: the outage is new, and the backoff starts over.
+                if listened {
+                    backoff = FIRST_BACKOFF;
+                    Duration::ZERO
+                } else {
+                    let wait = backoff;
+                    backoff = (backoff * 2).min(MAX_BACKOFF);
+                    wait
+                }
             }
-        }
-        // A session that lasted is a new outage: try again soon; one that failed at once, a
-        // continuing one: back off.
-        backoff = if started.elapsed() > SILENCE {
-            Duration::from_millis(100)
-        } else {
-            (backoff * 2).min(MAX_BACKOFF)
         };
         tokio::select! {
             () = tx.closed() => return,
-            () = tokio::time::sleep(backoff) => {}
+            () = tokio::time::sleep(wait) => {}
         }
     }
 }
 
-/// One listening connection, from LISTEN to its loss.
-async fn listen(pool: &PgPool, listen_pool: &PgPool, tx: &mpsc::Sender<Change>) -> Ended {
-    let lost = |what: &str, e: sqlx::Error| Ended::Lost(format!("{what}: {e}"));
-    let mut listener = match PgListener::connect_with(listen_pool).await {
-        Ok(listener) => listener,
-        Err(e) => return lost("connecting", e),
-    };
-    listener.ignore_pool_close_event(true);
-    // A lost connection ends this session (and the listener with it): the next one reads the
-    // state afresh.
-    listener.eager_reconnect(false);
-    if let Err(e) = listener.listen(CHANNEL).await {
-        return lost("LISTEN", e);
-    }
-    // Listening from here on: what committed before is in this read, what commits after is
-    // announced (both, for what commits in between: a change applied twice is applied once).
-    let generations: Vec<(String, i64)> =
-        match sqlx::query_as("SELECT serial, generation FROM active_versions")
-            .fetch_all(pool)
-            .await
-        {
-            Ok(rows) => rows,
-            Err(e) => return lost("reading the active generations", e),
+/// One listening session, from its connection to its loss: run on a thread of its own, watched
+/// from here. Returning drops the handle that keeps that thread's runtime, and with it the
+/// connection, without waiting.
+async fn session(options: &PgConnectOptions, tx: &mpsc::Sender<Change>) -> Ended {
+    let (heard_tx, mut heard) = mpsc::channel::<Result<Change, String>>(QUEUE);
+    let (stop, stopped) = oneshot::channel::<()>();
+    let options = options.clone();
+    let thread = std::thread::Builder::new()
+        .name("gyrocal-feed".into())
+        .spawn(move || listen_on_own_runtime(options, heard_tx, stopped));
+    if let Err(e) = thread {
+        return Ended::Lost {
+            reason: format!("starting the listening thread: {e}"),
+            listened: false,
         };
-    if tx.send(Change::Resync(generations)).await.is_err() {
-        return Ended::Closed;
     }
-    // The listener is read on a task of its own, through a channel (which a `select!` may
-    // cancel safely), and dropped with that task when the session ends.
-    let (heard_tx, mut heard) = mpsc::channel::<Result<String, String>>(QUEUE);
-    let reader = tokio::spawn(async move {
-        loop {
-            let next = match listener.try_recv().await {
-                Ok(Some(n)) => Ok(n.payload().to_string()),
-                Ok(None) => Err("the connection closed".to_string()),
-                Err(e) => Err(e.to_string()),
-            };
-            let end = next.is_err();
-            if heard_tx.send(next).await.is_err() || end {
-                return;
-            }
-        }
-    });
-    let _abort_reader = AbortOnDrop(reader);
-    let mut heartbeat = tokio::time::interval(HEARTBEAT);
-    heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut last_heard = Instant::now();
+    let _stop = stop;
+    let mut listened = false;
+    // Until when something must be heard: the resync, then each ping.
+    let mut due = tokio::time::Instant::now() + CONNECT_TIMEOUT;
     loop {
         tokio::select! {
             () = tx.closed() => return Ended::Closed,
+            () = tokio::time::sleep_until(due) => {
+                let reason = if listened {
+                    format!(
+                        "no ping of its own heard back within {} s: the connection is given up",
+                        BOUND.as_secs()
+                    )
+                } else {
+                    format!("not listening within {} s of connecting", CONNECT_TIMEOUT.as_secs())
+                };
+                return Ended::Lost { reason, listened };
+            }
             next = heard.recv() => match next {
-                Some(Ok(payload)) => {
-                    last_heard = Instant::now();
-                    if let Some(change) = Change::parse(&payload)
-                        && tx.send(change).await.is_err()
-                    {
+                Some(Ok(change)) => {
+                    match &change {
+                        Change::Resync { as_of, .. } | Change::Heard { as_of } => {
+                            listened = true;
+                            due = tokio::time::Instant::from_std(*as_of + BOUND);
+                        }
+                        _ => {}
+                    }
+                    if tx.send(change).await.is_err() {
                         return Ended::Closed;
                     }
                 }
-                Some(Err(reason)) => return Ended::Lost(reason),
-                None => return Ended::Lost("the listener stopped".into()),
-            },
-            _ = heartbeat.tick() => {
-                if last_heard.elapsed() > SILENCE {
-                    return Ended::Lost(format!(
-                        "nothing heard on {CHANNEL} for {} s, not even this server's heartbeat",
-                        SILENCE.as_secs()
-                    ));
+                Some(Err(reason)) => return Ended::Lost { reason, listened },
+                None => {
+                    return Ended::Lost { reason: "the listener stopped".into(), listened };
                 }
-                // Through the request pool: a failure here (the database away) shows on the
-                // listener too.
-                let _ = sqlx::query("SELECT pg_notify($1, 'ping')")
+            },
+        }
+    }
+}
+
+/// The listening thread: a runtime of its own for the session, until it ends or `stopped`;
+/// then the runtime is dropped without waiting for its tasks (see the module's comment).
+fn listen_on_own_runtime(
+    options: PgConnectOptions,
+    heard: mpsc::Sender<Result<Change, String>>,
+    stopped: oneshot::Receiver<()>,
+) {
+    let runtime = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(runtime) => runtime,
+        Err(e) => {
+            let _ = heard.try_send(Err(format!("starting the listening runtime: {e}")));
+            return;
+        }
+    };
+    runtime.block_on(async {
+        tokio::select! {
+            ended = listen(options, &heard) => {
+                let _ = heard.send(Err(ended)).await;
+            }
+            _ = stopped => {}
+        }
+    });
+    runtime.shutdown_background();
+}
+
+/// Listens until the connection fails; returns why.
+async fn listen(options: PgConnectOptions, heard: &mpsc::Sender<Result<Change, String>>) -> String {
+    let pool = PgPoolOptions::new()
+        .max_connections(1)
+        .acquire_timeout(CONNECT_TIMEOUT)
+        .idle_timeout(None)
+        .max_lifetime(None)
+        .connect_lazy_with(options);
+    let mut listener = match PgListener::connect_with(&pool).await {
+        Ok(listener) => listener,
+        Err(e) => return format!("connecting: {e}"),
+    };
+    listener.ignore_pool_close_event(true);
+    // A lost connection ends this session: the next one reads the state afresh.
+    listener.eager_reconnect(false);
+    if let Err(e) = listener.listen(CHANNEL).await {
+        return format!("LISTEN: {e}");
+    }
+    // Listening from here on: what committed before is in this read, what commits after is
+    // announced (both, for what commits in between: a change applied twice is applied once).
+    // Read on the listening connection, so the pool's load does not delay it.
+    let as_of = Instant::now();
+    let generations: Vec<(String, i64)> =
+        match sqlx::query_as("SELECT serial, generation FROM active_versions")
+            .fetch_all(&mut listener)
+            .await
+        {
+            Ok(rows) => rows,
+            Err(e) => return format!("reading the active generations: {e}"),
+        };
+    if heard
+        .send(Ok(Change::Resync { generations, as_of }))
+        .await
+        .is_err()
+    {
+        return "the feed stopped".into();
+    }
+    let mut token = [0u8; 8];
+    if let Err(e) = getrandom::fill(&mut token) {
+        return format!("a ping token: {e}");
+    }
+    let token = crate::hex::encode(&token);
+    let mut pings: VecDeque<(u64, Instant)> = VecDeque::new();
+    let mut sequence = 0u64;
+    let mut heartbeat = tokio::time::interval(HEARTBEAT);
+    heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tokio::select! {
+            biased;
+            _ = heartbeat.tick() => {
+                sequence += 1;
+                let sent = Instant::now();
+                pings.push_back((sequence, sent));
+                if pings.len() > PINGS {
+                    pings.pop_front();
+                }
+                // On the listening connection itself: its own round trip is what is checked.
+                // What arrives meanwhile is buffered for `try_recv`.
+                let ping = sqlx::query("SELECT pg_notify($1, $2)")
                     .bind(CHANNEL)
-                    .execute(pool)
-                    .await;
+                    .bind(format!("ping {token} {sequence}"))
+                    .execute(&mut listener);
+                match tokio::time::timeout(BOUND, ping).await {
+                    Ok(Ok(_)) => {}
+                    Ok(Err(e)) => return format!("ping: {e}"),
+                    Err(_) => return format!("ping unanswered for {} s", BOUND.as_secs()),
+                }
+            }
+            // Cancel-safe: sqlx reads a message whole or leaves it buffered.
+            next = listener.try_recv() => {
+                let payload = match next {
+                    Ok(Some(n)) => n.payload().to_string(),
+                    Ok(None) => return "the connection closed".into(),
+                    Err(e) => return e.to_string(),
+                };
+                let change = match own_ping(&payload, &token) {
+                    Some(n) => pings
+                        .iter()
+                        .find(|(sent, _)| *sent == n)
+                        .map(|(_, at)| Change::Heard { as_of: *at }),
+                    None => Change::parse(&payload),
+                };
+                if let Some(change) = change
+                    && heard.send(Ok(change)).await.is_err()
+                {
+                    return "the feed stopped".into();
+                }
             }
         }
     }
 }
 
-struct AbortOnDrop(tokio::task::JoinHandle<()>);
-
-impl Drop for AbortOnDrop {
-    fn drop(&mut self) {
-        self.0.abort();
+/// The sequence number of a ping of this session's (`ping <token> <n>`).
+fn own_ping(payload: &str, token: &str) -> Option<u64> {
+    let rest = payload.strip_prefix("ping ")?;
+    let (from, n) = rest.split_once(' ')?;
+    if from != token {
+        return None;
     }
+    n.parse().ok()
 }
 
 #[cfg(test)]
@@ -211,5 +355,9 @@ mod tests {
         assert_eq!(Change::parse("active x GYRO-1"), None);
         assert_eq!(Change::parse("active 42"), None);
         assert_eq!(Change::parse("something new"), None);
+        assert_eq!(Change::parse("ping 00ff 3"), None);
+        assert_eq!(own_ping("ping 00ff 3", "00ff"), Some(3));
+        assert_eq!(own_ping("ping 00fe 3", "00ff"), None);
+        assert_eq!(own_ping("ping", "00ff"), None);
     }
 }
