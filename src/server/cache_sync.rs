@@ -28,7 +28,6 @@ pub async fn run(mut changes: mpsc::Receiver<Change>, service: Arc<Service>) {
             Change::Heard { as_of } => cache.trust_until(as_of + BOUND),
             Change::Lost(reason) => {
                 cache.lost();
-                tokens.clear();
                 tracing::warn!(
                     reason,
                     "change feed lost; device fetches read the database until it listens again"

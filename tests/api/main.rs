@@ -29,6 +29,7 @@ mod connection_limits;
 mod engine;
 mod fault_sigkill;
 mod fault_soak;
+mod feed_bound;
 mod fit_fuzz;
 mod ingest_fuzz;
 mod ingest_session;

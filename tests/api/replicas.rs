@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-fn skipped() -> bool {
+pub(crate) fn skipped() -> bool {
     let skip = test_postgres().is_none();
     if skip {
         eprintln!("skipped: GYROCAL_TEST_POSTGRES is not set (run under scripts/with-postgres.sh)");
@@ -40,7 +40,7 @@ fn device_token(database: &str) -> String {
 }
 
 /// The log line of a server whose change feed listens (and has checked its caches).
-fn feed_listening(v: &serde_json::Value) -> bool {
+pub(crate) fn feed_listening(v: &serde_json::Value) -> bool {
     v["message"]
         .as_str()
         .is_some_and(|m| m.starts_with("change feed listening"))
@@ -48,7 +48,7 @@ fn feed_listening(v: &serde_json::Value) -> bool {
 
 /// Two replicas on `database`, sharing the signing key in `dir` (started one after the other,
 /// so that the first creates it), each with its change feed listening.
-async fn two_replicas(dir: &Path, database: &str) -> (Served, Served) {
+pub(crate) async fn two_replicas(dir: &Path, database: &str) -> (Served, Served) {
     let a = Served::start_in(dir, database, &[]).await;
     let b = Served::start_in(dir, database, &[]).await;
     a.wait_for_log(feed_listening).await;
@@ -56,7 +56,12 @@ async fn two_replicas(dir: &Path, database: &str) -> (Served, Served) {
     (a, b)
 }
 
-async fn upload(client: &reqwest::Client, server: &Served, serial: &str, seed: u64) -> i64 {
+pub(crate) async fn upload(
+    client: &reqwest::Client,
+    server: &Served,
+    serial: &str,
+    seed: u64,
+) -> i64 {
     let r = client
         .post(server.api(&format!("/devices/{serial}/sessions")))
         .header("content-type", "text/csv")
@@ -70,7 +75,7 @@ async fn upload(client: &reqwest::Client, server: &Served, serial: &str, seed: u
 }
 
 /// GET the active set: status, ETag, version (when 200).
-async fn fetch(
+pub(crate) async fn fetch(
     client: &reqwest::Client,
     server: &Served,
     serial: &str,
@@ -824,7 +829,21 @@ async fn with_postgresql_stopped_under_load_writes_get_503_and_it_recovers_by_it
     }
     assert!(tally("upload", 503, &during) >= 2, "uploads were refused");
     assert!(tally("readyz", 503, &during) >= 2, "readiness failed");
-    assert!(tally("fetch", 200, &during) >= 2, "cached sets were served");
+    // The feed is lost with the database: from then on a replica does not answer from its
+    // cache (issue 18: it cannot hear changes, and another replica may still reach the
+    // database), so fetches read the database and get 503 like everything else. None begun
+    // later than the feed's bound into the outage is answered from the cache.
+    let bound = gyrocal::store::changes::BOUND;
+    for s in seen
+        .iter()
+        .filter(|s| s.kind == "fetch" && during(s) && s.started >= stopped + bound)
+    {
+        assert_eq!(s.status, 503, "{s:?}: a fetch answered from a deaf cache");
+    }
+    assert!(
+        tally("fetch", 503, &during) >= 2,
+        "fetches read the database"
+    );
     for server in [&a, &b] {
         assert!(
             server
