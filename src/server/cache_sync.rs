@@ -2,7 +2,7 @@
 //! other replicas, and the CLI, commit to the shared database: the store's change feed
 //! ([`crate::store::changes`]) applied as it comes, in the order it comes (commit order).
 
-use crate::service::Service;
+use crate::service::{Service, metrics};
 use crate::store::changes::{BOUND, Change};
 use std::sync::Arc;
 use tokio::sync::mpsc;
@@ -20,6 +20,7 @@ pub async fn run(mut changes: mpsc::Receiver<Change>, service: Arc<Service>) {
             Change::Resync { generations, as_of } => {
                 cache.resync(&generations, as_of + BOUND);
                 tokens.clear();
+                metrics::record_change_feed(true);
                 tracing::info!(
                     devices = generations.len(),
                     "change feed listening; caches checked against the database"
@@ -28,6 +29,7 @@ pub async fn run(mut changes: mpsc::Receiver<Change>, service: Arc<Service>) {
             Change::Heard { as_of } => cache.trust_until(as_of + BOUND),
             Change::Lost(reason) => {
                 cache.lost();
+                metrics::record_change_feed(false);
                 tracing::warn!(
                     reason,
                     "change feed lost; device fetches read the database until it listens again"

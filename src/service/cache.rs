@@ -236,6 +236,7 @@ impl ActiveCache {
     fn get_at(&self, serial: &str, now: Instant) -> Option<Arc<CachedActive>> {
         let entries = self.entries.read().ok()?;
         if !entries.answers(now) {
+            super::metrics::record_cache_unvouched();
             return None;
         }
         entries.map.get(serial).cloned()

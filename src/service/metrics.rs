@@ -13,3 +13,17 @@ pub fn record_fit(elapsed: Duration, ok: bool) {
 pub fn record_fit_rejected() {
     metrics::counter!("gyrocal_fits_rejected_total").increment(1);
 }
+
+/// The signed-set cache did not answer a lookup because its change feed could not vouch for it
+/// (lost, not yet listening, or overdue): the fetch read the database.
+pub fn record_cache_unvouched() {
+    metrics::counter!("gyrocal_active_cache_unvouched_lookups_total").increment(1);
+}
+
+/// The change feed listens (1) or was lost (0); each loss is counted.
+pub fn record_change_feed(listening: bool) {
+    metrics::gauge!("gyrocal_change_feed_listening").set(if listening { 1.0 } else { 0.0 });
+    if !listening {
+        metrics::counter!("gyrocal_change_feed_losses_total").increment(1);
+    }
+}

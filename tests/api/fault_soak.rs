@@ -212,6 +212,23 @@ async fn thirty_two_uploaders_and_sixty_four_fetchers_for_a_minute_get_no_errors
         "{} versions fetched",
         bodies.len()
     );
+    // How many lookups the cache left to the database because its feed could not vouch for
+    // it (PostgreSQL; the metrics are the process's, so other tests' lookups count too).
+    let metrics = app
+        .anonymous
+        .get(app.url("/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    let unvouched = metrics
+        .lines()
+        .find(|l| l.starts_with("gyrocal_active_cache_unvouched_lookups_total"))
+        .and_then(|l| l.rsplit(' ').next())
+        .unwrap_or("0");
+    eprintln!("soak: {unvouched} cache lookups not vouched for by the feed");
     eprintln!(
         "soak {secs} s: {} uploads ({:.1}/s), {} fetches ({:.0}/s), {} versions fetched and \
          checked, 0 errors",
