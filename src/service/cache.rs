@@ -371,11 +371,6 @@ impl ActiveCache {
             entries.epoch += 1;
         }
     }
-
-    /// Whether the cache answers now (a gauge for operators; a fetch checks for itself).
-    pub fn answers(&self) -> bool {
-        self.entries.read().is_ok_and(|e| e.answers(Instant::now()))
-    }
 }
 
 #[cfg(test)]

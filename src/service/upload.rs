@@ -92,7 +92,9 @@ impl Service {
             .find_upload(serial.as_str(), &sha256, caller_key)
             .await?
         {
-            return repeated(prior, &sha256, key.as_ref());
+            let answer = repeated(prior, &sha256, key.as_ref())?;
+            self.announce_active(serial.as_str()).await?;
+            return Ok(answer);
         }
         let size_bytes = body.len() as i64;
         // The device's own model judges it; the upload's `model` only names the model of a
@@ -165,12 +167,27 @@ impl Service {
                     .find_upload(serial.as_str(), &sha256, caller_key)
                     .await?
                 {
-                    Some(prior) => repeated(prior, &sha256, key.as_ref()),
+                    Some(prior) => {
+                        let answer = repeated(prior, &sha256, key.as_ref())?;
+                        self.announce_active(serial.as_str()).await?;
+                        Ok(answer)
+                    }
                     None => Err(StoreError::Conflict(message).into()),
                 }
             }
             Err(e) => Err(e.into()),
         }
+    }
+
+    /// Before a repeated upload is answered with the earlier one's result (which may have been
+    /// written through another replica whose change this one has not heard yet): the device's
+    /// active generation now is announced, so no fetch here is answered an older set after the
+    /// answer, as after the first upload's 201.
+    async fn announce_active(&self, serial: &str) -> ServiceResult<()> {
+        if let Some(active) = self.repo.active_version(serial).await? {
+            self.cache.announce(serial, active.generation);
+        }
+        Ok(())
     }
 
     /// Publishes the version a write made active. A rejected version was not made active: the

@@ -41,8 +41,12 @@ pub const HEARTBEAT: Duration = Duration::from_secs(1);
 /// machine, so a healthy feed is never taken for a hung one, while a device fetched from another
 /// replica is at most this much behind a change.
 pub const BOUND: Duration = Duration::from_secs(5);
-/// How long connecting, `LISTEN` and the resync read may take together.
+/// How long connecting and `LISTEN` may take.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long the resync read may take: every device's row, so as long as any statement may
+/// (`STATEMENT_TIMEOUT`), not the connection's few seconds (a large fleet on a slow server
+/// would otherwise never resync).
+const RESYNC_TIMEOUT: Duration = Duration::from_secs(30);
 /// The first wait after a failed connection attempt, doubled after each failure up to
 /// [`MAX_BACKOFF`]; after a session that listened, the next attempt is made at once.
 const FIRST_BACKOFF: Duration = Duration::from_millis(100);
@@ -170,7 +174,7 @@ async fn session(options: &PgConnectOptions, tx: &mpsc::Sender<Change>) -> Ended
     let _stop = stop;
     let mut listened = false;
     // Until when something must be heard: the resync, then each ping.
-    let mut due = tokio::time::Instant::now() + CONNECT_TIMEOUT;
+    let mut due = tokio::time::Instant::now() + CONNECT_TIMEOUT + RESYNC_TIMEOUT;
     loop {
         tokio::select! {
             () = tx.closed() => return Ended::Closed,
@@ -181,7 +185,10 @@ async fn session(options: &PgConnectOptions, tx: &mpsc::Sender<Change>) -> Ended
                         BOUND.as_secs()
                     )
                 } else {
-                    format!("not listening within {} s of connecting", CONNECT_TIMEOUT.as_secs())
+                    format!(
+                        "not listening and resynced within {} s",
+                        (CONNECT_TIMEOUT + RESYNC_TIMEOUT).as_secs()
+                    )
                 };
                 return Ended::Lost { reason, listened };
             }
@@ -243,28 +250,40 @@ async fn listen(options: PgConnectOptions, heard: &mpsc::Sender<Result<Change, S
         .idle_timeout(None)
         .max_lifetime(None)
         .connect_lazy_with(options);
-    let mut listener = match PgListener::connect_with(&pool).await {
-        Ok(listener) => listener,
-        Err(e) => return format!("connecting: {e}"),
+    let connecting = async {
+        let mut listener = PgListener::connect_with(&pool)
+            .await
+            .map_err(|e| format!("connecting: {e}"))?;
+        listener.ignore_pool_close_event(true);
+        // A lost connection ends this session: the next one reads the state afresh.
+        listener.eager_reconnect(false);
+        listener
+            .listen(CHANNEL)
+            .await
+            .map_err(|e| format!("LISTEN: {e}"))?;
+        Ok::<_, String>(listener)
     };
-    listener.ignore_pool_close_event(true);
-    // A lost connection ends this session: the next one reads the state afresh.
-    listener.eager_reconnect(false);
-    if let Err(e) = listener.listen(CHANNEL).await {
-        return format!("LISTEN: {e}");
-    }
+    let mut listener = match tokio::time::timeout(CONNECT_TIMEOUT, connecting).await {
+        Ok(Ok(listener)) => listener,
+        Ok(Err(e)) => return e,
+        Err(_) => return format!("not listening within {} s", CONNECT_TIMEOUT.as_secs()),
+    };
     // Listening from here on: what committed before is in this read, what commits after is
     // announced (both, for what commits in between: a change applied twice is applied once).
     // Read on the listening connection, so the pool's load does not delay it.
     let as_of = Instant::now();
-    let generations: Vec<(String, i64)> =
-        match sqlx::query_as("SELECT serial, generation FROM active_versions")
-            .fetch_all(&mut listener)
-            .await
-        {
-            Ok(rows) => rows,
-            Err(e) => return format!("reading the active generations: {e}"),
-        };
+    let read =
+        sqlx::query_as("SELECT serial, generation FROM active_versions").fetch_all(&mut listener);
+    let generations: Vec<(String, i64)> = match tokio::time::timeout(RESYNC_TIMEOUT, read).await {
+        Ok(Ok(rows)) => rows,
+        Ok(Err(e)) => return format!("reading the active generations: {e}"),
+        Err(_) => {
+            return format!(
+                "reading the active generations took over {} s",
+                RESYNC_TIMEOUT.as_secs()
+            );
+        }
+    };
     if heard
         .send(Ok(Change::Resync { generations, as_of }))
         .await
