@@ -124,7 +124,7 @@ enum Ended {
     /// The consumer is gone: the server stops.
     Closed,
     /// The connection was lost (or never made); the reason, for the log; whether it had
-    /// listened.
+    /// listened (resynced and heard a ping of its own back).
     Lost { reason: String, listened: bool },
 }
 
@@ -172,14 +172,17 @@ async fn session(options: &PgConnectOptions, tx: &mpsc::Sender<Change>) -> Ended
         };
     }
     let _stop = stop;
-    let mut listened = false;
+    // Resynced, and then heard a ping of its own back: only a session that did both counts as
+    // a connection that worked (one failing right after its resync backs off like a failed
+    // attempt, rather than reconnecting in a loop).
+    let (mut resynced, mut listened) = (false, false);
     // Until when something must be heard: the resync, then each ping.
     let mut due = tokio::time::Instant::now() + CONNECT_TIMEOUT + RESYNC_TIMEOUT;
     loop {
         tokio::select! {
             () = tx.closed() => return Ended::Closed,
             () = tokio::time::sleep_until(due) => {
-                let reason = if listened {
+                let reason = if resynced {
                     format!(
                         "no ping of its own heard back within {} s: the connection is given up",
                         BOUND.as_secs()
@@ -195,7 +198,11 @@ async fn session(options: &PgConnectOptions, tx: &mpsc::Sender<Change>) -> Ended
             next = heard.recv() => match next {
                 Some(Ok(change)) => {
                     match &change {
-                        Change::Resync { as_of, .. } | Change::Heard { as_of } => {
+                        Change::Resync { as_of, .. } => {
+                            resynced = true;
+                            due = tokio::time::Instant::from_std(*as_of + BOUND);
+                        }
+                        Change::Heard { as_of } => {
                             listened = true;
                             due = tokio::time::Instant::from_std(*as_of + BOUND);
                         }

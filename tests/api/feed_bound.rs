@@ -302,3 +302,43 @@ async fn a_replica_whose_listening_connection_is_cut_serves_nothing_stale_past_t
     drop((a, b));
     db.close().await;
 }
+
+/// The feed's lag, measured: a set uploaded through A, how long until B serves it (the first
+/// fetch begun after the 201 that gets it). Each must be within the bound (the guarantee); the
+/// figures are printed for docs/operations.md and BENCHMARKS.md.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn another_replica_serves_a_new_set_within_the_bound_and_the_lag_is_measured() {
+    if skipped() {
+        return;
+    }
+    let dir = tempfile::TempDir::new().unwrap();
+    let database = crate::support::test_database(dir.path()).await;
+    let station = client_with(&create_token_cli(&database, "station", "station-1"));
+    let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
+    let (a, b) = two_replicas(dir.path(), &database).await;
+    let mut lags = Vec::new();
+    for n in 1..=20u64 {
+        let version = upload(&station, &a, "LAG-1", n).await;
+        let acknowledged = Instant::now();
+        loop {
+            let began = Instant::now();
+            let (status, _, got) = fetch(&admin, &b, "LAG-1", None).await;
+            assert_eq!(status, 200);
+            if got == Some(version) {
+                lags.push(began.duration_since(acknowledged));
+                break;
+            }
+            assert!(
+                began.duration_since(acknowledged) < BOUND,
+                "B served v{got:?} {:?} after the 201 of v{version}",
+                began.duration_since(acknowledged)
+            );
+        }
+    }
+    lags.sort();
+    eprintln!(
+        "B served A's new set after: min {:?}, median {:?}, max {:?} (20 uploads)",
+        lags[0], lags[10], lags[19]
+    );
+    drop((a, b));
+}
