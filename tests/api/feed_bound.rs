@@ -317,15 +317,17 @@ async fn another_replica_serves_a_new_set_within_the_bound_and_the_lag_is_measur
     let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
     let (a, b) = two_replicas(dir.path(), &database).await;
     let mut lags = Vec::new();
+    let mut at_once = 0;
     for n in 1..=20u64 {
         let version = upload(&station, &a, "LAG-1", n).await;
         let acknowledged = Instant::now();
-        loop {
+        for attempt in 0.. {
             let began = Instant::now();
             let (status, _, got) = fetch(&admin, &b, "LAG-1", None).await;
             assert_eq!(status, 200);
             if got == Some(version) {
                 lags.push(began.duration_since(acknowledged));
+                at_once += usize::from(attempt == 0);
                 break;
             }
             assert!(
@@ -337,7 +339,8 @@ async fn another_replica_serves_a_new_set_within_the_bound_and_the_lag_is_measur
     }
     lags.sort();
     eprintln!(
-        "B served A's new set after: min {:?}, median {:?}, max {:?} (20 uploads)",
+        "B served A's new set to the first fetch begun after the 201 in {at_once} of 20 \
+         uploads; fetches begun after the 201 until B had it: min {:?}, median {:?}, max {:?}",
         lags[0], lags[10], lags[19]
     );
     drop((a, b));
