@@ -5,8 +5,8 @@
 //! the database), and listens again on a fresh connection without waiting for the old one.
 //! Without GYROCAL_TEST_POSTGRES every test says so and passes.
 
-use crate::replicas::{feed_listening, fetch, skipped, two_replicas, upload};
-use crate::support::{HANG, Served, client_with, create_token_cli};
+use crate::replicas::{Pair, feed_listening, fetch, pair, upload};
+use crate::support::{HANG, Served};
 use gyrocal::store::changes::{BOUND, LISTENER_APPLICATION};
 use std::time::{Duration, Instant};
 
@@ -134,15 +134,18 @@ fn latest_stale(seen: &[(Duration, bool)]) -> Option<Duration> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replica_whose_listening_backend_is_stopped_serves_nothing_stale_past_the_bound() {
-    if skipped() {
+    let Some(Pair {
+        dir: _dir,
+        database,
+        station,
+        admin,
+        a,
+        b,
+    }) = pair().await
+    else {
         return;
-    }
-    let dir = tempfile::TempDir::new().unwrap();
-    let database = crate::support::test_database(dir.path()).await;
-    let station = client_with(&create_token_cli(&database, "station", "station-1"));
-    let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
+    };
     let db = sqlx::PgPool::connect(&database).await.unwrap();
-    let (a, b) = two_replicas(dir.path(), &database).await;
     assert_eq!(upload(&station, &a, "HUNG-1", 1).await, 1);
     let (status, etag1, version) = fetch(&admin, &b, "HUNG-1", None).await;
     assert_eq!((status, version), (200, Some(1)));
@@ -238,15 +241,18 @@ async fn a_replica_whose_listening_backend_is_stopped_serves_nothing_stale_past_
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replica_whose_listening_connection_is_cut_serves_nothing_stale_past_the_bound() {
-    if skipped() {
+    let Some(Pair {
+        dir: _dir,
+        database,
+        station,
+        admin,
+        a,
+        b,
+    }) = pair().await
+    else {
         return;
-    }
-    let dir = tempfile::TempDir::new().unwrap();
-    let database = crate::support::test_database(dir.path()).await;
-    let station = client_with(&create_token_cli(&database, "station", "station-1"));
-    let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
+    };
     let db = sqlx::PgPool::connect(&database).await.unwrap();
-    let (a, b) = two_replicas(dir.path(), &database).await;
     assert_eq!(upload(&station, &a, "CUT-1", 1).await, 1);
     let mut version = 1;
     // Cut five times in a row: each time B stops answering stale sets within the bound, and
@@ -308,14 +314,17 @@ async fn a_replica_whose_listening_connection_is_cut_serves_nothing_stale_past_t
 /// figures are printed for docs/operations.md and BENCHMARKS.md.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn another_replica_serves_a_new_set_within_the_bound_and_the_lag_is_measured() {
-    if skipped() {
+    let Some(Pair {
+        dir: _dir,
+        database: _,
+        station,
+        admin,
+        a,
+        b,
+    }) = pair().await
+    else {
         return;
-    }
-    let dir = tempfile::TempDir::new().unwrap();
-    let database = crate::support::test_database(dir.path()).await;
-    let station = client_with(&create_token_cli(&database, "station", "station-1"));
-    let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
-    let (a, b) = two_replicas(dir.path(), &database).await;
+    };
     let mut lags = Vec::new();
     let mut at_once = 0;
     for n in 1..=20u64 {

@@ -17,6 +17,37 @@ pub(crate) fn skipped() -> bool {
     skip
 }
 
+/// Two replicas listening on a fresh database of the test cluster, with a station's and an
+/// admin's client; `None` (said so) without GYROCAL_TEST_POSTGRES. `dir` holds the replicas'
+/// files: keep it bound for the test's length.
+pub(crate) struct Pair {
+    pub dir: tempfile::TempDir,
+    pub database: String,
+    pub station: reqwest::Client,
+    pub admin: reqwest::Client,
+    pub a: Served,
+    pub b: Served,
+}
+
+pub(crate) async fn pair() -> Option<Pair> {
+    if skipped() {
+        return None;
+    }
+    let dir = tempfile::TempDir::new().unwrap();
+    let database = crate::support::test_database(dir.path()).await;
+    let station = client_with(&create_token_cli(&database, "station", "station-1"));
+    let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
+    let (a, b) = two_replicas(dir.path(), &database).await;
+    Some(Pair {
+        dir,
+        database,
+        station,
+        admin,
+        a,
+        b,
+    })
+}
+
 /// A device token `device-1` that reads every device.
 fn device_token(database: &str) -> String {
     let out = crate::support::token_cli(
@@ -161,14 +192,17 @@ async fn concurrent_uploads_for_one_device_through_two_replicas_number_versions_
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_set_activated_through_one_replica_is_served_by_the_other_within_a_second() {
-    if skipped() {
+    let Some(Pair {
+        dir: _dir,
+        database: _,
+        station,
+        admin,
+        a,
+        b,
+    }) = pair().await
+    else {
         return;
-    }
-    let dir = tempfile::TempDir::new().unwrap();
-    let database = crate::support::test_database(dir.path()).await;
-    let station = client_with(&create_token_cli(&database, "station", "station-1"));
-    let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
-    let (a, b) = two_replicas(dir.path(), &database).await;
+    };
     assert_eq!(upload(&station, &a, "REPL-2", 1).await, 1);
     assert_eq!(upload(&station, &a, "REPL-2", 2).await, 2);
 
@@ -375,14 +409,17 @@ fn uploader(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replica_killed_mid_upload_loses_nothing_acknowledged_and_leaves_nothing_half_written() {
-    if skipped() {
+    let Some(Pair {
+        dir,
+        database,
+        station,
+        admin,
+        mut a,
+        b,
+    }) = pair().await
+    else {
         return;
-    }
-    let dir = tempfile::TempDir::new().unwrap();
-    let database = crate::support::test_database(dir.path()).await;
-    let station = client_with(&create_token_cli(&database, "station", "station-1"));
-    let admin = client_with(&create_token_cli(&database, "admin", "admin-1"));
-    let (mut a, b) = two_replicas(dir.path(), &database).await;
+    };
     let (acks, mut acked_rx) = tokio::sync::mpsc::unbounded_channel();
     // Two uploaders on A (one shares its device with B's uploader), one on B.
     let on_a = [
