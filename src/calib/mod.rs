@@ -21,6 +21,7 @@ pub mod fit;
 pub mod heldout;
 pub mod metrics;
 pub mod moderated;
+pub mod noise;
 pub mod sample;
 pub mod segment;
 pub mod settings;

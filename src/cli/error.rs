@@ -20,6 +20,11 @@ pub enum CliError {
         path: String,
         source: CoefficientError,
     },
+    #[error("{path}: {source}")]
+    Noise {
+        path: String,
+        source: crate::calib::noise::NoiseError,
+    },
     #[error("{0}")]
     Usage(String),
     #[error("writing output: {0}")]

@@ -8,6 +8,7 @@ mod evaluate;
 mod fit;
 mod input;
 mod migrate_db;
+mod noise;
 mod openapi;
 mod probe;
 mod report;
@@ -42,6 +43,8 @@ pub enum Command {
     Apply(Deferred<apply::ApplyArgs>),
     /// Judge a coefficient set on another session (held-out evaluation).
     Evaluate(Deferred<evaluate::EvaluateArgs>),
+    /// Allan deviation and noise figures (ARW, bias instability, RRW) of a static record.
+    Noise(Deferred<noise::NoiseArgs>),
     /// Run the calibration service (HTTP API over a SQLite or PostgreSQL database).
     // Boxed: its many flags would make every command's value as large.
     Serve(Box<Deferred<serve::ServeArgs>>),
@@ -67,6 +70,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Fit(Deferred(args)) => fit::run(&args, stdout()),
         Command::Apply(Deferred(args)) => apply::run(&args, stdout()),
         Command::Evaluate(Deferred(args)) => evaluate::run(&args, stdout()),
+        Command::Noise(Deferred(args)) => noise::run(&args, stdout()),
         Command::Serve(args) => serve::run(&args.0),
         Command::Openapi(Deferred(args)) => openapi::run(&args, stdout()),
         Command::Backup(Deferred(args)) => backup::run(&args, stdout()),

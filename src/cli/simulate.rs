@@ -1,5 +1,7 @@
 use super::CliError;
-use crate::calib::simulator::{self, DeviceClass, DeviceModel, SessionPlan};
+use crate::calib::simulator::{
+    self, DeviceClass, DeviceModel, NoiseFigures, SessionPlan, StaticPlan,
+};
 use crate::ingest::{self, CsvColumns};
 use clap::{Args, ValueEnum};
 use std::io::Write;
@@ -42,6 +44,23 @@ pub struct SimulateArgs {
     /// the default noise, as a logger would write it; `shortest` writes every value exactly.
     #[arg(long, default_value = "5", value_parser = parse_decimals)]
     pub decimals: Decimals,
+    /// Write a static record of this many seconds instead of a rate-table session: rate 0,
+    /// `t_s` at `--rate-hz`, the device's bias plus white noise (`--arw`), flicker noise
+    /// (`--bias-instability`, a sum of Gauss-Markov processes) and rate random walk (`--rrw`).
+    #[arg(long = "static", value_name = "SECONDS")]
+    pub static_seconds: Option<f64>,
+    /// Output rate of a static record, Hz.
+    #[arg(long, default_value_t = 100.0, requires = "static_seconds")]
+    pub rate_hz: f64,
+    /// Angle random walk of a static record, deg/sqrt(h).
+    #[arg(long, default_value_t = NoiseFigures::MEMS.arw_deg_per_sqrt_h, requires = "static_seconds")]
+    pub arw: f64,
+    /// Bias instability of a static record, deg/h.
+    #[arg(long, default_value_t = NoiseFigures::MEMS.bias_instability_deg_per_h, requires = "static_seconds")]
+    pub bias_instability: f64,
+    /// Rate random walk of a static record, deg/h/sqrt(h).
+    #[arg(long, default_value_t = NoiseFigures::MEMS.rrw_deg_per_h_sqrt_h, requires = "static_seconds")]
+    pub rrw: f64,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -112,6 +131,9 @@ pub fn run(args: &SimulateArgs, out: impl Write) -> Result<(), CliError> {
             SessionPlan::default(),
         ),
     };
+    if let Some(seconds) = args.static_seconds {
+        return write_static(args, &device, seconds, out);
+    }
     let rates_dps = match &args.rates {
         Some(text) => parse_rates(text)?,
         None => base.rates_dps,
@@ -149,6 +171,33 @@ pub fn run(args: &SimulateArgs, out: impl Write) -> Result<(), CliError> {
     };
     // `write_csv` buffers and flushes its output itself.
     ingest::write_csv(out, simulator::simulate(&device, &plan), columns).map_err(CliError::Output)
+}
+
+/// A static record of the device's bias and the noise asked for, with `t_s`.
+fn write_static(
+    args: &SimulateArgs,
+    device: &DeviceModel,
+    seconds: f64,
+    out: impl Write,
+) -> Result<(), CliError> {
+    let plan = StaticPlan {
+        seconds,
+        rate_hz: args.rate_hz,
+        bias_dps: device.bias_dps,
+        noise: NoiseFigures {
+            arw_deg_per_sqrt_h: args.arw,
+            bias_instability_deg_per_h: args.bias_instability,
+            rrw_deg_per_h_sqrt_h: args.rrw,
+        },
+        seed: args.seed,
+    };
+    let samples = simulator::simulate_static(&plan).map_err(|e| CliError::Usage(e.to_string()))?;
+    let columns = CsvColumns {
+        time: true,
+        temperature: false,
+        decimals: args.decimals.0,
+    };
+    ingest::write_csv(out, samples, columns).map_err(CliError::Output)
 }
 
 #[cfg(test)]

@@ -498,6 +498,35 @@ impl<F: FnMut(Sample) -> std::io::Result<()>> RowSink for SampleSink<F> {
     }
 }
 
+/// Hands each row to a consumer as a [`Sample`] with its 1-based line in the (decompressed)
+/// input, for consumers whose own checks name the line, such as a static record's time stamps.
+pub(crate) struct LinedSampleSink<F>(F);
+
+impl<F: FnMut(u64, Sample) -> std::io::Result<()>> RowSink for LinedSampleSink<F> {
+    const WANTS_TIME: bool = true;
+
+    #[inline]
+    fn accept(
+        &mut self,
+        line: u64,
+        axis: Axis,
+        values: &[f64; 6],
+        layout: &Layout,
+    ) -> Result<(), IngestError> {
+        (self.0)(
+            line,
+            Sample {
+                axis,
+                rate_dps: values[RATE],
+                gyro: [values[GX], values[GY], values[GZ]],
+                t_s: layout.has_time.then_some(values[TIME]),
+                temp_c: layout.has_temperature.then_some(values[TEMPERATURE]),
+            },
+        )
+        .map_err(IngestError::Consumer)
+    }
+}
+
 /// What a pass over a CSV session found, besides what its sink collected.
 pub(crate) struct Pass<S> {
     pub sink: S,
@@ -1131,6 +1160,23 @@ pub(crate) fn for_each_sample_in_memory<F: FnMut(Sample) -> std::io::Result<()>>
     consumed: &mut dyn FnMut(usize),
 ) -> Result<Pass<SampleSink<F>>, IngestError> {
     pass_in_memory(bytes, SampleSink(consume), MEMORY_REGION, consumed)
+}
+
+/// [`for_each_sample`], each sample with its line.
+pub(crate) fn for_each_lined_sample<R: Read, F: FnMut(u64, Sample) -> std::io::Result<()>>(
+    reader: R,
+    consume: F,
+) -> Result<Pass<LinedSampleSink<F>>, IngestError> {
+    pass_in_chunks(reader, LinedSampleSink(consume), CHUNK)
+}
+
+/// [`for_each_sample_in_memory`], each sample with its line.
+pub(crate) fn for_each_lined_sample_in_memory<F: FnMut(u64, Sample) -> std::io::Result<()>>(
+    bytes: &[u8],
+    consume: F,
+    consumed: &mut dyn FnMut(usize),
+) -> Result<Pass<LinedSampleSink<F>>, IngestError> {
+    pass_in_memory(bytes, LinedSampleSink(consume), MEMORY_REGION, consumed)
 }
 
 fn pass_in_memory<S: RowSink>(

@@ -160,6 +160,37 @@ pub fn for_each_csv_sample_in_memory(
     })
 }
 
+/// [`for_each_csv_sample`], each sample handed over with its 1-based line in the decompressed
+/// input (the line errors name), for consumers that check the rows themselves.
+pub fn for_each_csv_sample_with_line<R: Read>(
+    reader: R,
+    consume: impl FnMut(u64, crate::calib::sample::Sample) -> std::io::Result<()>,
+) -> Result<SamplePass, IngestError> {
+    let pass = csv::for_each_lined_sample(reader, consume)?;
+    Ok(SamplePass {
+        rows: pass.rows,
+        has_time: pass.has_time,
+        has_temperature: pass.has_temperature,
+    })
+}
+
+/// [`for_each_csv_sample_in_memory`], each sample with its line.
+pub fn for_each_csv_sample_with_line_in_memory(
+    bytes: &[u8],
+    consume: impl FnMut(u64, crate::calib::sample::Sample) -> std::io::Result<()>,
+    consumed: &mut dyn FnMut(usize),
+) -> Result<SamplePass, IngestError> {
+    if compressed(bytes) {
+        return for_each_csv_sample_with_line(bytes, consume);
+    }
+    let pass = csv::for_each_lined_sample_in_memory(bytes, consume, consumed)?;
+    Ok(SamplePass {
+        rows: pass.rows,
+        has_time: pass.has_time,
+        has_temperature: pass.has_temperature,
+    })
+}
+
 /// Whether a session's bytes are gzip- or zstd-compressed, as their magic bytes say.
 fn compressed(bytes: &[u8]) -> bool {
     bytes.starts_with(&GZIP_MAGIC) || bytes.starts_with(&ZSTD_MAGIC)

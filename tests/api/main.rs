@@ -37,6 +37,7 @@ mod ingest_fuzz;
 mod ingest_session;
 mod log_backpressure;
 mod migrate_db;
+mod noise;
 mod paper;
 mod policy;
 mod postgres_backend;

@@ -45,6 +45,7 @@ mod nonlinearity;
 pub mod paper;
 pub mod rng;
 mod session;
+mod static_record;
 
 pub use classes::{DeviceClass, Scenario};
 pub use device::{BIAS_REFERENCE_TEMP_C, DeviceModel};
@@ -53,4 +54,7 @@ pub use nonlinearity::{NonlinearTerm, Nonlinearity, PiecewiseLinear, RangeLine};
 pub use session::{
     SETTLE_S, START_TEMP_C, SessionPlan, Simulation, TEMP_SENSOR_NOISE_C, WARMUP_RISE_C,
     WARMUP_TAU_S, simulate, try_simulate, unit_temperature_c,
+};
+pub use static_record::{
+    FlickerModel, NoiseFigures, StaticPlan, StaticSimulation, gauss_markov_avar, simulate_static,
 };
