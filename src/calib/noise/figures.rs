@@ -209,7 +209,11 @@ pub fn fit_noise_model(
 /// The non-negative coefficients minimising `sum_k edf_k / 2 ((avar_k - model_k) / scale_k)^2`.
 fn weighted_fit(points: &[AdevPoint], edfs: &[f64], scales: &[f64]) -> [f64; TERMS] {
     let usable: Vec<usize> = (0..points.len())
-        .filter(|&k| scales[k] > 0.0 && points[k].adev_dps > 0.0)
+        .filter(|&k| {
+            // Rates near f64's range overflow the squares; such points carry nothing.
+            let finite = scales[k].is_finite() && edfs[k].is_finite();
+            finite && scales[k] > 0.0 && points[k].adev_dps > 0.0 && points[k].adev_dps.is_finite()
+        })
         .collect();
     let mut best: Option<(f64, [f64; TERMS])> = None;
     for subset in 1u32..(1 << TERMS) {
@@ -234,7 +238,14 @@ fn weighted_fit(points: &[AdevPoint], edfs: &[f64], scales: &[f64]) -> [f64; TER
         for (c, n) in norms.iter().enumerate() {
             a.column_mut(c).scale_mut(1.0 / n);
         }
-        let Ok(solution) = a.clone().svd(true, true).solve(&y, 1e-14) else {
+        if a.iter().chain(y.iter()).any(|v| !v.is_finite()) {
+            continue;
+        }
+        // Bounded iterations: a 3-column SVD converges in a handful; None is a skipped subset.
+        let Some(svd) = a.clone().try_svd(true, true, f64::EPSILON, 1000) else {
+            continue;
+        };
+        let Ok(solution) = svd.solve(&y, 1e-14) else {
             continue;
         };
         let mut coefficients = [0.0; TERMS];

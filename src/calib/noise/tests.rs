@@ -170,3 +170,15 @@ fn octave_taus_stop_where_two_differences_are_left() {
         vec![1, 2, 3, 4, 6, 8, 11, 16]
     );
 }
+
+#[test]
+fn rates_near_the_range_of_f64_give_figures_or_none_never_a_hang_or_panic() {
+    let huge: Vec<f64> = (0..256)
+        .map(|i| if i % 2 == 0 { 1e300 } else { -1e300 })
+        .collect();
+    let noise = axis_noise_of(huge, 0.01);
+    assert!(noise.arw_deg_per_sqrt_h.is_none_or(|f| !f.value.is_nan()));
+    let constant = axis_noise_of(vec![3.0; 256], 0.01);
+    assert_eq!(constant.arw_deg_per_sqrt_h, None);
+    assert_eq!(constant.bias_instability_deg_per_h, None);
+}
