@@ -1,9 +1,6 @@
 use super::CliError;
 use super::input::{self, Input};
-use crate::calib::noise::{
-    self, AxisNoise, Figure, NoiseError, NoiseOptions, NoiseReport, StaticRecordBuilder, TauSpacing,
-};
-use crate::calib::sample::Sample;
+use crate::calib::noise::{self, AxisNoise, Figure, NoiseOptions, NoiseReport, TauSpacing};
 use crate::ingest;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -30,42 +27,34 @@ pub enum NoiseFormat {
     Text,
 }
 
-/// Reads the static record of `path` as `gyrocal fit` reads a session (mapped, or streamed from
-/// stdin, plain, gzip or zstd), checking each row as it comes.
+/// Reads the static record of `path` as `gyrocal fit` reads a session (mapped and parsed over
+/// the cores where it lies, or streamed from stdin; plain, gzip or zstd), then checks its rows.
 fn read_record(path: &str) -> Result<noise::StaticRecord, CliError> {
-    let mut builder = StaticRecordBuilder::new();
-    let mut refused: Option<NoiseError> = None;
-    let mut push = |line: u64, sample: Sample| {
-        builder.push(line, &sample).map_err(|e| {
-            refused = Some(e);
-            std::io::Error::other("refused")
-        })
-    };
-    let pass = match input::input(path)? {
+    let columns = match input::input(path)? {
         Input::Mapped(map) => {
-            ingest::for_each_csv_sample_with_line_in_memory(map.bytes(), &mut push, &mut |n| {
+            ingest::read_static_csv_in_memory(map.bytes(), noise::MAX_SAMPLES, &mut |n| {
                 map.release(n)
             })
         }
-        Input::Stream(reader) => ingest::for_each_csv_sample_with_line(reader, &mut push),
-    };
-    let noise_error = |source| CliError::Noise {
+        Input::Stream(reader) => ingest::read_static_csv(reader, noise::MAX_SAMPLES),
+    }
+    .map_err(|source| CliError::Ingest {
         path: path.to_string(),
         source,
-    };
-    match pass {
-        Ok(_) => {}
-        Err(ingest::IngestError::Consumer(_)) if refused.is_some() => {
-            return Err(noise_error(refused.expect("checked")));
-        }
-        Err(source) => {
-            return Err(CliError::Ingest {
-                path: path.to_string(),
-                source,
-            });
-        }
-    }
-    builder.finish().map_err(noise_error)
+    })?;
+    let ingest::StaticColumns {
+        t_s,
+        gyro,
+        first_moving,
+        lines,
+    } = columns;
+    let line_of = |row| lines.line_of(row);
+    noise::StaticRecord::from_columns(t_s.as_deref(), gyro, first_moving, &line_of).map_err(
+        |source| CliError::Noise {
+            path: path.to_string(),
+            source,
+        },
+    )
 }
 
 pub fn run(args: &NoiseArgs, mut out: impl Write) -> Result<(), CliError> {

@@ -498,33 +498,168 @@ impl<F: FnMut(Sample) -> std::io::Result<()>> RowSink for SampleSink<F> {
     }
 }
 
-/// Hands each row to a consumer as a [`Sample`] with its 1-based line in the (decompressed)
-/// input, for consumers whose own checks name the line, such as a static record's time stamps.
-pub(crate) struct LinedSampleSink<F>(F);
+/// The columns of a static record, every row in file order: its time stamp (NaN without a `t_s`
+/// column) and outputs, for the noise analysis (`calib::noise`).
+#[derive(Debug, Default)]
+pub(crate) struct ColumnSink {
+    pub t_s: Vec<f64>,
+    pub gyro: [Vec<f64>; 3],
+    /// The first row whose commanded rate is not 0, as (row, rate).
+    pub moving: Option<(usize, f64)>,
+    /// Where rows stop being on consecutive lines (comments, blank lines): `(row, line)`, the
+    /// row's line; a row's line is that of the last entry at or before it plus the rows between.
+    pub jumps: Vec<(usize, u64)>,
+    pub max_rows: usize,
+}
 
-impl<F: FnMut(u64, Sample) -> std::io::Result<()>> RowSink for LinedSampleSink<F> {
+impl ColumnSink {
+    fn new(max_rows: usize) -> Self {
+        ColumnSink {
+            max_rows,
+            ..ColumnSink::default()
+        }
+    }
+
+    /// The 1-based line of row `row`.
+    pub fn line_of(&self, row: usize) -> u64 {
+        let at = self.jumps.partition_point(|&(r, _)| r <= row);
+        let (first_row, first_line) = self.jumps[at - 1];
+        first_line + (row - first_row) as u64
+    }
+
+    /// Appends the rows of `later`, read from the line after `lines_before`.
+    fn append(&mut self, later: ColumnSink, lines_before: u64) -> Result<(), IngestError> {
+        let rows_before = self.t_s.len();
+        if rows_before + later.t_s.len() > self.max_rows {
+            let row = self.max_rows - rows_before;
+            return Err(IngestError::TooManyRows {
+                line: lines_before + later.line_of(row),
+                max: self.max_rows,
+            });
+        }
+        if self.moving.is_none() {
+            self.moving = later.moving.map(|(row, rate)| (row + rows_before, rate));
+        }
+        self.t_s.extend_from_slice(&later.t_s);
+        for (mine, theirs) in self.gyro.iter_mut().zip(&later.gyro) {
+            mine.extend_from_slice(theirs);
+        }
+        for (row, line) in later.jumps {
+            let (row, line) = (row + rows_before, line + lines_before);
+            if self.jumps.is_empty() || self.line_of(row - 1) + 1 != line {
+                self.jumps.push((row, line));
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads `s[p..]` in `parts` pieces on as many threads, split at line starts: the rows of
+    /// each piece are appended in order, so the columns are those of one pass. A piece with an
+    /// error is read again in order by this parser, for the first error of one pass.
+    fn rows_in_parts(
+        parser: &mut Parser<ColumnSink>,
+        s: &[u8],
+        p: usize,
+        layout: &Layout,
+        parts: usize,
+    ) -> Result<(), IngestError> {
+        if parts < 2 || s.len() - p < PARALLEL_MIN {
+            return parser.rows(s, p, layout);
+        }
+        let earlier_parts = parts / 2;
+        let split = next_line(s, p + (s.len() - p) / parts * earlier_parts);
+        if split >= s.len() {
+            return parser.rows(s, p, layout);
+        }
+        let mut later = Parser::new(ColumnSink::new(parser.sink.max_rows));
+        later.header_line = parser.header_line;
+        let (earlier, later_result) = std::thread::scope(|scope| {
+            let handle = crate::threads::spawn_elsewhere(scope, || {
+                ColumnSink::rows_in_parts(&mut later, &s[split..], 0, layout, parts - earlier_parts)
+            });
+            let earlier = ColumnSink::rows_in_parts(parser, &s[..split], p, layout, earlier_parts);
+            let later = handle
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            (earlier, later)
+        });
+        earlier?;
+        if later_result.is_err() {
+            return parser.rows(&s[split..], 0, layout);
+        }
+        let lines_before = parser.line;
+        parser.rows += later.rows;
+        parser.line = lines_before + later.line;
+        parser.sink.append(later.sink, lines_before)
+    }
+}
+
+impl RowSink for ColumnSink {
     const WANTS_TIME: bool = true;
 
-    #[inline]
+    #[inline(always)]
     fn accept(
         &mut self,
         line: u64,
-        axis: Axis,
+        _axis: Axis,
         values: &[f64; 6],
         layout: &Layout,
     ) -> Result<(), IngestError> {
-        (self.0)(
-            line,
-            Sample {
-                axis,
-                rate_dps: values[RATE],
-                gyro: [values[GX], values[GY], values[GZ]],
-                t_s: layout.has_time.then_some(values[TIME]),
-                temp_c: layout.has_temperature.then_some(values[TEMPERATURE]),
-            },
-        )
-        .map_err(IngestError::Consumer)
+        let row = self.t_s.len();
+        if row == self.max_rows {
+            return Err(IngestError::TooManyRows {
+                line,
+                max: self.max_rows,
+            });
+        }
+        if values[RATE] != 0.0 && self.moving.is_none() {
+            self.moving = Some((row, values[RATE]));
+        }
+        if row == 0
+            || self
+                .jumps
+                .last()
+                .is_some_and(|&(r, l)| l + (row - r) as u64 != line)
+        {
+            self.jumps.push((row, line));
+        }
+        self.t_s.push(if layout.has_time {
+            values[TIME]
+        } else {
+            f64::NAN
+        });
+        self.gyro[0].push(values[GX]);
+        self.gyro[1].push(values[GY]);
+        self.gyro[2].push(values[GZ]);
+        Ok(())
     }
+
+    fn rows_of(
+        parser: &mut Parser<Self>,
+        s: &[u8],
+        p: usize,
+        layout: &Layout,
+    ) -> Result<(), IngestError> {
+        ColumnSink::rows_in_parts(parser, s, p, layout, cores())
+    }
+}
+
+/// Reads the columns of a static record, plain or compressed, streamed.
+pub(crate) fn read_columns<R: Read>(
+    reader: R,
+    max_rows: usize,
+) -> Result<Pass<ColumnSink>, IngestError> {
+    pass_in_chunks(reader, ColumnSink::new(max_rows), CHUNK)
+}
+
+/// [`read_columns`] on a plain session in memory, read where it lies, in regions split over
+/// the cores.
+pub(crate) fn read_columns_in_memory(
+    bytes: &[u8],
+    max_rows: usize,
+    consumed: &mut dyn FnMut(usize),
+) -> Result<Pass<ColumnSink>, IngestError> {
+    pass_in_memory(bytes, ColumnSink::new(max_rows), MEMORY_REGION, consumed)
 }
 
 /// What a pass over a CSV session found, besides what its sink collected.
@@ -1160,23 +1295,6 @@ pub(crate) fn for_each_sample_in_memory<F: FnMut(Sample) -> std::io::Result<()>>
     consumed: &mut dyn FnMut(usize),
 ) -> Result<Pass<SampleSink<F>>, IngestError> {
     pass_in_memory(bytes, SampleSink(consume), MEMORY_REGION, consumed)
-}
-
-/// [`for_each_sample`], each sample with its line.
-pub(crate) fn for_each_lined_sample<R: Read, F: FnMut(u64, Sample) -> std::io::Result<()>>(
-    reader: R,
-    consume: F,
-) -> Result<Pass<LinedSampleSink<F>>, IngestError> {
-    pass_in_chunks(reader, LinedSampleSink(consume), CHUNK)
-}
-
-/// [`for_each_sample_in_memory`], each sample with its line.
-pub(crate) fn for_each_lined_sample_in_memory<F: FnMut(u64, Sample) -> std::io::Result<()>>(
-    bytes: &[u8],
-    consume: F,
-    consumed: &mut dyn FnMut(usize),
-) -> Result<Pass<LinedSampleSink<F>>, IngestError> {
-    pass_in_memory(bytes, LinedSampleSink(consume), MEMORY_REGION, consumed)
 }
 
 fn pass_in_memory<S: RowSink>(

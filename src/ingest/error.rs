@@ -19,6 +19,9 @@ pub enum IngestError {
     #[error("I/O error while reading the session: {0}")]
     Io(#[source] std::io::Error),
 
+    #[error("line {line}: more than {max} data rows, the most a static record may have")]
+    TooManyRows { line: u64, max: usize },
+
     #[error("I/O error while handling a sample: {0}")]
     Consumer(#[source] std::io::Error),
 
@@ -144,6 +147,7 @@ impl IngestError {
             | UnknownAxis { line, .. }
             | InvalidUtf8 { line, .. }
             | TooManySteps { line, .. }
+            | TooManyRows { line, .. }
             | Json { line, .. } => Some(*line),
             TooFewSamples { first_line, .. } => Some(*first_line),
             Io(_)

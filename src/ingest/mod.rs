@@ -160,35 +160,65 @@ pub fn for_each_csv_sample_in_memory(
     })
 }
 
-/// [`for_each_csv_sample`], each sample handed over with its 1-based line in the decompressed
-/// input (the line errors name), for consumers that check the rows themselves.
-pub fn for_each_csv_sample_with_line<R: Read>(
-    reader: R,
-    consume: impl FnMut(u64, crate::calib::sample::Sample) -> std::io::Result<()>,
-) -> Result<SamplePass, IngestError> {
-    let pass = csv::for_each_lined_sample(reader, consume)?;
-    Ok(SamplePass {
-        rows: pass.rows,
-        has_time: pass.has_time,
-        has_temperature: pass.has_temperature,
-    })
+/// The columns of a CSV session read for a static record (`calib::noise`): every row's time
+/// stamp and outputs, in file order. 32 bytes a row.
+#[derive(Debug)]
+pub struct StaticColumns {
+    /// `t_s` of every row; `None` when the session has no `t_s` column.
+    pub t_s: Option<Vec<f64>>,
+    /// `[gx, gy, gz]` as columns, deg/s.
+    pub gyro: [Vec<f64>; 3],
+    /// The first row whose commanded rate is not 0, and that rate.
+    pub first_moving: Option<(usize, f64)>,
+    /// The line of each row.
+    pub lines: RowLines,
 }
 
-/// [`for_each_csv_sample_in_memory`], each sample with its line.
-pub fn for_each_csv_sample_with_line_in_memory(
-    bytes: &[u8],
-    consume: impl FnMut(u64, crate::calib::sample::Sample) -> std::io::Result<()>,
-    consumed: &mut dyn FnMut(usize),
-) -> Result<SamplePass, IngestError> {
-    if compressed(bytes) {
-        return for_each_csv_sample_with_line(bytes, consume);
+/// The line of each data row: where rows stop being on consecutive lines (comments, blank
+/// lines), `(row, its line)`.
+#[derive(Debug)]
+pub struct RowLines(Vec<(usize, u64)>);
+
+impl RowLines {
+    /// The 1-based line (of the decompressed text) of data row `row` (0-based).
+    pub fn line_of(&self, row: usize) -> u64 {
+        let at = self.0.partition_point(|&(r, _)| r <= row);
+        // Row 0 always has an entry; a row before it (none is asked for) would be line 0.
+        let Some(&(first_row, first_line)) = self.0.get(at.max(1) - 1) else {
+            return 0;
+        };
+        first_line + row.saturating_sub(first_row) as u64
     }
-    let pass = csv::for_each_lined_sample_in_memory(bytes, consume, consumed)?;
-    Ok(SamplePass {
-        rows: pass.rows,
-        has_time: pass.has_time,
-        has_temperature: pass.has_temperature,
-    })
+}
+
+fn static_columns(pass: csv::Pass<csv::ColumnSink>) -> StaticColumns {
+    let sink = pass.sink;
+    StaticColumns {
+        t_s: pass.has_time.then_some(sink.t_s),
+        gyro: sink.gyro,
+        first_moving: sink.moving,
+        lines: RowLines(sink.jumps),
+    }
+}
+
+/// Reads the columns of a static record from a CSV session (plain, gzip or zstd), with the row
+/// checks of [`read_csv`]; more than `max_rows` data rows is [`IngestError::TooManyRows`].
+pub fn read_static_csv<R: Read>(reader: R, max_rows: usize) -> Result<StaticColumns, IngestError> {
+    csv::read_columns(reader, max_rows).map(static_columns)
+}
+
+/// [`read_static_csv`] on a session in memory in full, such as a mapped file: a plain one is
+/// parsed where it lies, split over the cores (the same columns and errors); `consumed(n)` as
+/// for [`read_session_in_memory`].
+pub fn read_static_csv_in_memory(
+    bytes: &[u8],
+    max_rows: usize,
+    consumed: &mut dyn FnMut(usize),
+) -> Result<StaticColumns, IngestError> {
+    if compressed(bytes) {
+        return read_static_csv(bytes, max_rows);
+    }
+    csv::read_columns_in_memory(bytes, max_rows, consumed).map(static_columns)
 }
 
 /// Whether a session's bytes are gzip- or zstd-compressed, as their magic bytes say.

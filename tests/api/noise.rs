@@ -312,3 +312,100 @@ fn bad_static_records_are_refused_naming_the_first_bad_line() {
     let e = refused("axis,rate_dps,gx,gy,gz,t_s\nx,0,1,2,3,zz\n");
     assert!(e.contains("line 2, column 6 (t_s)"), "{e}");
 }
+
+/// A 10-minute record at 100 Hz (2 MB: read in parts over the cores when mapped) with comment
+/// and blank lines here and there.
+fn commented_record() -> String {
+    let csv = ok(gyrocal(
+        &["simulate", "--static", "600", "--rate-hz", "100"],
+        None,
+    ));
+    let mut text = String::new();
+    for (i, line) in String::from_utf8(csv).unwrap().lines().enumerate() {
+        if i % 7919 == 3 {
+            text += "# the chamber door was opened (not really)\n\n";
+        }
+        text += line;
+        text += "\n";
+    }
+    text
+}
+
+#[test]
+fn a_mapped_record_read_over_the_cores_equals_it_streamed() {
+    let text = commented_record();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("static.csv");
+    std::fs::write(&path, &text).unwrap();
+    let mapped = ok(gyrocal(
+        &["noise", path.to_str().unwrap(), "--format", "json"],
+        None,
+    ));
+    let streamed = ok(gyrocal(
+        &["noise", "-", "--format", "json"],
+        Some(text.as_bytes()),
+    ));
+    assert_eq!(mapped, streamed);
+}
+
+#[test]
+fn a_bad_time_stamp_late_in_a_mapped_record_is_named_by_its_line() {
+    let text = commented_record();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    // The 50,000th data row (of 60,000), behind the comments: its time goes back a step.
+    let data: Vec<usize> = (1..lines.len())
+        .filter(|&i| !lines[i].is_empty() && !lines[i].starts_with('#'))
+        .collect();
+    let bad = data[49_999];
+    let previous_t = lines[data[49_998]].rsplit(',').next().unwrap().to_string();
+    let fields: Vec<&str> = lines[bad].split(',').collect();
+    let replaced = format!("{},{previous_t}", fields[..5].join(","));
+    lines[bad] = replaced;
+    // And one row, later still, moves: the earlier problem is the one named.
+    let moving = data[55_000];
+    lines[moving] = lines[moving].replacen("x,0,", "x,5,", 1);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.csv");
+    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+    let output = gyrocal(&["noise", path.to_str().unwrap()], None);
+    let stderr = String::from_utf8(output.stderr).unwrap();
+    let want = format!(
+        "line {}: time stamp {previous_t} s does not increase",
+        bad + 1
+    );
+    assert!(stderr.contains(&want), "{stderr} (want {want})");
+
+    lines[bad] = text.lines().nth(bad).unwrap().to_string();
+    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+    let output = gyrocal(&["noise", path.to_str().unwrap()], None);
+    let stderr = String::from_utf8(output.stderr).unwrap();
+    let want = format!("line {}: commanded rate 5 deg/s", moving + 1);
+    assert!(stderr.contains(&want), "{stderr} (want {want})");
+}
+
+#[test]
+fn a_record_past_the_row_limit_is_refused_at_the_first_row_too_many() {
+    use gyrocal::ingest::{IngestError, read_static_csv, read_static_csv_in_memory};
+    // 300 KB: read in parts when in memory. Line 1 the header, a comment at line 2.
+    let mut text = String::from("axis,rate_dps,gx,gy,gz,t_s\n# start\n");
+    for i in 0..10_000 {
+        text += &format!("x,0,0.0123{i},0.1,-0.2,{}\n", f64::from(i) * 0.01);
+    }
+    for max in [1, 4_999, 5_000, 9_999] {
+        // Row `max` (0-based) is the first too many: line max + 3.
+        let want = max as u64 + 3;
+        match read_static_csv_in_memory(text.as_bytes(), max, &mut |_| {}) {
+            Err(IngestError::TooManyRows { line, .. }) => assert_eq!(line, want, "max {max}"),
+            other => panic!("max {max}: {other:?}"),
+        }
+        match read_static_csv(text.as_bytes(), max) {
+            Err(IngestError::TooManyRows { line, .. }) => assert_eq!(line, want, "max {max}"),
+            other => panic!("max {max}: {other:?}"),
+        }
+    }
+    let all = read_static_csv_in_memory(text.as_bytes(), 10_000, &mut |_| {}).unwrap();
+    assert_eq!(all.gyro[0].len(), 10_000);
+    assert_eq!(all.lines.line_of(0), 3);
+    assert_eq!(all.lines.line_of(9_999), 10_002);
+    assert_eq!(all.gyro[0][9_999], 0.01239999);
+}

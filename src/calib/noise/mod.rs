@@ -14,8 +14,9 @@
 //!   = 0.664, and `K` the +1/2 line at `tau` = 3 s.
 //! - Every interval is two-sided at [`NoiseOptions::confidence`] (default 95%).
 //!
-//! Memory: the record is held once, one f64 per sample and axis (24 bytes a sample); the Allan
-//! deviation turns it into its cumulative sum in place. [`MAX_SAMPLES`] bounds it.
+//! Memory: the record is held once, one f64 per sample and axis (24 bytes a sample; 32 while
+//! its time stamps are checked); the Allan deviation turns it into its cumulative sum in place.
+//! [`MAX_SAMPLES`] bounds it.
 
 mod adev;
 mod edf;
@@ -27,7 +28,7 @@ pub use adev::{AdevPoint, TauSpacing, overlapping_adev, taus};
 pub use edf::{NoiseType, chi_squared_interval, edf_simple};
 pub use error::NoiseError;
 pub use figures::{FLICKER_FLOOR, Figure, NoiseFit, fit_noise_model};
-pub use record::{INTERVAL_TOLERANCE, MAX_SAMPLES, MIN_SAMPLES, StaticRecord, StaticRecordBuilder};
+pub use record::{INTERVAL_TOLERANCE, MAX_SAMPLES, MIN_SAMPLES, StaticRecord};
 
 use crate::calib::axis::Axis;
 use serde::Serialize;

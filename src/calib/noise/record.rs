@@ -1,8 +1,7 @@
 use super::NoiseError;
-use crate::calib::sample::Sample;
 
 /// The most samples a static record may hold: 2^25 = 33,554,432 (9.3 h at 1 kHz, 93 h at
-/// 100 Hz), 768 MiB of f64s for three axes, held once.
+/// 100 Hz): 768 MiB of f64s for three axes, held once, 1 GiB while the time stamps are checked.
 pub const MAX_SAMPLES: usize = 1 << 25;
 
 /// The fewest samples analysed: 32 give averaging times of 1 to 8 samples (4 octaves).
@@ -68,81 +67,75 @@ impl StaticRecord {
     }
 }
 
-/// Collects a static record sample by sample, checking each row as it comes: every problem is
-/// named by its line.
-#[derive(Debug, Default)]
-pub struct StaticRecordBuilder {
-    axes: [Vec<f64>; 3],
-    first_t_s: f64,
-    last_t_s: f64,
-    nominal_interval_s: f64,
+/// The interval from `previous_t_s` to `t_s` (at `line`), checked: it increases, and strays
+/// from `nominal` (the record's first interval, once known) by at most [`INTERVAL_TOLERANCE`].
+fn check_interval(
+    line: impl FnOnce() -> u64,
+    t_s: f64,
+    previous_t_s: f64,
+    nominal: Option<f64>,
+) -> Result<f64, NoiseError> {
+    let interval = t_s - previous_t_s;
+    if !(interval > 0.0) {
+        return Err(NoiseError::NotIncreasing {
+            line: line(),
+            t_s,
+            previous_t_s,
+        });
+    }
+    if let Some(nominal_s) = nominal
+        && (interval - nominal_s).abs() > INTERVAL_TOLERANCE * nominal_s
+    {
+        return Err(NoiseError::Irregular {
+            line: line(),
+            interval_s: interval,
+            nominal_s,
+            tolerance: INTERVAL_TOLERANCE,
+        });
+    }
+    Ok(interval)
 }
 
-impl StaticRecordBuilder {
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// Adds the sample read at `line`.
-    pub fn push(&mut self, line: u64, sample: &Sample) -> Result<(), NoiseError> {
-        let Some(t_s) = sample.t_s else {
-            return Err(NoiseError::NoTime { line });
+impl StaticRecord {
+    /// A record from the columns of its rows, checked row by row in file order,
+    /// naming the first bad row's line: `t_s` of every row (`None`: the input
+    /// has no such column), the first row at a non-zero commanded rate, and each row's line.
+    pub fn from_columns(
+        t_s: Option<&[f64]>,
+        gyro: [Vec<f64>; 3],
+        first_moving: Option<(usize, f64)>,
+        line_of: &dyn Fn(usize) -> u64,
+    ) -> Result<StaticRecord, NoiseError> {
+        let samples = gyro[0].len();
+        let Some(t_s) = t_s else {
+            return Err(match samples {
+                0 => NoiseError::TooShort {
+                    samples,
+                    min: MIN_SAMPLES,
+                },
+                _ => NoiseError::NoTime { line: line_of(0) },
+            });
         };
-        if sample.rate_dps != 0.0 {
+        // The first bad row of either kind is the one named.
+        let moving_row = first_moving.map_or(samples, |(row, _)| row);
+        let mut nominal = None;
+        for row in 1..samples.min(moving_row) {
+            let interval = check_interval(|| line_of(row), t_s[row], t_s[row - 1], nominal)?;
+            nominal.get_or_insert(interval);
+        }
+        if let Some((row, rate_dps)) = first_moving {
             return Err(NoiseError::NotStatic {
-                line,
-                rate_dps: sample.rate_dps,
+                line: line_of(row),
+                rate_dps,
             });
         }
-        let count = self.axes[0].len();
-        if count == MAX_SAMPLES {
-            return Err(NoiseError::TooLong {
-                line: Some(line),
-                max: MAX_SAMPLES,
-            });
-        }
-        match count {
-            0 => self.first_t_s = t_s,
-            _ => {
-                let interval = t_s - self.last_t_s;
-                if !(interval > 0.0) {
-                    return Err(NoiseError::NotIncreasing {
-                        line,
-                        t_s,
-                        previous_t_s: self.last_t_s,
-                    });
-                }
-                if count == 1 {
-                    self.nominal_interval_s = interval;
-                } else if (interval - self.nominal_interval_s).abs()
-                    > INTERVAL_TOLERANCE * self.nominal_interval_s
-                {
-                    return Err(NoiseError::Irregular {
-                        line,
-                        interval_s: interval,
-                        nominal_s: self.nominal_interval_s,
-                        tolerance: INTERVAL_TOLERANCE,
-                    });
-                }
-            }
-        }
-        self.last_t_s = t_s;
-        for (axis, value) in self.axes.iter_mut().zip(sample.gyro) {
-            axis.push(value);
-        }
-        Ok(())
-    }
-
-    /// The record, when it is long enough.
-    pub fn finish(self) -> Result<StaticRecord, NoiseError> {
-        let samples = self.axes[0].len();
         if samples < MIN_SAMPLES {
             return Err(NoiseError::TooShort {
                 samples,
                 min: MIN_SAMPLES,
             });
         }
-        let tau0_s = (self.last_t_s - self.first_t_s) / (samples - 1) as f64;
-        StaticRecord::from_rates(tau0_s, self.axes)
+        let tau0_s = (t_s[samples - 1] - t_s[0]) / (samples - 1) as f64;
+        StaticRecord::from_rates(tau0_s, gyro)
     }
 }
