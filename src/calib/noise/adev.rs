@@ -55,20 +55,25 @@ pub fn taus(samples: usize, spacing: TauSpacing) -> Vec<usize> {
 ///
 /// Precision: a million samples summed naively lose about 1e-10 of the phase; the rates are
 /// centred on their mean (which leaves the second differences unchanged, since a constant rate
-/// is a line in the phase) and summed with Kahan's compensation, so the phase is the correctly
+/// is a line in the phase) and summed with compensation (cascaded TwoSum), so the phase is the correctly
 /// rounded sum to within an ulp or two. `y` becomes the phase in place: memory stays one f64
 /// per sample. O(n) per averaging time.
 pub fn overlapping_adev(mut y: Vec<f64>, tau0_s: f64, ms: &[usize]) -> Vec<AdevPoint> {
     let n = y.len();
     let mean = kahan_sum(&y) / n as f64;
-    // y[j] becomes S[j + 1] = sum_{i <= j} (y[i] - mean); S[0] = 0 stays implicit.
-    let (mut sum, mut carry) = (0.0f64, 0.0f64);
+    // y[j] becomes S[j + 1] = sum_{i <= j} (y[i] - mean); S[0] = 0 stays implicit. The sum is
+    // cascaded (Neumaier's variant of Kahan's): each addition's rounding error, found exactly
+    // by TwoSum, is summed on its own and added back in each output. Unlike Kahan's, the error
+    // is not fed into the next addition, so the two running sums are independent chains of one
+    // add each: 3x faster than Kahan's four-deep chain (BENCHMARKS.md, "Noise").
+    let (mut sum, mut error) = (0.0f64, 0.0f64);
     for value in y.iter_mut() {
-        let term = (*value - mean) - carry;
+        let term = *value - mean;
         let next = sum + term;
-        carry = (next - sum) - term;
+        let rounded_off = next - sum;
+        error += (sum - (next - rounded_off)) + (term - rounded_off);
         sum = next;
-        *value = sum;
+        *value = sum + error;
     }
     let phase = &y;
     ms.iter()
@@ -94,8 +99,25 @@ pub fn overlapping_adev(mut y: Vec<f64>, tau0_s: f64, ms: &[usize]) -> Vec<AdevP
 }
 
 /// `sum_k (p[k + 2m] - 2 p[k + m] + p[k])^2` over k = 0..n-2m, in four lanes so that the
-/// compiler can keep them in one vector register.
+/// compiler can keep them in one vector register: AVX2's where the CPU has it (the same
+/// operations in the same order, so the same bits; no FMA, which would round differently).
 fn second_difference_squares(p: &[f64], m: usize) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, the one feature the copy is compiled for.
+        return unsafe { second_difference_squares_avx2(p, m) };
+    }
+    second_difference_squares_lanes(p, m)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn second_difference_squares_avx2(p: &[f64], m: usize) -> f64 {
+    second_difference_squares_lanes(p, m)
+}
+
+#[inline(always)]
+fn second_difference_squares_lanes(p: &[f64], m: usize) -> f64 {
     let len = p.len() - 2 * m;
     let (a, b, c) = (&p[2 * m..], &p[m..m + len], &p[..len]);
     let mut lanes = [0.0f64; 4];
@@ -127,4 +149,22 @@ fn kahan_sum(values: &[f64]) -> f64 {
         sum = next;
     }
     sum
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_avx2_copy_gives_the_bits_of_the_portable_one() {
+        let mut rng = crate::calib::simulator::rng::Xoshiro256StarStar::seed_from_u64(9);
+        let p: Vec<f64> = (0..10_007).map(|_| rng.gaussian()).collect();
+        for m in [1, 2, 3, 64, 1000, 5000] {
+            assert_eq!(
+                second_difference_squares(&p, m).to_bits(),
+                second_difference_squares_lanes(&p, m).to_bits(),
+                "m {m}"
+            );
+        }
+    }
 }
