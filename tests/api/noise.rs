@@ -81,7 +81,7 @@ fn overlapping_adev_equals_allantools_within_1e_9() {
         for k in 0..tau.len() {
             assert!(relative(tau[k], want_tau[k]) < 1e-12, "axis {axis} tau {k}");
             // 1e-9, the bound: both sum the centred rates in f64, allantools naively
-            // (numpy's cumsum), gyrocal with Kahan's compensation; 4096 samples lose ~1e-13.
+            // (numpy's cumsum), gyrocal compensated (cascaded TwoSum); measured 2.9e-15 at worst.
             let error = relative(adev[k], want_adev[k]);
             assert!(
                 error < 1e-9,

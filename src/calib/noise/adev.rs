@@ -65,7 +65,8 @@ pub fn overlapping_adev(mut y: Vec<f64>, tau0_s: f64, ms: &[usize]) -> Vec<AdevP
     // cascaded (Neumaier's variant of Kahan's): each addition's rounding error, found exactly
     // by TwoSum, is summed on its own and added back in each output. Unlike Kahan's, the error
     // is not fed into the next addition, so the two running sums are independent chains of one
-    // add each: 3x faster than Kahan's four-deep chain (BENCHMARKS.md, "Noise").
+    // add each instead of Kahan's four-deep one (with the AVX2 second differences, 1 h at 1 kHz
+    // went from 236-247 to 225 ms whole process: BENCHMARKS.md, "Noise").
     let (mut sum, mut error) = (0.0f64, 0.0f64);
     for value in y.iter_mut() {
         let term = *value - mean;
