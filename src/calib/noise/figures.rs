@@ -58,8 +58,9 @@ const TERMS: usize = 3;
 const WHITE: usize = 0;
 const FLICKER: usize = 1;
 const RRW: usize = 2;
-/// IRLS rounds: the weights settle within a few (measured: the figures change by under 1e-6
-/// relative after the fourth on the simulated records of the tests).
+/// IRLS rounds. Measured on a simulated hour at 100 Hz (the MEMS figures): from the fourth
+/// round to the sixth the figures and fitted terms move by at most 2%, from the sixth to the
+/// twelfth by 0.25% (the rate random walk term; the others less), far inside their intervals.
 const ROUNDS: usize = 6;
 
 fn basis(term: usize, tau: f64) -> f64 {
