@@ -4,10 +4,14 @@
 //! equivalent degrees of freedom `edf` of the overlapping estimator from Howe, Allan and
 //! Barnes' empirical formulas (NIST SP 1065, Riley 2008, Table 5; allantools' `edf_simple`),
 //! for the power-law noise that dominates at that averaging time. Chosen over the N/m
-//! approximation, which ignores the overlap (it understates the edf of white rate noise by about
-//! 1.5x at small m) and the noise type (it overstates that of rate random walk several times at
-//! large m); and over Greenhall's exact algorithm, which needs the noise type just as much and
-//! differs from these formulas by a few percent, well inside the chi-squared spread.
+//! approximation, which ignores the overlap (for white rate noise it overstates the edf 1.5x at
+//! m = 1 and understates it 1.5x from m of a few on) and the noise type (for rate random walk it
+//! overstates it 2x at the longest taus). Greenhall's algorithm (allantools' `edf_greenhall`)
+//! needs the noise type as much; measured against it on 4097 phase points, these formulas agree
+//! within 15% from m = 4 on for all three types, within 15-31% at m = 1
+//! for white and random-walk FM, but not for flicker FM at m = 1 (0.87 against 3670): there
+//! the formula is out of its range and gives the floor of 1 below, a wide interval. At m = 1 a
+//! gyro's output is white-noise dominated, so that point is not read as flicker.
 //!
 //! In a gyro's terms (rate data): white rate noise (angle random walk) is white FM, alpha = 0;
 //! bias instability is flicker FM, alpha = -1; rate random walk is random-walk FM, alpha = -2.
