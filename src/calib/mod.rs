@@ -9,6 +9,8 @@
 //!   as printed).
 //! - Stage 1 correction: `v = M^-1 (raw - bias)`.
 //! - Stage 2 correction, per axis: `out = v - (k*v + b)`, with `(k, b)` of the segment holding `v`.
+//! - Noise figures (static records, [`noise`]): seconds for averaging times, deg/s for Allan
+//!   deviations, datasheet units for the figures (deg/sqrt(h), deg/h, deg/h/sqrt(h)).
 
 pub mod acceptance;
 pub mod axis;
