@@ -116,6 +116,24 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
     spec
 }
 
+/// Every operation of the spec (GET, PUT, POST, DELETE, PATCH), for the passes that add to
+/// what the route attributes say.
+pub(crate) fn operations_mut(
+    spec: &mut utoipa::openapi::OpenApi,
+) -> impl Iterator<Item = &mut utoipa::openapi::path::Operation> {
+    spec.paths.paths.values_mut().flat_map(|item| {
+        [
+            &mut item.get,
+            &mut item.put,
+            &mut item.post,
+            &mut item.delete,
+            &mut item.patch,
+        ]
+        .into_iter()
+        .flatten()
+    })
+}
+
 /// The parameters and request members that are labels ([`crate::service::Label`]): the spec
 /// states the label rule for each, from the one place it is written.
 const LABEL_PARAMETERS: [&str; 4] = ["station", "operator", "model", "revision"];
@@ -154,31 +172,22 @@ fn document(spec: &mut utoipa::openapi::OpenApi) {
             }
         }
     }
-    for item in spec.paths.paths.values_mut() {
-        let ops = [
-            &mut item.get,
-            &mut item.put,
-            &mut item.post,
-            &mut item.delete,
-            &mut item.patch,
-        ];
-        for op in ops.into_iter().flatten() {
-            for p in op.parameters.iter_mut().flatten() {
-                if let utoipa::openapi::RefOr::T(p) = p
-                    && p.name == "serial"
-                    && let Some(utoipa::openapi::RefOr::T(utoipa::openapi::schema::Schema::Object(
-                        schema,
-                    ))) = p.schema.as_mut()
-                {
-                    schema.pattern = Some(extract::SERIAL_PATTERN.to_string());
-                }
-                if let RefOr::T(p) = p
-                    && LABEL_PARAMETERS.contains(&p.name.as_str())
-                    && let Some(RefOr::T(Schema::Object(schema))) = p.schema.as_mut()
-                {
-                    label_schema(schema);
-                    label_description(&mut p.description);
-                }
+    for op in operations_mut(spec) {
+        for p in op.parameters.iter_mut().flatten() {
+            if let utoipa::openapi::RefOr::T(p) = p
+                && p.name == "serial"
+                && let Some(utoipa::openapi::RefOr::T(utoipa::openapi::schema::Schema::Object(
+                    schema,
+                ))) = p.schema.as_mut()
+            {
+                schema.pattern = Some(extract::SERIAL_PATTERN.to_string());
+            }
+            if let RefOr::T(p) = p
+                && LABEL_PARAMETERS.contains(&p.name.as_str())
+                && let Some(RefOr::T(Schema::Object(schema))) = p.schema.as_mut()
+            {
+                label_schema(schema);
+                label_description(&mut p.description);
             }
         }
     }

@@ -47,25 +47,16 @@ pub const STATEMENTS: &[(&str, &str)] = &[
 
 /// Appends each route's statement to its description.
 pub fn document(spec: &mut utoipa::openapi::OpenApi) {
-    for item in spec.paths.paths.values_mut() {
-        let ops = [
-            &mut item.get,
-            &mut item.put,
-            &mut item.post,
-            &mut item.delete,
-            &mut item.patch,
-        ];
-        for op in ops.into_iter().flatten() {
-            let Some((_, statement)) = STATEMENTS
-                .iter()
-                .find(|(id, _)| op.operation_id.as_deref() == Some(*id))
-            else {
-                continue;
-            };
-            op.description = Some(match op.description.take() {
-                Some(d) if !d.is_empty() => format!("{d}\n\n{statement}"),
-                _ => statement.to_string(),
-            });
-        }
+    for op in super::operations_mut(spec) {
+        let Some((_, statement)) = STATEMENTS
+            .iter()
+            .find(|(id, _)| op.operation_id.as_deref() == Some(*id))
+        else {
+            continue;
+        };
+        op.description = Some(match op.description.take() {
+            Some(d) if !d.is_empty() => format!("{d}\n\n{statement}"),
+            _ => statement.to_string(),
+        });
     }
 }
