@@ -250,6 +250,37 @@ trait RowSink: Sized {
     }
 }
 
+/// How a sink reads `s[p..]` in `parts` pieces ([`StepSink::rows_in_parts`],
+/// [`ColumnSink::rows_in_parts`]).
+type ReadInParts<S> = fn(&mut Parser<S>, &[u8], usize, &Layout, usize) -> Result<(), IngestError>;
+
+/// Reads `s[p..split]` into `parser` on this thread, in `earlier_parts` pieces, and
+/// `s[split..]` into `later` (counting its lines from the split) on the other core, in
+/// `later_parts`, both by `read`. An error of the earlier piece is the first of one pass and is
+/// returned; `Ok(false)` when only the later piece failed, whose rest the caller then reads
+/// again in order, for the error of one pass.
+fn read_both_pieces<S: RowSink + Send>(
+    parser: &mut Parser<S>,
+    later: &mut Parser<S>,
+    s: &[u8],
+    (p, split, earlier_parts, later_parts): (usize, usize, usize, usize),
+    layout: &Layout,
+    read: ReadInParts<S>,
+) -> Result<bool, IngestError> {
+    let (earlier, later_result) = std::thread::scope(|scope| {
+        let handle = crate::threads::spawn_elsewhere(scope, || {
+            read(later, &s[split..], 0, layout, later_parts)
+        });
+        let earlier = read(parser, &s[..split], p, layout, earlier_parts);
+        let later = handle
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        (earlier, later)
+    });
+    earlier?;
+    Ok(later_result.is_ok())
+}
+
 /// Pools rows into per-step accumulators.
 struct StepSink {
     table: StepTable,
@@ -400,18 +431,15 @@ impl StepSink {
         // one has read up to the split, its line count is where they begin.
         let mut later = Parser::new(StepSink::default());
         later.header_line = parser.header_line;
-        let (earlier, later_result) = std::thread::scope(|scope| {
-            let handle = crate::threads::spawn_elsewhere(scope, || {
-                StepSink::rows_in_parts(&mut later, &s[split..], 0, layout, later_parts)
-            });
-            let earlier = StepSink::rows_in_parts(parser, &s[..split], p, layout, earlier_parts);
-            let later = handle
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-            (earlier, later)
-        });
-        earlier?;
-        if later_result.is_err() {
+        let pieces = (p, split, earlier_parts, later_parts);
+        if !read_both_pieces(
+            parser,
+            &mut later,
+            s,
+            pieces,
+            layout,
+            StepSink::rows_in_parts,
+        )? {
             return parser.rows(&s[split..], 0, layout);
         }
         let lines_before = parser.line;
@@ -573,18 +601,15 @@ impl ColumnSink {
         }
         let mut later = Parser::new(ColumnSink::new(parser.sink.max_rows));
         later.header_line = parser.header_line;
-        let (earlier, later_result) = std::thread::scope(|scope| {
-            let handle = crate::threads::spawn_elsewhere(scope, || {
-                ColumnSink::rows_in_parts(&mut later, &s[split..], 0, layout, parts - earlier_parts)
-            });
-            let earlier = ColumnSink::rows_in_parts(parser, &s[..split], p, layout, earlier_parts);
-            let later = handle
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-            (earlier, later)
-        });
-        earlier?;
-        if later_result.is_err() {
+        let pieces = (p, split, earlier_parts, parts - earlier_parts);
+        if !read_both_pieces(
+            parser,
+            &mut later,
+            s,
+            pieces,
+            layout,
+            ColumnSink::rows_in_parts,
+        )? {
             return parser.rows(&s[split..], 0, layout);
         }
         let lines_before = parser.line;
